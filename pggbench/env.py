@@ -1,0 +1,98 @@
+"""The env stage: a gymnasium-robotics env seen through a task.
+
+The env only moves the world. Which goal an episode pursues is the collector's business (PGG
+changes it every cycle), so this wrapper hands out observations and achieved goals, never
+rewards: the reward is the task's, computed from the achieved goal and whatever goal is pursued.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+# gymnasium-robotics prints a notice about Adroit reward functions to stderr at import; pggbench
+# uses no Adroit env, and the notice would break the one-line error contract of the CLI.
+with contextlib.redirect_stderr(io.StringIO()):
+    import gymnasium_robotics
+
+from pggbench.task import Task, quat_about_axis, quat_mul
+
+gym.register_envs(gymnasium_robotics)
+
+
+@dataclass
+class Step:
+    observation: np.ndarray
+    achieved_goal: np.ndarray
+    on_palm: bool
+    env_goal: np.ndarray  # the goal the env itself sampled (used only by multi-goal tasks)
+
+
+class TaskEnv:
+    """One env instance with the task's fixed start, goal extraction and drop check."""
+
+    def __init__(self, task: Task, seed: int):
+        self.task = task
+        # unwrapped: episodes have the task's own fixed length, and the wrappers' checks cost time.
+        self._env = gym.make(task.env.id, **task.env.kwargs).unwrapped
+        self._seed: int | None = seed
+        self._drop_site = None
+        if task.drop is not None:
+            import mujoco
+
+            site_id = mujoco.mj_name2id(self._env.model, mujoco.mjtObj.mjOBJ_SITE, task.drop.site)
+            if site_id < 0:
+                raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
+            self._drop_site = site_id
+        space = self._env.observation_space
+        self.observation_dim = int(space["observation"].shape[0])
+        self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
+        self.action_dim = int(self._env.action_space.shape[0])
+        self.action_max = float(self._env.action_space.high[0])
+
+    def _goal_of(self, raw: np.ndarray) -> np.ndarray:
+        if self.task.goal.kind == "orientation":
+            return np.asarray(raw[3:7], dtype=np.float64)
+        return np.asarray(raw, dtype=np.float64)
+
+    def _on_palm(self) -> bool:
+        if self._drop_site is None:
+            return True
+        return bool(self._env.data.site_xpos[self._drop_site][2] > self.task.drop.min_height)
+
+    def _step_of(self, obs: dict) -> Step:
+        return Step(
+            observation=np.asarray(obs["observation"], dtype=np.float32),
+            achieved_goal=self._goal_of(obs["achieved_goal"]),
+            on_palm=self._on_palm(),
+            env_goal=self._goal_of(obs["desired_goal"]),
+        )
+
+    def reset(self) -> Step:
+        options = self.task.env.reset_options or None
+        obs, _ = self._env.reset(seed=self._seed, options=options)
+        self._seed = None  # seed once; later resets continue the env's own stream
+        return self._step_of(obs)
+
+    def step(self, action: np.ndarray) -> Step:
+        obs, *_ = self._env.step(action)
+        return self._step_of(obs)
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def original_target(task: Task, initial: Step) -> np.ndarray | None:
+    """The task's original target goal; None for multi-goal tasks (the env's goal each episode)."""
+    spec = task.target
+    if spec.from_env:
+        return None
+    if spec.goal is not None:
+        return np.asarray(spec.goal, dtype=np.float64)
+    # world-frame rotation of the initial orientation: q_target = q(axis, angle) * q_initial
+    target = quat_mul(quat_about_axis(spec.axis, spec.angle), initial.achieved_goal)
+    return target / np.linalg.norm(target)

@@ -1,0 +1,51 @@
+"""Progressive Goal Generation (Kuang, Vogiatzis, Faria).
+
+The paper: "Among all achieved goals of the agent's past trajectories, PGG simply selects the
+achieved goal that has the minimal distance to the original target goal, which will be the new
+target goal for the next data collection."
+
+Before any data exists the agent pursues the original target. The distance is the task's own
+metric ('task', the default) or the Euclidean distance of the goal vectors after the running goal
+normaliser ('normalized', the paper's "normalized difference of the two goal vectors").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pggbench.normalizer import Normalizer
+from pggbench.replay import ReplayBuffer
+
+PGG_DISTANCES = ("task", "normalized")
+
+
+@dataclass
+class GoalChoice:
+    goal: np.ndarray
+    distance_to_target: float  # in the task's metric, whatever metric chose it
+    episode: int  # buffer slot and step it was achieved at (-1 before any data)
+    step: int
+
+
+def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
+                goal_normalizer: Normalizer, exclude_drops: bool) -> GoalChoice:
+    """The stored achieved goal nearest to the original target (the target itself if none)."""
+    filled = buffer.filled()
+    if metric == "task":
+        # cached at insertion: the task distance to the fixed target never changes
+        distances = buffer.target_distances[filled]
+    elif metric == "normalized":
+        goals = buffer.achieved_goals[filled]
+        difference = goal_normalizer.normalize(goals) - goal_normalizer.normalize(target)
+        distances = np.linalg.norm(difference, axis=-1)
+    else:
+        raise ValueError(f"unknown PGG distance '{metric}'; valid: {', '.join(PGG_DISTANCES)}")
+    if exclude_drops:
+        distances = np.where(buffer.on_palm[filled], distances, np.inf)
+    if distances.size == 0 or not np.isfinite(distances).any():
+        return GoalChoice(target.copy(), 0.0, -1, -1)
+    episode, step = np.unravel_index(np.argmin(distances), distances.shape)
+    goal = buffer.achieved_goals[episode, step].copy()
+    return GoalChoice(goal, float(buffer.target_distances[episode, step]), int(episode), int(step))

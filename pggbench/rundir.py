@@ -1,0 +1,129 @@
+"""Run directories: the plain-file contract between `run` and `report`, `check`, `view`.
+
+runs/<run-id>/run.json                                  what was run, by whom, with what, and how far
+runs/<run-id>/<task>/<method>/seed_<k>/config.json      the cell's resolved config and task
+runs/<run-id>/<task>/<method>/seed_<k>/metrics.csv      one row per epoch
+runs/<run-id>/<task>/<method>/seed_<k>/eval_episodes.csv one row per evaluation episode
+runs/<run-id>/<task>/<method>/seed_<k>/cycles.csv       one row per cycle (the pursued goal)
+
+Every file is written whole to a temporary name and renamed into place, so a reader never sees a
+half-written file, and a run id is claimed with an exclusive mkdir, so two runs never share one.
+See runs/README.md for every column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import secrets
+import subprocess
+import sys
+import tempfile
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+RUN_FORMAT = 1
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: Path, data) -> None:
+    write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    columns: list[str] = []
+    for row in rows:  # union of keys in first-seen order: rows may gain columns
+        columns += [k for k in row if k not in columns]
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(path, out.getvalue())
+
+
+def cell_folder(task: str, method: str, seed: int) -> str:
+    return f"{task}/{method}/seed_{seed}"
+
+
+def new_run_id() -> str:
+    return datetime.now().strftime("%Y%m%d-%H%M%S-") + secrets.token_hex(3)
+
+
+def claim_run_dir(runs_dir: Path, run_id: str | None) -> Path:
+    """Create runs/<run-id>/ exclusively. A given id that exists raises FileExistsError."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    if run_id is not None:
+        path = runs_dir / run_id
+        path.mkdir()  # raises FileExistsError: never reuse a run directory
+        return path
+    while True:
+        path = runs_dir / new_run_id()
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+
+
+def git_state() -> dict:
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True,
+                                 text=True, timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
+def versions() -> dict:
+    found = {"python": platform.python_version()}
+    for package in ("pggbench", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy"):
+        try:
+            found[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            found[package] = None
+    return found
+
+
+def now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def new_run_record(run_id: str, config: dict, cells: list[dict]) -> dict:
+    return {
+        "format": RUN_FORMAT,
+        "id": run_id,
+        "created": now(),
+        "command": sys.argv[:],
+        "config": config,
+        "git": git_state(),
+        "versions": versions(),
+        "host": {"machine": platform.machine(), "cpus": os.cpu_count()},
+        "cells": cells,
+    }
+
+
+def read_run(run_dir: Path) -> dict:
+    return json.loads((run_dir / "run.json").read_text())

@@ -1,0 +1,188 @@
+"""Tasks: one TOML file each, describing the env, the goal, the target and the budget presets.
+
+A task is data. This module reads and validates task files, and owns the two things every other
+stage asks of a task: the distance between goals and the sparse reward built on it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+TASKS_DIR = Path(__file__).resolve().parent.parent / "tasks"
+
+
+class TaskError(ValueError):
+    """A task name that does not exist, or a task file that does not validate."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EnvSpec(_Strict):
+    id: str = Field(description="gymnasium id, e.g. HandManipulateEggRotate-v1")
+    kwargs: dict[str, Any] = Field(default_factory=dict, description="passed to gymnasium.make")
+    reset_options: dict[str, Any] = Field(default_factory=dict, description="passed to env.reset")
+    episode_length: int = Field(gt=0, description="time steps per episode (T)")
+
+
+class GoalSpec(_Strict):
+    kind: Literal["orientation", "position"] = Field(
+        description="orientation: the quaternion (w,x,y,z) part of a 7-d pose goal; "
+        "position: the env's achieved_goal vector as it is"
+    )
+    distance: Literal["rotation", "euclidean"]
+    threshold: float = Field(gt=0, description="a goal is reached when the distance is below this")
+
+    @model_validator(mode="after")
+    def _distance_fits_kind(self) -> GoalSpec:
+        wanted = {"orientation": "rotation", "position": "euclidean"}[self.kind]
+        if self.distance != wanted:
+            raise ValueError(f"a goal of kind '{self.kind}' needs distance '{wanted}'")
+        return self
+
+
+class TargetSpec(_Strict):
+    """Where the original target goal comes from (exactly one way)."""
+
+    axis: tuple[float, float, float] | None = Field(
+        None, description="orientation targets: world axis to rotate the initial orientation about"
+    )
+    angle: float | None = Field(None, description="orientation targets: rotation angle, radians")
+    goal: tuple[float, ...] | None = Field(None, description="position targets: the goal vector")
+    from_env: bool = Field(
+        False, description="multi-goal: each episode pursues the goal the env samples at reset"
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> TargetSpec:
+        ways = [self.axis is not None or self.angle is not None, self.goal is not None, self.from_env]
+        if sum(ways) != 1:
+            raise ValueError("give exactly one of (axis and angle), goal, from_env = true")
+        if (self.axis is None) != (self.angle is None):
+            raise ValueError("axis and angle go together")
+        if self.axis is not None and float(np.linalg.norm(self.axis)) == 0.0:
+            raise ValueError("axis must not be the zero vector")
+        return self
+
+
+class DropSpec(_Strict):
+    """The object counts as dropped (off the palm) when this site is at or below min_height."""
+
+    site: str
+    min_height: float
+
+
+class Preset(_Strict):
+    epochs: int = Field(gt=0)
+    cycles: int = Field(gt=0, description="cycles per epoch")
+    rollouts: int = Field(gt=0, description="episodes collected per cycle (parallel envs)")
+    batches: int = Field(ge=0, description="learner updates per cycle")
+    test_rollouts: int = Field(gt=0, description="evaluation episodes per epoch")
+
+
+class Task(_Strict):
+    name: str = Field(pattern=r"^[a-z0-9][a-z0-9_.-]*$")
+    description: str
+    env: EnvSpec
+    goal: GoalSpec
+    target: TargetSpec
+    drop: DropSpec | None = None
+    learner: dict[str, Any] = Field(
+        default_factory=dict, description="overrides of the DDPG defaults for this task"
+    )
+    presets: dict[str, Preset]
+    source: str = Field("", description="the file it was read from (filled in by load_task)")
+
+    @model_validator(mode="after")
+    def _target_fits_goal(self) -> Task:
+        if self.goal.kind == "orientation" and self.target.goal is not None:
+            raise ValueError("an orientation task takes its target as axis and angle")
+        if self.goal.kind == "position" and self.target.axis is not None:
+            raise ValueError("a position task takes its target as goal = [...]")
+        for needed in ("quick", "paper"):
+            if needed not in self.presets:
+                raise ValueError(f"presets.{needed} is missing (every task has quick and paper)")
+        return self
+
+    @property
+    def single_goal(self) -> bool:
+        return not self.target.from_env
+
+    def distance(self, goal_a: np.ndarray, goal_b: np.ndarray) -> np.ndarray:
+        """The task's distance between goals, vectorised over leading axes."""
+        if self.goal.distance == "rotation":
+            return rotation_distance(goal_a, goal_b)
+        return np.linalg.norm(np.asarray(goal_a) - np.asarray(goal_b), axis=-1)
+
+    def reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        """Sparse reward: 0 where the goal is reached, -1 elsewhere (float32)."""
+        reached = self.distance(achieved_goal, desired_goal) < self.goal.threshold
+        return reached.astype(np.float32) - 1.0
+
+
+def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
+    """Angle in [0, pi] of the rotation between unit quaternions (w,x,y,z); q and -q are the same.
+
+    gymnasium-robotics' own 2*arccos(w) of q_a*conj(q_b) has no abs(), so it puts q and -q
+    2*pi apart; the true angle is 2*arccos(|<q_a, q_b>|).
+    """
+    quat_a = np.asarray(quat_a, dtype=np.float64)
+    quat_b = np.asarray(quat_b, dtype=np.float64)
+    dot = np.abs(np.sum(quat_a * quat_b, axis=-1))
+    dot /= np.linalg.norm(quat_a, axis=-1) * np.linalg.norm(quat_b, axis=-1)
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def quat_about_axis(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    axis_arr = np.asarray(axis, dtype=np.float64)
+    axis_arr = axis_arr / np.linalg.norm(axis_arr)
+    return np.concatenate([[np.cos(angle / 2.0)], np.sin(angle / 2.0) * axis_arr])
+
+
+def quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Hamilton product of (w,x,y,z) quaternions."""
+    w1, x1, y1, z1 = q
+    w2, x2, y2, z2 = r
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def task_names() -> list[str]:
+    return sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
+
+
+def load_task(name_or_path: str | Path) -> Task:
+    """A task by name (tasks/<name>.toml) or by path to a TOML file."""
+    text = str(name_or_path)
+    path = Path(text)
+    if not (text.endswith(".toml") or path.exists()):
+        path = TASKS_DIR / f"{text}.toml"
+        if not path.exists():
+            raise TaskError(
+                f"unknown task '{text}'; valid tasks: {', '.join(task_names())} "
+                "(or a path to a .toml task file)"
+            )
+    if not path.is_file():
+        raise TaskError(f"task file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise TaskError(f"task file {path}: not valid TOML: {err}") from None
+    try:
+        return Task.model_validate({**data, "source": str(path)})
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = ".".join(str(part) for part in first["loc"]) or "(top level)"
+        raise TaskError(f"task file {path}: field '{field}': {first['msg']}") from None

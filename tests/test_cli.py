@@ -1,0 +1,90 @@
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from pggbench.cli import app
+
+TASKS = Path(__file__).resolve().parent.parent / "tasks"
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def error_line(result):
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--methods", "ddpg,sac"], "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher"),
+    (["--methods", "her,her"], "lists a method twice"),
+    (["--seeds", "0"], "--seeds must be at least 1"),
+    (["--epochs", "0"], "--epochs must be at least 1"),
+    (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-reach-far"),
+    (["--preset", "huge"], "no preset 'huge'; valid presets: paper, quick"),
+    (["--pgg-distance", "cosine"], "unknown PGG distance 'cosine'; valid: task, normalized"),
+    (["--device", "tpu"], "unknown device 'tpu'"),
+    (["--task", "benchmarks/fetch-reach.toml"], "PGG does not apply"),
+])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, expected):
+    runs = tmp_path / "runs"
+    result = invoke("run", "--runs-dir", runs, *args)
+    assert result.exit_code == 2
+    assert expected in error_line(result)
+    assert not runs.exists()
+
+
+def test_malformed_task_file_names_file_and_field(tmp_path):
+    bad = tmp_path / "mine.toml"
+    bad.write_text((TASKS / "fetch-reach-far.toml").read_text().replace("threshold = 0.05", "threshold = 'x'"))
+    result = invoke("run", "--runs-dir", tmp_path / "runs", "--task", bad)
+    assert result.exit_code == 2
+    line = error_line(result)
+    assert str(bad) in line and "'goal.threshold'" in line
+
+
+def test_existing_run_id_is_refused_and_untouched(tmp_path):
+    existing = tmp_path / "runs" / "mine"
+    existing.mkdir(parents=True)
+    (existing / "run.json").write_text("{}")
+    result = invoke("run", "--runs-dir", tmp_path / "runs", "--run-id", "mine")
+    assert result.exit_code == 2 and "already exists" in error_line(result)
+    assert (existing / "run.json").read_text() == "{}"
+
+
+def test_a_small_real_run_writes_the_documented_directory(tmp_path, monkeypatch):
+    tiny = tmp_path / "tiny.toml"
+    text = (TASKS / "fetch-reach-far.toml").read_text()
+    tiny.write_text(text.replace('name = "fetch-reach-far"', 'name = "tiny"')
+                    .replace("epochs = 15\ncycles = 10", "epochs = 2\ncycles = 2"))
+    result = invoke("run", "--task", tiny, "--methods", "ddpg,pgg", "--seeds", "2",
+                    "--preset", "quick", "--runs-dir", tmp_path / "runs", "--run-id", "r1")
+    assert result.exit_code == 0, result.output
+    run_dir = tmp_path / "runs" / "r1"
+    record = json.loads((run_dir / "run.json").read_text())
+    assert record["id"] == "r1"
+    assert {"created", "command", "config", "git", "versions", "cells"} <= set(record)
+    assert {"python", "torch", "mujoco", "gymnasium-robotics"} <= set(record["versions"])
+    assert record["config"]["tasks"]["tiny"]["epochs"] == 2
+    cells = {(c["method"], c["seed"]): c for c in record["cells"]}
+    assert set(cells) == {("ddpg", 0), ("ddpg", 1), ("pgg", 0), ("pgg", 1)}
+    for cell in record["cells"]:
+        assert cell["status"] == "done"
+        folder = run_dir / cell["folder"]
+        assert folder == run_dir / "tiny" / cell["method"] / f"seed_{cell['seed']}"
+        metrics = pd.read_csv(folder / "metrics.csv")
+        assert list(metrics["epoch"]) == [1, 2]
+        assert (folder / "eval_episodes.csv").exists() and (folder / "config.json").exists()
+    assert not list(run_dir.rglob("*.tmp"))
+
+
+def test_tasks_lists_every_task_with_initial_distance():
+    result = invoke("tasks")
+    assert result.exit_code == 0
+    assert "hand-egg-rotate-easy" in result.output and "1.571" in result.output
+    assert "3.142" in result.output

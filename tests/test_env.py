@@ -1,0 +1,64 @@
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from pggbench.env import TaskEnv, original_target
+from pggbench.task import load_task
+
+
+@pytest.fixture(scope="module")
+def easy():
+    task = load_task("hand-egg-rotate-easy")
+    env = TaskEnv(task, seed=0)
+    yield task, env
+    env.close()
+
+
+def test_every_episode_starts_in_the_same_state(easy):
+    task, env = easy
+    first = env.reset()
+    # FACTS: the egg's quaternion with both randomisations off
+    np.testing.assert_allclose(first.achieved_goal, [0.9987, 0.048, -0.014, 0.013], atol=2e-3)
+    for _ in range(3):
+        env.step(np.random.default_rng(0).uniform(-1, 1, 20))
+    again = TaskEnv(task, seed=123).reset()
+    np.testing.assert_allclose(env.reset().observation, first.observation, atol=1e-6)
+    np.testing.assert_allclose(again.observation, first.observation, atol=1e-6)
+
+
+@pytest.mark.parametrize("name, angle", [("hand-egg-rotate-easy", math.pi / 2),
+                                         ("hand-egg-rotate-hard", math.pi)])
+def test_target_is_the_initial_orientation_turned_about_world_z(name, angle):
+    task = load_task(name)
+    env = TaskEnv(task, seed=0)
+    first = env.reset()
+    target = original_target(task, first)
+    assert task.distance(first.achieved_goal, target) == pytest.approx(angle, abs=1e-6)
+    # rotate the egg's long axis (body z) by both quaternions, independently of pggbench
+    def long_axis(q):
+        m = np.zeros(9)
+        mujoco.mju_quat2Mat(m, q)
+        return m.reshape(3, 3)[:, 2]
+    a, b = long_axis(first.achieved_goal), long_axis(target)
+    turned = np.array([math.cos(angle) * a[0] - math.sin(angle) * a[1],
+                       math.sin(angle) * a[0] + math.cos(angle) * a[1], a[2]])
+    np.testing.assert_allclose(b, turned, atol=1e-6)
+    env.close()
+
+
+def test_drop_is_the_egg_centre_below_four_centimetres(easy):
+    task, env = easy
+    assert env.reset().on_palm
+    raw = env._env
+    joint = raw.model.joint("object:joint")
+    raw.data.qpos[joint.qposadr[0] + 2] = 0.0  # put the egg on the floor, under the palm
+    mujoco.mj_forward(raw.model, raw.data)
+    site = raw.data.site("object:center").xpos
+    assert site[2] < 0.04 and not env._on_palm()
+
+
+def test_goal_dims(easy):
+    _, env = easy
+    assert (env.observation_dim, env.goal_dim, env.action_dim) == (61, 4, 20)

@@ -1,0 +1,40 @@
+"""The learning gate: on fetch-reach-far, DDPG+HER learns the far fixed target and DDPG does not.
+
+Margins from measured runs (README, "Measured"): with the quick preset (20 epochs), DDPG ended
+at 0.31, 0.28 and ... over its last 3 epochs (seeds 0-2) and never came below the 0.05 threshold;
+DDPG+HER came below it at epochs 14 and 15 (seeds 0, 1) and ended at 0.03. The bounds below sit
+between the two with room on both sides; seeds are fixed, so the run is the same every time on
+the same machine.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+
+import pandas as pd
+import pytest
+
+from pggbench.task import load_task
+from pggbench.train import resolve_config, train_cell
+
+SEEDS = (0, 1)
+
+
+def last_epochs_distance(args) -> float:
+    method, seed, folder = args
+    task = load_task("fetch-reach-far")
+    metrics = train_cell(task, method, seed, resolve_config(task, "quick"), folder)
+    return float(pd.DataFrame(metrics)["final_distance"].tail(3).mean())
+
+
+@pytest.mark.learning
+def test_her_learns_the_far_target_and_ddpg_does_not(tmp_path):
+    cells = [(m, s, tmp_path / m / str(s)) for m in ("ddpg", "her") for s in SEEDS]
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        results = dict(zip([(m, s) for m, s, _ in cells], pool.map(last_epochs_distance, cells)))
+    her = [results["her", s] for s in SEEDS]
+    ddpg = [results["ddpg", s] for s in SEEDS]
+    assert max(her) < 0.1, results  # learned: below 2x the task threshold on every seed
+    assert min(ddpg) > 0.2, results  # not learned: far from the target on every seed
+    assert sum(ddpg) / len(ddpg) - sum(her) / len(her) > 0.15, results
