@@ -97,3 +97,15 @@ class DDPG:
         for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
             for p, p_target in zip(net.parameters(), target.parameters()):
                 p_target.mul_(self.polyak).add_(p, alpha=1.0 - self.polyak)
+
+    def state_dict(self) -> dict:
+        nets = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer",
+                "critic_optimizer")
+        state = {name: getattr(self, name).state_dict() for name in nets}
+        state["obs_normalizer"] = self.obs_normalizer.state_dict()
+        state["goal_normalizer"] = self.goal_normalizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, value in state.items():
+            getattr(self, name).load_state_dict(value)

@@ -82,6 +82,15 @@ class TaskEnv:
         obs, *_ = self._env.step(action)
         return self._step_of(obs)
 
+    def state_dict(self) -> dict:
+        """What the next episodes depend on: every episode starts with a reset, so the env's
+        random stream (and whether it was seeded yet), not its physics state."""
+        return {"seed": self._seed, "np_random": self._env.np_random.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._seed = state["seed"]
+        self._env.np_random.bit_generator.state = state["np_random"]
+
     def close(self) -> None:
         self._env.close()
 

@@ -92,5 +92,20 @@ class ReplayBuffer:
             relabelled=relabel,
         )
 
+    ARRAYS = ("observations", "achieved_goals", "actions", "desired_goals", "on_palm",
+              "target_distances")
+
+    def state_dict(self) -> dict:
+        n = self.n_episodes  # only the filled slots: a young buffer checkpoints small
+        state = {name: getattr(self, name)[:n].copy() for name in self.ARRAYS}
+        state.update(n_episodes=n, n_stored=self.n_stored, next=self._next)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        n = state["n_episodes"]
+        for name in self.ARRAYS:
+            getattr(self, name)[:n] = state[name]
+        self.n_episodes, self.n_stored, self._next = n, state["n_stored"], state["next"]
+
     def filled(self) -> slice:
         return slice(0, self.n_episodes)

@@ -1,14 +1,17 @@
 """One cell of a run: train one method on one task with one seed, epoch by epoch.
 
 epoch = cycles x (PGG picks the goal, collect `rollouts` episodes, `batches` updates, target
-update), then `test_rollouts` evaluation episodes on the original target. The cell writes its
-folder (metrics.csv, eval_episodes.csv, cycles.csv, config.json) after every epoch.
+update), then `test_rollouts` evaluation episodes on the original target. After every epoch the
+cell writes its folder (see runs/README.md) and a checkpoint of its whole state, from which an
+interrupted cell resumes and ends exactly as if it had never stopped.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +24,7 @@ from pggbench import pgg
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
-from pggbench.replay import ReplayBuffer
+from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError
 
@@ -99,140 +102,236 @@ def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Co
     return config
 
 
-def seed_everything(seed: int) -> np.random.Generator:
-    random.seed(seed)
-    torch.manual_seed(seed)
-    return np.random.default_rng(seed)
+CHECKPOINT = "checkpoint.pt"
+
+
+class Cell:
+    """Everything one (task, method, seed) cell trains with; run_epoch() advances it one epoch."""
+
+    def __init__(self, task: Task, method_name: str, seed: int, config: Config):
+        self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
+        self.method = METHODS[method_name]
+        if self.method.pgg and not task.single_goal:
+            raise TaskError(f"PGG needs a single fixed target; task {task.name} samples its goals")
+        torch.set_num_threads(config.torch_threads)
+        torch.use_deterministic_algorithms(True)
+        random.seed(seed)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        env_seeds = np.random.SeedSequence(seed).generate_state(2 * config.rollouts)
+        self.train_envs = [TaskEnv(task, int(s)) for s in env_seeds[: config.rollouts]]
+        self.test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts:]]
+        spec = self.train_envs[0]
+        self.target = original_target(task, spec.reset())
+        self.agent = DDPG(spec.observation_dim, spec.goal_dim, spec.action_dim, spec.action_max,
+                          config.hidden, config.lr_actor, config.lr_critic, config.gamma,
+                          config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
+                          config.norm_clip, config.device)
+        self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
+                                   config.buffer_size, self.target)
+        self.exploration = Exploration(config.noise_eps, config.random_eps)
+        self.future_p = config.future_p if self.method.her else 0.0
+        self.epoch = self.env_steps = self.updates = 0
+        self.wall_time_s = 0.0  # training time before this process (resumed cells)
+        self.metrics: list[dict] = []
+        self.eval_rows: list[dict] = []
+        self.eval_paths: list[dict] = []
+        self.cycle_rows: list[dict] = []
+
+    @property
+    def T(self) -> int:
+        return self.task.env.episode_length
+
+    def run_cycle(self, cycle: int) -> dict:
+        task, target, config = self.task, self.target, self.config
+        choice = None
+        if self.method.pgg:
+            choice = pgg.choose_goal(self.buffer, target, config.pgg_distance,
+                                     self.agent.goal_normalizer, config.pgg_exclude_drops)
+        pursued = choice.goal if choice is not None else target
+        episodes = collect(self.train_envs, self.agent, [pursued] * len(self.train_envs), self.T,
+                           self.rng, self.exploration)
+        slots = np.array([self.buffer.add(episode) for episode in episodes])
+        self.env_steps += self.T * len(episodes)
+        self._update_normalizers(episodes, slots)
+
+        losses, her_distance = [], None
+        for b in range(config.batches):
+            batch = self.buffer.sample(config.batch_size, self.rng, self.future_p)
+            stats = self.agent.update(batch)
+            if not np.isfinite(stats.critic_loss):
+                raise FloatingPointError(f"critic loss is {stats.critic_loss} at epoch "
+                                         f"{self.epoch + 1}, cycle {cycle}: training stopped")
+            losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
+            if b == 0 and target is not None and batch.relabelled.any():
+                her_distance = float(task.distance(batch.goals[batch.relabelled], target).mean())
+            self.updates += 1
+        self.agent.update_targets()
+
+        finals = np.stack([e.achieved_goals[-1] for e in episodes])
+        pursued_all = np.stack([e.desired_goal for e in episodes])
+        # multi-goal tasks have no single target: measure against each episode's own goal
+        reference = target if target is not None else pursued_all
+        loss = np.mean(losses, axis=0) if losses else (np.nan,) * 3
+        row = {
+            "epoch": self.epoch + 1, "cycle": cycle, "env_steps": self.env_steps,
+            "pursued_goal_distance": (float(task.distance(pursued, target))
+                                      if target is not None else ""),
+            "pursued_success_rate": float(np.mean(
+                task.distance(finals, pursued_all) < task.goal.threshold)),
+            "train_final_distance": float(np.mean(task.distance(finals, reference))),
+            "train_drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
+            "her_goal_distance": "" if her_distance is None else her_distance,
+            "critic_loss": float(loss[0]), "actor_loss": float(loss[1]), "mean_q": float(loss[2]),
+        }
+        row.update({f"pursued_goal_{i}": float(v) for i, v in enumerate(pursued_all[0])})
+        return row
+
+    def run_epoch(self) -> dict:
+        started = time.perf_counter()
+        cycles = [self.run_cycle(c) for c in range(self.config.cycles)]
+        self.cycle_rows += cycles
+        self.epoch += 1
+        episodes = self._evaluate()
+        threshold = self.task.goal.threshold
+        distances = []
+        for i, e in enumerate(episodes):
+            # the original target, or the env's own goal for multi-goal tasks
+            d = float(self.task.distance(e.achieved_goals[-1], e.desired_goal))
+            distances.append(d)
+            row = {"epoch": self.epoch, "episode": i, "final_distance": d,
+                   "success": int(d < threshold), "dropped": int(not e.on_palm[-1])}
+            row.update({f"final_goal_{j}": float(v) for j, v in enumerate(e.achieved_goals[-1])})
+            self.eval_rows.append(row)
+        for t, goal in enumerate(episodes[0].achieved_goals):  # one path an epoch, for viewing
+            self.eval_paths.append({"epoch": self.epoch, "t": t,
+                                    **{f"goal_{j}": float(v) for j, v in enumerate(goal)}})
+        distances = np.array(distances)
+
+        def mean_of(key: str):
+            values = [r[key] for r in cycles if r[key] != ""]
+            return float(np.mean(values)) if values else ""
+
+        self.wall_time_s += time.perf_counter() - started
+        row = {
+            "epoch": self.epoch, "env_steps": self.env_steps, "updates": self.updates,
+            "wall_time_s": round(self.wall_time_s, 3),
+            "final_distance": float(distances.mean()),
+            "final_distance_std": float(distances.std()),
+            "success_rate": float(np.mean(distances < threshold)),
+            "drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
+            "train_final_distance": mean_of("train_final_distance"),
+            "train_drop_rate": mean_of("train_drop_rate"),
+            "pgg_goal_distance": cycles[-1]["pursued_goal_distance"] if self.method.pgg else "",
+            "her_goal_distance": mean_of("her_goal_distance"),
+            "critic_loss": mean_of("critic_loss"), "actor_loss": mean_of("actor_loss"),
+            "mean_q": mean_of("mean_q"),
+        }
+        self.metrics.append(row)
+        return row
+
+    def _update_normalizers(self, episodes: list[Episode], slots: np.ndarray) -> None:
+        """The new episodes' observations, and the goals training will see for them (relabelled
+        ones included), as baselines does."""
+        clip = self.config.clip_obs
+        observations = np.concatenate([e.observations for e in episodes])
+        self.agent.obs_normalizer.update(np.clip(observations, -clip, clip))
+        sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
+        self.agent.goal_normalizer.update(sample.goals)
+
+    def _evaluate(self) -> list[Episode]:
+        """test_rollouts deterministic episodes pursuing the original target."""
+        episodes: list[Episode] = []
+        while len(episodes) < self.config.test_rollouts:
+            envs = self.test_envs[: self.config.test_rollouts - len(episodes)]
+            episodes += collect(envs, self.agent, [self.target] * len(envs), self.T, self.rng,
+                                exploration=None)
+        return episodes
+
+    # -- files ------------------------------------------------------------------------------
+
+    def write_files(self, cell_dir: Path) -> None:
+        write_csv(cell_dir / "cycles.csv", self.cycle_rows)
+        write_csv(cell_dir / "eval_episodes.csv", self.eval_rows)
+        write_csv(cell_dir / "eval_paths.csv", self.eval_paths)
+        write_csv(cell_dir / "metrics.csv", self.metrics)
+
+    def describe(self) -> dict:
+        return {
+            "task": self.task.name, "method": self.method_name,
+            "method_label": self.method.label, "seed": self.seed,
+            "target": None if self.target is None else self.target.tolist(),
+            "config": dataclasses.asdict(self.config),
+            "task_spec": self.task.model_dump(mode="json"),
+        }
+
+    def state_dict(self) -> dict:
+        return {
+            "describe": self.describe(),
+            "counters": (self.epoch, self.env_steps, self.updates, self.wall_time_s),
+            "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": (self.rng.bit_generator.state, random.getstate(), torch.get_rng_state()),
+            "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        def comparable(description: dict) -> dict:  # a resumed cell may train more epochs
+            return {**description, "config": {**description["config"], "epochs": None}}
+
+        if comparable(state["describe"]) != comparable(self.describe()):
+            raise ValueError("the checkpoint belongs to another cell or config")
+        self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
+        self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
+        self.agent.load_state_dict(state["agent"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rng.bit_generator.state, python_state, torch_state = state["rng"]
+        random.setstate(python_state)
+        torch.set_rng_state(torch_state)
+        for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
+            env.load_state_dict(env_state)
+
+    def save_checkpoint(self, cell_dir: Path) -> None:
+        fd, tmp = tempfile.mkstemp(dir=cell_dir, prefix=f".{CHECKPOINT}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            torch.save(self.state_dict(), tmp)
+            os.replace(tmp, cell_dir / CHECKPOINT)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def close(self) -> None:
+        for env in self.train_envs + self.test_envs:
+            env.close()
 
 
 def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir: Path,
-               on_epoch: Callable[[dict], None] | None = None) -> list[dict]:
-    """Train one cell; returns the metrics rows (also written to cell_dir after each epoch)."""
-    method = METHODS[method_name]
-    if method.pgg and not task.single_goal:
-        raise TaskError(f"PGG needs a single fixed target; task {task.name} samples its goals")
-    torch.set_num_threads(config.torch_threads)
-    torch.use_deterministic_algorithms(True)
-    rng = seed_everything(seed)
-    env_seeds = np.random.SeedSequence(seed).generate_state(2 * config.rollouts)
-    train_envs = [TaskEnv(task, int(s)) for s in env_seeds[: config.rollouts]]
-    test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts:]]
-    spec = train_envs[0]
-    target = original_target(task, spec.reset())
-    T = task.env.episode_length
-    agent = DDPG(spec.observation_dim, spec.goal_dim, spec.action_dim, spec.action_max,
-                 config.hidden, config.lr_actor, config.lr_critic, config.gamma, config.polyak,
-                 config.action_l2, config.clip_obs, config.norm_eps, config.norm_clip,
-                 config.device)
-    buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
-                          config.buffer_size, target)
-    exploration = Exploration(config.noise_eps, config.random_eps)
-    future_p = config.future_p if method.her else 0.0
+               on_epoch: Callable[[dict], None] | None = None, keep_checkpoint: bool = True
+               ) -> list[dict]:
+    """Train one cell into cell_dir, resuming from its checkpoint if it has one.
 
-    cell_dir.mkdir(parents=True, exist_ok=True)
-    write_json(cell_dir / "config.json", {
-        "task": task.name, "method": method_name, "method_label": method.label, "seed": seed,
-        "target": None if target is None else target.tolist(),
-        "config": dataclasses.asdict(config), "task_spec": task.model_dump(mode="json"),
-    })
-    metrics: list[dict] = []
-    eval_rows: list[dict] = []
-    cycle_rows: list[dict] = []
-    env_steps = updates = 0
-    start = time.perf_counter()
-    for epoch in range(1, config.epochs + 1):
-        losses = []
-        her_distances = []
-        for cycle in range(config.cycles):
-            choice = None
-            if method.pgg:
-                choice = pgg.choose_goal(buffer, target, config.pgg_distance,
-                                         agent.goal_normalizer, config.pgg_exclude_drops)
-            pursued = choice.goal if choice is not None else target
-            episodes = collect(train_envs, agent, [pursued] * len(train_envs), T, rng, exploration)
-            slots = np.array([buffer.add(episode) for episode in episodes])
-            env_steps += T * len(episodes)
-            _update_normalizers(agent, buffer, episodes, slots, rng, future_p, config)
-
-            for b in range(config.batches):
-                batch = buffer.sample(config.batch_size, rng, future_p)
-                stats = agent.update(batch)
-                if not np.isfinite(stats.critic_loss):
-                    raise FloatingPointError(
-                        f"critic loss is {stats.critic_loss} at epoch {epoch}, cycle {cycle}")
-                losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
-                if b == 0 and target is not None and batch.relabelled.any():
-                    her_distances.append(
-                        float(task.distance(batch.goals[batch.relabelled], target).mean()))
-                updates += 1
-            agent.update_targets()
-
-            finals = np.stack([e.achieved_goals[-1] for e in episodes])
-            pursued_all = np.stack([e.desired_goal for e in episodes])
-            # multi-goal tasks have no single target: measure against each episode's own goal
-            reference = target if target is not None else pursued_all
-            row = {
-                "epoch": epoch, "cycle": cycle, "env_steps": env_steps,
-                "pursued_goal_distance": (float(task.distance(pursued, target))
-                                          if target is not None else ""),
-                "pursued_success_rate": float(np.mean(
-                    task.distance(finals, pursued_all) < task.goal.threshold)),
-                "train_final_distance": float(np.mean(task.distance(finals, reference))),
-                "train_drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
-            }
-            row.update({f"pursued_goal_{i}": float(v) for i, v in enumerate(pursued_all[0])})
-            cycle_rows.append(row)
-
-        evaluation = _evaluate(test_envs, agent, target, task, config.test_rollouts, T, rng)
-        for i, (d, dropped) in enumerate(evaluation):
-            eval_rows.append({"epoch": epoch, "episode": i, "final_distance": d,
-                              "success": int(d < task.goal.threshold), "dropped": int(dropped)})
-        distances = np.array([d for d, _ in evaluation])
-        loss_means = np.mean(losses, axis=0) if losses else (np.nan,) * 3
-        epoch_cycles = cycle_rows[-config.cycles:]
-        row = {
-            "epoch": epoch, "env_steps": env_steps, "updates": updates,
-            "wall_time_s": round(time.perf_counter() - start, 3),
-            "final_distance": float(distances.mean()),
-            "final_distance_std": float(distances.std()),
-            "success_rate": float(np.mean(distances < task.goal.threshold)),
-            "drop_rate": float(np.mean([dropped for _, dropped in evaluation])),
-            "train_final_distance": float(np.mean([r["train_final_distance"] for r in epoch_cycles])),
-            "train_drop_rate": float(np.mean([r["train_drop_rate"] for r in epoch_cycles])),
-            "pgg_goal_distance": epoch_cycles[-1]["pursued_goal_distance"] if method.pgg else "",
-            "her_goal_distance": float(np.mean(her_distances)) if her_distances else "",
-            "critic_loss": float(loss_means[0]), "actor_loss": float(loss_means[1]),
-            "mean_q": float(loss_means[2]),
-        }
-        metrics.append(row)
-        write_csv(cell_dir / "cycles.csv", cycle_rows)
-        write_csv(cell_dir / "eval_episodes.csv", eval_rows)
-        write_csv(cell_dir / "metrics.csv", metrics)
-        if on_epoch is not None:
-            on_epoch(row)
-    for env in train_envs + test_envs:
-        env.close()
-    return metrics
-
-
-def _update_normalizers(agent: DDPG, buffer: ReplayBuffer, episodes, slots: np.ndarray,
-                        rng: np.random.Generator, future_p: float, config: Config) -> None:
-    """Update the normalisers with the new episodes' observations and the goals that training
-    will see for them (relabelled ones included), as baselines does."""
-    observations = np.concatenate([e.observations for e in episodes])
-    agent.obs_normalizer.update(np.clip(observations, -config.clip_obs, config.clip_obs))
-    sample = buffer.sample(len(episodes) * buffer.T, rng, future_p, episodes=slots)
-    agent.goal_normalizer.update(sample.goals)
-
-
-def _evaluate(envs: list[TaskEnv], agent: DDPG, target: np.ndarray | None, task: Task,
-              n: int, T: int, rng: np.random.Generator) -> list[tuple[float, bool]]:
-    """(final distance to the original target, dropped) of n deterministic episodes."""
-    results: list[tuple[float, bool]] = []
-    while len(results) < n:
-        batch = envs[: n - len(results)]
-        for e in collect(batch, agent, [target] * len(batch), T, rng, exploration=None):
-            reference = e.desired_goal  # the original target, or the env's goal (multi-goal)
-            results.append((float(task.distance(e.achieved_goals[-1], reference)),
-                            bool(not e.on_palm[-1])))
-    return results
+    Returns the metrics rows. The files are rewritten after every epoch; the checkpoint is kept
+    at the end when keep_checkpoint (so a later --epochs can extend the cell), else removed.
+    """
+    cell = Cell(task, method_name, seed, config)
+    try:
+        cell_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint = cell_dir / CHECKPOINT
+        if checkpoint.exists():
+            cell.load_state_dict(torch.load(checkpoint, weights_only=False))
+            cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
+        else:
+            write_json(cell_dir / "config.json", cell.describe())
+        while cell.epoch < config.epochs:
+            row = cell.run_epoch()
+            cell.save_checkpoint(cell_dir)
+            cell.write_files(cell_dir)
+            if on_epoch is not None:
+                on_epoch(row)
+        if not keep_checkpoint:
+            checkpoint.unlink(missing_ok=True)
+        return cell.metrics
+    finally:
+        cell.close()

@@ -61,9 +61,10 @@ def test_a_small_real_run_writes_the_documented_directory(tmp_path, monkeypatch)
     tiny = tmp_path / "tiny.toml"
     text = (TASKS / "fetch-reach-far.toml").read_text()
     tiny.write_text(text.replace('name = "fetch-reach-far"', 'name = "tiny"')
-                    .replace("epochs = 15\ncycles = 10", "epochs = 2\ncycles = 2"))
+                    .replace("cycles = 10", "cycles = 2", 1))
     result = invoke("run", "--task", tiny, "--methods", "ddpg,pgg", "--seeds", "2",
-                    "--preset", "quick", "--runs-dir", tmp_path / "runs", "--run-id", "r1")
+                    "--preset", "quick", "--epochs", "2", "--runs-dir", tmp_path / "runs",
+                    "--run-id", "r1")
     assert result.exit_code == 0, result.output
     run_dir = tmp_path / "runs" / "r1"
     record = json.loads((run_dir / "run.json").read_text())
