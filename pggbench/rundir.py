@@ -99,7 +99,8 @@ def git_state() -> dict:
 
 def versions() -> dict:
     found = {"python": platform.python_version()}
-    for package in ("pggbench", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy"):
+    for package in ("pggbench", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy",
+                    "rerun-sdk"):
         try:
             found[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
