@@ -1,16 +1,37 @@
-"""A run: every (task, method, seed) cell of a grid, one after another, into one run directory."""
+"""A run: every (task, method, seed) cell of a grid, into one run directory.
+
+Cells run in worker processes, K at a time (the local backend), or as Ray tasks (the ray
+backend). Only this driver writes run.json; each cell writes its own folder and checkpoints at
+every epoch end, so a run that was killed, interrupted or had failing cells can be resumed:
+finished cells are left alone and the others continue from their last checkpoint.
+
+The Ray backend assumes that every node sees the run directory at the same path (one machine,
+or a shared file system), as the cells write their folders themselves.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import time
 import traceback
-from dataclasses import dataclass
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
-from pggbench.rundir import cell_folder, claim_run_dir, new_run_record, now, write_json
+from pggbench.rundir import (cell_folder, claim_run_dir, new_run_record, now, read_run,
+                             write_json)
 from pggbench.task import Task
 from pggbench.train import METHODS, Config, train_cell
+
+FINISHED = "done"
+UNFINISHED = ("pending", "running", "failed", "interrupted")
+
+
+class RunError(ValueError):
+    """A run directory that cannot be resumed: missing, corrupt, or asked to change its config."""
 
 
 @dataclass
@@ -28,47 +49,292 @@ class GridPlan:
             for task in self.tasks for method in self.methods for seed in self.seeds
         ]
 
+    def record_config(self) -> dict:
+        return {
+            "preset": self.preset,
+            "methods": self.methods,
+            "seeds": self.seeds,
+            "tasks": {name: dataclasses.asdict(c) for name, c in self.configs.items()},
+            "task_specs": {t.name: t.model_dump(mode="json") for t in self.tasks},
+            "method_labels": {m: METHODS[m].label for m in self.methods},
+        }
 
-def run_grid(plan: GridPlan, runs_dir: Path, run_id: str | None = None,
-             on_event: Callable[[str, dict, dict | None], None] | None = None) -> Path:
-    """Train every cell of the plan into a new run directory; returns it.
 
-    A cell that raises is marked failed (with its traceback) and the others go on. Ctrl-C marks
-    the cell that was running as interrupted, saves run.json and re-raises.
+@dataclass
+class Backend:
+    """Where cells run: `local` (worker processes) or `ray` (Ray tasks)."""
+
+    name: str = "local"
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    address: str | None = None  # ray: None starts a local Ray instance
+    cpus_per_cell: float = 1.0
+    gpus_per_cell: float = 0.0
+
+
+# -- one cell, in whatever process runs it -------------------------------------------------------
+
+def run_cell_job(job: dict) -> dict:
+    """Train one cell; never raises for a failing cell: returns its status, error and traceback.
+
+    Runs in a worker process (or Ray worker). It stops by itself if its driver dies, so a killed
+    run never leaves cells training in the background.
     """
+    cell_dir = Path(job["cell_dir"])
+    parent = job.get("driver_pid")
+    log_path = cell_dir / "log.txt"
+
+    def on_epoch(row: dict) -> None:
+        with log_path.open("a") as log:
+            log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
+                      f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
+        if parent is not None and os.getppid() != parent:
+            raise SystemExit("the driver process is gone")
+
+    try:
+        task = Task.model_validate(job["task_spec"])
+        cell_dir.mkdir(parents=True, exist_ok=True)
+        train_cell(task, job["method"], job["seed"], Config(**job["config"]), cell_dir, on_epoch)
+        return {"status": FINISHED}
+    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
+        trace = traceback.format_exc()
+        with log_path.open("a") as log:
+            log.write(f"{now()} failed\n{trace}")
+        return {"status": "failed", "error": f"{type(err).__name__}: {err}", "traceback": trace}
+
+
+# -- the driver ---------------------------------------------------------------------------------
+
+def new_run(plan: GridPlan, runs_dir: Path, run_id: str | None = None) -> Path:
+    """Claim a new run directory and write its run.json with every cell pending."""
     run_dir = claim_run_dir(runs_dir, run_id)
-    cells = plan.cells()
-    record = new_run_record(run_dir.name, {
-        "preset": plan.preset,
-        "methods": plan.methods,
-        "seeds": plan.seeds,
-        "tasks": {name: dataclasses.asdict(c) for name, c in plan.configs.items()},
-        "method_labels": {m: METHODS[m].label for m in plan.methods},
-    }, cells)
-    write_json(run_dir / "run.json", record)
-    tasks = {t.name: t for t in plan.tasks}
-
-    def emit(kind: str, cell: dict, row: dict | None = None) -> None:
-        if on_event is not None:
-            on_event(kind, cell, row)
-
-    for cell in cells:
-        cell.update(status="running", started=now())
-        write_json(run_dir / "run.json", record)
-        emit("start", cell)
-        try:
-            train_cell(tasks[cell["task"]], cell["method"], cell["seed"],
-                       plan.configs[cell["task"]], run_dir / cell["folder"],
-                       on_epoch=lambda row, cell=cell: emit("epoch", cell, row))
-        except KeyboardInterrupt:
-            cell.update(status="interrupted", finished=now())
-            write_json(run_dir / "run.json", record)
-            raise
-        except Exception as err:  # noqa: BLE001 - a failed cell must not stop the grid
-            cell.update(status="failed", finished=now(), error=f"{type(err).__name__}: {err}",
-                        traceback=traceback.format_exc())
-        else:
-            cell.update(status="done", finished=now())
-        write_json(run_dir / "run.json", record)
-        emit("end", cell)
+    write_json(run_dir / "run.json", new_run_record(run_dir.name, plan.record_config(),
+                                                    plan.cells()))
     return run_dir
+
+
+def load_for_resume(run_dir: Path, seeds: int | None = None) -> dict:
+    """run.json of a run to resume, with cells for new seeds added when seeds grows."""
+    if not (run_dir / "run.json").is_file():
+        raise RunError(f"no run at {run_dir} (no run.json)")
+    try:
+        record = read_run(run_dir)
+        config = record["config"]
+        specs = config["task_specs"]
+        for cell in record["cells"]:
+            cell["task"], cell["method"], cell["seed"], cell["status"], cell["folder"]
+        tasks = [Task.model_validate(spec) for spec in specs.values()]
+    except (ValueError, KeyError, TypeError) as err:
+        raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
+            from None
+    if seeds is not None:
+        have = max(config["seeds"]) + 1
+        if seeds < have:
+            raise RunError(f"run {run_dir.name} has {have} seeds; --seeds can add seeds "
+                           f"(give more than {have - 1}), not remove them")
+        new_seeds = list(range(have, seeds))
+        config["seeds"] = config["seeds"] + new_seeds
+        plan = GridPlan(tasks, config["methods"], new_seeds, {}, config["preset"])
+        record["cells"] += plan.cells()
+    return record
+
+
+def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
+    config = record["config"]
+    return {"task_spec": config["task_specs"][cell["task"]], "method": cell["method"],
+            "seed": cell["seed"], "config": config["tasks"][cell["task"]],
+            "cell_dir": str(run_dir / cell["folder"]), "driver_pid": os.getpid()}
+
+
+def run_cells(run_dir: Path, backend: Backend,
+              on_event: Callable[[str, dict], None] | None = None,
+              poll_s: float = 0.5) -> dict:
+    """Run every unfinished cell of run_dir; returns the final run record.
+
+    on_event(kind, cell) is called with kind "start", "epoch" (cell["latest"] holds the newest
+    metrics row) and "end". KeyboardInterrupt marks the running cells interrupted and re-raises.
+    """
+    record = read_run(run_dir)
+    todo = [c for c in record["cells"] if c["status"] != FINISHED]
+
+    def save() -> None:
+        write_json(run_dir / "run.json", record)
+
+    def emit(kind: str, cell: dict) -> None:
+        if on_event is not None:
+            on_event(kind, cell)
+
+    for cell in todo:
+        cell["status"] = "pending"
+        for key in ("error", "traceback", "started", "finished"):
+            cell.pop(key, None)
+    save()
+    submit, cancel = _start_backend(backend)
+    running: dict[Future, dict] = {}
+    try:
+        for cell in todo:
+            running[submit(job_for(run_dir, record, cell))] = cell
+        seen_epochs: dict[int, int] = {}
+        while running:
+            done, _ = wait(list(running), timeout=poll_s, return_when=FIRST_COMPLETED)
+            for cell in running.values():
+                folder = run_dir / cell["folder"]
+                if cell["status"] == "pending" and (folder / "config.json").exists():
+                    cell.update(status="running", started=now())
+                    save()
+                    emit("start", cell)
+                if cell["status"] == "running":
+                    latest = _latest_metrics(folder / "metrics.csv")
+                    if latest is not None and latest["epoch"] != seen_epochs.get(id(cell)):
+                        seen_epochs[id(cell)] = latest["epoch"]
+                        cell["latest"] = latest
+                        emit("epoch", cell)
+            for future in done:
+                cell = running.pop(future)
+                if cell["status"] == "pending":
+                    emit("start", cell)
+                try:
+                    result = future.result()
+                except Exception as err:  # noqa: BLE001 - e.g. a worker process killed by the OS
+                    result = {"status": "failed", "error": f"{type(err).__name__}: {err}",
+                              "traceback": traceback.format_exc()}
+                cell.update(status=result["status"], finished=now())
+                if result["status"] != FINISHED:
+                    cell.update(error=result["error"], traceback=result["traceback"])
+                cell["latest"] = _latest_metrics(run_dir / cell["folder"] / "metrics.csv")
+                ended = dict(cell)
+                cell.pop("latest", None)  # progress only: not part of run.json
+                save()
+                emit("end", ended)
+    except BaseException:
+        cancel(list(running))
+        for cell in running.values():
+            if cell["status"] == "running":
+                cell["status"] = "interrupted"
+            cell.pop("latest", None)
+        save()
+        raise
+    finally:
+        cancel([])
+    return record
+
+
+def _latest_metrics(path: Path) -> dict | None:
+    """The newest metrics row of a cell, read without pandas (cheap, polled twice a second)."""
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        return None
+    if len(lines) < 2:
+        return None
+    header, last = lines[0].split(","), lines[-1].split(",")
+    row: dict = dict(zip(header, last))
+    for key in ("epoch", "env_steps", "updates"):
+        row[key] = int(row[key])
+    for key in ("final_distance", "success_rate", "wall_time_s"):
+        row[key] = float(row[key])
+    return row
+
+
+def _start_backend(backend: Backend):
+    """(submit(job) -> Future, cancel(futures)) for the chosen backend."""
+    if backend.name == "local":
+        pool = ProcessPoolExecutor(backend.workers, mp_context=get_context("spawn"))
+
+        def cancel(futures: list[Future]) -> None:
+            for f in futures:
+                f.cancel()
+            pool.shutdown(wait=True, cancel_futures=True)
+
+        return (lambda job: pool.submit(run_cell_job, job)), cancel
+    if backend.name == "ray":
+        import ray
+
+        remote = ray.remote(num_cpus=backend.cpus_per_cell, num_gpus=backend.gpus_per_cell,
+                            max_retries=0)(run_cell_job)
+        refs: dict[Future, object] = {}
+
+        def submit(job: dict) -> Future:
+            job = {**job, "driver_pid": None}  # a Ray worker's parent is Ray, not this driver
+            ref = remote.remote(job)
+            future = ref.future()
+            refs[future] = ref
+            return future
+
+        def cancel(futures: list[Future]) -> None:
+            for f in futures:
+                if f in refs:
+                    ray.cancel(refs[f], force=True)
+
+        return submit, cancel
+    raise ValueError(f"unknown backend '{backend.name}'; valid backends: local, ray")
+
+
+def connect_ray(address: str | None, timeout_s: float = 5.0) -> None:
+    """Connect to a Ray cluster (or start a local one); ConnectionError if it does not answer."""
+    import ray
+
+    if address is not None:
+        host, _, port = address.rpartition(":")
+        if not port.isdigit():
+            raise ValueError(f"'{address}' is not host:port")
+        _check_reachable(host or "127.0.0.1", int(port), timeout_s)
+    if ray.is_initialized():  # connected before (a test, a notebook): connect to this one
+        ray.shutdown()
+    ray.init(address=address, include_dashboard=False, log_to_driver=False,
+             configure_logging=False)
+
+
+def _check_reachable(host: str, port: int, timeout_s: float) -> None:
+    """Fail fast: ray.init on a dead address can hang for minutes before it gives up."""
+    import socket
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=2.0):
+                return
+        except OSError as err:
+            if time.monotonic() > deadline:
+                raise ConnectionError(f"no Ray cluster answers at {host}:{port} ({err})") from None
+            time.sleep(0.5)
+
+
+def estimate_cell_seconds(task: Task, config: Config, steps: int = 100, updates: int = 10) -> float:
+    """Seconds one cell of this task and config should take, from a short calibration here:
+    timed env steps with random actions and timed learner updates on a random batch."""
+    import numpy as np
+    import torch
+
+    from pggbench.ddpg import DDPG
+    from pggbench.env import TaskEnv
+    from pggbench.replay import Batch
+
+    torch.set_num_threads(config.torch_threads)
+    env = TaskEnv(task, seed=0)
+    try:
+        rng = np.random.default_rng(0)
+        env.reset()
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step(rng.uniform(-env.action_max, env.action_max, env.action_dim))
+        step_s = (time.perf_counter() - start) / steps
+        agent = DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max,
+                     config.hidden, config.lr_actor, config.lr_critic, config.gamma,
+                     config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
+                     config.norm_clip, config.device)
+        n = config.batch_size
+        batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                      rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+                      -np.ones(n, np.float32), rng.normal(size=(n, env.observation_dim)).astype(
+                          np.float32), rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
+        agent.update(batch)  # the first update allocates
+        start = time.perf_counter()
+        for _ in range(updates):
+            agent.update(batch)
+        update_s = (time.perf_counter() - start) / updates
+    finally:
+        env.close()
+    T = task.env.episode_length
+    per_epoch = (config.cycles * (config.rollouts * T * step_s + config.batches * update_s)
+                 + config.test_rollouts * T * step_s)
+    return config.epochs * per_epoch

@@ -57,14 +57,10 @@ def test_existing_run_id_is_refused_and_untouched(tmp_path):
     assert (existing / "run.json").read_text() == "{}"
 
 
-def test_a_small_real_run_writes_the_documented_directory(tmp_path, monkeypatch):
-    tiny = tmp_path / "tiny.toml"
-    text = (TASKS / "fetch-reach-far.toml").read_text()
-    tiny.write_text(text.replace('name = "fetch-reach-far"', 'name = "tiny"')
-                    .replace("cycles = 10", "cycles = 2", 1))
-    result = invoke("run", "--task", tiny, "--methods", "ddpg,pgg", "--seeds", "2",
-                    "--preset", "quick", "--epochs", "2", "--runs-dir", tmp_path / "runs",
-                    "--run-id", "r1")
+def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
+    result = invoke("run", "--task", tiny_task(), "--methods", "ddpg,pgg-noher", "--seeds", "2",
+                    "--preset", "quick", "--runs-dir", tmp_path / "runs", "--run-id", "r1",
+                    "--quiet")
     assert result.exit_code == 0, result.output
     run_dir = tmp_path / "runs" / "r1"
     record = json.loads((run_dir / "run.json").read_text())
@@ -73,14 +69,15 @@ def test_a_small_real_run_writes_the_documented_directory(tmp_path, monkeypatch)
     assert {"python", "torch", "mujoco", "gymnasium-robotics"} <= set(record["versions"])
     assert record["config"]["tasks"]["tiny"]["epochs"] == 2
     cells = {(c["method"], c["seed"]): c for c in record["cells"]}
-    assert set(cells) == {("ddpg", 0), ("ddpg", 1), ("pgg", 0), ("pgg", 1)}
+    assert set(cells) == {("ddpg", 0), ("ddpg", 1), ("pgg-noher", 0), ("pgg-noher", 1)}
     for cell in record["cells"]:
         assert cell["status"] == "done"
         folder = run_dir / cell["folder"]
         assert folder == run_dir / "tiny" / cell["method"] / f"seed_{cell['seed']}"
         metrics = pd.read_csv(folder / "metrics.csv")
         assert list(metrics["epoch"]) == [1, 2]
-        assert (folder / "eval_episodes.csv").exists() and (folder / "config.json").exists()
+        for name in ("eval_episodes.csv", "eval_paths.csv", "cycles.csv", "config.json"):
+            assert (folder / name).exists(), name
     assert not list(run_dir.rglob("*.tmp"))
 
 

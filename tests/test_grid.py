@@ -1,0 +1,192 @@
+"""Runs at scale: workers, resume after SIGKILL, Ctrl-C, failing cells, concurrent runs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from pggbench.cli import app
+from pggbench.rundir import claim_run_dir
+from pggbench.task import load_task
+from pggbench.train import resolve_config, train_cell
+
+CLOCK = ["wall_time_s"]  # the only column measured by a clock
+PGGBENCH = [sys.executable, "-m", "pggbench.cli"]
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def metrics(folder: Path) -> pd.DataFrame:
+    return pd.read_csv(folder / "metrics.csv").drop(columns=CLOCK)
+
+
+def start(*args, **kwargs) -> subprocess.Popen:
+    # own session: the test can signal the driver and its workers together, like a terminal
+    return subprocess.Popen([*PGGBENCH, *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True, **kwargs)
+
+
+def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and len(path.read_text().splitlines()) > rows:
+            return
+        assert process.poll() is None, process.stdout.read()
+        time.sleep(0.05)
+    raise AssertionError(f"{path} did not reach {rows} rows")
+
+
+def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
+    task = tiny_task()
+    for workers in (1, 2):
+        result = invoke("run", "--task", task, "--methods", "her,pgg", "--seeds", 2, "--preset",
+                        "quick", "--workers", workers, "--runs-dir", tmp_path, "--run-id",
+                        f"w{workers}", "--quiet")
+        assert result.exit_code == 0, result.output
+    for method in ("her", "pgg"):
+        for seed in (0, 1):
+            folder = f"tiny/{method}/seed_{seed}"
+            pd.testing.assert_frame_equal(metrics(tmp_path / "w1" / folder),
+                                          metrics(tmp_path / "w2" / folder))
+            for name in ("cycles.csv", "eval_episodes.csv"):
+                assert (tmp_path / "w1" / folder / name).read_bytes() == \
+                    (tmp_path / "w2" / folder / name).read_bytes()
+
+
+def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_cell(tmp_path, tiny_task):
+    task_file = tiny_task(epochs=6, cycles=6)
+    process = start("run", "--task", task_file, "--methods", "pgg", "--seeds", 1, "--preset",
+                    "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    cell = tmp_path / "r" / "tiny" / "pgg" / "seed_0"
+    wait_for_rows(cell / "metrics.csv", 2, process)
+    time.sleep(0.3)  # into the third epoch
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    killed_at = len(pd.read_csv(cell / "metrics.csv"))
+    assert 2 <= killed_at < 6
+    record = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert record["cells"][0]["status"] == "running"  # what a killed driver leaves behind
+
+    result = invoke("run", "--resume", "r", "--runs-dir", tmp_path, "--quiet", "--workers", 1)
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["cells"][0]["status"] == "done"
+
+    task = load_task(task_file)
+    train_cell(task, "pgg", 0, resolve_config(task, "quick"), tmp_path / "straight")
+    resumed, straight = metrics(cell), metrics(tmp_path / "straight")
+    assert list(resumed["epoch"]) == [1, 2, 3, 4, 5, 6]  # no row lost, none doubled
+    pd.testing.assert_frame_equal(resumed, straight)
+    for name in ("cycles.csv", "eval_episodes.csv", "eval_paths.csv"):
+        assert (cell / name).read_bytes() == (tmp_path / "straight" / name).read_bytes(), name
+
+
+def test_resume_with_more_seeds_runs_only_the_new_ones(tmp_path, tiny_task):
+    task = tiny_task()
+    assert invoke("run", "--task", task, "--methods", "ddpg", "--seeds", 1, "--preset", "quick",
+                  "--runs-dir", tmp_path, "--run-id", "r", "--quiet").exit_code == 0
+    first = tmp_path / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv"
+    before = (first.stat().st_mtime_ns, first.read_bytes())
+    result = invoke("run", "--resume", "r", "--seeds", 3, "--runs-dir", tmp_path, "--quiet")
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert [(c["seed"], c["status"]) for c in record["cells"]] == [(0, "done"), (1, "done"),
+                                                                    (2, "done")]
+    assert record["config"]["seeds"] == [0, 1, 2]
+    assert (first.stat().st_mtime_ns, first.read_bytes()) == before
+    again = invoke("run", "--resume", "r", "--runs-dir", tmp_path)
+    assert again.exit_code == 0 and "nothing to resume" in again.output
+
+
+def test_a_failing_cell_is_recorded_and_the_others_go_on(tmp_path, tiny_task):
+    good = tiny_task(name="good")
+    # a learning rate this large makes the critic's loss overflow in the first cycle
+    bad = tiny_task(name="bad", learner="lr_critic = 1e12\nlr_actor = 1e12")
+    result = invoke("run", "--task", f"{bad},{good}", "--methods", "her", "--seeds", 1,
+                    "--preset", "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    assert result.exit_code == 1
+    assert "critic loss is inf" in result.output and "--resume" in result.output
+    cells = {c["task"]: c for c in json.loads((tmp_path / "r" / "run.json").read_text())["cells"]}
+    assert cells["bad"]["status"] == "failed" and cells["good"]["status"] == "done"
+    assert "FloatingPointError" in cells["bad"]["error"]
+    assert "Traceback" in cells["bad"]["traceback"]
+    assert "failed" in (tmp_path / "r" / cells["bad"]["folder"] / "log.txt").read_text()
+
+
+def test_ctrl_c_keeps_checkpoints_prints_the_resume_command_and_exits_130(tmp_path, tiny_task):
+    task_file = tiny_task(epochs=50, cycles=4)
+    process = start("run", "--task", task_file, "--methods", "her", "--seeds", 1, "--preset",
+                    "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    cell = tmp_path / "r" / "tiny" / "her" / "seed_0"
+    wait_for_rows(cell / "metrics.csv", 1, process)
+    os.killpg(process.pid, signal.SIGINT)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 130, output
+    assert f"pggbench run --resume {tmp_path / 'r'}" in output
+    record = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert record["cells"][0]["status"] == "interrupted"
+    assert (cell / "checkpoint.pt").exists()
+
+
+def test_concurrent_claims_never_share_a_run_directory(tmp_path):
+    claimed, errors = [], []
+
+    def claim(i: int) -> None:
+        try:
+            claimed.append(claim_run_dir(tmp_path, None))
+            claim_run_dir(tmp_path, "same")
+            claimed.append("same")
+        except FileExistsError:
+            errors.append(i)
+
+    threads = [threading.Thread(target=claim, args=(i,)) for i in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert claimed.count("same") == 1 and len(errors) == 15
+    fresh = [p for p in claimed if p != "same"]
+    assert len(set(fresh)) == len(fresh) == 16
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--resume", "missing"], "no run at"),
+    (["--resume", "r", "--epochs", "3"], "--epochs cannot change it"),
+    (["--workers", "0"], "--workers must be at least 1"),
+    (["--backend", "slurm"], "unknown backend 'slurm'; valid backends: local, ray"),
+])
+def test_bad_run_arguments(tmp_path, args, expected):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "run.json").write_text("{}")
+    before = sorted(tmp_path.rglob("*"))
+    result = invoke("run", "--runs-dir", tmp_path, *args)
+    assert result.exit_code == 2 and expected in result.stderr
+    assert len([line for line in result.stderr.splitlines() if line.strip()]) == 1
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_corrupt_run_json_is_refused(tmp_path):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "run.json").write_text('{"config": ')
+    result = invoke("run", "--resume", "r", "--runs-dir", tmp_path)
+    assert result.exit_code == 2 and "corrupt run.json" in result.stderr
+
+
+def test_ls_and_show(tmp_path, tiny_task):
+    assert invoke("run", "--task", tiny_task(), "--methods", "ddpg", "--seeds", 1, "--preset",
+                  "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet").exit_code == 0
+    listed = invoke("ls", "--runs-dir", tmp_path)
+    assert listed.exit_code == 0 and "r" in listed.output and "1 done" in listed.output
+    shown = invoke("show", "r", "--runs-dir", tmp_path)
+    final = pd.read_csv(tmp_path / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv")
+    assert shown.exit_code == 0 and f"{final['final_distance'].iloc[-1]:.4f}" in shown.output
+    assert invoke("show", "nope", "--runs-dir", tmp_path).exit_code == 2
