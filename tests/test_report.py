@@ -1,0 +1,377 @@
+"""`pggbench report` on synthetic run directories written here with known numbers.
+
+Every expected value below is worked out by hand (or with plain numpy) from the numbers the test
+writes, never by the report's own functions.
+"""
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from pggbench import report
+from pggbench.cli import app
+
+THRESHOLD = 0.1
+STEPS = 100  # env steps per epoch
+# her: seed 2 first gets below 0.1 at epoch 2, then rises above it again (first epoch counts)
+HER = {0: [0.5, 0.3, 0.08, 0.05], 1: [0.6, 0.4, 0.2, 0.09], 2: [0.4, 0.09, 0.12, 0.07]}
+DDPG = {0: [0.5] * 4, 1: [0.6] * 4, 2: [0.7] * 4}
+# per cycle, 2 cycles an epoch; 0 first: PGG pursues the target itself before any data
+PGG_GOALS = {0: [0.0, 0.3, 0.2, 0.1, 0.1, 0.05, 0.0, 0.0],
+             1: [0.0, 0.2, 0.2, 0.2, 0.1, 0.1, 0.05, 0.0]}
+
+
+def write_cell(run_dir: Path, task: str, method: str, seed: int, distances: list[float],
+               pgg_goals: list[float] | None = None, threshold: float = THRESHOLD,
+               config: bool = True) -> None:
+    """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG."""
+    folder = run_dir / task / method / f"seed_{seed}"
+    folder.mkdir(parents=True)
+    if config:
+        (folder / "config.json").write_text(json.dumps({
+            "task": task, "method": method, "seed": seed,
+            "task_spec": {"name": task, "goal": {"kind": "position", "distance": "euclidean",
+                                                 "threshold": threshold}}}))
+    lines = ["epoch,env_steps,updates,wall_time_s,final_distance,final_distance_std,success_rate"
+             + (",pgg_goal_distance" if pgg_goals else "")]
+    for e, d in enumerate(distances, start=1):
+        line = f"{e},{e * STEPS},{e * 10},{e * 1.5},{d},0.0,{float(d < threshold)}"
+        if pgg_goals:
+            line += f",{pgg_goals[2 * e - 1]}"  # the epoch's last cycle
+        lines.append(line)
+    (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
+    if pgg_goals:
+        rows = ["epoch,cycle,env_steps,pursued_goal_distance"]
+        rows += [f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},{g}"
+                 for c, g in enumerate(pgg_goals)]
+        (folder / "cycles.csv").write_text("\n".join(rows) + "\n")
+
+
+def write_run(root: Path, run_id: str, cells: list[dict],
+              created: str = "2026-01-01T00:00:00+00:00", task: str = "reach") -> Path:
+    """A run: cells are dicts with method, seed, status and optionally distances, error, goals."""
+    run_dir = root / run_id
+    run_dir.mkdir(parents=True)
+    labels = {"ddpg": "DDPG", "her": "DDPG+HER", "pgg": "DDPG+HER+PGG"}
+    methods = list(dict.fromkeys(c["method"] for c in cells))
+    record = {"format": 1, "id": run_id, "created": created,
+              "config": {"preset": "quick", "methods": methods,
+                         "method_labels": {m: labels[m] for m in methods}},
+              "git": {"commit": "abc", "dirty": False}, "cells": []}
+    for c in cells:
+        entry = {"task": task, "method": c["method"], "seed": c["seed"], "status": c["status"],
+                 "folder": f"{task}/{c['method']}/seed_{c['seed']}"}
+        if "error" in c:
+            entry["error"] = c["error"]
+        record["cells"].append(entry)
+        if "distances" in c:
+            write_cell(run_dir, task, c["method"], c["seed"], c["distances"], c.get("goals"))
+    (run_dir / "run.json").write_text(json.dumps(record))
+    return run_dir
+
+
+def full_run(root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:00+00:00"
+             ) -> Path:
+    cells = [{"method": "ddpg", "seed": s, "status": "done", "distances": d}
+             for s, d in DDPG.items()]
+    cells += [{"method": "her", "seed": s, "status": "done", "distances": d}
+              for s, d in HER.items()]
+    return write_run(root, run_id, cells, created)
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, ["report", *map(str, args), "--reps", "200"])
+
+
+def error_line(result) -> str:
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    """One report of the full run, shared by the tests that only read it."""
+    root = tmp_path_factory.mktemp("full")
+    run_dir = full_run(root / "runs")
+    result = invoke(run_dir, "--out", root / "out")
+    assert result.exit_code == 0, result.output
+    return root / "out", result
+
+
+# -- the numbers -----------------------------------------------------------------------------------
+
+def test_curves_are_mean_sample_std_and_n_per_epoch(full):
+    out, _ = full
+    curves = pd.read_csv(out / "curves.csv")
+    her = curves[curves["method"] == "her"].set_index("epoch")
+    for epoch in range(1, 5):
+        values = np.array([HER[s][epoch - 1] for s in HER])
+        assert her.loc[epoch, "n"] == 3
+        assert her.loc[epoch, "env_steps"] == epoch * STEPS
+        assert her.loc[epoch, "final_distance_mean"] == pytest.approx(values.mean())
+        assert her.loc[epoch, "final_distance_std"] == pytest.approx(values.std(ddof=1))
+        assert her.loc[epoch, "success_rate_mean"] == pytest.approx(np.mean(values < THRESHOLD))
+    # by hand: epoch 4 of her is 0.05, 0.09, 0.07: mean 0.07, sample std 0.02
+    assert her.loc[4, "final_distance_mean"] == pytest.approx(0.07)
+    assert her.loc[4, "final_distance_std"] == pytest.approx(0.02)
+
+
+def test_summary_table_by_hand(full):
+    out, result = full
+    summary = pd.read_csv(out / "summary.csv").set_index("method")
+    her, ddpg = summary.loc["her"], summary.loc["ddpg"]
+    assert her["n"] == 3 and her["final_epoch"] == 4 and her["status"] == "3 done"
+    assert her["final_distance_mean"] == pytest.approx(0.07)
+    assert her["final_distance_std"] == pytest.approx(0.02)
+    assert bool(her["learned"]) and not bool(ddpg["learned"])
+    assert her["epochs_to_learned"] == "3, 4, 2"  # seeds 0, 1, 2
+    assert her["epochs_to_learned_median"] == 3
+    assert her["env_steps_to_learned_median"] == 3 * STEPS
+    assert her["n_learned"] == 3
+    aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
+    assert her["auc_mean"] == pytest.approx(np.mean(aucs))
+    assert her["auc_std"] == pytest.approx(np.std(aucs, ddof=1))
+    assert ddpg["final_distance_mean"] == pytest.approx(0.6)
+    assert ddpg["final_distance_std"] == pytest.approx(0.1)
+    assert ddpg["n_learned"] == 0 and math.isinf(ddpg["epochs_to_learned_median"])
+    assert her["final_distance_iqm"] == pytest.approx(0.07)  # 3 seeds: the IQM is the mean
+    # a resample of three seeds is all one seed one time in nine, so the 2.5% and 97.5%
+    # quantiles of the resampled means are the smallest and the largest seed
+    assert (her["final_distance_ci_low"], her["final_distance_ci_high"]) == \
+        pytest.approx((0.05, 0.09))
+    assert "0.070 +- 0.020" in result.stdout and "3, 4, 2 (3)" in result.stdout
+
+
+def test_seed_table_by_hand(full):
+    out, _ = full
+    seeds = pd.read_csv(out / "seeds.csv")
+    her = seeds[seeds["method"] == "her"].set_index("seed")
+    assert list(her["epochs_to_learned"]) == [3, 4, 2]
+    assert list(her["env_steps_to_learned"]) == [300, 400, 200]
+    assert list(her["learned"]) == [True, True, True]
+    assert list(her["auc"]) == pytest.approx([0.2325, 0.3225, 0.17])
+    ddpg = seeds[seeds["method"] == "ddpg"]
+    assert ddpg["epochs_to_learned"].isna().all()
+
+
+def test_comparison_probability_of_improvement_and_exact_p(full):
+    out, _ = full
+    comparisons = pd.read_csv(out / "comparisons.csv")
+    row = comparisons[comparisons["metric"] == "final_distance"].iloc[0]
+    # A is the later method (her), B the earlier (ddpg); every her seed ends nearer
+    assert (row["a"], row["b"], row["n_a"], row["n_b"]) == ("DDPG+HER", "DDPG", 3, 3)
+    assert row["p_a_better"] == 1.0
+    # exact two-sided Mann-Whitney p for 3 against 3, fully separated: 2 / C(6, 3) = 0.1
+    assert row["p_value"] == pytest.approx(0.1)
+    assert row["smallest_possible_p"] == pytest.approx(0.1)
+
+
+def test_statistics_functions_by_hand():
+    assert report.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 8])) == pytest.approx(4.5)  # mean of 3..6
+    assert report.iqm(np.array([1, 2, 3, 4, 100])) == pytest.approx(3.0)  # cut one each end
+    assert report.iqm(np.array([1.0, 2.0, 6.0])) == pytest.approx(3.0)
+    assert report.probability_of_improvement([1, 2], [2, 3]) == pytest.approx(3.5 / 4)
+    assert report.first_learned([1, 2, 3], [0.3, 0.05, 0.2], 0.1) == 1
+    assert report.first_learned([1, 2], [0.3, 0.2], 0.1) is None
+    assert report.distance_auc([0.4, 0.2, 0.0]) == pytest.approx(0.2)
+    # stratified: each task keeps its seed count, so with constant strata of 2 and 3 seeds
+    # every resampled mean is (0 + 0 + 10 + 10 + 10) / 5 = 6
+    assert report.stratified_bootstrap_ci([[0, 0], [10, 10, 10]], lambda x: x.mean(axis=1),
+                                          reps=500) == (6.0, 6.0)
+    low, high = report.stratified_bootstrap_ci([[0.0, 1.0]], lambda x: x.mean(axis=1), reps=2000)
+    assert low == 0.0 and high == 1.0
+    assert math.isnan(report.stratified_bootstrap_ci([[0.3]], lambda x: x.mean(axis=1))[0])
+
+
+# -- partial runs and unequal seed counts -------------------------------------------------------
+
+def test_partial_run_shows_status_and_n(tmp_path):
+    cells = [{"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in (0, 1)]
+    cells.append({"method": "her", "seed": 2, "status": "failed", "distances": HER[2][:2],
+                  "error": "FloatingPointError: critic loss is nan"})
+    cells.append({"method": "her", "seed": 3, "status": "pending"})  # no folder yet
+    run_dir = write_run(tmp_path / "runs", "partial", cells)
+    result = invoke(run_dir, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "out"
+    curves = pd.read_csv(out / "curves.csv").set_index("epoch")
+    assert list(curves["n"]) == [3, 3, 2, 2] and set(curves["n_series"]) == {3}
+    assert curves.loc[2, "final_distance_mean"] == pytest.approx(np.mean([0.3, 0.4, 0.09]))
+    summary = pd.read_csv(out / "summary.csv").iloc[0]
+    assert summary["status"] == "2 done, 1 pending, 1 failed"
+    assert (summary["seeds"], summary["n"], summary["final_epoch"]) == (4, 2, 4)
+    assert summary["final_distance_mean"] == pytest.approx(0.07)  # seeds 0 and 1 at epoch 4
+    assert summary["final_distance_std"] == pytest.approx(np.std([0.05, 0.09], ddof=1))
+    seeds = pd.read_csv(out / "seeds.csv").set_index("seed")
+    assert seeds.loc[2, "status"] == "failed" and seeds.loc[2, "epochs"] == 2
+    assert seeds.loc[3, "status"] == "pending" and seeds.loc[3, "epochs"] == 0
+    md = (out / "report.md").read_text()
+    assert "## Cells not done" in md and "FloatingPointError: critic loss is nan" in md
+    assert "n varies along the curve (2 to 3 seeds); epochs 3-4 average fewer seeds" in md
+    assert "2 done, 1 pending, 1 failed" in result.stdout
+
+
+def test_two_runs_side_by_side_with_unequal_seeds(tmp_path, monkeypatch):
+    before = write_run(tmp_path / "runs", "before", [
+        {"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER])
+    write_run(tmp_path / "runs", "after", [
+        {"method": "her", "seed": s, "status": "done", "distances": [d - 0.01 for d in HER[s]]}
+        for s in (0, 1)])
+    monkeypatch.chdir(tmp_path)  # the default output goes to ./reports/<runA>+<runB>
+    result = invoke(before, "after", "--runs-dir", tmp_path / "runs")  # a path and an id
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "reports" / "before+after"
+    summary = pd.read_csv(out / "summary.csv").set_index("series")
+    assert summary.loc["DDPG+HER (before)", "n"] == 3
+    assert summary.loc["DDPG+HER (after)", "n"] == 2
+    assert summary.loc["DDPG+HER (after)", "final_distance_mean"] == pytest.approx(0.06)
+    row = pd.read_csv(out / "comparisons.csv").iloc[0]
+    assert (row["a"], row["b"], row["n_a"], row["n_b"]) == \
+        ("DDPG+HER (after)", "DDPG+HER (before)", 2, 3)
+    # after: 0.04, 0.08 against before: 0.05, 0.09, 0.07; pairs where after is lower: 0.04 < all
+    # three, 0.08 < 0.09 only: 4 of 6
+    assert row["p_a_better"] == pytest.approx(4 / 6)
+    md = (out / "report.md").read_text()
+    assert "| before |" in md and "| after |" in md
+
+
+def test_latest_run_is_by_created_then_name(tmp_path):
+    runs = tmp_path / "runs"
+    full_run(runs, "b-older", created="2026-01-01T00:00:00+00:00")
+    full_run(runs, "a-newer", created="2026-02-01T00:00:00+00:00")
+    (runs / "z-corrupt").mkdir()
+    (runs / "z-corrupt" / "run.json").write_text("{not json")
+    assert report.latest_run(runs).name == "a-newer"
+    full_run(runs, "c-same", created="2026-02-01T00:00:00+00:00")
+    assert report.latest_run(runs).name == "c-same"
+
+
+# -- the files ----------------------------------------------------------------------------------
+
+def test_outputs_exist_and_html_is_self_contained(full):
+    out, _ = full
+    for name in ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
+                 "curves.csv", "pgg_goals.csv"):
+        assert (out / name).is_file(), name
+    for figure in ("distance_steps", "distance_epochs", "success"):
+        assert (out / "figures" / f"{figure}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert b"<svg" in (out / "figures" / f"{figure}.svg").read_bytes()[:2000]
+    assert not (out / "figures" / "pgg_goals.png").exists()  # no PGG in this run
+    page = (out / "report.html").read_text()
+    links = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", page, flags=re.IGNORECASE)
+    assert links and all(link.startswith("data:") for link in links), links
+    assert "<link" not in page and "url(" not in page
+    assert page.count("data:image/svg+xml;base64,") == 3
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp left
+
+
+def test_pgg_goal_progression_from_cycles(tmp_path):
+    cells = [{"method": "pgg", "seed": s, "status": "done", "distances": HER[s], "goals": g}
+             for s, g in PGG_GOALS.items()]
+    run_dir = write_run(tmp_path / "runs", "pgg", cells)
+    result = invoke(run_dir, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    goals = pd.read_csv(tmp_path / "out" / "pgg_goals.csv")
+    assert list(goals["source"].unique()) == ["cycles.csv"] and len(goals) == 8
+    second = goals.iloc[1]  # epoch 1, cycle 1: 0.3 and 0.2
+    assert (second["epoch"], second["cycle"], second["n"]) == (1, 1, 2)
+    assert second["env_steps"] == STEPS
+    assert second["pursued_goal_distance_mean"] == pytest.approx(0.25)
+    assert second["pursued_goal_distance_std"] == pytest.approx(np.std([0.3, 0.2], ddof=1))
+    assert goals.iloc[3]["pursued_goal_distance_mean"] == pytest.approx(0.15)  # 0.1 and 0.2
+    assert (tmp_path / "out" / "figures" / "pgg_goals.svg").is_file()
+
+
+def test_an_earlier_report_is_replaced_but_another_folder_is_not(tmp_path):
+    run_dir = full_run(tmp_path / "runs")
+    out = tmp_path / "out"
+    assert invoke(run_dir, "--out", out).exit_code == 0
+    (out / "stale.txt").write_text("from an older report")
+    assert invoke(run_dir, "--out", out).exit_code == 0
+    assert not (out / "stale.txt").exists() and (out / "report.md").is_file()
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    result = invoke(run_dir, "--out", other)
+    assert result.exit_code == 2 and "is not a pggbench report" in error_line(result)
+    assert [p.name for p in other.iterdir()] == ["mine.txt"]
+
+
+# -- bad input: one line, exit 2, nothing written ------------------------------------------------
+
+def _corrupt_metrics(run_dir: Path) -> None:
+    path = run_dir / "reach" / "her" / "seed_0" / "metrics.csv"
+    path.write_text(path.read_text().replace("final_distance,", "distance,", 1))
+
+
+def _non_numeric_metrics(run_dir: Path) -> None:
+    path = run_dir / "reach" / "her" / "seed_1" / "metrics.csv"
+    path.write_text(path.read_text().replace(",0.09,", ",oops,"))
+
+
+@pytest.mark.parametrize("setup, args, expected", [
+    ("none", ["nope"], "no run 'nope' (neither a run id in {runs} nor a directory); valid runs "
+                       "in {runs}: good"),
+    ("empty-runs", [], "no runs in {runs}"),
+    ("empty-dir", ["{runs}/empty"], "{runs}/empty is empty: not a run directory"),
+    ("bad-json", ["broken"], "{runs}/broken/run.json is corrupt: Expecting property name"),
+    ("no-cells", ["broken"], "{runs}/broken/run.json is corrupt: no 'cells' list"),
+    ("bad-metrics", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: no column "
+                              "'final_distance'"),
+    ("nan-metrics", ["good"], "metrics.csv is corrupt: a value in column 'final_distance' is "
+                              "not a number"),
+    ("pending", ["waiting"], "run waiting ({runs}/waiting) has no finished epoch yet (cells: 2 "
+                             "pending)"),
+    ("done-no-metrics", ["good"], "seed_2/metrics.csv is missing, but run.json says the cell is "
+                                  "done"),
+    ("twice", ["good", "good"], "is given twice"),
+])
+def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, setup, args,
+                                                        expected):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    if setup not in ("empty-runs", "empty-dir"):
+        good = full_run(runs, "good")
+        if setup == "bad-metrics":
+            _corrupt_metrics(good)
+        elif setup == "nan-metrics":
+            _non_numeric_metrics(good)
+        elif setup == "done-no-metrics":
+            (good / "reach" / "her" / "seed_2" / "metrics.csv").unlink()
+    if setup == "empty-dir":
+        (runs / "empty").mkdir()
+    if setup in ("bad-json", "no-cells"):
+        (runs / "broken").mkdir()
+        (runs / "broken" / "run.json").write_text("{'id': 1}" if setup == "bad-json"
+                                                  else '{"id": "broken"}')
+    if setup == "pending":
+        write_run(runs, "waiting", [{"method": "her", "seed": s, "status": "pending"}
+                                    for s in (0, 1)])
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    result = invoke(*[a.format(runs=runs) for a in args], "--runs-dir", runs)
+    assert result.exit_code == 2, result.output
+    assert expected.format(runs=runs) in error_line(result)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert not (tmp_path / "reports").exists()
+
+
+def test_across_tasks_pools_distances_over_thresholds():
+    # two tasks in different units: distances over thresholds make them comparable
+    seeds = pd.DataFrame({
+        "task": ["reach"] * 3 + ["rotate"] * 2, "series": ["PGG"] * 5, "seed": [0, 1, 2, 0, 1],
+        "epochs": [4] * 5, "final_distance": [0.05, 0.1, 0.2, 0.5, 1.5],
+        "threshold": [0.1] * 3 + [1.0] * 2})
+    row = report.aggregate_across_tasks(seeds, reps=300).iloc[0]
+    normalised = np.array([0.5, 1.0, 2.0, 0.5, 1.5])
+    assert (row["tasks"], row["n"]) == (2, "3+2")
+    assert row["normalised_distance_mean"] == pytest.approx(normalised.mean())
+    assert row["normalised_distance_iqm"] == pytest.approx(np.mean([1.0, 1.5, 0.5]))  # cut 1 each
+    assert row["normalised_distance_ci_low"] >= 0.5 and row["normalised_distance_ci_high"] <= 2.0
