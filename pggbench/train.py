@@ -23,6 +23,7 @@ import torch
 from pggbench import pgg
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
+from pggbench.recording import write_cell_recording
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
@@ -103,6 +104,7 @@ def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Co
 
 
 CHECKPOINT = "checkpoint.pt"
+RECORD_EVERY_S = 30.0
 
 
 class Cell:
@@ -324,10 +326,16 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
             cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
         else:
             write_json(cell_dir / "config.json", cell.describe())
+        recorded = time.monotonic()
         while cell.epoch < config.epochs:
             row = cell.run_epoch()
             cell.save_checkpoint(cell_dir)
             cell.write_files(cell_dir)
+            # the Rerun recording is rebuilt from the files (0.1-0.4 s): at most every
+            # RECORD_EVERY_S while training, always at the end
+            if cell.epoch == config.epochs or time.monotonic() - recorded > RECORD_EVERY_S:
+                write_cell_recording(cell_dir)
+                recorded = time.monotonic()
             if on_epoch is not None:
                 on_epoch(row)
         if not keep_checkpoint:

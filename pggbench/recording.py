@@ -1,0 +1,614 @@
+"""Rerun recordings of a cell's goals: where PGG leads the agent, where HER's goals stay.
+
+`write_cell_recording(cell_dir)` builds `<cell_dir>/goals.rrd` from the cell's plain files
+(config.json, metrics.csv, cycles.csv, eval_episodes.csv, eval_paths.csv; see runs/README.md)
+and nothing else, so it can run after every epoch or long after training, on any run folder.
+It rewrites the whole recording each time (about 0.2 s for a paper-size hand cell, 200 epochs x
+50 cycles) under a temporary name and renames it into place.
+
+One recording per cell, application id `pggbench`, a recording id derived from the run id and
+the cell (the same cell always gets the same id), and the property `/__properties/cell`: task,
+method, method_label, seed, run_id and git_commit (run_id and git_commit from run.json).
+
+Timelines (all sequences): `epoch` (1-based, as in the files), `cycle` (the global 0-based cycle
+index, the row number in cycles.csv) and `env_steps` (training env steps). Per-epoch data sits at
+the cycle index of the epoch's last cycle, right before its evaluation.
+
+Entity paths:
+
+    /distance/eval_final     Scalars  metrics.csv final_distance, per epoch
+    /distance/threshold      Scalars  the task's success threshold, per epoch (a reference line)
+    /distance/pgg_goal       Scalars  cycles.csv pursued_goal_distance, per cycle (PGG methods)
+    /distance/her_goals      Scalars  cycles.csv her_goal_distance, per cycle (HER methods)
+    /success_rate            Scalars  metrics.csv success_rate, per epoch
+    /learner/critic_loss     Scalars  cycles.csv critic_loss, per cycle
+    /learner/mean_q          Scalars  cycles.csv mean_q, per cycle
+    /world                   ViewCoordinates (MuJoCo's world: right-handed, z up), static
+    /world/target/...        the original target (config.json `target`), static
+    /world/initial/...       the achieved goal at reset (eval_paths.csv, first row), static
+    /world/pgg_goal/...      the goal PGG selected for each cycle (cycles.csv pursued_goal_*)
+    /world/achieved/...      every evaluation episode's final achieved goal, per epoch
+                             (eval_episodes.csv final_goal_*)
+    /world/eval_path         LineStrips3D, per epoch: the first evaluation episode's path
+                             (eval_paths.csv goal_* over t)
+
+For orientation tasks (task_spec.goal.kind == "orientation") each pose in /world/<role>/ is
+`egg` (Ellipsoids3D with the egg's half sizes 0.03 0.03 0.04 at the origin, rotated by the goal
+quaternion), `axes` (Arrows3D: body x and body z, the long axis) and `tips` (Points3D: the tips
+of body z and body x on the egg's surface); /world/eval_path holds two strips, the path of the
+body-z tip and that of the body-x tip. Both are traced because the hand targets turn the egg
+about world z while its long axis points nearly along world z: the long-axis tip hardly moves
+between the initial state and the target, the body-x tip turns by the target angle.
+MuJoCo quaternions are w,x,y,z and Rerun's are x,y,z,w: `rerun_quaternion` converts.
+For position tasks each is `point` (Points3D); /world/target/region is a wireframe sphere of
+the threshold's radius and /world/eval_path a single strip of gripper positions.
+
+The default blueprint shows the distances (eval final, PGG goal, HER goals, threshold), the
+success rate, critic loss and mean Q as time series, a 3D view "now" (latest values at the time
+cursor) and a 3D view "goal trail" that shows every selected goal's and every evaluation's tips
+(points) from the start up to the cursor, coloured from pale (early) to dark (late).
+
+Subsampling, so that a recording stays small enough to open (a paper-size hand cell is about
+3 MB and nothing is dropped): per-cycle rows (scalars and the selected goal's pose) are kept
+whole up to MAX_CYCLE_ROWS and thinned to every k-th cycle beyond; per-epoch rows (evaluation
+scalars, final achieved goals, paths) are kept whole up to MAX_EPOCH_ROWS and thinned to every
+k-th epoch beyond. The last cycle and the last epoch are always kept.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+RECORDING = "goals.rrd"
+APPLICATION_ID = "pggbench"
+# manipulate_egg.xml: the egg's ellipsoid half sizes; body z is its long axis
+EGG_HALF_SIZES = (0.03, 0.03, 0.04)
+# 10,000 = the paper preset's 200 epochs x 50 cycles: nothing is dropped there (about 3 MB)
+MAX_CYCLE_ROWS = 10_000
+MAX_EPOCH_ROWS = 500
+CELL_FILES = ("config.json", "metrics.csv", "cycles.csv", "eval_episodes.csv", "eval_paths.csv")
+
+COLORS = {  # RGB
+    "target": (40, 170, 70),
+    "initial": (150, 150, 150),
+    "pgg_goal": (240, 130, 20),
+    "her_goals": (150, 80, 200),
+    "achieved": (40, 110, 220),
+    "threshold": (120, 120, 120),
+    "success_rate": (40, 110, 220),
+    "critic_loss": (200, 60, 60),
+    "mean_q": (60, 140, 140),
+}
+
+
+class RecordingError(ValueError):
+    """A run or cell that cannot be recorded or viewed; the message names the problem."""
+
+
+# -- quaternions (MuJoCo order w, x, y, z) ----------------------------------------------------
+
+
+def rerun_quaternion(wxyz: np.ndarray) -> np.ndarray:
+    """MuJoCo's (w, x, y, z) to Rerun's (x, y, z, w), normalised; works on (..., 4) arrays."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def rotation_matrices(wxyz: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices of unit quaternions (w, x, y, z): body frame to world."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (n, 3) of the body-z tip and the body-x tip of eggs at the origin."""
+    matrices = rotation_matrices(np.atleast_2d(wxyz))
+    return (matrices @ np.array([0.0, 0.0, EGG_HALF_SIZES[2]]),
+            matrices @ np.array([EGG_HALF_SIZES[0], 0.0, 0.0]))
+
+
+# -- the cell's files --------------------------------------------------------------------------
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (FileNotFoundError, pd.errors.EmptyDataError):  # a cell before its first epoch
+        return pd.DataFrame()
+
+
+@dataclass
+class CellFiles:
+    config: dict
+    metrics: pd.DataFrame
+    cycles: pd.DataFrame
+    eval_episodes: pd.DataFrame
+    eval_paths: pd.DataFrame
+
+    @classmethod
+    def read(cls, cell_dir: Path) -> CellFiles:
+        config_path = cell_dir / "config.json"
+        if not config_path.is_file():
+            raise RecordingError(f"{cell_dir} is not a cell folder: it has no config.json")
+        return cls(json.loads(config_path.read_text()),
+                   *(_read_csv(cell_dir / name) for name in CELL_FILES[1:]))
+
+    @property
+    def kind(self) -> str:
+        return self.config["task_spec"]["goal"]["kind"]
+
+
+def goal_columns(frame: pd.DataFrame, prefix: str) -> np.ndarray:
+    """The (n, d) goal components `<prefix>0`, `<prefix>1`, ... of a table."""
+    names = []
+    while f"{prefix}{len(names)}" in frame.columns:
+        names.append(f"{prefix}{len(names)}")
+    return frame[names].to_numpy(dtype=np.float64) if names else np.zeros((len(frame), 0))
+
+
+def keep_every(n: int, cap: int) -> np.ndarray:
+    """Indices of every k-th of n rows, the smallest k that keeps at most cap rows, and the last."""
+    if n <= cap:
+        return np.arange(n)
+    step = math.ceil(n / cap)
+    kept = np.arange(0, n, step)
+    return kept if kept[-1] == n - 1 else np.append(kept[: cap - 1], n - 1)
+
+
+def _run_record_of(cell_dir: Path) -> dict | None:
+    run_json = cell_dir.parents[2] / "run.json" if len(cell_dir.parents) > 2 else None
+    if run_json is not None and run_json.is_file():
+        try:
+            return json.loads(run_json.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+    return None
+
+
+def recording_id(config: dict, run_id: str | None, cell_dir: Path) -> str:
+    where = run_id if run_id else str(cell_dir.resolve())
+    key = f"pggbench/{where}/{config['task']}/{config['method']}/seed_{config['seed']}"
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, key))
+
+
+# -- the recording -------------------------------------------------------------------------------
+
+
+def blueprint():
+    """The default layout: time series on the left, the 3D views on the right."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    trail = [rr.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                 end=rrb.TimeRangeBoundary.cursor_relative())
+             for timeline in ("cycle", "epoch", "env_steps")]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="distance to the target", origin="/distance"),
+                rrb.TimeSeriesView(name="evaluation success rate", contents="/success_rate",
+                                   axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(name="critic loss", contents="/learner/critic_loss"),
+                    rrb.TimeSeriesView(name="mean Q", contents="/learner/mean_q"),
+                ),
+                row_shares=[3, 2, 2],
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(name="now", origin="/world"),
+                rrb.Spatial3DView(
+                    name="goal trail", origin="/world",
+                    contents=["/world/target/**", "/world/initial/**",
+                              "/world/pgg_goal/tips", "/world/pgg_goal/point",
+                              "/world/achieved/tips", "/world/achieved/point"],
+                    time_ranges=trail),
+            ),
+            column_shares=[1, 1],
+        ),
+        rrb.TimePanel(timeline="cycle"),
+        collapse_panels=True,
+    )
+
+
+def _fade(role: str, progress: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 colours from a pale version of the role's colour (start) to the full one."""
+    base = np.array(COLORS[role], dtype=np.float64)
+    pale = base + 0.75 * (255.0 - base)
+    p = np.clip(np.asarray(progress, dtype=np.float64), 0.0, 1.0)[:, None]
+    return np.round(pale + (base - pale) * p).astype(np.uint8)
+
+
+class _Writer:
+    """Sends one cell's data to a recording stream, column by column."""
+
+    def __init__(self, rec, files: CellFiles):
+        import rerun as rr
+
+        self.rr, self.rec, self.files = rr, rec, files
+        config = files.config["config"]
+        cycles, metrics = files.cycles, files.metrics
+        self.total_cycles = max(1, int(config["epochs"]) * int(config["cycles"]))
+        self.total_epochs = max(1, int(config["epochs"]))
+        # the global index of each epoch's last cycle: per-epoch data sits there
+        if len(cycles):
+            last_cycle = cycles.reset_index().groupby("epoch")["index"].max()
+        else:
+            last_cycle = pd.Series(dtype=np.int64)
+        self.epoch_cycle = {int(e): int(i) for e, i in last_cycle.items()}
+        self.per_cycle = cycles.iloc[keep_every(len(cycles), MAX_CYCLE_ROWS)]
+        self.cycle_index = self.per_cycle.index.to_numpy()
+        epochs = metrics["epoch"].to_numpy(dtype=np.int64) if len(metrics) else np.zeros(0, int)
+        self.kept_epochs = epochs[keep_every(len(epochs), MAX_EPOCH_ROWS)]
+        self.per_epoch = metrics[metrics["epoch"].isin(self.kept_epochs)] if len(metrics) \
+            else metrics
+        self.steps_of_epoch = dict(zip(epochs.tolist(),
+                                       metrics["env_steps"].astype(int).tolist() if len(metrics)
+                                       else []))
+        self.cycles_per_epoch = int(config["cycles"])
+
+    # timelines
+
+    def cycle_times(self, rows: pd.DataFrame):
+        rr = self.rr
+        return [rr.TimeColumn("epoch", sequence=rows["epoch"].to_numpy(dtype=np.int64)),
+                rr.TimeColumn("cycle", sequence=rows.index.to_numpy(dtype=np.int64)),
+                rr.TimeColumn("env_steps", sequence=rows["env_steps"].to_numpy(dtype=np.int64))]
+
+    def epoch_times(self, epochs: np.ndarray):
+        rr = self.rr
+        epochs = np.asarray(epochs, dtype=np.int64)
+        cycle = [self.epoch_cycle.get(int(e), int(e) * self.cycles_per_epoch - 1) for e in epochs]
+        steps = [self.steps_of_epoch.get(int(e), 0) for e in epochs]
+        return [rr.TimeColumn("epoch", sequence=epochs),
+                rr.TimeColumn("cycle", sequence=np.asarray(cycle, dtype=np.int64)),
+                rr.TimeColumn("env_steps", sequence=np.asarray(steps, dtype=np.int64))]
+
+    # pieces
+
+    def series(self, path: str, role: str, name: str, rows: pd.DataFrame, column: str,
+               per_cycle: bool) -> None:
+        rr = self.rr
+        if column not in rows.columns:
+            return
+        rows = rows[rows[column].notna()]
+        if not len(rows):
+            return
+        self.rec.log(path, rr.SeriesLines(colors=[COLORS[role]], names=[name]), static=True)
+        times = self.cycle_times(rows) if per_cycle else self.epoch_times(rows["epoch"])
+        self.rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(
+            scalars=rows[column].to_numpy(dtype=np.float64)))
+
+    def scalars(self, pgg: bool) -> None:
+        cyc, ep = self.per_cycle, self.per_epoch
+        self.series("/distance/eval_final", "achieved", "evaluation final distance", ep,
+                    "final_distance", per_cycle=False)
+        if len(ep):
+            threshold = float(self.files.config["task_spec"]["goal"]["threshold"])
+            ep = ep.assign(threshold=threshold)
+            self.series("/distance/threshold", "threshold", "threshold", ep, "threshold",
+                        per_cycle=False)
+        if pgg:
+            self.series("/distance/pgg_goal", "pgg_goal", "PGG goal", cyc,
+                        "pursued_goal_distance", per_cycle=True)
+        self.series("/distance/her_goals", "her_goals", "HER goals (mean)", cyc,
+                    "her_goal_distance", per_cycle=True)
+        self.series("/success_rate", "success_rate", "success rate", self.per_epoch,
+                    "success_rate", per_cycle=False)
+        self.series("/learner/critic_loss", "critic_loss", "critic loss", cyc, "critic_loss",
+                    per_cycle=True)
+        self.series("/learner/mean_q", "mean_q", "mean Q", cyc, "mean_q", per_cycle=True)
+
+    def poses(self, path: str, role: str, goals: np.ndarray, lengths: np.ndarray | None,
+              times, progress: np.ndarray, static: bool = False) -> None:
+        """Goals (n, d): `lengths` goals per row at the given times (one each if None), or
+        static (then labelled with the role)."""
+        rr = self.rr
+        n = len(goals)
+        if n == 0:
+            return
+        color = np.tile(COLORS[role], (n, 1)).astype(np.uint8)
+        faded = _fade(role, progress)
+        labels = {"labels": [role] * n} if static else {}
+        if self.files.kind == "orientation":
+            z_tip, x_tip = egg_tips(goals)
+            parts = [
+                ("egg", rr.Ellipsoids3D, 1, {
+                    "half_sizes": np.tile(EGG_HALF_SIZES, (n, 1)), "centers": np.zeros((n, 3)),
+                    "quaternions": rerun_quaternion(goals), "colors": color,
+                    "line_radii": np.full(n, 0.0003), **labels}),
+                ("axes", rr.Arrows3D, 2, {  # body x, then body z (the long axis), poking out
+                    "vectors": np.stack([x_tip * 1.5, z_tip * 1.4], 1).reshape(-1, 3),
+                    "colors": np.repeat(color, 2, axis=0), "radii": np.full(2 * n, 0.0006)}),
+                ("tips", rr.Points3D, 2, {  # body-z tip, then body-x tip
+                    "positions": np.stack([z_tip, x_tip], 1).reshape(-1, 3),
+                    "colors": np.repeat(faded, 2, axis=0),
+                    "radii": np.tile([0.0012, 0.0008], n)}),
+            ]
+        else:
+            parts = [("point", rr.Points3D, 1, {
+                "positions": goals[:, :3], "colors": faded, "radii": np.full(n, 0.006),
+                **labels})]
+        for name, archetype, per_goal, fields in parts:
+            entity = f"{path}/{name}"
+            if name == "egg":
+                self.rec.log(entity, rr.Ellipsoids3D.from_fields(
+                    fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+            if static:
+                self.rec.log(entity, archetype(**fields), static=True)
+            else:
+                rows = np.ones(n, dtype=np.int64) if lengths is None else np.asarray(lengths)
+                self.rec.send_columns(entity, indexes=times, columns=archetype.columns(
+                    **fields).partition(rows * per_goal))
+
+    def world(self, pgg: bool) -> None:
+        rr = self.rr
+        files = self.files
+        self.rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        target = files.config.get("target")
+        if target is not None:
+            self._static_pose("/world/target", "target", np.array([target], dtype=np.float64))
+            if files.kind == "position":
+                threshold = float(files.config["task_spec"]["goal"]["threshold"])
+                self.rec.log("/world/target/region", rr.Ellipsoids3D(
+                    centers=[target[:3]], half_sizes=[[threshold] * 3], colors=[COLORS["target"]],
+                    fill_mode=rr.components.FillMode.MajorWireframe, line_radii=0.0005),
+                    static=True)
+        paths = files.eval_paths
+        if len(paths):
+            self._static_pose("/world/initial", "initial", goal_columns(paths.iloc[:1], "goal_"))
+        if pgg and len(self.per_cycle):
+            rows = self.per_cycle
+            self.poses("/world/pgg_goal", "pgg_goal", goal_columns(rows, "pursued_goal_"), None,
+                       self.cycle_times(rows), self.cycle_index / self.total_cycles)
+        episodes = files.eval_episodes
+        if len(episodes):
+            episodes = episodes[episodes["epoch"].isin(self.kept_epochs)]
+            counts = episodes.groupby("epoch", sort=True).size()
+            goals = goal_columns(episodes.sort_values(["epoch", "episode"], kind="stable"),
+                                 "final_goal_")
+            self.poses("/world/achieved", "achieved", goals, counts.to_numpy(),
+                       self.epoch_times(counts.index.to_numpy()),
+                       np.repeat(counts.index.to_numpy() / self.total_epochs, counts.to_numpy()))
+        self.eval_paths()
+
+    def _static_pose(self, path: str, role: str, goal: np.ndarray) -> None:
+        self.poses(path, role, goal, None, [], np.ones(len(goal)), static=True)
+
+    def eval_paths(self) -> None:
+        rr = self.rr
+        paths = self.files.eval_paths
+        if not len(paths):
+            return
+        paths = paths[paths["epoch"].isin(self.kept_epochs)].sort_values(["epoch", "t"],
+                                                                          kind="stable")
+        epochs = paths["epoch"].unique()
+        strips, colors = [], []
+        for _, group in paths.groupby("epoch", sort=True):
+            goals = goal_columns(group, "goal_")
+            if self.files.kind == "orientation":
+                z_tip, x_tip = egg_tips(goals)
+                strips += [z_tip, x_tip]
+                colors += [COLORS["achieved"], tuple(_fade("achieved", np.zeros(1))[0])]
+            else:
+                strips.append(goals[:, :3])
+                colors.append(COLORS["achieved"])
+        per_epoch = len(strips) // len(epochs)
+        columns = rr.LineStrips3D.columns(strips=strips, colors=np.array(colors, dtype=np.uint8),
+                                          radii=np.full(len(strips), 0.0005 if per_epoch == 2
+                                                        else 0.002))
+        self.rec.send_columns("/world/eval_path", indexes=self.epoch_times(epochs),
+                              columns=columns.partition(np.full(len(epochs), per_epoch)))
+
+
+def _save_with_blueprint(rec, path: str):
+    """rec.save(path, default_blueprint=blueprint()) that returns the blueprint's stream to close.
+
+    rerun 0.41's save() builds the blueprint in a stream that it never closes: each call leaves
+    two threads and their buffers behind, thousands over a training run that rewrites its
+    recordings every epoch. This does what save() does, with the stream in hand; if rerun's
+    internals differ (another version), it falls back to save() itself.
+    """
+    import rerun_bindings
+    from rerun.recording_stream import RecordingStream
+
+    stream = None
+    try:
+        stream = RecordingStream._from_native(rerun_bindings.new_blueprint(
+            application_id=APPLICATION_ID, make_default=False, make_thread_default=False,
+            default_enabled=True))
+        stream.set_time("blueprint", sequence=0)
+        blueprint().to_blueprint()._log_to_stream(stream)
+        rerun_bindings.save(path=str(path), default_blueprint=stream.memory_recording().storage,
+                            recording=rec.to_native(), write_footer=True)
+        return stream
+    except (AttributeError, TypeError):
+        if stream is not None:
+            stream.disconnect()
+        rec.save(path, default_blueprint=blueprint())
+        return None
+
+
+def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit: str | None,
+            pgg: bool) -> None:
+    import rerun as rr
+    import rerun_bindings
+
+    config = files.config
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=rec_id)
+    blueprint_stream = None
+    try:
+        blueprint_stream = _save_with_blueprint(rec, path)
+        label = config.get("method_label", config["method"])
+        rec.send_recording_name(f"{config['task']} {label} seed {config['seed']}")
+        rec.send_property("cell", rr.AnyValues(
+            task=config["task"], method=config["method"], method_label=label,
+            seed=int(config["seed"]), run_id=run_id, git_commit=commit))
+        writer = _Writer(rec, files)
+        writer.scalars(pgg)
+        writer.world(pgg)
+        del writer  # holds rec
+        rec.flush()
+    finally:
+        rec.disconnect()  # closes the file: writes its footer
+        if blueprint_stream is not None:
+            blueprint_stream.disconnect()
+        del rec, blueprint_stream
+        # without this sweep every recording leaves its threads and buffers behind (rr.init does
+        # the same); called after each epoch, a training process would accumulate them
+        getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", lambda: None)()
+
+
+def write_cell_recording(cell_dir: Path, run_record: dict | None = None) -> Path:
+    """Build <cell_dir>/goals.rrd from the cell's plain files; returns its path.
+
+    run_record is the run's run.json content (its `id` and `git.commit` become properties);
+    when None, the run.json three folders up is read if there is one.
+    """
+    cell_dir = Path(cell_dir)
+    files = CellFiles.read(cell_dir)
+    if run_record is None:
+        run_record = _run_record_of(cell_dir)
+    run_id = (run_record or {}).get("id")
+    commit = ((run_record or {}).get("git") or {}).get("commit")
+    config = files.config
+    # data decides, as runs/README.md defines: pgg_goal_distance is empty unless PGG chose goals
+    pgg = bool(len(files.metrics)) and "pgg_goal_distance" in files.metrics \
+        and files.metrics["pgg_goal_distance"].notna().any()
+
+    out = cell_dir / RECORDING
+    fd, tmp = tempfile.mkstemp(dir=cell_dir, prefix=f".{RECORDING}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, pgg)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
+
+
+# -- viewing a run ------------------------------------------------------------------------------
+
+
+def list_runs(runs_dir: Path) -> list[Path]:
+    """Run folders in runs_dir, oldest first (by run.json `created`, then name)."""
+    found = []
+    if runs_dir.is_dir():
+        for path in runs_dir.iterdir():
+            run_json = path / "run.json"
+            if path.is_dir() and run_json.is_file():
+                try:
+                    created = json.loads(run_json.read_text()).get("created") or ""
+                except (OSError, json.JSONDecodeError):
+                    continue
+                found.append((created, path.name, path))
+    return [path for _, _, path in sorted(found)]
+
+
+def find_run(runs_dir: Path, run: str | None) -> Path:
+    """The run folder named by `run` (an id in runs_dir or a path), or the latest one."""
+    runs = list_runs(runs_dir)
+    if run is None:
+        if not runs:
+            raise RecordingError(f"no runs in {runs_dir}; start one with `pggbench run` or "
+                                 "name a run folder")
+        return runs[-1]
+    for candidate in (runs_dir / run, Path(run)):
+        if (candidate / "run.json").is_file():
+            return candidate
+    names = ", ".join(p.name for p in runs[-10:][::-1]) or "none"
+    raise RecordingError(f"no run '{run}' in {runs_dir}; runs there (newest first): {names}")
+
+
+def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
+                 ) -> tuple[dict, list[Path]]:
+    """The run record and the folders of its cells that match and have finished an epoch."""
+    try:
+        record = json.loads((run_dir / "run.json").read_text())
+        cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
+                 and (run_dir / c["folder"] / "metrics.csv").is_file()]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise RecordingError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: "
+                             f"{err})") from None
+    if not cells:
+        raise RecordingError(f"run '{run_dir.name}' has no cell with a finished epoch yet")
+    for name, wanted, key in (("--task", task, "task"), ("--method", method, "method"),
+                              ("--seed", seed, "seed")):
+        if wanted is None:
+            continue
+        matching = [c for c in cells if c[key] == wanted]
+        if not matching:
+            have = sorted({str(c[key]) for c in cells}, key=lambda s: (len(s), s))
+            raise RecordingError(f"no cell of run '{run_dir.name}' has {name} {wanted}; "
+                                 f"valid: {', '.join(have)}")
+        cells = matching
+    return record, [run_dir / c["folder"] for c in cells]
+
+
+def ensure_recording(cell_dir: Path, run_record: dict | None = None) -> Path:
+    """The cell's goals.rrd, (re)built when missing or older than any of the cell's files."""
+    out = cell_dir / RECORDING
+    if out.is_file():
+        newest = max((cell_dir / n).stat().st_mtime for n in CELL_FILES if (cell_dir / n).exists())
+        if out.stat().st_mtime >= newest:
+            return out
+    return write_cell_recording(cell_dir, run_record)
+
+
+def rerun_executable() -> list[str]:
+    """The command that runs the rerun binary shipped with rerun-sdk."""
+    return [sys.executable, "-m", "rerun_cli"]
+
+
+def merge_recordings(recordings: list[Path], out: Path) -> Path:
+    """One .rrd holding every given recording, each with its own recording id (atomic)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        if len(recordings) == 1:
+            shutil.copyfile(recordings[0], tmp)
+        else:
+            done = subprocess.run([*rerun_executable(), "rrd", "merge", *map(str, recordings),
+                                   "-o", tmp], capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"rerun rrd merge failed: {done.stderr.strip()[-500:]}")
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def spawn_viewer(recordings: list[Path]) -> None:
+    """Open the recordings in a native Rerun viewer, detached from this process."""
+    subprocess.Popen([*rerun_executable(), *map(str, recordings)], start_new_session=True,
+                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def open_command(path: Path) -> str:
+    """How to open path in the viewer: `rerun` when it is on PATH, else the venv's."""
+    rerun = "rerun" if shutil.which("rerun") else str(Path(sys.executable).parent / "rerun")
+    return f"{rerun} {path}"
