@@ -6,6 +6,7 @@ evaluation episodes act deterministically and always pursue the original target.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,8 +23,14 @@ class Exploration:
 
 
 def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T: int,
-            rng: np.random.Generator, exploration: Exploration | None) -> list[Episode]:
-    """One episode per env. A goal of None pursues the goal the env sampled (multi-goal tasks)."""
+            rng: np.random.Generator, exploration: Exploration | None,
+            threads: ThreadPoolExecutor | None = None) -> list[Episode]:
+    """One episode per env, all envs in lockstep with one batched actor call a step.
+
+    A goal of None pursues the goal the env sampled (multi-goal tasks). With a thread pool the
+    envs step in parallel: MuJoCo releases the GIL while it integrates, and every env has its
+    own model data, so the episodes are the same as without threads.
+    """
     n = len(envs)
     first = [env.reset() for env in envs]
     desired = np.stack([g if g is not None else s.env_goal for g, s in zip(goals, first)])
@@ -42,8 +49,11 @@ def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T:
             random = rng.uniform(-action_max, action_max, u.shape)
             u = np.where(rng.random((n, 1)) < exploration.random_eps, random, u)
         actions[:, t] = u
-        for i, env in enumerate(envs):
-            s = env.step(u[i])
+        if threads is None or n == 1:
+            steps = [env.step(u[i]) for i, env in enumerate(envs)]
+        else:
+            steps = list(threads.map(lambda i: envs[i].step(u[i]), range(n)))
+        for i, s in enumerate(steps):
             obs[i, t + 1], achieved[i, t + 1], on_palm[i, t + 1] = (
                 s.observation, s.achieved_goal, s.on_palm)
     return [Episode(obs[i], achieved[i], actions[i], desired[i], on_palm[i]) for i in range(n)]

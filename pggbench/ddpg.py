@@ -28,6 +28,9 @@ def mlp(sizes: list[int], out_activation: nn.Module | None = None) -> nn.Sequent
     return nn.Sequential(*layers)
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
 @dataclass
 class UpdateStats:
     critic_loss: float
@@ -39,8 +42,12 @@ class DDPG:
     def __init__(self, obs_dim: int, goal_dim: int, action_dim: int, action_max: float,
                  hidden: list[int], lr_actor: float, lr_critic: float, gamma: float,
                  polyak: float, action_l2: float, clip_obs: float, norm_eps: float,
-                 norm_clip: float, device: str = "cpu"):
+                 norm_clip: float, device: str = "cpu", precision: str = "fp32"):
         self.device = torch.device(device)
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
+        # bf16 autocast: matmuls in bfloat16 (AMX/tensor cores), weights and Adam in fp32
+        self.autocast = precision == "bf16"
         self.action_max, self.gamma, self.polyak, self.action_l2 = action_max, gamma, polyak, action_l2
         self.clip_obs = clip_obs
         self.clip_return = 1.0 / (1.0 - gamma)
@@ -55,8 +62,10 @@ class DDPG:
         self.critic_target.load_state_dict(self.critic.state_dict())
         for net in (self.actor_target, self.critic_target):
             net.requires_grad_(False)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr_actor)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=lr_critic)
+        # fused: one kernel for all parameters instead of a dozen small ops per tensor
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr_actor, fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=lr_critic,
+                                                 fused=True)
 
     def _inputs(self, observations: np.ndarray, goals: np.ndarray) -> torch.Tensor:
         o = self.obs_normalizer.normalize(np.clip(observations, -self.clip_obs, self.clip_obs))
@@ -65,10 +74,14 @@ class DDPG:
 
     @torch.no_grad()
     def act(self, observations: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """Deterministic actions for a batch of (observation, goal)."""
+        """Deterministic actions for a batch of (observation, goal), always in fp32."""
         return self.actor(self._inputs(observations, goals)).cpu().numpy() * self.action_max
 
     def update(self, batch: Batch) -> UpdateStats:
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast):
+            return self._update(batch)
+
+    def _update(self, batch: Batch) -> UpdateStats:
         x = self._inputs(batch.observations, batch.goals)
         x_next = self._inputs(batch.next_observations, batch.goals)
         actions = torch.from_numpy(batch.actions / self.action_max).to(self.device)
@@ -76,19 +89,23 @@ class DDPG:
 
         with torch.no_grad():
             next_actions = self.actor_target(x_next)
-            q_next = self.critic_target(torch.cat([x_next, next_actions], dim=-1))
+            q_next = self.critic_target(torch.cat([x_next, next_actions], dim=-1)).float()
             y = (rewards + self.gamma * q_next).clamp_(-self.clip_return, 0.0)
-        q = self.critic(torch.cat([x, actions], dim=-1))
+        q = self.critic(torch.cat([x, actions], dim=-1)).float()
         critic_loss = (q - y).pow(2).mean()
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_optimizer.step()
 
         pi = self.actor(x)
-        q_pi = self.critic(torch.cat([x, pi], dim=-1))
-        actor_loss = -q_pi.mean() + self.action_l2 * pi.pow(2).mean()
+        # the actor's gradient flows through the critic's activations, not into its weights:
+        # freezing them skips a third of the critic's backward matmuls
+        self.critic.requires_grad_(False)
+        q_pi = self.critic(torch.cat([x, pi], dim=-1)).float()
+        actor_loss = -q_pi.mean() + self.action_l2 * pi.float().pow(2).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
+        self.critic.requires_grad_(True)
         self.actor_optimizer.step()
         return UpdateStats(critic_loss.item(), actor_loss.item(), q.mean().item())
 

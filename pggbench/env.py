@@ -48,6 +48,9 @@ class TaskEnv:
             if site_id < 0:
                 raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
             self._drop_site = site_id
+        self._fast = _HandStepper.fits(self._env)
+        if self._fast:
+            self._fast = _HandStepper(self._env)
         space = self._env.observation_space
         self.observation_dim = int(space["observation"].shape[0])
         self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
@@ -76,9 +79,14 @@ class TaskEnv:
         options = self.task.env.reset_options or None
         obs, _ = self._env.reset(seed=self._seed, options=options)
         self._seed = None  # seed once; later resets continue the env's own stream
-        return self._step_of(obs)
+        first = self._step_of(obs)
+        self._no_goal = first.env_goal  # the env's goal cannot change within an episode here
+        return first
 
     def step(self, action: np.ndarray) -> Step:
+        if self._fast:
+            observation, achieved = self._fast.step(action)
+            return Step(observation, self._goal_of(achieved), self._on_palm(), self._no_goal)
         obs, *_ = self._env.step(action)
         return self._step_of(obs)
 
@@ -105,3 +113,47 @@ def original_target(task: Task, initial: Step) -> np.ndarray | None:
     # world-frame rotation of the initial orientation: q_target = q(axis, angle) * q_initial
     target = quat_mul(quat_about_axis(spec.axis, spec.angle), initial.achieved_goal)
     return target / np.linalg.norm(target)
+
+
+class _HandStepper:
+    """gymnasium-robotics' Shadow Hand step without its per-name joint look-ups.
+
+    The same arithmetic as MujocoHandEnv._set_action (absolute control), mj_step with the env's
+    substeps and ManipulateEnv._get_obs, on joint addresses looked up once; it skips the env's
+    reward and success checks against its own (ignored) goal. tests/test_env.py checks that its
+    observations equal the env's own step for the same actions.
+    """
+
+    @staticmethod
+    def fits(env) -> bool:
+        from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate import MujocoManipulateEnv
+
+        return isinstance(env, MujocoManipulateEnv) and not env.relative_control
+
+    def __init__(self, env):
+        import mujoco
+
+        self._mujoco, self.model, self.data, self.n_substeps = mujoco, env.model, env.data, env.n_substeps
+        model = env.model
+        ctrlrange = model.actuator_ctrlrange
+        self.low, self.high = ctrlrange[:, 0].copy(), ctrlrange[:, 1].copy()
+        self.center = (self.high + self.low) / 2.0
+        self.half_range = (self.high - self.low) / 2.0
+        robot = [name for name in env._model_names.joint_names if name.startswith("robot")]
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in robot]
+        self.robot_qpos = model.jnt_qposadr[ids].copy()  # all hinges: one qpos, one dof each
+        self.robot_qvel = model.jnt_dofadr[ids].copy()
+        obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object:joint")
+        self.obj_qpos = slice(model.jnt_qposadr[obj], model.jnt_qposadr[obj] + 7)
+        self.obj_qvel = slice(model.jnt_dofadr[obj], model.jnt_dofadr[obj] + 6)
+        self.action_low, self.action_high = env.action_space.low, env.action_space.high
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        data = self.data
+        action = np.clip(action, self.action_low, self.action_high)
+        data.ctrl[:] = np.clip(self.center + action * self.half_range, self.low, self.high)
+        self._mujoco.mj_step(self.model, data, nstep=self.n_substeps)
+        achieved = data.qpos[self.obj_qpos].copy()
+        observation = np.concatenate([data.qpos[self.robot_qpos], data.qvel[self.robot_qvel],
+                                      data.qvel[self.obj_qvel], achieved])
+        return observation.astype(np.float32), achieved

@@ -321,7 +321,7 @@ def estimate_cell_seconds(task: Task, config: Config, steps: int = 100, updates:
         agent = DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max,
                      config.hidden, config.lr_actor, config.lr_critic, config.gamma,
                      config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
-                     config.norm_clip, config.device)
+                     config.norm_clip, config.device, config.precision)
         n = config.batch_size
         batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
                       rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),

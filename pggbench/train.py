@@ -13,6 +13,7 @@ import os
 import random
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -76,6 +77,9 @@ class Config:
         default=True, metadata={"help": "PGG never picks goals achieved off the palm"})
     torch_threads: int = 1
     device: str = "cpu"
+    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (autocast matmuls)"})
+    env_threads: int = field(default=1, metadata={
+        "help": "threads stepping a cell's envs (MuJoCo releases the GIL)"})
 
     @property
     def future_p(self) -> float:
@@ -128,10 +132,12 @@ class Cell:
         self.agent = DDPG(spec.observation_dim, spec.goal_dim, spec.action_dim, spec.action_max,
                           config.hidden, config.lr_actor, config.lr_critic, config.gamma,
                           config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
-                          config.norm_clip, config.device)
+                          config.norm_clip, config.device, config.precision)
         self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                                    config.buffer_size, self.target)
         self.exploration = Exploration(config.noise_eps, config.random_eps)
+        self.threads = (ThreadPoolExecutor(config.env_threads, thread_name_prefix="env")
+                        if config.env_threads > 1 else None)
         self.future_p = config.future_p if self.method.her else 0.0
         self.epoch = self.env_steps = self.updates = 0
         self.wall_time_s = 0.0  # training time before this process (resumed cells)
@@ -152,7 +158,7 @@ class Cell:
                                      self.agent.goal_normalizer, config.pgg_exclude_drops)
         pursued = choice.goal if choice is not None else target
         episodes = collect(self.train_envs, self.agent, [pursued] * len(self.train_envs), self.T,
-                           self.rng, self.exploration)
+                           self.rng, self.exploration, self.threads)
         slots = np.array([self.buffer.add(episode) for episode in episodes])
         self.env_steps += self.T * len(episodes)
         self._update_normalizers(episodes, slots)
@@ -247,7 +253,7 @@ class Cell:
         while len(episodes) < self.config.test_rollouts:
             envs = self.test_envs[: self.config.test_rollouts - len(episodes)]
             episodes += collect(envs, self.agent, [self.target] * len(envs), self.T, self.rng,
-                                exploration=None)
+                                exploration=None, threads=self.threads)
         return episodes
 
     # -- files ------------------------------------------------------------------------------
@@ -305,6 +311,8 @@ class Cell:
             raise
 
     def close(self) -> None:
+        if self.threads is not None:
+            self.threads.shutdown()
         for env in self.train_envs + self.test_envs:
             env.close()
 

@@ -62,3 +62,28 @@ def test_drop_is_the_egg_centre_below_four_centimetres(easy):
 def test_goal_dims(easy):
     _, env = easy
     assert (env.observation_dim, env.goal_dim, env.action_dim) == (61, 4, 20)
+
+
+def test_fast_hand_step_equals_gymnasium_robotics_step():
+    task = load_task("hand-egg-rotate-easy")
+    fast, reference = TaskEnv(task, seed=0), TaskEnv(task, seed=0)
+    assert fast._fast
+    reference._fast = None  # the env's own public step
+    fast.reset(), reference.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        action = rng.uniform(-1.2, 1.2, 20)  # also out of range: both clip
+        a, b = fast.step(action), reference.step(action)
+        np.testing.assert_array_equal(a.observation, b.observation)
+        np.testing.assert_array_equal(a.achieved_goal, b.achieved_goal)
+        assert a.on_palm == b.on_palm
+    # the sparse reward against gymnasium-robotics' own, for goals 0.05 and 0.2 rad away (small
+    # angles, where its 2*arccos(w) without abs() agrees with the true angle)
+    raw = reference._env
+    pose = np.concatenate([[1.0, 0.9, 0.2], a.achieved_goal])
+    for angle, expected in ((0.05, 0.0), (0.2, -1.0)):
+        turned = np.zeros(4)
+        mujoco.mju_mulQuat(turned, [np.cos(angle / 2), 0, np.sin(angle / 2), 0], a.achieved_goal)
+        goal = np.concatenate([pose[:3], turned])
+        assert raw.compute_reward(pose, goal, {}) == expected
+        assert task.reward(a.achieved_goal, turned) == expected

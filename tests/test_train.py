@@ -1,5 +1,6 @@
 import dataclasses
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -53,3 +54,20 @@ def test_metrics_rows_and_columns(tmp_path):
     assert cycles.loc[0, "pursued_goal_distance"] == 0.0
     # PGG's choice only improves with the task metric
     assert cycles["pursued_goal_distance"].iloc[1:].is_monotonic_decreasing
+
+
+def test_env_threads_do_not_change_results(tmp_path):
+    task = load_task("fetch-reach-far")
+    for threads in (1, 2):
+        train_cell(task, "her", seed=3, config=tiny(task, env_threads=threads),
+                   cell_dir=tmp_path / str(threads))
+    assert (tmp_path / "1" / "cycles.csv").read_bytes() == (tmp_path / "2" / "cycles.csv").read_bytes()
+    one, two = (pd.read_csv(tmp_path / n / "metrics.csv") for n in "12")
+    pd.testing.assert_frame_equal(one.drop(columns=CLOCK_COLUMNS), two.drop(columns=CLOCK_COLUMNS))
+
+
+def test_bf16_learner_trains_and_stays_finite(tmp_path):
+    task = load_task("fetch-reach-far")
+    metrics = train_cell(task, "her", seed=0, config=tiny(task, precision="bf16"),
+                         cell_dir=tmp_path)
+    assert all(np.isfinite(row["critic_loss"]) for row in metrics)

@@ -1,0 +1,68 @@
+"""End-to-end training speed: pggbench against Stable-Baselines3's DDPG + HerReplayBuffer.
+
+Same task (the egg rotate env with a fixed start), same hyperparameters (3x256 networks, batch
+256, gamma 0.98, polyak 0.95 = tau 0.05, Adam 1e-3, 1e6 buffer, HER future k = 4) and the same
+update ratio (40 updates per 2 episodes of 100 steps), one torch thread each, one after the
+other in this process. Prints env steps/s of each (medians of --repeats) and the ratio.
+
+    pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import torch
+
+from pggbench.bench import training_steps_per_s
+from pggbench.task import load_task
+from pggbench.train import resolve_config
+
+
+def sb3_steps_per_s(steps: int, repeats: int) -> float:
+    from stable_baselines3 import DDPG, HerReplayBuffer
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    import pggbench.env  # noqa: F401 - registers gymnasium-robotics' envs quietly
+
+    task = load_task("hand-egg-rotate-easy")
+    env = gym.make(task.env.id, **task.env.kwargs)
+    T = task.env.episode_length
+    model = DDPG(
+        "MultiInputPolicy", env, learning_rate=1e-3, buffer_size=1_000_000,
+        learning_starts=2 * T, batch_size=256, tau=0.05, gamma=0.98,
+        train_freq=(2 * T, "step"), gradient_steps=40,
+        action_noise=NormalActionNoise(mean=[0.0] * 20, sigma=[0.2] * 20),
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
+        policy_kwargs={"net_arch": [256, 256, 256]}, verbose=0, seed=0, device="cpu")
+    model.learn(total_timesteps=4 * T)  # warm-up: past learning_starts, buffers allocated
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        model.learn(total_timesteps=steps, reset_num_timesteps=False)
+        rates.append(steps / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per timed SB3 run")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    task = load_task("hand-egg-rotate-easy")
+    config = resolve_config(task, "paper")
+    cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
+    ours = training_steps_per_s(task, config, cycles=cycles, repeats=args.repeats)
+    sb3 = sb3_steps_per_s(args.steps, args.repeats)
+    print(f"pggbench DDPG+HER+PGG: {ours:,.0f} env steps/s")
+    print(f"Stable-Baselines3 DDPG + HerReplayBuffer: {sb3:,.0f} env steps/s")
+    print(f"ratio: {ours / sb3:.2f}x (target 2x)")
+
+
+if __name__ == "__main__":
+    main()

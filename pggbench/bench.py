@@ -1,0 +1,260 @@
+"""Throughput against the machine's limits: physics, collection, learner, end to end, two cells.
+
+Every figure is the median of `repeats` timed runs in this one process (two processes for the
+two-cell figure), and every ratio compares figures measured in the same call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pggbench.collector import Exploration, collect
+from pggbench.ddpg import DDPG
+from pggbench.env import TaskEnv
+from pggbench.replay import Batch, Episode, ReplayBuffer
+from pggbench.task import Task, load_task
+from pggbench.train import Cell, Config, resolve_config
+
+UPDATE_TARGET_MS = 6.0
+
+
+def _median_of(repeats: int, measure) -> float:
+    return statistics.median(measure() for _ in range(repeats))
+
+
+def physics_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
+    """Seconds of one env step's physics alone: mj_step x the env's substeps, nothing else."""
+    import mujoco
+
+    env = TaskEnv(task, seed=0)
+    raw = env._env
+    substeps = getattr(raw, "n_substeps", None) or getattr(raw, "frame_skip", 1)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # a realistic contact state, not the resting start
+        env.step(rng.uniform(-1, 1, env.action_dim))
+
+    low, high = raw.model.actuator_ctrlrange.T
+    controls = rng.uniform(low, high, (steps, raw.model.nu))  # moving, as in training
+
+    def measure() -> float:
+        start = time.perf_counter()
+        for control in controls:
+            raw.data.ctrl[:] = control
+            mujoco.mj_step(raw.model, raw.data, nstep=substeps)
+        return (time.perf_counter() - start) / steps
+
+    try:
+        return _median_of(repeats, measure)
+    finally:
+        env.close()
+
+
+def env_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
+    """Seconds of one step through pggbench's env path (TaskEnv.step), random actions."""
+    env = TaskEnv(task, seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-env.action_max, env.action_max, (steps, env.action_dim))
+
+    def measure() -> float:
+        env.reset()
+        start = time.perf_counter()
+        for action in actions:
+            env.step(action)
+        return (time.perf_counter() - start) / steps
+
+    try:
+        return _median_of(repeats, measure)
+    finally:
+        env.close()
+
+
+def _agent(env: TaskEnv, config: Config) -> DDPG:
+    return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
+                config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
+                config.clip_obs, config.norm_eps, config.norm_clip, config.device,
+                config.precision)
+
+
+def collection_steps_per_s(task: Task, config: Config, repeats: int = 5) -> float:
+    """Env steps/s of the collector: config.rollouts envs, batched actor, exploration noise."""
+    cell = Cell(task, "her", 0, config)
+    try:
+        goals = [cell.target] * len(cell.train_envs)
+
+        def measure() -> float:
+            start = time.perf_counter()
+            collect(cell.train_envs, cell.agent, goals, cell.T, cell.rng, cell.exploration,
+                    cell.threads)
+            return len(cell.train_envs) * cell.T / (time.perf_counter() - start)
+
+        return _median_of(repeats, measure)
+    finally:
+        cell.close()
+
+
+def update_s(task: Task, config: Config, updates: int = 50, repeats: int = 5) -> float:
+    """Seconds of one learner update (config's networks and batch size) on a random batch."""
+    torch.set_num_threads(config.torch_threads)
+    env = TaskEnv(task, seed=0)
+    agent = _agent(env, config)
+    rng, n = np.random.default_rng(0), config.batch_size
+    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+                  -np.ones(n, np.float32),
+                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
+    env.close()
+    for _ in range(10):
+        agent.update(batch)
+
+    def measure() -> float:
+        start = time.perf_counter()
+        for _ in range(updates):
+            agent.update(batch)
+        return (time.perf_counter() - start) / updates
+
+    return _median_of(repeats, measure)
+
+
+def training_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: int = 5) -> float:
+    """End-to-end training env steps/s of one cell (PGG goal choice, collection, normaliser,
+    replay sampling, the task's updates per cycle), after a warm-up that fills the buffer."""
+    cell = Cell(task, "pgg" if task.single_goal else "her", 0, config)
+    try:
+        for c in range(3):
+            cell.run_cycle(c)
+
+        def measure() -> float:
+            start = time.perf_counter()
+            for c in range(cycles):
+                cell.run_cycle(c)
+            return cycles * config.rollouts * cell.T / (time.perf_counter() - start)
+
+        return _median_of(repeats, measure)
+    finally:
+        cell.close()
+
+
+def _training_job(args: tuple) -> float:
+    task, config, cycles, repeats = args
+    return training_steps_per_s(task, config, cycles, repeats)
+
+
+def two_cells_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: int = 5) -> float:
+    """Combined training env steps/s of two cells in two processes at once."""
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        rates = list(pool.map(_training_job, [(task, config, cycles, repeats)] * 2))
+    return sum(rates)
+
+
+def full_buffer_rss_mb(task: Task, config: Config) -> float:
+    """Resident memory of a cell (envs, agent) with its replay buffer full and touched."""
+    cell = Cell(task, "pgg", 0, config)
+    try:
+        buffer, T = cell.buffer, cell.T
+        spec = cell.train_envs[0]
+        rng = np.random.default_rng(0)
+        episode = Episode(rng.normal(size=(T + 1, spec.observation_dim)).astype(np.float32),
+                          rng.normal(size=(T + 1, spec.goal_dim)),
+                          rng.normal(size=(T, spec.action_dim)).astype(np.float32),
+                          rng.normal(size=spec.goal_dim), np.ones(T + 1, bool))
+        for _ in range(buffer.capacity):
+            buffer.add(episode)
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+        raise RuntimeError("no VmRSS in /proc/self/status")
+    finally:
+        cell.close()
+
+
+def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = None,
+              repeats: int = 5, parallel: bool = True, memory: bool = True) -> dict:
+    """All figures for one task; see the module docstring."""
+    task = load_task(task_name)
+    config = resolve_config(task, preset, overrides or {})
+    T = task.env.episode_length
+    physics = physics_step_s(task, repeats=repeats)
+    env_path = env_step_s(task, repeats=repeats)
+    collection = collection_steps_per_s(task, config, repeats=repeats)
+    update = update_s(task, config, repeats=repeats)
+    training = training_steps_per_s(task, config, repeats=repeats)
+    steps_per_update = config.rollouts * T / max(config.batches, 1)
+    # what the end-to-end rate would be if each part ran at its measured speed, back to back
+    bound = 1.0 / (1.0 / collection + update / steps_per_update) if config.batches else collection
+    result = {
+        "task": task.name, "preset": preset, "repeats": repeats,
+        "config": {k: v for k, v in dataclasses.asdict(config).items()
+                   if k in ("hidden", "batch_size", "rollouts", "batches", "precision",
+                            "env_threads", "torch_threads", "device")},
+        "cpus": os.cpu_count(),
+        "physics_bound_steps_per_s": 1.0 / physics,
+        "env_path_steps_per_s": 1.0 / env_path,
+        "env_path_vs_physics": physics / env_path,
+        "collection_steps_per_s": collection,
+        "collection_vs_physics": collection * physics,
+        "update_ms": update * 1e3,
+        "updates_per_s": 1.0 / update,
+        "update_vs_target_6ms": UPDATE_TARGET_MS / (update * 1e3),
+        "updates_per_env_step": 1.0 / steps_per_update,
+        "training_steps_per_s": training,
+        "training_vs_parts": training / bound,
+    }
+    if parallel:
+        two = two_cells_steps_per_s(task, config, repeats=repeats)
+        # the single-cell figure again, measured right after, so both see the same machine
+        one = training_steps_per_s(task, config, repeats=repeats)
+        result.update(two_cells_steps_per_s=two, one_cell_steps_per_s=one,
+                      two_cells_vs_one=two / one)
+    if memory:
+        result["full_buffer_rss_mb"] = full_buffer_rss_mb(task, config)
+    return result
+
+
+def write_bench(result: dict, out: Path) -> None:
+    from pggbench.rundir import write_json
+
+    write_json(out, result)
+
+
+def describe(result: dict) -> list[tuple[str, str, str]]:
+    """(figure, value, against its bound or target) rows for the terminal."""
+    rows = [
+        ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
+        ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
+         f"{result['env_path_vs_physics']:.0%} of physics"),
+        (f"collection ({result['config']['rollouts']} envs, batched actor, "
+         f"{result['config']['env_threads']} thread(s))", f"{result['collection_steps_per_s']:,.0f} steps/s",
+         f"{result['collection_vs_physics']:.0%} of one core's physics (target 85%)"),
+        (f"learner update ({'x'.join(map(str, result['config']['hidden']))}, batch "
+         f"{result['config']['batch_size']}, {result['config']['precision']})",
+         f"{result['update_ms']:.2f} ms ({result['updates_per_s']:,.0f}/s)",
+         f"target 6 ms: {'met' if result['update_ms'] <= UPDATE_TARGET_MS else 'not met'}"),
+        (f"training, end to end ({result['updates_per_env_step']:.2f} updates a step)",
+         f"{result['training_steps_per_s']:,.0f} steps/s",
+         f"{result['training_vs_parts']:.0%} of its parts back to back"),
+    ]
+    if "two_cells_vs_one" in result:
+        rows.append(("two cells in two processes", f"{result['two_cells_steps_per_s']:,.0f} steps/s",
+                     f"{result['two_cells_vs_one']:.2f}x one cell's "
+                     f"{result['one_cell_steps_per_s']:,.0f} (target 1.8x)"))
+    if "full_buffer_rss_mb" in result:
+        rows.append(("resident memory, full 1e6 buffer", f"{result['full_buffer_rss_mb']:,.0f} MB",
+                     "target under 1,536 MB"))
+    return rows
+
+
+def to_json(result: dict) -> str:
+    return json.dumps(result, indent=2)
