@@ -58,6 +58,12 @@ def run(
         = False,
     device: Annotated[str, typer.Option(help="Torch device for the learner: cpu or cuda.")]
         = "cpu",
+    precision: Annotated[str | None, typer.Option(
+        help="Learner arithmetic: fp32, or bf16 (autocast matmuls; faster on CPUs with AMX and "
+        "on GPUs). [default: fp32]")] = None,
+    env_threads: Annotated[int | None, typer.Option(
+        help="Threads stepping each cell's envs; 2 puts the physics of one cell on two cores. "
+        "[default: 1]")] = None,
     workers: Annotated[int | None, typer.Option(
         help="Cells at once, each in its own process with one torch thread (local backend). "
         "[default: the number of cores]")] = None,
@@ -100,7 +106,8 @@ def run(
     if resume is not None:
         changed = [name for name, value in (
             ("--task", task), ("--methods", methods), ("--preset", preset), ("--epochs", epochs),
-            ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id))
+            ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
+            ("--precision", precision), ("--env-threads", env_threads))
             if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else [])
         if changed:
             fail(f"--resume continues a run with its own config; {', '.join(changed)} cannot "
@@ -138,8 +145,13 @@ def run(
                 raise TaskError("--task is empty")
             if len({t.name for t in tasks}) != len(tasks):
                 raise TaskError(f"--task lists a task twice: {task}")
+            if precision not in (None, "fp32", "bf16"):
+                raise TaskError(f"unknown precision '{precision}'; valid: fp32, bf16")
+            if env_threads is not None and env_threads < 1:
+                raise TaskError(f"--env-threads must be at least 1 (got {env_threads})")
             overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
-                         "pgg_exclude_drops": not pgg_allow_drops, "device": device}
+                         "pgg_exclude_drops": not pgg_allow_drops, "device": device,
+                         "precision": precision, "env_threads": env_threads}
             configs = {t.name: resolve_config(t, preset or "paper", overrides) for t in tasks}
             for t in tasks:
                 if not t.single_goal and any(METHODS[m].pgg for m in method_list):
@@ -364,6 +376,46 @@ def show(
 
 
 @app.command()
+def bench(
+    task: Annotated[str, typer.Option(help="Task name or task file.")] = "hand-egg-rotate-easy",
+    preset: Annotated[str, typer.Option(
+        help="Preset whose update ratio and networks are measured.")] = "paper",
+    precision: Annotated[str, typer.Option(help="Learner arithmetic: fp32 or bf16.")] = "fp32",
+    env_threads: Annotated[int, typer.Option(help="Threads stepping the cell's envs.")] = 1,
+    repeats: Annotated[int, typer.Option(help="Timed runs per figure; medians are shown.")] = 5,
+    parallel: Annotated[bool, typer.Option(
+        help="Also measure two cells in two processes against one.")] = True,
+    memory: Annotated[bool, typer.Option(
+        help="Also measure resident memory with a full replay buffer.")] = True,
+    out: Annotated[Path | None, typer.Option(
+        help="JSON file for the figures. [default: reports/bench-<task>.json]")] = None,
+) -> None:
+    """Measure throughput against the machine's limits and write the figures as JSON."""
+    from pggbench.bench import describe, run_bench, write_bench
+    from pggbench.task import TaskError, load_task
+
+    if repeats < 1:
+        fail(f"--repeats must be at least 1 (got {repeats})")
+    if precision not in ("fp32", "bf16"):
+        fail(f"unknown precision '{precision}'; valid: fp32, bf16")
+    if env_threads < 1:
+        fail(f"--env-threads must be at least 1 (got {env_threads})")
+    try:
+        name = load_task(task).name
+        result = run_bench(task, preset, {"precision": precision, "env_threads": env_threads},
+                           repeats, parallel, memory)
+    except TaskError as err:
+        fail(str(err))
+    table = Table("figure", "measured", "against")
+    for row in describe(result):
+        table.add_row(*row)
+    console.print(table)
+    out = out or Path("reports") / f"bench-{name}.json"
+    write_bench(result, out)
+    console.print(f"figures written to {out}", highlight=False)
+
+
+@app.command()
 def tasks(
     measure: Annotated[bool, typer.Option(
         help="Build each env and measure the initial distance to the target.")] = True,
@@ -468,6 +520,57 @@ def report(
     console.print(reporting.summary_table(written.summary))
     console.print(f"report: {written.out / 'report.md'} and {written.out / 'report.html'} "
                   f"({len(written.files)} files)", highlight=False)
+
+
+@app.command()
+def check(
+    run_name: Annotated[str | None, typer.Argument(
+        metavar="RUN", help="Run id in --runs-dir, or a path to a run directory (default: the "
+        "latest run in --runs-dir; name it in CI).", show_default=False)] = None,
+    rules: Annotated[Path | None, typer.Option(
+        help="The thresholds file (TOML) of absolute, relative and baseline rules, see "
+        "docs/ci.md. Required.", show_default=False)] = None,
+    baseline: Annotated[str | None, typer.Option(
+        help="A run to compare with (an id in --runs-dir, or a path): the reference of the "
+        "rules file's baseline rules.", show_default=False)] = None,
+    runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
+    junit: Annotated[Path | None, typer.Option(
+        help="Also write the results as JUnit XML to this file: one testcase per rule, a "
+        "failure for each broken one.", show_default=False)] = None,
+    json_output: Annotated[bool, typer.Option(
+        "--json", help="Print the results as JSON on stdout instead of the table.")] = False,
+    reps: Annotated[int, typer.Option(
+        help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
+) -> None:
+    """Check a run against regression thresholds: exit 0 when every rule passes, 1 when one
+    fails, 2 on bad input (rules file, run, a rule the run cannot answer)."""
+    from pggbench import check as checking
+    from pggbench.report import ReportError
+
+    if rules is None:
+        fail("--rules FILE is required: the thresholds file (see docs/ci.md)")
+    if reps < 100:
+        fail(f"--reps must be at least 100 (got {reps})")
+    if junit is not None and junit.is_dir():
+        fail(f"--junit {junit} is a directory; give a file name")
+    try:
+        checked = checking.run_check(rules, run_name, runs_dir, baseline, reps)
+    except (checking.CheckError, ReportError) as err:
+        fail(str(err))
+    if junit is not None:
+        from pggbench.rundir import write_atomic
+
+        try:
+            write_atomic(junit, checking.junit_xml(checked))
+        except OSError as err:
+            fail(f"cannot write --junit {junit}: {err}")
+    if json_output:
+        typer.echo(checking.results_json(checked))
+    else:
+        console.print(checking.results_table(checked))
+        console.print(checking.verdict(checked), highlight=False, markup=False)
+    if checked.failed:
+        raise typer.Exit(1)
 
 
 def initial_distance(task) -> float:

@@ -8,7 +8,7 @@ and columns may be missing.
 In the order the data flows:
   resolve_run, latest_run, load_runs  run directories -> tidy DataFrames (per cell, epoch, cycle)
   aggregate_curves                    per task x series x epoch: mean, std (ddof=1), n of seeds
-  seed_results                        per task x series x seed: final distance, learned, AUC
+  seed_results (pggbench.stats)       per task x series x seed: final distance, learned, AUC
   summarise, compare_series,          per task x series, per pair of series, across tasks
   aggregate_across_tasks
   figure_distance, figure_success,    matplotlib figures (Agg canvas, no pyplot state)
@@ -18,10 +18,11 @@ In the order the data flows:
 A series is one method of one run: with several runs side by side (before and after a change)
 the same method appears once per run.
 
-Statistics library: scipy (the Mann-Whitney U test) and a stratified percentile bootstrap written
-here. rliable implements both, but it pins arch<8; arch 7.2 fails at import with pandas 3 (pandas
-changed deprecate_kwarg's signature) and arch 8 rejects the random_state=None that rliable passes,
-so rliable cannot work beside this project's pandas.
+Statistics library: scipy (the Mann-Whitney U test) and a stratified percentile bootstrap, both
+in pggbench/stats.py, which `pggbench check` shares. rliable implements both, but it pins arch<8;
+arch 7.2 fails at import with pandas 3 (pandas changed deprecate_kwarg's signature) and arch 8
+rejects the random_state=None that rliable passes, so rliable cannot work beside this project's
+pandas.
 """
 
 from __future__ import annotations
@@ -43,12 +44,14 @@ import numpy as np
 import pandas as pd
 
 from pggbench.rundir import write_atomic
+from pggbench.stats import (  # noqa: F401  (first_learned, distance_auc: report.<name> as before)
+    DEFAULT_REPS, distance_auc, first_learned, iqm, mann_whitney,
+    probability_of_improvement, probability_of_improvement_ci, seed_results, smallest_p,
+    stratified_bootstrap_ci)
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
 OPTIONAL_METRICS = ("pgg_goal_distance",)  # absent in non-PGG cells of older runs
 CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
-CONFIDENCE = 0.95
-DEFAULT_REPS = 10_000
 # Okabe-Ito: distinguishable with the common colour-vision deficiencies. One fixed colour per
 # method, so a method looks the same in every figure and every report.
 METHOD_COLOURS = {"ddpg": "#D55E00", "her": "#0072B2", "pgg": "#009E73", "pgg-noher": "#CC79A7"}
@@ -389,144 +392,7 @@ def report_name(data: Dataset) -> str:
     return "+".join(r.id for r in data.runs)
 
 
-# -- statistics (importable on their own: `pggbench check` reuses them) ---------------------------
-
-def first_learned(epochs: Sequence[float], distances: Sequence[float], threshold: float
-                  ) -> int | None:
-    """Index of the first epoch whose final distance is below threshold, or None if none is."""
-    below = np.asarray(distances, float) < threshold
-    return int(np.argmax(below)) if below.any() else None
-
-
-def distance_auc(distances: Sequence[float]) -> float:
-    """Sample efficiency: the mean final distance over epochs 1..E.
-
-    That is the area under the final-distance-against-epoch step curve divided by E, so runs of
-    different length compare; every epoch has the same env steps, so it is also the area under
-    the curve against env steps divided by the total env steps. In the task's distance unit,
-    lower is better: a method that gets near the target sooner has the smaller area.
-    """
-    values = np.asarray(distances, float)
-    return float(values.mean()) if values.size else math.nan
-
-
-def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray | float:
-    """Interquartile mean: the mean after cutting floor(n/4) values off each end (as rliable's
-    scipy trim_mean(0.25)); with fewer than 4 values it is the plain mean."""
-    values = np.sort(np.asarray(values, float), axis=axis)
-    n = values.shape[axis]
-    cut = n // 4
-    return np.take(values, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
-
-
-def bootstrap_resamples(values: Sequence[float], reps: int, rng: np.random.Generator
-                        ) -> np.ndarray:
-    """reps resamples of values with replacement, shape (reps, n)."""
-    values = np.asarray(values, float)
-    return values[rng.integers(0, values.size, size=(reps, values.size))]
-
-
-def stratified_bootstrap_ci(strata: Sequence[Sequence[float]],
-                            statistic: Callable[[np.ndarray], np.ndarray],
-                            reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
-                            seed: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap confidence interval of statistic.
-
-    Each stratum (a task's seeds) is resampled with replacement on its own, as rliable does, so
-    every resample keeps each task's seed count; the resamples are concatenated and statistic
-    maps the (reps, N) array to reps values. A fixed seed makes reports reproducible. NaN when a
-    stratum has fewer than 2 values: one seed has no spread to resample.
-    """
-    if not strata or any(len(s) < 2 for s in strata):
-        return math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    samples = np.concatenate([bootstrap_resamples(s, reps, rng) for s in strata], axis=1)
-    low, high = np.quantile(statistic(samples), [(1 - confidence) / 2, (1 + confidence) / 2])
-    return float(low), float(high)
-
-
-def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
-    """P(a < b): a random seed of A ends nearer the target than a random seed of B; ties count
-    half (lower distance is better)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if not a.size or not b.size:
-        return math.nan
-    return float(np.mean((a[:, None] < b[None, :]) + 0.5 * (a[:, None] == b[None, :])))
-
-
-def probability_of_improvement_ci(a: Sequence[float], b: Sequence[float],
-                                  reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
-                                  seed: int = 0) -> tuple[float, float]:
-    """Bootstrap CI of probability_of_improvement, resampling A's and B's seeds separately."""
-    if len(a) < 2 or len(b) < 2:
-        return math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    ra, rb = bootstrap_resamples(a, reps, rng), bootstrap_resamples(b, reps, rng)
-    wins = (ra[:, :, None] < rb[:, None, :]) + 0.5 * (ra[:, :, None] == rb[:, None, :])
-    low, high = np.quantile(wins.mean(axis=(1, 2)), [(1 - confidence) / 2, (1 + confidence) / 2])
-    return float(low), float(high)
-
-
-def mann_whitney(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
-    """(U of A, two-sided p) of the Mann-Whitney U test (scipy; exact for small samples without
-    ties). U of A counts the pairs in which A's value is the larger (ties half): for distances,
-    A worse. NaN where a side is empty or every value is the same."""
-    from scipy.stats import mannwhitneyu
-
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if not a.size or not b.size or np.unique(np.concatenate([a, b])).size == 1:
-        return math.nan, math.nan
-    result = mannwhitneyu(a, b, alternative="two-sided")
-    return float(result.statistic), float(result.pvalue)
-
-
-def smallest_p(n_a: int, n_b: int) -> float:
-    """The smallest two-sided p the exact Mann-Whitney test can give with these seed counts:
-    with 3 seeds against 3 it is 0.1, so no difference can reach 0.05."""
-    return min(1.0, 2 / math.comb(n_a + n_b, n_a)) if n_a and n_b else math.nan
-
-
-def seed_results(metrics: pd.DataFrame, cells: pd.DataFrame | None = None) -> pd.DataFrame:
-    """Per (task, series, seed): the seed's last epoch, its final distance and success rate, the
-    first epoch (and env steps) whose final distance is below the threshold, and its AUC.
-
-    metrics needs task, seed, epoch, env_steps, final_distance, success_rate and threshold, and
-    may have series, run, method. With cells (as Dataset.cells), cells without any epoch are
-    included (epochs 0) and every row gets the cell's status and error.
-    """
-    keys = [k for k in ("task", "series", "run", "method", "seed") if k in metrics.columns]
-    rows = []
-    for values, group in metrics.groupby(keys, sort=False):
-        group = group.sort_values("epoch")
-        threshold = float(group["threshold"].iloc[0])
-        distances = group["final_distance"].to_numpy(float)
-        first = first_learned(group["epoch"], distances, threshold)
-        last = group.iloc[-1]
-        rows.append({
-            **dict(zip(keys, values)), "epochs": int(last["epoch"]),
-            "env_steps": int(last["env_steps"]), "final_distance": float(last["final_distance"]),
-            "success_rate": float(last["success_rate"]), "threshold": threshold,
-            "learned": bool(last["final_distance"] < threshold),
-            "epochs_to_learned": None if first is None else int(group["epoch"].iloc[first]),
-            "env_steps_to_learned": None if first is None else int(group["env_steps"].iloc[first]),
-            "auc": distance_auc(distances),
-        })
-    frame = pd.DataFrame(rows, columns=keys + [
-        "epochs", "env_steps", "final_distance", "success_rate", "threshold", "learned",
-        "epochs_to_learned", "env_steps_to_learned", "auc"])
-    if cells is not None:
-        cell_keys = [k for k in keys if k in cells.columns]
-        extra = cells[cell_keys + ["status", "error", "threshold"]].rename(
-            columns={"threshold": "cell_threshold"})
-        frame = extra.merge(frame, on=cell_keys, how="left")
-        frame["threshold"] = frame["threshold"].fillna(frame.pop("cell_threshold"))
-        frame["epochs"] = frame["epochs"].fillna(0).astype(int)
-        frame = frame[keys + ["status"] + [c for c in frame.columns
-                                           if c not in keys + ["status", "error"]] + ["error"]]
-    for column in ("epochs_to_learned", "env_steps_to_learned", "env_steps"):
-        frame[column] = frame[column].astype("Int64")  # empty, not NaN, where never learned
-    return frame
-
+# -- aggregation over seeds (the statistics themselves: pggbench/stats.py) ------------------------
 
 def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
     """Per (task, series, epoch): env steps, the number of seeds n, and the mean and standard

@@ -1,0 +1,597 @@
+"""`pggbench check`: regression thresholds on a run, for CI.
+
+A rules file (TOML, docs/ci.md) holds three kinds of rule, each on one task and method:
+  [[absolute]]  a statistic over seeds of a per-seed metric stays within a bound (max, min)
+  [[relative]]  method A beats method B on a metric by at least a margin
+  [[baseline]]  a method is no worse than in a baseline run: by a tolerance, or within the
+                baseline's bootstrap interval
+A per-seed metric is taken at an epoch (`where`): the final distance or success rate there, the
+first epoch up to there whose final distance is below the task threshold (epochs_to_learned,
+infinite for a seed that never got there), or the mean final distance over the epochs up to
+there (auc). Lower is better except for success_rate.
+
+In the order the data flows:
+  load_rules          the TOML file -> RulesFile (pydantic, unknown keys refused), or CheckError
+  run_check           run (and baseline) directories -> one Result per rule
+  results_table, junit_xml, results_json   the results for the terminal, CI systems, scripts
+
+Runs are read with report.load_run, from their plain files only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import tomllib
+import xml.etree.ElementTree as ET
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from pggbench import report
+from pggbench.stats import (DEFAULT_REPS, STATISTICS, bootstrap_difference_ci, distance_auc,
+                            first_learned, stratified_bootstrap_ci)
+
+Metric = Literal["final_distance", "success_rate", "epochs_to_learned", "auc"]
+Statistic = Literal["mean", "median", "max", "min", "iqm"]
+HIGHER_IS_BETTER = {"success_rate"}
+KINDS = ("absolute", "relative", "baseline")
+PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"
+
+
+class CheckError(ValueError):
+    """Bad input to `pggbench check`: a rules file, a rule that does not fit the run, a missing
+    baseline. The message is one line."""
+
+
+# -- the rules file -------------------------------------------------------------------------------
+
+class _Rule(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str | None = Field(None, description="shown in the table and as the JUnit test name; "
+                             "default: made from the fields")
+    task: str
+    method: str
+    metric: Metric = "final_distance"
+    where: Literal["last"] | int = Field("last", description="'last' (each series' last "
+                                         "epoch) or epoch N")
+    statistic: Statistic = Field("mean", description="over the seeds that reached the epoch")
+    optional: bool = Field(False, description="skip the rule, instead of stopping with bad "
+                           "input, when the run (or the baseline) lacks its task or method")
+
+    @field_validator("where", mode="before")
+    @classmethod
+    def _an_epoch(cls, value: object) -> object:
+        # one message for both forms, instead of one per member of the union
+        if value == "last" or (type(value) is int and value >= 1):
+            return value
+        raise ValueError(f"must be 'last' or an epoch number 1, 2, ... (got {value!r})")
+
+
+class Absolute(_Rule):
+    max: float | None = Field(None, description="pass when the statistic is at most this")
+    min: float | None = Field(None, description="pass when the statistic is at least this")
+
+    @model_validator(mode="after")
+    def _a_bound(self) -> Absolute:
+        if self.max is None and self.min is None:
+            raise ValueError("give a bound: max, min or both")
+        if self.max is not None and self.min is not None and self.min > self.max:
+            raise ValueError(f"min ({self.min:g}) is above max ({self.max:g})")
+        return self
+
+
+class Relative(_Rule):
+    beats: str = Field(description="method B, which method (A) must beat")
+    margin: float = Field(0.0, ge=0, description="A's statistic must be better than B's by at "
+                          "least this, in the metric's unit")
+
+    @model_validator(mode="after")
+    def _two_methods(self) -> Relative:
+        if self.beats == self.method:
+            raise ValueError(f"method and beats are both '{self.method}'")
+        return self
+
+
+class Baseline(_Rule):
+    tolerance: float | None = Field(None, ge=0, description="fail when the statistic is worse "
+                                    "than the baseline's by more than this")
+    interval: Literal["worse", "outside"] | None = Field(
+        None, description="fail when the statistic is worse than the baseline's 95% bootstrap "
+        "interval ('worse'), or outside it on either side ('outside')")
+
+    @model_validator(mode="after")
+    def _one_way(self) -> Baseline:
+        if (self.tolerance is None) == (self.interval is None):
+            raise ValueError("give exactly one of tolerance or interval")
+        return self
+
+
+class Rules(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    task: str | None = Field(None, description="the task of every rule that names none")
+    absolute: list[Absolute] = []
+    relative: list[Relative] = []
+    baseline: list[Baseline] = []
+
+    @model_validator(mode="after")
+    def _some_rule(self) -> Rules:
+        if not (self.absolute or self.relative or self.baseline):
+            raise ValueError("no rules: add [[absolute]], [[relative]] or [[baseline]] tables")
+        return self
+
+
+@dataclass
+class RulesFile:
+    """A validated rules file, and where each rule is in it (for messages)."""
+
+    model: Rules
+    source: str
+    lines: dict[str, int]  # rule id -> line of its [[kind]] header
+
+    def rules(self) -> list[tuple[str, _Rule]]:
+        """(id, rule) in kind order, then file order; the id is e.g. 'absolute #2'."""
+        return [(f"{kind} #{i}", rule) for kind in KINDS
+                for i, rule in enumerate(getattr(self.model, kind), start=1)]
+
+    def where(self, rule_id: str) -> str:
+        """'rules file F, line N: [[absolute]] #2', the start of a message about one rule."""
+        line = self.lines.get(rule_id)
+        kind, number = rule_id.split(" #")
+        return (f"rules file {self.source}" + (f", line {line}" if line else "")
+                + f": [[{kind}]] #{number}")
+
+
+_HEADER = re.compile(r"^\s*\[\[\s*([A-Za-z0-9_-]+)\s*\]\]")
+_TABLE = re.compile(r"^\s*\[")
+
+
+def _rule_lines(text: str) -> dict[tuple[str, int], int]:
+    """(kind, 0-based index) -> 1-based line of that [[kind]] header."""
+    counts: dict[str, int] = {}
+    found = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        match = _HEADER.match(line)
+        if match:
+            kind = match.group(1)
+            found[(kind, counts.get(kind, 0))] = number
+            counts[kind] = counts.get(kind, 0) + 1
+    return found
+
+
+def _key_line(text: str, header: int | None, key: str) -> int | None:
+    """The 1-based line of `key = ...` in the table whose header is on line header (None: the
+    top level, before any table)."""
+    lines = text.splitlines()
+    pattern = re.compile(rf"""^\s*["']?{re.escape(key)}["']?\s*=""")
+    for index in range(header or 0, len(lines)):  # lines[header]: the line after the header
+        if _TABLE.match(lines[index]):
+            break
+        if pattern.match(lines[index]):
+            return index + 1
+    return None
+
+
+def _validation_message(path: Path, text: str, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = list(first["loc"])
+    message = first["msg"].removeprefix("Value error, ")
+    headers = _rule_lines(text)
+    if len(loc) >= 2 and loc[0] in KINDS and isinstance(loc[1], int):
+        header = headers.get((loc[0], loc[1]))
+        what = f"[[{loc[0]}]] #{loc[1] + 1}"
+        if len(loc) > 2:
+            field = ".".join(str(part) for part in loc[2:])
+            line = (_key_line(text, header, str(loc[2])) if header else None) or header
+            what += f", field '{field}'"
+        else:
+            line = header
+    elif loc:
+        field = ".".join(str(part) for part in loc)
+        what, line = f"field '{field}'", _key_line(text, None, str(loc[0]))
+    else:
+        what, line = "", None
+    where = f"rules file {path}" + (f", line {line}" if line else "")
+    return f"{where}: {what + ': ' if what else ''}{message}"
+
+
+def load_rules(path: Path) -> RulesFile:
+    """Read and validate a rules file; CheckError (one line, naming file, line and field)."""
+    if not path.is_file():
+        raise CheckError(f"rules file {path} does not exist" if not path.exists()
+                         else f"rules file {path} is not a file")
+    try:
+        text = path.read_text()
+        data = tomllib.loads(text)
+    except (OSError, UnicodeDecodeError) as err:
+        raise CheckError(f"rules file {path} cannot be read: {err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise CheckError(f"rules file {path}: not valid TOML: {err}") from None
+    for kind in KINDS:  # the top-level task is each rule's default
+        rules = data.get(kind)
+        if isinstance(rules, list) and isinstance(data.get("task"), str):
+            data[kind] = [{"task": data["task"], **r} if isinstance(r, dict) else r
+                          for r in rules]
+    try:
+        model = Rules.model_validate(data)
+    except ValidationError as err:
+        raise CheckError(_validation_message(path, text, err)) from None
+    headers = _rule_lines(text)
+    lines = {f"{kind} #{i + 1}": line for (kind, i), line in headers.items() if kind in KINDS}
+    return RulesFile(model, str(path), lines)
+
+
+# -- per-seed values ------------------------------------------------------------------------------
+
+@dataclass
+class SeedValues:
+    """One metric of one method of one task, per seed, at one epoch."""
+
+    values: np.ndarray
+    seeds: list[int]
+    epoch: int
+    cells: int  # cells of the series in the run, however far they got
+
+
+def seed_values(run: report.Run, task: str, method: str, metric: str, where: str | int
+                ) -> SeedValues | None:
+    """The metric per seed at epoch `where` ('last': the last epoch any seed of the series
+    reached), over the seeds that reached it; None when no seed did."""
+    rows = run.metrics[(run.metrics["task"] == task) & (run.metrics["method"] == method)]
+    cells = int(((run.cells["task"] == task) & (run.cells["method"] == method)).sum())
+    if not len(rows):
+        return None
+    epoch = int(rows["epoch"].max()) if where == "last" else int(where)
+    values, seeds = [], []
+    for seed, group in rows.groupby("seed", sort=True):
+        group = group[group["epoch"] <= epoch].sort_values("epoch")
+        if not len(group) or int(group["epoch"].iloc[-1]) != epoch:
+            continue  # this seed has not reached the epoch
+        distances = group["final_distance"].to_numpy(float)
+        if metric == "final_distance":
+            value = distances[-1]
+        elif metric == "success_rate":
+            value = float(group["success_rate"].iloc[-1])
+        elif metric == "epochs_to_learned":
+            first = first_learned(group["epoch"], distances, float(group["threshold"].iloc[0]))
+            value = math.inf if first is None else float(group["epoch"].iloc[first])
+        else:
+            value = distance_auc(distances)
+        values.append(float(value))
+        seeds.append(int(seed))
+    if not values:
+        return None
+    return SeedValues(np.array(values), seeds, epoch, cells)
+
+
+# -- evaluation -----------------------------------------------------------------------------------
+
+@dataclass
+class Result:
+    """One rule's outcome: the observed value with its 95% bootstrap interval against a bound."""
+
+    id: str
+    kind: str
+    rule: str          # the rule's name, or a description made from its fields
+    task: str
+    method: str
+    metric: str
+    statistic: str
+    epoch: int | None  # the epoch the values are at (None for a skipped rule)
+    n: int             # seeds behind the observed value
+    observed: float    # absolute, baseline: the statistic; relative: how much better A is
+    ci_low: float
+    ci_high: float
+    bound: str         # as text, e.g. '<= 0.08'
+    status: str        # PASS, FAIL or SKIP
+    detail: str        # the numbers behind it, or why the rule was skipped
+
+
+def _where_text(where: str | int) -> str:
+    return "last epoch" if where == "last" else f"epoch {where}"
+
+
+def describe(kind: str, rule: _Rule) -> str:
+    """A rule's name: its own, or one made from its fields."""
+    if rule.name:
+        return rule.name
+    what = f"{rule.statistic} {rule.metric} at {_where_text(rule.where)}"
+    if isinstance(rule, Relative):
+        return f"{rule.task}: {rule.method} beats {rule.beats}, {what}"
+    if isinstance(rule, Baseline):
+        return f"{rule.task}: {rule.method} against the baseline, {what}"
+    return f"{rule.task}: {rule.method}, {what}"
+
+
+def number(value: float, metric: str) -> str:
+    """A value of metric as text: epochs as counts, 'never' for a seed that never learned."""
+    if math.isnan(value):
+        return "n/a"
+    if math.isinf(value):
+        if metric == "epochs_to_learned" and value > 0:
+            return "never"
+        return "inf" if value > 0 else "-inf"
+    if metric == "epochs_to_learned":
+        return f"{value:g}" if float(value).is_integer() else f"{value:.1f}"
+    return f"{value:.4f}"  # one digit more than a report: a bound is often 0.001 from a value
+
+
+def _interval(low: float, high: float, metric: str) -> str:
+    return "n/a (n<2)" if math.isnan(low) else f"[{number(low, metric)}, {number(high, metric)}]"
+
+
+def _seeds_note(values: SeedValues, method: str) -> str:
+    if len(values.seeds) < values.cells:
+        return (f"; only {len(values.seeds)} of {values.cells} {method} cells reached epoch "
+                f"{values.epoch}")
+    return ""
+
+
+def _lacks(run: report.Run, rule: _Rule, methods: list[str], label: str = "run") -> str | None:
+    """Why run cannot answer rule (its task or a method absent), or None."""
+    tasks = list(dict.fromkeys(run.cells["task"]))
+    if rule.task not in tasks:
+        return f"names task '{rule.task}', which {label} {run.id} lacks (its tasks: " \
+               f"{', '.join(tasks)})"
+    present = list(dict.fromkeys(run.cells.loc[run.cells["task"] == rule.task, "method"]))
+    for method in methods:
+        if method not in present:
+            return f"names method '{method}', which {label} {run.id} lacks in task " \
+                   f"{rule.task} (its methods there: {', '.join(present)})"
+    return None
+
+
+def _values(rules: RulesFile, rule_id: str, run: report.Run, rule: _Rule, method: str
+            ) -> SeedValues:
+    values = seed_values(run, rule.task, method, rule.metric, rule.where)
+    if values is None:
+        reached = run.metrics.loc[(run.metrics["task"] == rule.task)
+                                  & (run.metrics["method"] == method), "epoch"]
+        got = f"epoch {int(reached.max())} at most" if len(reached) else "no epoch yet"
+        raise CheckError(f"{rules.where(rule_id)} asks for {_where_text(rule.where)}, but "
+                         f"{method} in task {rule.task} of run {run.id} reached {got}")
+    return values
+
+
+def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: report.Run,
+              baseline: report.Run | None, reps: int) -> Result:
+    statistic = STATISTICS[rule.statistic]
+    metric = rule.metric
+    better = "higher" if metric in HIGHER_IS_BETTER else "lower"
+    current = _values(rules, rule_id, run, rule, rule.method)
+    value = float(statistic(current.values))
+    low, high = stratified_bootstrap_ci([current.values], statistic, reps)
+    note = _seeds_note(current, rule.method)
+    fields = dict(id=rule_id, kind=kind, rule=describe(kind, rule), task=rule.task,
+                  method=rule.method, metric=metric, statistic=rule.statistic,
+                  epoch=current.epoch, n=len(current.seeds))
+
+    if isinstance(rule, Absolute):
+        ok = ((rule.max is None or value <= rule.max) and (rule.min is None or value >= rule.min))
+        if rule.max is not None and rule.min is not None:
+            bound = f"in [{rule.min:g}, {rule.max:g}]"
+        else:
+            bound = f"<= {rule.max:g}" if rule.max is not None else f">= {rule.min:g}"
+        seeds = ", ".join(number(v, metric) for v in current.values)
+        return Result(**fields, observed=value, ci_low=low, ci_high=high, bound=bound,
+                      status=PASS if ok else FAIL, detail=f"seeds {seeds}{note}")
+
+    if isinstance(rule, Relative):
+        other = _values(rules, rule_id, run, rule, rule.beats)
+        value_b = float(statistic(other.values))
+        # how much better A is, in the metric's unit, positive when A is better: A - B where
+        # higher is better, B - A where lower is
+        first, second = (current.values, other.values) if better == "higher" else \
+            (other.values, current.values)
+        with np.errstate(invalid="ignore"):
+            gain = float(statistic(first) - statistic(second))
+        low, high = bootstrap_difference_ci(first, second, statistic, reps)
+        ok = gain >= rule.margin  # NaN (neither ever learned) fails
+        detail = (f"{rule.method} {number(value, metric)}, {rule.beats} "
+                  f"{number(value_b, metric)}"
+                  + (f", at epochs {current.epoch} and {other.epoch}"
+                     if current.epoch != other.epoch else "")
+                  + note + _seeds_note(other, rule.beats))
+        difference = f"{rule.method} - {rule.beats}" if better == "higher" else \
+            f"{rule.beats} - {rule.method}"
+        return Result(**{**fields, "n": min(len(current.seeds), len(other.seeds))},
+                      observed=gain, ci_low=low, ci_high=high,
+                      bound=f"{difference} >= {rule.margin:g}", status=PASS if ok else FAIL,
+                      detail=detail)
+
+    assert isinstance(rule, Baseline) and baseline is not None
+    base = _values(rules, rule_id, baseline, rule, rule.method)
+    value_base = float(statistic(base.values))
+    base_low, base_high = stratified_bootstrap_ci([base.values], statistic, reps)
+    detail = (f"baseline {baseline.id}: {number(value_base, metric)} "
+              f"{_interval(base_low, base_high, metric)}, n={len(base.seeds)}"
+              + (f", at its epoch {base.epoch}" if base.epoch != current.epoch else "") + note)
+    if rule.tolerance is not None:
+        with np.errstate(invalid="ignore"):
+            worse_by = value - value_base if better == "lower" else value_base - value
+        ok = bool(worse_by <= rule.tolerance) or value == value_base  # inf == inf: no change
+        edge = value_base + rule.tolerance if better == "lower" else value_base - rule.tolerance
+        bound = (f"{'<=' if better == 'lower' else '>='} {number(edge, metric)} "
+                 f"(baseline {'+' if better == 'lower' else '-'} {rule.tolerance:g})")
+    else:
+        if math.isnan(base_low):
+            raise CheckError(f"{rules.where(rule_id)}: the baseline interval needs 2 or more "
+                             f"seeds, but {rule.method} in run {baseline.id} has "
+                             f"{len(base.seeds)} at epoch {base.epoch}; use tolerance instead")
+        if rule.interval == "outside":
+            ok = base_low <= value <= base_high
+            bound = f"in {_interval(base_low, base_high, metric)} (baseline's 95% CI)"
+        elif better == "lower":
+            ok = value <= base_high
+            bound = f"<= {number(base_high, metric)} (baseline's 95% CI high)"
+        else:
+            ok = value >= base_low
+            bound = f">= {number(base_low, metric)} (baseline's 95% CI low)"
+    return Result(**fields, observed=value, ci_low=low, ci_high=high, bound=bound,
+                  status=PASS if ok else FAIL, detail=detail)
+
+
+def _skipped(rule_id: str, kind: str, rule: _Rule, why: str) -> Result:
+    return Result(rule_id, kind, describe(kind, rule), rule.task, rule.method, rule.metric,
+                  rule.statistic, None, 0, math.nan, math.nan, math.nan, "", SKIP, why)
+
+
+def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = None,
+             reps: int = DEFAULT_REPS) -> list[Result]:
+    """Every rule against run (and baseline); CheckError when a rule does not fit the runs.
+
+    A rule whose task or method is absent is bad input unless it is optional, then skipped; so
+    are [[baseline]] rules without a baseline run. Nothing is written.
+    """
+    if baseline is not None and not rules.model.baseline:
+        raise CheckError(f"--baseline {baseline.path} given, but rules file {rules.source} has "
+                         "no [[baseline]] rule")
+    results = []
+    for rule_id, rule in rules.rules():
+        kind = rule_id.split(" ")[0]
+        if isinstance(rule, Baseline) and baseline is None:
+            if rule.optional:
+                results.append(_skipped(rule_id, kind, rule, "no --baseline run given"))
+                continue
+            raise CheckError(f"{rules.where(rule_id)} compares with a baseline run; give "
+                             "--baseline RUN (or set optional = true to skip it without one)")
+        methods = [rule.method] + ([rule.beats] if isinstance(rule, Relative) else [])
+        why = _lacks(run, rule, methods)
+        if why is None and isinstance(rule, Baseline):
+            why = _lacks(baseline, rule, methods, "baseline run")
+        if why is not None:
+            if rule.optional:
+                results.append(_skipped(rule_id, kind, rule, why))
+                continue
+            raise CheckError(f"{rules.where(rule_id)} {why}; set optional = true to skip it "
+                             "when absent")
+        results.append(_evaluate(rules, rule_id, kind, rule, run, baseline, reps))
+    return results
+
+
+@dataclass
+class Checked:
+    """A check's inputs and results, for the renderers."""
+
+    rules: RulesFile
+    run: report.Run
+    baseline: report.Run | None
+    results: list[Result]
+
+    @property
+    def failed(self) -> list[Result]:
+        return [r for r in self.results if r.status == FAIL]
+
+    def counts(self) -> dict[str, int]:
+        return {s.lower(): sum(r.status == s for r in self.results) for s in (PASS, FAIL, SKIP)}
+
+
+def run_check(rules_path: Path, run_name: str | None, runs_dir: Path,
+              baseline_name: str | None = None, reps: int = DEFAULT_REPS) -> Checked:
+    """Load the rules and the runs (run_name None: the latest run in runs_dir) and evaluate.
+    CheckError or report.ReportError (one line) on bad input."""
+    rules = load_rules(rules_path)
+    path = report.resolve_run(run_name, runs_dir) if run_name is not None \
+        else report.latest_run(runs_dir)
+    run = report.load_run(path)
+    baseline = None
+    if baseline_name is not None:
+        base_path = report.resolve_run(baseline_name, runs_dir)
+        if base_path.resolve() == path.resolve():
+            raise CheckError(f"--baseline {baseline_name} is the run being checked")
+        baseline = report.load_run(base_path)
+    return Checked(rules, run, baseline, evaluate(rules, run, baseline, reps))
+
+
+# -- output ---------------------------------------------------------------------------------------
+
+def observed_text(r: Result) -> str:
+    if r.status == SKIP:
+        return ""
+    return f"{number(r.observed, r.metric)} {_interval(r.ci_low, r.ci_high, r.metric)}"
+
+
+def results_table(checked: Checked):
+    """The results as a rich Table, one row per rule."""
+    from rich.table import Table
+    from rich.text import Text
+
+    base = f", baseline {checked.baseline.id}" if checked.baseline is not None else ""
+    table = Table(title=f"pggbench check: run {checked.run.id} ({checked.run.path}) against "
+                  f"{checked.rules.source}{base}", title_justify="left")
+    for column in ("#", "rule", "n", "observed [95% CI]", "bound", "result", "detail"):
+        # Text, not str: '[0.01, 0.04]' must never be read as rich markup
+        table.add_column(Text(column), no_wrap=column in ("#", "observed [95% CI]", "result"))
+    style = {PASS: "bold green", FAIL: "bold red", SKIP: "yellow"}
+    for r in checked.results:
+        table.add_row(Text(r.id), Text(r.rule), Text(str(r.n) if r.status != SKIP else ""),
+                      Text(observed_text(r)), Text(r.bound), Text(r.status, style=style[r.status]),
+                      Text(r.detail))
+    return table
+
+
+def verdict(checked: Checked) -> str:
+    """One line: how many rules passed, failed, were skipped."""
+    counts = checked.counts()
+    text = f"{counts['pass']} of {len(checked.results)} rules pass"
+    if counts["fail"]:
+        text += f", {counts['fail']} FAIL ({', '.join(r.id for r in checked.failed)})"
+    if counts["skip"]:
+        text += f", {counts['skip']} skipped"
+    return text
+
+
+def junit_xml(checked: Checked) -> str:
+    """JUnit XML: one testsuite, one testcase per rule, a failure element for each FAIL and a
+    skipped element for each SKIP (the format Jenkins, GitLab and GitHub test reporters read)."""
+    counts = checked.counts()
+    totals = {"tests": str(len(checked.results)), "failures": str(counts["fail"]),
+              "errors": "0", "skipped": str(counts["skip"])}
+    suites = ET.Element("testsuites", name="pggbench check", **{k: v for k, v in totals.items()
+                                                                 if k != "skipped"})
+    suite = ET.SubElement(suites, "testsuite", name=f"pggbench check {checked.run.id}",
+                          **totals, time="0")
+    properties = ET.SubElement(suite, "properties")
+    for name, value in (("run", str(checked.run.path)), ("rules", checked.rules.source),
+                        ("baseline", str(checked.baseline.path) if checked.baseline else "")):
+        ET.SubElement(properties, "property", name=name, value=value)
+    for r in checked.results:
+        case = ET.SubElement(suite, "testcase", classname=f"pggbench.check.{r.task}",
+                             name=f"{r.id}: {r.rule}", time="0")
+        summary = f"observed {observed_text(r)} (n={r.n}), bound {r.bound}; {r.detail}"
+        if r.status == FAIL:
+            failure = ET.SubElement(case, "failure", type="threshold",
+                                    message=f"{r.id}: observed {number(r.observed, r.metric)}, "
+                                    f"bound {r.bound}")
+            failure.text = summary
+        elif r.status == SKIP:
+            ET.SubElement(case, "skipped", message=r.detail)
+        else:
+            ET.SubElement(case, "system-out").text = summary
+    ET.indent(suites)
+    return "<?xml version=\"1.0\" encoding=\"utf-8\"?>\n" + ET.tostring(suites, "unicode") + "\n"
+
+
+def _json_number(value: float) -> float | str | None:
+    # strict JSON has no NaN or infinity: NaN is null, an infinity the string "inf"/"-inf"
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return value
+
+
+def results_json(checked: Checked) -> str:
+    """The results as one JSON object (strict JSON: NaN is null, infinity "inf")."""
+    results = [{k: _json_number(v) for k, v in asdict(r).items()} for r in checked.results]
+    return json.dumps({
+        "run": checked.run.id, "run_path": str(checked.run.path),
+        "baseline": checked.baseline.id if checked.baseline else None,
+        "rules_file": checked.rules.source, "passed": not checked.failed,
+        "counts": checked.counts(), "results": results}, indent=2, allow_nan=False)
