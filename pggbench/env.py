@@ -48,9 +48,7 @@ class TaskEnv:
             if site_id < 0:
                 raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
             self._drop_site = site_id
-        self._fast = _HandStepper.fits(self._env)
-        if self._fast:
-            self._fast = _HandStepper(self._env)
+        self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
         space = self._env.observation_space
         self.observation_dim = int(space["observation"].shape[0])
         self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
@@ -76,15 +74,20 @@ class TaskEnv:
         )
 
     def reset(self) -> Step:
+        if self._fast is not None and self._fast.start is not None:
+            observation, achieved = self._fast.restart()
+            return Step(observation, self._goal_of(achieved), self._on_palm(), self._no_goal)
         options = self.task.env.reset_options or None
         obs, _ = self._env.reset(seed=self._seed, options=options)
         self._seed = None  # seed once; later resets continue the env's own stream
         first = self._step_of(obs)
         self._no_goal = first.env_goal  # the env's goal cannot change within an episode here
+        if self._fast is not None and self.task.single_goal and self._fast.fixed_start:
+            self._fast.remember_start()
         return first
 
     def step(self, action: np.ndarray) -> Step:
-        if self._fast:
+        if self._fast is not None:
             observation, achieved = self._fast.step(action)
             return Step(observation, self._goal_of(achieved), self._on_palm(), self._no_goal)
         obs, *_ = self._env.step(action)
@@ -147,13 +150,32 @@ class _HandStepper:
         self.obj_qpos = slice(model.jnt_qposadr[obj], model.jnt_qposadr[obj] + 7)
         self.obj_qvel = slice(model.jnt_dofadr[obj], model.jnt_dofadr[obj] + 6)
         self.action_low, self.action_high = env.action_space.low, env.action_space.high
+        # with both randomisations off every reset settles into the same state, so after the
+        # first one a reset is a copy of that state instead of 10 settling steps of physics
+        self.fixed_start = not (env.randomize_initial_position or env.randomize_initial_rotation)
+        self.start: np.ndarray | None = None
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def remember_start(self) -> None:
+        spec = self._state_spec
+        self.start = np.empty(self._mujoco.mj_stateSize(self.model, spec))
+        self._mujoco.mj_getState(self.model, self.data, self.start, spec)
+
+    def restart(self) -> tuple[np.ndarray, np.ndarray]:
+        self._mujoco.mj_setState(self.model, self.data, self.start, self._state_spec)
+        self._mujoco.mj_forward(self.model, self.data)
+        return self.observe()
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray]:
+        data = self.data
+        achieved = data.qpos[self.obj_qpos].copy()
+        observation = np.concatenate([data.qpos[self.robot_qpos], data.qvel[self.robot_qvel],
+                                      data.qvel[self.obj_qvel], achieved])
+        return observation.astype(np.float32), achieved
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         data = self.data
         action = np.clip(action, self.action_low, self.action_high)
         data.ctrl[:] = np.clip(self.center + action * self.half_range, self.low, self.high)
         self._mujoco.mj_step(self.model, data, nstep=self.n_substeps)
-        achieved = data.qpos[self.obj_qpos].copy()
-        observation = np.concatenate([data.qpos[self.robot_qpos], data.qvel[self.robot_qvel],
-                                      data.qvel[self.obj_qvel], achieved])
-        return observation.astype(np.float32), achieved
+        return self.observe()

@@ -67,16 +67,19 @@ def test_goal_dims(easy):
 def test_fast_hand_step_equals_gymnasium_robotics_step():
     task = load_task("hand-egg-rotate-easy")
     fast, reference = TaskEnv(task, seed=0), TaskEnv(task, seed=0)
-    assert fast._fast
-    reference._fast = None  # the env's own public step
-    fast.reset(), reference.reset()
+    assert fast._fast is not None
+    reference._fast = None  # the env's own public reset and step
     rng = np.random.default_rng(0)
-    for _ in range(150):
-        action = rng.uniform(-1.2, 1.2, 20)  # also out of range: both clip
-        a, b = fast.step(action), reference.step(action)
+    for episode in range(3):  # the first reset is the env's; later ones restore its state
+        a, b = fast.reset(), reference.reset()
+        assert fast._fast.start is not None
         np.testing.assert_array_equal(a.observation, b.observation)
-        np.testing.assert_array_equal(a.achieved_goal, b.achieved_goal)
-        assert a.on_palm == b.on_palm
+        for _ in range(60):
+            action = rng.uniform(-1.2, 1.2, 20)  # also out of range: both clip
+            a, b = fast.step(action), reference.step(action)
+            np.testing.assert_array_equal(a.observation, b.observation)
+            np.testing.assert_array_equal(a.achieved_goal, b.achieved_goal)
+            assert a.on_palm == b.on_palm
     # the sparse reward against gymnasium-robotics' own, for goals 0.05 and 0.2 rad away (small
     # angles, where its 2*arccos(w) without abs() agrees with the true angle)
     raw = reference._env
