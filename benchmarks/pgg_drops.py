@@ -16,13 +16,12 @@ import numpy as np
 import torch
 
 from pggbench.collector import Exploration, collect
-from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
 from pggbench.normalizer import Normalizer
 from pggbench.pgg import choose_goal
 from pggbench.replay import ReplayBuffer
 from pggbench.task import load_task
-from pggbench.train import Config
+from pggbench.train import Config, make_agent
 
 
 def main() -> None:
@@ -41,9 +40,7 @@ def main() -> None:
     envs = [TaskEnv(task, seed=args.seed * 100 + i) for i in range(2)]
     target = original_target(task, envs[0].reset())
     spec = envs[0]
-    agent = DDPG(spec.observation_dim, spec.goal_dim, spec.action_dim, spec.action_max,
-                 config.hidden, config.lr_actor, config.lr_critic, config.gamma, config.polyak,
-                 config.action_l2, config.clip_obs, config.norm_eps, config.norm_clip)
+    agent = make_agent(spec, config)
     buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                           args.episodes * task.env.episode_length, target)
     exploration = Exploration(config.noise_eps, args.random_eps)

@@ -18,12 +18,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pggbench.collector import Exploration, collect
-from pggbench.ddpg import DDPG
+from pggbench.collector import collect
 from pggbench.env import TaskEnv
-from pggbench.replay import Batch, Episode, ReplayBuffer
+from pggbench.replay import Batch, Episode
 from pggbench.task import Task, load_task
-from pggbench.train import Cell, Config, resolve_config
+from pggbench.train import Cell, Config, make_agent, resolve_config
 
 UPDATE_TARGET_MS = 6.0
 
@@ -79,13 +78,6 @@ def env_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
         env.close()
 
 
-def _agent(env: TaskEnv, config: Config) -> DDPG:
-    return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
-                config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
-                config.clip_obs, config.norm_eps, config.norm_clip, config.device,
-                config.precision)
-
-
 def collection_steps_per_s(task: Task, config: Config, repeats: int = 5) -> float:
     """Env steps/s of the collector: config.rollouts envs, batched actor, exploration noise."""
     cell = Cell(task, "her", 0, config)
@@ -107,7 +99,7 @@ def update_s(task: Task, config: Config, updates: int = 50, repeats: int = 5) ->
     """Seconds of one learner update (config's networks and batch size) on a random batch."""
     torch.set_num_threads(config.torch_threads)
     env = TaskEnv(task, seed=0)
-    agent = _agent(env, config)
+    agent = make_agent(env, config)
     rng, n = np.random.default_rng(0), config.batch_size
     batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
                   rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),

@@ -299,42 +299,14 @@ def _check_reachable(host: str, port: int, timeout_s: float) -> None:
             time.sleep(0.5)
 
 
-def estimate_cell_seconds(task: Task, config: Config, steps: int = 100, updates: int = 10) -> float:
+def estimate_cell_seconds(task: Task, config: Config) -> float:
     """Seconds one cell of this task and config should take, from a short calibration here:
     timed env steps with random actions and timed learner updates on a random batch."""
-    import numpy as np
-    import torch
+    from pggbench.bench import env_step_s, update_s
 
-    from pggbench.ddpg import DDPG
-    from pggbench.env import TaskEnv
-    from pggbench.replay import Batch
-
-    torch.set_num_threads(config.torch_threads)
-    env = TaskEnv(task, seed=0)
-    try:
-        rng = np.random.default_rng(0)
-        env.reset()
-        start = time.perf_counter()
-        for _ in range(steps):
-            env.step(rng.uniform(-env.action_max, env.action_max, env.action_dim))
-        step_s = (time.perf_counter() - start) / steps
-        agent = DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max,
-                     config.hidden, config.lr_actor, config.lr_critic, config.gamma,
-                     config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
-                     config.norm_clip, config.device, config.precision)
-        n = config.batch_size
-        batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                      rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
-                      -np.ones(n, np.float32), rng.normal(size=(n, env.observation_dim)).astype(
-                          np.float32), rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
-        agent.update(batch)  # the first update allocates
-        start = time.perf_counter()
-        for _ in range(updates):
-            agent.update(batch)
-        update_s = (time.perf_counter() - start) / updates
-    finally:
-        env.close()
+    step_s = env_step_s(task, steps=100, repeats=1)
+    one_update_s = update_s(task, config, updates=10, repeats=1)
     T = task.env.episode_length
-    per_epoch = (config.cycles * (config.rollouts * T * step_s + config.batches * update_s)
+    per_epoch = (config.cycles * (config.rollouts * T * step_s + config.batches * one_update_s)
                  + config.test_rollouts * T * step_s)
     return config.epochs * per_epoch

@@ -107,6 +107,14 @@ def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Co
     return config
 
 
+def make_agent(env: TaskEnv, config: Config) -> DDPG:
+    """A DDPG learner sized for env, with config's hyperparameters."""
+    return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
+                config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
+                config.clip_obs, config.norm_eps, config.norm_clip, config.device,
+                config.precision)
+
+
 CHECKPOINT = "checkpoint.pt"
 RECORD_EVERY_S = 30.0
 
@@ -129,10 +137,7 @@ class Cell:
         self.test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts:]]
         spec = self.train_envs[0]
         self.target = original_target(task, spec.reset())
-        self.agent = DDPG(spec.observation_dim, spec.goal_dim, spec.action_dim, spec.action_max,
-                          config.hidden, config.lr_actor, config.lr_critic, config.gamma,
-                          config.polyak, config.action_l2, config.clip_obs, config.norm_eps,
-                          config.norm_clip, config.device, config.precision)
+        self.agent = make_agent(spec, config)
         self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                                    config.buffer_size, self.target)
         self.exploration = Exploration(config.noise_eps, config.random_eps)

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from pggbench import check, stats
 from pggbench.cli import app
+from helpers import error_line
 
 THRESHOLD = 0.1
 REPO = Path(__file__).resolve().parent.parent
@@ -89,12 +90,6 @@ def statistic(values: np.ndarray, name: str) -> float:
 
 def invoke(*args):
     return CliRunner().invoke(app, ["check", *map(str, args)])
-
-
-def error_line(result) -> str:
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    return lines[0]
 
 
 def rules_file(path: Path, text: str) -> Path:

@@ -11,19 +11,14 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
 
-from pggbench.cli import app
 from pggbench.rundir import claim_run_dir
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
+from helpers import invoke
 
 CLOCK = ["wall_time_s"]  # the only column measured by a clock
 PGGBENCH = [sys.executable, "-m", "pggbench.cli"]
-
-
-def invoke(*args):
-    return CliRunner().invoke(app, [str(a) for a in args])
 
 
 def metrics(folder: Path) -> pd.DataFrame:

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
 
-from pggbench.cli import app
+from helpers import invoke
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed: pip install 'pggbench[ray]'")
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -30,10 +29,6 @@ def ray_head():
     yield f"127.0.0.1:{port}"
     ray.shutdown()
     subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=60)
-
-
-def invoke(*args):
-    return CliRunner().invoke(app, [str(a) for a in args])
 
 
 def test_ray_backend_matches_the_local_backend(tmp_path, tiny_task, ray_head):

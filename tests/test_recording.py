@@ -14,13 +14,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from rerun.chunk import RrdReader
-from typer.testing import CliRunner
 
 from pggbench import recording
-from pggbench.cli import app
 from pggbench.recording import (EGG_HALF_SIZES, egg_tips, keep_every, rerun_quaternion,
                                 rotation_matrices, write_cell_recording)
 from pggbench.rundir import write_csv, write_json
+from helpers import error_line, invoke
 
 RUN_ID = "20260101-000000-abcdef"
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
@@ -367,16 +366,6 @@ def test_a_paper_size_hand_cell_stays_under_20_mb(trained_run, tmp_path):
 
 
 # -- pggbench view ------------------------------------------------------------------------------
-
-
-def invoke(*args):
-    return CliRunner().invoke(app, [str(a) for a in args])
-
-
-def error_line(result):
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    return lines[0]
 
 
 def files_under(path: Path) -> dict[str, int]:

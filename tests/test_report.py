@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from pggbench import report
 from pggbench.cli import app
+from helpers import error_line
 
 THRESHOLD = 0.1
 STEPS = 100  # env steps per epoch
@@ -87,12 +88,6 @@ def full_run(root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:
 
 def invoke(*args):
     return CliRunner().invoke(app, ["report", *map(str, args), "--reps", "200"])
-
-
-def error_line(result) -> str:
-    lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, result.stderr
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
