@@ -4,9 +4,16 @@ The paper: "Among all achieved goals of the agent's past trajectories, PGG simpl
 achieved goal that has the minimal distance to the original target goal, which will be the new
 target goal for the next data collection."
 
-Before any data exists the agent pursues the original target. The distance is the task's own
-metric ('task', the default) or the Euclidean distance of the goal vectors after the running goal
-normaliser ('normalized', the paper's "normalized difference of the two goal vectors").
+"All achieved goals of the past trajectories" are every time step's achieved goal of the
+episodes in the replay buffer: 1e6 transitions hold the last 10,000 episodes of 100 steps, the
+last 100 epochs of the paper preset, so a longer run forgets its oldest goals as the learner
+does. Before any data exists the agent pursues the original target. The choice costs about
+2 ms with the task metric on 1e6 stored goals (distances are cached when an episode is stored)
+and about 25 ms with the normalized one (all recomputed, as the normaliser moves).
+
+The distance is the task's own metric ('task', the default) or the Euclidean distance of the
+goal vectors after the running goal normaliser ('normalized', the paper's "normalized
+difference of the two goal vectors").
 """
 
 from __future__ import annotations
@@ -37,9 +44,15 @@ def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
         # cached at insertion: the task distance to the fixed target never changes
         distances = buffer.target_distances[filled]
     elif metric == "normalized":
-        goals = buffer.achieved_goals[filled]
-        difference = goal_normalizer.normalize(goals) - goal_normalizer.normalize(target)
-        distances = np.linalg.norm(difference, axis=-1)
+        # the normaliser changes every cycle, so every stored goal is measured again: in float32,
+        # in place, one pass per operation (about 4x faster than normalize() on 1e6 goals)
+        n = goal_normalizer
+        scaled = buffer.achieved_goals[filled].astype(np.float32)
+        scaled -= n.mean
+        scaled /= n.std
+        np.clip(scaled, -n.clip, n.clip, out=scaled)
+        scaled -= n.normalize(target)
+        distances = np.sqrt(np.einsum("...i,...i->...", scaled, scaled))
     else:
         raise ValueError(f"unknown PGG distance '{metric}'; valid: {', '.join(PGG_DISTANCES)}")
     if exclude_drops:
