@@ -204,31 +204,37 @@ def run(
 
 def _print_plan(record: dict, backend, quiet: bool) -> None:
     """The plan and an estimate of its duration from a short calibration of each task."""
-    from pggbench.grid import estimate_cell_seconds
+    from pggbench.grid import estimate_cell_seconds, makespan
     from pggbench.task import Task
     from pggbench.train import Config
 
     config = record["config"]
     todo = [c for c in record["cells"] if c["status"] != "done"]
-    total = 0.0
+    cell_seconds: list[float] = []
     for name, spec in config["task_specs"].items():
         task, c = Task.model_validate(spec), Config(**config["tasks"][name])
         n = sum(1 for cell in todo if cell["task"] == name)
         if not n:
             continue
-        seconds = estimate_cell_seconds(task, c)
-        total += n * seconds
+        try:
+            seconds = estimate_cell_seconds(task, c)
+            cost = f"about {_duration(seconds)} a cell"
+        except Exception as err:  # noqa: BLE001 - the cells will meet it again and report it
+            seconds, cost = 0.0, f"no estimate (the calibration failed: {type(err).__name__})"
+        cell_seconds += [seconds] * n
         console.print(
             f"[bold]{name}[/]: {n} cells ({', '.join(config['methods'])} x seeds "
             f"{_seed_text(sorted({cell['seed'] for cell in todo if cell['task'] == name}))}), "
             f"preset {config['preset']}: {c.epochs} epochs x {c.cycles} cycles x {c.rollouts} "
-            f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle; "
-            f"about {_duration(seconds)} a cell", highlight=False)
-    parallel = min(len(todo), backend.workers if backend.name == "local" else len(todo))
-    where = (f"{backend.workers} worker processes" if backend.name == "local"
-             else f"Ray ({backend.address or 'local'})")
-    console.print(f"{len(todo)} cells on {where}: about {_duration(total / max(parallel, 1))} "
-                  "in all (estimated from a short calibration here)", highlight=False)
+            f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle; {cost}",
+            highlight=False)
+    if backend.name == "local":
+        where, slots = f"{backend.workers} worker processes", backend.workers
+    else:
+        where, slots = f"Ray ({backend.address or 'local'})", len(todo)
+    console.print(f"{len(todo)} cells on {where}: about "
+                  f"{_duration(makespan(cell_seconds, slots))} in all (from a short calibration "
+                  "here; cells sharing the machine's cores run slower)", highlight=False)
 
 
 def _seed_text(seeds: list[int]) -> str:

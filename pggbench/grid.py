@@ -24,7 +24,7 @@ from typing import Callable
 from pggbench.rundir import (cell_folder, claim_run_dir, new_run_record, now, read_run,
                              write_json)
 from pggbench.task import Task
-from pggbench.train import METHODS, Config, train_cell
+from pggbench.train import METHODS, Cell, Config, train_cell
 
 FINISHED = "done"
 UNFINISHED = ("pending", "running", "failed", "interrupted")
@@ -301,12 +301,26 @@ def _check_reachable(host: str, port: int, timeout_s: float) -> None:
 
 def estimate_cell_seconds(task: Task, config: Config) -> float:
     """Seconds one cell of this task and config should take, from a short calibration here:
-    timed env steps with random actions and timed learner updates on a random batch."""
-    from pggbench.bench import env_step_s, update_s
+    two real training cycles (after one to warm up) and one evaluation, timed."""
+    cell = Cell(task, "pgg" if task.single_goal else "her", 0, config)
+    try:
+        cell.run_cycle(0)
+        start = time.perf_counter()
+        for c in (1, 2):
+            cell.run_cycle(c)
+        cycle_s = (time.perf_counter() - start) / 2
+        start = time.perf_counter()
+        cell._evaluate()
+        evaluation_s = time.perf_counter() - start
+    finally:
+        cell.close()
+    return config.epochs * (config.cycles * cycle_s + evaluation_s)
 
-    step_s = env_step_s(task, steps=100, repeats=1)
-    one_update_s = update_s(task, config, updates=10, repeats=1)
-    T = task.env.episode_length
-    per_epoch = (config.cycles * (config.rollouts * T * step_s + config.batches * one_update_s)
-                 + config.test_rollouts * T * step_s)
-    return config.epochs * per_epoch
+
+def makespan(cell_seconds: list[float], workers: int) -> float:
+    """Wall time of cells on `workers` slots, longest first onto the least loaded slot (the
+    order the pool takes them in is the plan's; this is the usual estimate of it)."""
+    slots = [0.0] * max(1, workers)
+    for seconds in sorted(cell_seconds, reverse=True):
+        slots[slots.index(min(slots))] += seconds
+    return max(slots)

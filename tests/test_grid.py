@@ -185,3 +185,11 @@ def test_ls_and_show(tmp_path, tiny_task):
     final = pd.read_csv(tmp_path / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv")
     assert shown.exit_code == 0 and f"{final['final_distance'].iloc[-1]:.4f}" in shown.output
     assert invoke("show", "nope", "--runs-dir", tmp_path).exit_code == 2
+
+
+def test_makespan_of_cells_on_workers():
+    from pggbench.grid import makespan
+
+    assert makespan([5.0, 5.0, 5.0], 2) == 10.0  # two rounds, not 7.5
+    assert makespan([8.0, 3.0, 3.0, 2.0], 2) == 8.0
+    assert makespan([1.0, 2.0], 8) == 2.0
