@@ -93,6 +93,8 @@ def run_cell_job(job: dict) -> dict:
     try:
         task = Task.model_validate(job["task_spec"])
         cell_dir.mkdir(parents=True, exist_ok=True)
+        with log_path.open("a") as log:  # the driver reads this line as "the cell has started"
+            log.write(f"{now()} started {job['attempt']}\n")
         train_cell(task, job["method"], job["seed"], Config(**job["config"]), cell_dir, on_epoch)
         return {"status": FINISHED}
     except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
@@ -142,7 +144,8 @@ def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
     config = record["config"]
     return {"task_spec": config["task_specs"][cell["task"]], "method": cell["method"],
             "seed": cell["seed"], "config": config["tasks"][cell["task"]],
-            "cell_dir": str(run_dir / cell["folder"]), "driver_pid": os.getpid()}
+            "cell_dir": str(run_dir / cell["folder"]), "driver_pid": os.getpid(),
+            "attempt": f"{os.getpid()}-{time.time_ns()}"}
 
 
 def run_cells(run_dir: Path, backend: Backend,
@@ -170,15 +173,18 @@ def run_cells(run_dir: Path, backend: Backend,
     save()
     submit, cancel = _start_backend(backend)
     running: dict[Future, dict] = {}
+    attempts: dict[int, str] = {}
     try:
         for cell in todo:
-            running[submit(job_for(run_dir, record, cell))] = cell
+            job = job_for(run_dir, record, cell)
+            attempts[id(cell)] = job["attempt"]
+            running[submit(job)] = cell
         seen_epochs: dict[int, int] = {}
         while running:
             done, _ = wait(list(running), timeout=poll_s, return_when=FIRST_COMPLETED)
             for cell in running.values():
                 folder = run_dir / cell["folder"]
-                if cell["status"] == "pending" and (folder / "config.json").exists():
+                if cell["status"] == "pending" and _started(folder, attempts[id(cell)]):
                     cell.update(status="running", started=now())
                     save()
                     emit("start", cell)
@@ -216,6 +222,14 @@ def run_cells(run_dir: Path, backend: Backend,
     finally:
         cancel([])
     return record
+
+
+def _started(folder: Path, attempt: str) -> bool:
+    """Whether the worker of this attempt has begun the cell (queued cells have not)."""
+    try:
+        return f"started {attempt}" in (folder / "log.txt").read_text()
+    except FileNotFoundError:
+        return False
 
 
 def _latest_metrics(path: Path) -> dict | None:
