@@ -108,7 +108,8 @@ def run(
             ("--task", task), ("--methods", methods), ("--preset", preset), ("--epochs", epochs),
             ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
             ("--precision", precision), ("--env-threads", env_threads))
-            if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else [])
+            if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else []) + (
+            ["--device"] if device != "cpu" else [])
         if changed:
             fail(f"--resume continues a run with its own config; {', '.join(changed)} cannot "
                  "change it (only --seeds can grow it)")
@@ -121,9 +122,6 @@ def run(
         if not unfinished:
             console.print(f"run {run_dir}: every cell is done; nothing to resume", highlight=False)
             return
-        from pggbench.rundir import write_json
-
-        write_json(run_dir / "run.json", record)  # new seeds' cells, if any, as pending
     else:
         method_list = _split(methods or "ddpg,her,pgg")
         unknown = [m for m in method_list if m not in METHODS]
@@ -177,6 +175,10 @@ def run(
         except FileExistsError:
             fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
         record = grid.read_run(run_dir)
+    else:
+        from pggbench.rundir import write_json
+
+        write_json(run_dir / "run.json", record)  # new seeds' cells, if any, as pending
     chosen = grid.Backend(
         backend, workers or os.cpu_count() or 1, address, ray_cpus,
         ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
