@@ -30,11 +30,24 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from pggbench import report
-from pggbench.stats import (DEFAULT_REPS, STATISTICS, bootstrap_difference_ci, distance_auc,
-                            first_learned, stratified_bootstrap_ci)
+from pggbench.stats import (
+    DEFAULT_REPS,
+    STATISTICS,
+    bootstrap_difference_ci,
+    distance_auc,
+    first_learned,
+    stratified_bootstrap_ci,
+)
 
 Metric = Literal["final_distance", "success_rate", "epochs_to_learned", "auc"]
 Statistic = Literal["mean", "median", "max", "min", "iqm"]

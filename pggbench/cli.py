@@ -257,8 +257,13 @@ class _Reporter:
     """Progress of a run: rich bars (overall and per active cell), or plain lines with --quiet."""
 
     def __init__(self, record: dict, quiet: bool):
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
 
         self.quiet = quiet
         self.epochs = {name: c["epochs"] for name, c in record["config"]["tasks"].items()}
@@ -513,7 +518,9 @@ def report(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
 ) -> None:
     """Tables, statistics and figures (report.md, report.html, CSVs) of runs, from their files."""
-    from pggbench import report as reporting  # reads run files only, never the training code
+    from pggbench import (
+        report as reporting,  # reads run files only, never the training code
+    )
 
     if reps < 100:
         fail(f"--reps must be at least 100 (got {reps})")

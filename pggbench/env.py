@@ -129,7 +129,9 @@ class _HandStepper:
 
     @staticmethod
     def fits(env) -> bool:
-        from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate import MujocoManipulateEnv
+        from gymnasium_robotics.envs.shadow_dexterous_hand.manipulate import (
+            MujocoManipulateEnv,
+        )
 
         return isinstance(env, MujocoManipulateEnv) and not env.relative_control
 

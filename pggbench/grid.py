@@ -21,8 +21,14 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
-from pggbench.rundir import (cell_folder, claim_run_dir, new_run_record, now, read_run,
-                             write_json)
+from pggbench.rundir import (
+    cell_folder,
+    claim_run_dir,
+    new_run_record,
+    now,
+    read_run,
+    write_json,
+)
 from pggbench.task import Task
 from pggbench.train import METHODS, Cell, Config, train_cell
 

@@ -63,13 +63,14 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from pggbench.rundir import replacing
 
 RECORDING = "goals.rrd"
 APPLICATION_ID = "pggbench"
@@ -494,14 +495,8 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None) -> Path
         and files.metrics["pgg_goal_distance"].notna().any()
 
     out = cell_dir / RECORDING
-    fd, tmp = tempfile.mkstemp(dir=cell_dir, prefix=f".{RECORDING}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with replacing(out) as tmp:
         _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, pgg)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out
 
 
@@ -580,10 +575,7 @@ def rerun_executable() -> list[str]:
 
 def merge_recordings(recordings: list[Path], out: Path) -> Path:
     """One .rrd holding every given recording, each with its own recording id (atomic)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with replacing(out) as tmp:
         if len(recordings) == 1:
             shutil.copyfile(recordings[0], tmp)
         else:
@@ -591,10 +583,6 @@ def merge_recordings(recordings: list[Path], out: Path) -> Path:
                                    "-o", tmp], capture_output=True, text=True)
             if done.returncode != 0:
                 raise RuntimeError(f"rerun rrd merge failed: {done.stderr.strip()[-500:]}")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out
 
 

@@ -45,9 +45,17 @@ import pandas as pd
 
 from pggbench.rundir import write_atomic
 from pggbench.stats import (  # noqa: F401  (first_learned, distance_auc: report.<name> as before)
-    DEFAULT_REPS, distance_auc, first_learned, iqm, mann_whitney,
-    probability_of_improvement, probability_of_improvement_ci, seed_results, smallest_p,
-    stratified_bootstrap_ci)
+    DEFAULT_REPS,
+    distance_auc,
+    first_learned,
+    iqm,
+    mann_whitney,
+    probability_of_improvement,
+    probability_of_improvement_ci,
+    seed_results,
+    smallest_p,
+    stratified_bootstrap_ci,
+)
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
 OPTIONAL_METRICS = ("pgg_goal_distance",)  # absent in non-PGG cells of older runs

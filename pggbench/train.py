@@ -9,9 +9,7 @@ interrupted cell resumes and ends exactly as if it had never stopped.
 from __future__ import annotations
 
 import dataclasses
-import os
 import random
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -24,10 +22,10 @@ import torch
 from pggbench import pgg
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
-from pggbench.recording import write_cell_recording
 from pggbench.env import TaskEnv, original_target
+from pggbench.recording import write_cell_recording
 from pggbench.replay import Episode, ReplayBuffer
-from pggbench.rundir import write_csv, write_json
+from pggbench.rundir import replacing, write_csv, write_json
 from pggbench.task import Task, TaskError
 
 
@@ -306,14 +304,8 @@ class Cell:
             env.load_state_dict(env_state)
 
     def save_checkpoint(self, cell_dir: Path) -> None:
-        fd, tmp = tempfile.mkstemp(dir=cell_dir, prefix=f".{CHECKPOINT}.", suffix=".tmp")
-        os.close(fd)
-        try:
+        with replacing(cell_dir / CHECKPOINT) as tmp:
             torch.save(self.state_dict(), tmp)
-            os.replace(tmp, cell_dir / CHECKPOINT)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
 
     def close(self) -> None:
         if self.threads is not None:

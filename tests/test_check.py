@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import error_line
 from typer.testing import CliRunner
 
 from pggbench import check, stats
 from pggbench.cli import app
-from helpers import error_line
 
 THRESHOLD = 0.1
 REPO = Path(__file__).resolve().parent.parent

@@ -3,7 +3,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from helpers import error_line, invoke
 
 TASKS = Path(__file__).resolve().parent.parent / "tasks"

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from helpers import invoke
 
 from pggbench.rundir import claim_run_dir
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
-from helpers import invoke
 
 CLOCK = ["wall_time_s"]  # the only column measured by a clock
 PGGBENCH = [sys.executable, "-m", "pggbench.cli"]

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from helpers import invoke
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed: pip install 'pggbench[ray]'")

@@ -13,13 +13,19 @@ import mujoco
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import error_line, invoke
 from rerun.chunk import RrdReader
 
 from pggbench import recording
-from pggbench.recording import (EGG_HALF_SIZES, egg_tips, keep_every, rerun_quaternion,
-                                rotation_matrices, write_cell_recording)
+from pggbench.recording import (
+    EGG_HALF_SIZES,
+    egg_tips,
+    keep_every,
+    rerun_quaternion,
+    rotation_matrices,
+    write_cell_recording,
+)
 from pggbench.rundir import write_csv, write_json
-from helpers import error_line, invoke
 
 RUN_ID = "20260101-000000-abcdef"
 COMMIT = "0123456789abcdef0123456789abcdef01234567"

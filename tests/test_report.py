@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import error_line
 from typer.testing import CliRunner
 
 from pggbench import report
 from pggbench.cli import app
-from helpers import error_line
 
 THRESHOLD = 0.1
 STEPS = 100  # env steps per epoch
