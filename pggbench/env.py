@@ -76,12 +76,12 @@ class TaskEnv:
     def reset(self) -> Step:
         if self._fast is not None and self._fast.start is not None:
             observation, achieved = self._fast.restart()
-            return Step(observation, self._goal_of(achieved), self._on_palm(), self._no_goal)
+            return Step(observation, self._goal_of(achieved), self._on_palm(), self._env_goal)
         options = self.task.env.reset_options or None
         obs, _ = self._env.reset(seed=self._seed, options=options)
         self._seed = None  # seed once; later resets continue the env's own stream
         first = self._step_of(obs)
-        self._no_goal = first.env_goal  # the env's goal cannot change within an episode here
+        self._env_goal = first.env_goal  # the env samples its goal at reset only
         if self._fast is not None and self.task.single_goal and self._fast.fixed_start:
             self._fast.remember_start()
         return first
@@ -89,7 +89,7 @@ class TaskEnv:
     def step(self, action: np.ndarray) -> Step:
         if self._fast is not None:
             observation, achieved = self._fast.step(action)
-            return Step(observation, self._goal_of(achieved), self._on_palm(), self._no_goal)
+            return Step(observation, self._goal_of(achieved), self._on_palm(), self._env_goal)
         obs, *_ = self._env.step(action)
         return self._step_of(obs)
 
