@@ -670,6 +670,16 @@ def _threshold_lines(ax, thresholds: list[float]) -> None:
                     xytext=(0, 2), textcoords="offset points", fontsize=8, color="0.3")
 
 
+def _series_curves(ax, data: Dataset, task: str, in_task: pd.DataFrame, styles: dict, x: str,
+                   metric: str, band: bool = True) -> None:
+    """One curve per series of the task: the metric's mean over seeds (and its +-std band)."""
+    for s in data.series_of(task):
+        c = in_task[in_task["series"] == s]
+        if len(c):
+            _curve(ax, c[x], c[f"{metric}_mean"], c[f"{metric}_std"], c["n"], *styles[s],
+                   _n_label(s, c["n"]), band=band)
+
+
 def figure_distance(data: Dataset, curves: pd.DataFrame, x: str = "env_steps"):
     """Paper Fig. 3 style: per task, each series' mean final distance over seeds with a +-std
     band, the threshold line; x in env steps (with epochs on top) or in epochs."""
@@ -679,11 +689,7 @@ def figure_distance(data: Dataset, curves: pd.DataFrame, x: str = "env_steps"):
     figure, axes = _panels(len(data.tasks))
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
-        for s in data.series_of(task):
-            c = in_task[in_task["series"] == s]
-            if len(c):
-                _curve(ax, c[x], c["final_distance_mean"], c["final_distance_std"], c["n"],
-                       *styles[s], _n_label(s, c["n"]))
+        _series_curves(ax, data, task, in_task, styles, x, "final_distance")
         _threshold_lines(ax, _thresholds(data, task))
         ax.set_title(task)
         ax.set_ylabel(_distance_label(data, task) + ", mean +- std")
@@ -710,12 +716,8 @@ def figure_success(data: Dataset, curves: pd.DataFrame):
     figure, axes = _panels(len(data.tasks))
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
-        for s in data.series_of(task):
-            c = in_task[in_task["series"] == s]
-            if len(c):
-                # no band: a seed's success rate is mostly 0 or 1, the std says little more
-                _curve(ax, c["env_steps"], c["success_rate_mean"], c["success_rate_std"],
-                       c["n"], *styles[s], _n_label(s, c["n"]), band=False)
+        # no band: a seed's success rate is mostly 0 or 1, the std says little more
+        _series_curves(ax, data, task, in_task, styles, "env_steps", "success_rate", band=False)
         ax.set_title(task)
         ax.set_ylabel("success rate, mean over seeds")
         ax.set_ylim(-0.03, 1.03)
