@@ -357,7 +357,7 @@ def show(
     runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
 ) -> None:
     """Show one run's cells: status, epochs done, latest final distance and success rate."""
-    from pggbench.grid import _latest_metrics
+    from pggbench.grid import latest_metrics
     from pggbench.rundir import read_run
 
     run_dir = Path(run_name) if ("/" in run_name or Path(run_name).is_dir()) else runs_dir / run_name
@@ -374,7 +374,7 @@ def show(
     table = Table("task", "method", "seed", "status", "epoch", "env steps", "final distance",
                   "success rate", "wall time")
     for cell in cells:
-        latest = _latest_metrics(run_dir / cell["folder"] / "metrics.csv")
+        latest = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
         table.add_row(cell["task"], cell["method"], str(cell["seed"]), cell["status"],
                       f"{latest['epoch']}/{epochs[cell['task']]}" if latest else
                       f"0/{epochs[cell['task']]}",

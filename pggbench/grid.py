@@ -195,7 +195,7 @@ def run_cells(run_dir: Path, backend: Backend,
                     save()
                     emit("start", cell)
                 if cell["status"] == "running":
-                    latest = _latest_metrics(folder / "metrics.csv")
+                    latest = latest_metrics(folder / "metrics.csv")
                     if latest is not None and latest["epoch"] != seen_epochs.get(id(cell)):
                         seen_epochs[id(cell)] = latest["epoch"]
                         cell["latest"] = latest
@@ -212,7 +212,7 @@ def run_cells(run_dir: Path, backend: Backend,
                 cell.update(status=result["status"], finished=now())
                 if result["status"] != FINISHED:
                     cell.update(error=result["error"], traceback=result["traceback"])
-                cell["latest"] = _latest_metrics(run_dir / cell["folder"] / "metrics.csv")
+                cell["latest"] = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
                 ended = dict(cell)
                 cell.pop("latest", None)  # progress only: not part of run.json
                 save()
@@ -238,7 +238,7 @@ def _started(folder: Path, attempt: str) -> bool:
         return False
 
 
-def _latest_metrics(path: Path) -> dict | None:
+def latest_metrics(path: Path) -> dict | None:
     """The newest metrics row of a cell, read without pandas (cheap, polled twice a second)."""
     try:
         lines = path.read_text().splitlines()

@@ -31,6 +31,12 @@ def start(*args, **kwargs) -> subprocess.Popen:
                             stderr=subprocess.STDOUT, text=True, start_new_session=True, **kwargs)
 
 
+def start_tiny_run(tmp_path: Path, task_file: Path, method: str) -> subprocess.Popen:
+    """A real `pggbench run` of one cell in run 'r', in its own process group."""
+    return start("run", "--task", task_file, "--methods", method, "--seeds", 1, "--preset",
+                 "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+
+
 def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: float = 120) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -60,8 +66,7 @@ def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
 
 def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_cell(tmp_path, tiny_task):
     task_file = tiny_task(epochs=6, cycles=6)
-    process = start("run", "--task", task_file, "--methods", "pgg", "--seeds", 1, "--preset",
-                    "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    process = start_tiny_run(tmp_path, task_file, "pgg")
     cell = tmp_path / "r" / "tiny" / "pgg" / "seed_0"
     wait_for_rows(cell / "metrics.csv", 2, process)
     time.sleep(0.3)  # into the third epoch
@@ -119,8 +124,7 @@ def test_a_failing_cell_is_recorded_and_the_others_go_on(tmp_path, tiny_task):
 
 def test_ctrl_c_keeps_checkpoints_prints_the_resume_command_and_exits_130(tmp_path, tiny_task):
     task_file = tiny_task(epochs=50, cycles=4)
-    process = start("run", "--task", task_file, "--methods", "her", "--seeds", 1, "--preset",
-                    "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    process = start_tiny_run(tmp_path, task_file, "her")
     cell = tmp_path / "r" / "tiny" / "her" / "seed_0"
     wait_for_rows(cell / "metrics.csv", 1, process)
     os.killpg(process.pid, signal.SIGINT)
