@@ -11,24 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
+from pggbench.networks import MLP
 from pggbench.normalizer import Normalizer
 from pggbench.replay import Batch
 
 
-def mlp(sizes: list[int], out_activation: nn.Module | None = None) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    if out_activation is not None:
-        layers.append(out_activation)
-    return nn.Sequential(*layers)
-
-
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16")  # the learner's compute dtype; weights and Adam stay fp32
 
 
 @dataclass
@@ -46,26 +35,22 @@ class DDPG:
         self.device = torch.device(device)
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
-        # bf16 autocast: matmuls in bfloat16 (AMX/tensor cores), weights and Adam in fp32
-        self.autocast = precision == "bf16"
         self.action_max, self.gamma, self.polyak, self.action_l2 = action_max, gamma, polyak, action_l2
         self.clip_obs = clip_obs
         self.clip_return = 1.0 / (1.0 - gamma)
         self.obs_normalizer = Normalizer(obs_dim, norm_eps, norm_clip)
         self.goal_normalizer = Normalizer(goal_dim, norm_eps, norm_clip)
         inputs = obs_dim + goal_dim
-        self.actor = mlp([inputs, *hidden, action_dim], nn.Tanh()).to(self.device)
-        self.critic = mlp([inputs + action_dim, *hidden, 1]).to(self.device)
-        self.actor_target = mlp([inputs, *hidden, action_dim], nn.Tanh()).to(self.device)
-        self.critic_target = mlp([inputs + action_dim, *hidden, 1]).to(self.device)
+        self.action_columns = slice(inputs, inputs + action_dim)  # of the critic's input
+        self.actor = MLP([inputs, *hidden, action_dim], True, self.device, precision)
+        self.critic = MLP([inputs + action_dim, *hidden, 1], False, self.device, precision)
+        self.actor_target = MLP([inputs, *hidden, action_dim], True, self.device, precision)
+        self.critic_target = MLP([inputs + action_dim, *hidden, 1], False, self.device, precision)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
-        for net in (self.actor_target, self.critic_target):
-            net.requires_grad_(False)
-        # fused: one kernel for all parameters instead of a dozen small ops per tensor
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr_actor, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=lr_critic,
-                                                 fused=True)
+        # fused: one kernel over the network's one flat parameter tensor
+        self.actor_optimizer = torch.optim.Adam([self.actor.params], lr=lr_actor, fused=True)
+        self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=lr_critic, fused=True)
 
     def _inputs(self, observations: np.ndarray, goals: np.ndarray) -> torch.Tensor:
         o = self.obs_normalizer.normalize(np.clip(observations, -self.clip_obs, self.clip_obs))
@@ -77,43 +62,48 @@ class DDPG:
         """Deterministic actions for a batch of (observation, goal), always in fp32."""
         return self.actor(self._inputs(observations, goals)).cpu().numpy() * self.action_max
 
+    @torch.no_grad()
     def update(self, batch: Batch) -> UpdateStats:
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast):
-            return self._update(batch)
-
-    def _update(self, batch: Batch) -> UpdateStats:
+        """One critic step, then one actor step against the updated critic."""
         x = self._inputs(batch.observations, batch.goals)
         x_next = self._inputs(batch.next_observations, batch.goals)
         actions = torch.from_numpy(batch.actions / self.action_max).to(self.device)
         rewards = torch.from_numpy(batch.rewards).to(self.device).unsqueeze(-1)
+        n = x.shape[0]
 
-        with torch.no_grad():
-            next_actions = self.actor_target(x_next)
-            q_next = self.critic_target(torch.cat([x_next, next_actions], dim=-1)).float()
-            y = (rewards + self.gamma * q_next).clamp_(-self.clip_return, 0.0)
-        q = self.critic(torch.cat([x, actions], dim=-1)).float()
-        critic_loss = (q - y).pow(2).mean()
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        next_actions, _ = self.actor_target.forward(x_next)
+        q_next, _ = self.critic_target.forward(torch.cat([x_next.to(next_actions.dtype),
+                                                          next_actions], dim=-1))
+        y = (rewards + self.gamma * q_next.float()).clamp_(-self.clip_return, 0.0)
+
+        # critic: mean (Q(o, g, a) - y)^2
+        q, critic_inputs = self.critic.forward(torch.cat([x, actions], dim=-1))
+        td = q.float() - y
+        self.critic.backward(td * (2.0 / n), critic_inputs)
         self.critic_optimizer.step()
+        self.critic.sync()
 
-        pi = self.actor(x)
-        # the actor's gradient flows through the critic's activations, not into its weights:
-        # freezing them skips a third of the critic's backward matmuls
-        self.critic.requires_grad_(False)
-        q_pi = self.critic(torch.cat([x, pi], dim=-1)).float()
-        actor_loss = -q_pi.mean() + self.action_l2 * pi.float().pow(2).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.critic.requires_grad_(True)
+        # actor: -mean Q(o, g, pi(o, g)) + action_l2 * mean pi^2; the gradient flows through the
+        # critic's activations to the action, never into the critic's weights
+        pi, actor_inputs = self.actor.forward(x)
+        q_pi, pi_inputs = self.critic.forward(torch.cat([x.to(pi.dtype), pi], dim=-1))
+        dq = torch.full_like(q_pi, -1.0 / n)
+        pi32 = pi.float()
+        d_pi = self.critic.backward(dq, pi_inputs, weights=False, input_columns=self.action_columns)
+        d_pi = d_pi.float() + pi32 * (2.0 * self.action_l2 / pi32.numel())
+        self.actor.backward(d_pi, actor_inputs)
         self.actor_optimizer.step()
-        return UpdateStats(critic_loss.item(), actor_loss.item(), q.mean().item())
+        self.actor.sync()
+
+        actor_loss = -q_pi.float().mean() + self.action_l2 * pi32.pow(2).mean()
+        critic_loss, actor_loss, mean_q = torch.stack(
+            [td.pow(2).mean(), actor_loss, q.float().mean()]).tolist()
+        return UpdateStats(critic_loss, actor_loss, mean_q)
 
     @torch.no_grad()
     def update_targets(self) -> None:
-        for net, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            for p, p_target in zip(net.parameters(), target.parameters()):
-                p_target.mul_(self.polyak).add_(p, alpha=1.0 - self.polyak)
+        self.actor_target.soft_update(self.actor, self.polyak)
+        self.critic_target.soft_update(self.critic, self.polyak)
 
     def state_dict(self) -> dict:
         nets = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer",

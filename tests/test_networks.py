@@ -1,0 +1,104 @@
+"""The hand-written backward pass against torch autograd on the same weights."""
+
+import pytest
+import torch
+from torch import nn
+
+from pggbench.networks import MLP
+
+SIZES = [9, 16, 16, 3]
+
+
+def autograd_twin(net: MLP) -> nn.Sequential:
+    """nn.Sequential with net's weights: the reference the backward pass is checked against."""
+    layers: list[nn.Module] = []
+    for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+        linear = nn.Linear(w.shape[1], w.shape[0]).double()
+        with torch.no_grad():
+            linear.weight.copy_(w)
+            linear.bias.copy_(b)
+        layers += [linear] + ([nn.ReLU()] if i < len(net.weights) - 1 else [])
+    if net.tanh_out:
+        layers.append(nn.Tanh())
+    return nn.Sequential(*layers)
+
+
+@pytest.mark.parametrize("tanh_out", [False, True])
+def test_gradients_equal_autograd(tanh_out):
+    torch.manual_seed(0)
+    net = MLP(SIZES, tanh_out, torch.device("cpu"))
+    twin = autograd_twin(net)
+    x = torch.randn(32, SIZES[0])
+    upstream = torch.randn(32, SIZES[-1])
+
+    y, inputs = net.forward(x)
+    grad_x = net.backward(upstream, inputs, input_columns=slice(5, 9))
+
+    x64 = x.double().requires_grad_(True)
+    y64 = twin(x64)
+    (y64 * upstream.double()).sum().backward()
+    torch.testing.assert_close(y.double(), y64.detach(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(grad_x.double(), x64.grad[:, 5:9], rtol=1e-4, atol=1e-6)
+    linears = [m for m in twin if isinstance(m, nn.Linear)]
+    for layer, linear in enumerate(linears):
+        weight_grad = net.grad[sum(o * i + o for o, i in zip(SIZES[1:layer + 1], SIZES[:layer]))
+                               :][: linear.weight.numel()].view_as(linear.weight)
+        torch.testing.assert_close(weight_grad.double(), linear.weight.grad, rtol=1e-4, atol=1e-6)
+    # every parameter's gradient, flattened in the same (weight, bias) order as params
+    flat = torch.cat([t.grad.flatten() for m in linears for t in (m.weight, m.bias)])
+    torch.testing.assert_close(net.grad.double(), flat, rtol=1e-4, atol=1e-6)
+
+
+def test_backward_without_weights_leaves_grad_alone():
+    torch.manual_seed(0)
+    net = MLP(SIZES, False, torch.device("cpu"))
+    net.grad.fill_(7.0)
+    y, inputs = net.forward(torch.randn(4, SIZES[0]))
+    net.backward(torch.ones_like(y), inputs, weights=False, input_columns=slice(0, 2))
+    assert torch.all(net.grad == 7.0)
+
+
+def test_bf16_gradients_are_as_accurate_as_autocast():
+    """bf16 rounds every matmul's inputs (an 8-bit mantissa), so the gradients drift from fp32;
+    the drift should be no worse than that of torch's own bf16 autocast on the same network."""
+    torch.manual_seed(0)
+    net32 = MLP([65, 256, 256, 20], True, torch.device("cpu"))
+    net16 = MLP([65, 256, 256, 20], True, torch.device("cpu"), precision="bf16")
+    net16.load_state_dict(net32.state_dict())
+    x, upstream = torch.randn(256, 65), torch.randn(256, 20)
+    for net in (net32, net16):
+        y, inputs = net.forward(x)
+        net.backward(upstream, inputs)
+    assert net16.grad.dtype == torch.float32
+
+    twin = autograd_twin(net32).float()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        (twin(x).float() * upstream).sum().backward()
+    autocast = torch.cat([p.grad.flatten() for p in twin.parameters()])
+
+    def drift(grad):
+        return float((grad - net32.grad).norm() / net32.grad.norm())
+
+    assert 0 < drift(net16.grad) < 1.5 * drift(autocast)
+
+
+def test_call_uses_fp32_master_weights():
+    torch.manual_seed(0)
+    net = MLP(SIZES, True, torch.device("cpu"), precision="bf16")
+    x = torch.randn(5, SIZES[0])
+    expected = autograd_twin(net)(x.double()).float()
+    torch.testing.assert_close(net(x), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_soft_update_and_state_dict():
+    torch.manual_seed(0)
+    net, target = MLP(SIZES, False, torch.device("cpu")), MLP(SIZES, False, torch.device("cpu"))
+    before = target.params.clone()
+    target.soft_update(net, polyak=0.95)
+    torch.testing.assert_close(target.params, 0.95 * before + 0.05 * net.params)
+    copy = MLP(SIZES, False, torch.device("cpu"), precision="bf16")
+    copy.load_state_dict(net.state_dict())
+    assert torch.equal(copy.params, net.params)
+    assert torch.equal(copy._compute, net.params.to(torch.bfloat16))  # the bf16 copy follows
+    with pytest.raises(ValueError, match="sizes"):
+        MLP([9, 8, 3], False, torch.device("cpu")).load_state_dict(net.state_dict())
