@@ -95,17 +95,32 @@ class ReplayBuffer:
     ARRAYS = ("observations", "achieved_goals", "actions", "desired_goals", "on_palm",
               "target_distances")
 
-    def state_dict(self) -> dict:
-        n = self.n_episodes  # only the filled slots: a young buffer checkpoints small
-        state = {name: getattr(self, name)[:n].copy() for name in self.ARRAYS}
-        state.update(n_episodes=n, n_stored=self.n_stored, next=self._next)
-        return state
+    def chunk(self, start: int) -> dict[str, np.ndarray]:
+        """The episodes stored since the buffer had stored `start` episodes, oldest first: what
+        a checkpoint writes each epoch instead of the whole buffer."""
+        if not max(0, self.n_stored - self.capacity) <= start <= self.n_stored:
+            raise ValueError(f"episodes from {start} on are not all in the buffer any more")
+        slots = np.arange(start, self.n_stored) % self.capacity  # the ring: slot = index % capacity
+        return {"start": np.array(start), **{name: getattr(self, name)[slots]
+                                              for name in self.ARRAYS}}
 
-    def load_state_dict(self, state: dict) -> None:
-        n = state["n_episodes"]
-        for name in self.ARRAYS:
-            getattr(self, name)[:n] = state[name]
-        self.n_episodes, self.n_stored, self._next = n, state["n_stored"], state["next"]
+    def restore(self, chunks: list[dict[str, np.ndarray]], n_stored: int) -> None:
+        """Refill an empty buffer from chunk()s, oldest first, to the state after n_stored episodes."""
+        first = max(0, n_stored - self.capacity)  # the oldest episode still in the ring
+        covered = first
+        for chunk in chunks:
+            start = int(chunk["start"])
+            stored = start + np.arange(len(chunk["observations"]))
+            if start > covered:
+                break
+            keep = (stored >= first) & (stored < n_stored)
+            for name in self.ARRAYS:
+                getattr(self, name)[stored[keep] % self.capacity] = chunk[name][keep]
+            covered = max(covered, int(stored[-1]) + 1 if len(stored) else covered)
+        if covered < n_stored:
+            raise ValueError(f"the replay chunks hold episodes up to {covered}, not {n_stored}")
+        self.n_stored, self.n_episodes = n_stored, min(n_stored, self.capacity)
+        self._next = n_stored % self.capacity
 
     def filled(self) -> slice:
         return slice(0, self.n_episodes)

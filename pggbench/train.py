@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import random
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -114,6 +115,8 @@ def make_agent(env: TaskEnv, config: Config) -> DDPG:
 
 
 CHECKPOINT = "checkpoint.pt"
+CHECKPOINT_FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
+REPLAY_DIR = "replay"
 RECORD_EVERY_S = 30.0
 
 
@@ -148,6 +151,8 @@ class Cell:
         self.eval_rows: list[dict] = []
         self.eval_paths: list[dict] = []
         self.cycle_rows: list[dict] = []
+        # (file in replay/, first and end stored-episode index) of the checkpointed episodes
+        self.replay_chunks: list[tuple[str, int, int]] = []
 
     @property
     def T(self) -> int:
@@ -277,26 +282,36 @@ class Cell:
         }
 
     def state_dict(self) -> dict:
+        """Everything but the replay buffer's episodes, which live in replay/ chunk files."""
         return {
+            "format": CHECKPOINT_FORMAT,
             "describe": self.describe(),
             "counters": (self.epoch, self.env_steps, self.updates, self.wall_time_s),
             "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
             "agent": self.agent.state_dict(),
-            "buffer": self.buffer.state_dict(),
+            "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks)},
             "rng": (self.rng.bit_generator.state, random.getstate(), torch.get_rng_state()),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
         }
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, replay_dir: Path) -> None:
         def comparable(description: dict) -> dict:  # a resumed cell may train more epochs
             return {**description, "config": {**description["config"], "epochs": None}}
 
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"the checkpoint has format {state.get('format', 1)}, this pggbench "
+                             f"reads format {CHECKPOINT_FORMAT}: start a new run")
         if comparable(state["describe"]) != comparable(self.describe()):
             raise ValueError("the checkpoint belongs to another cell or config")
         self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
         self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
         self.agent.load_state_dict(state["agent"])
-        self.buffer.load_state_dict(state["buffer"])
+        self.replay_chunks = [tuple(c) for c in state["replay"]["chunks"]]
+        chunks = []
+        for name, _, _ in self.replay_chunks:
+            with np.load(replay_dir / name) as chunk:
+                chunks.append(dict(chunk))
+        self.buffer.restore(chunks, state["replay"]["n_stored"])
         self.rng.bit_generator.state, python_state, torch_state = state["rng"]
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
@@ -304,8 +319,36 @@ class Cell:
             env.load_state_dict(env_state)
 
     def save_checkpoint(self, cell_dir: Path) -> None:
+        """The episodes stored since the last checkpoint go to replay/epoch_<k>.npz, the rest of
+        the state to checkpoint.pt; both are renamed into place, and chunk files whose episodes
+        have all left the buffer are removed once the checkpoint that no longer needs them is in
+        place. A full hand buffer is 370 MB; an epoch's new episodes are 1% of that."""
+        replay = cell_dir / REPLAY_DIR
+        replay.mkdir(exist_ok=True)
+        saved = self.replay_chunks[-1][2] if self.replay_chunks else 0
+        oldest = self.buffer.n_stored - self.buffer.capacity
+        saved = max(saved, oldest)  # an epoch may store more episodes than the buffer holds
+        if self.buffer.n_stored > saved:
+            name = f"epoch_{self.epoch:05d}.npz"
+            with replacing(replay / name) as tmp, open(tmp, "wb") as file:
+                np.savez(file, **self.buffer.chunk(saved))
+            self.replay_chunks.append((name, saved, self.buffer.n_stored))
+        self.replay_chunks = [c for c in self.replay_chunks if c[2] > oldest]
         with replacing(cell_dir / CHECKPOINT) as tmp:
             torch.save(self.state_dict(), tmp)
+        needed = {name for name, _, _ in self.replay_chunks}
+        for path in replay.glob("*.npz"):
+            if path.name not in needed:
+                path.unlink()
+
+    def load_checkpoint(self, cell_dir: Path) -> None:
+        self.load_state_dict(torch.load(cell_dir / CHECKPOINT, weights_only=False),
+                             cell_dir / REPLAY_DIR)
+
+    @staticmethod
+    def remove_checkpoint(cell_dir: Path) -> None:
+        (cell_dir / CHECKPOINT).unlink(missing_ok=True)
+        shutil.rmtree(cell_dir / REPLAY_DIR, ignore_errors=True)
 
     def close(self) -> None:
         if self.threads is not None:
@@ -327,7 +370,7 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
         cell_dir.mkdir(parents=True, exist_ok=True)
         checkpoint = cell_dir / CHECKPOINT
         if checkpoint.exists():
-            cell.load_state_dict(torch.load(checkpoint, weights_only=False))
+            cell.load_checkpoint(cell_dir)
             cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
         else:
             write_json(cell_dir / "config.json", cell.describe())
@@ -344,7 +387,7 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
             if on_epoch is not None:
                 on_epoch(row)
         if not keep_checkpoint:
-            checkpoint.unlink(missing_ok=True)
+            cell.remove_checkpoint(cell_dir)
         return cell.metrics
     finally:
         cell.close()

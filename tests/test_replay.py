@@ -70,3 +70,38 @@ def test_ring_buffer_keeps_the_newest_episodes():
     slots = [buffer.add(make_episode(i, rng)) for i in range(5)]
     assert slots == [0, 1, 2, 0, 1] and buffer.n_episodes == 3
     assert sorted(buffer.achieved_goals[:, 0, 0]) == [2.0, 3.0, 4.0]
+
+
+def test_chunks_restore_the_ring_exactly():
+    """A buffer rebuilt from per-epoch chunks equals the one that stored the episodes, also after
+    the ring wrapped, and chunks whose episodes all left the ring are not needed."""
+    task = load_task("fetch-reach-far")
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(task, 10, 3, 4, size=5 * T, target=np.zeros(3))
+    chunks, saved = [], 0
+    for epoch_episodes in (3, 2, 4):  # 9 stored, ring of 5: episodes 4..8 remain
+        for _ in range(epoch_episodes):
+            buffer.add(make_episode(buffer.n_stored, rng))
+        chunks.append(buffer.chunk(saved))
+        saved = buffer.n_stored
+    assert [int(c["start"]) for c in chunks] == [0, 3, 5]
+    rebuilt = ReplayBuffer(task, 10, 3, 4, size=5 * T, target=np.zeros(3))
+    rebuilt.restore(chunks[1:], n_stored=9)  # chunk 0 holds episodes 0-2 only: all gone
+    for name in ReplayBuffer.ARRAYS:
+        assert np.array_equal(getattr(rebuilt, name), getattr(buffer, name)), name
+    assert (rebuilt.n_stored, rebuilt.n_episodes, rebuilt._next) == (9, 5, 4)
+    assert sorted(rebuilt.achieved_goals[:, 0, 0]) == [4.0, 5.0, 6.0, 7.0, 8.0]
+    assert rebuilt.add(make_episode(9, rng)) == buffer.add(make_episode(9, rng))
+
+
+def test_restore_refuses_missing_episodes():
+    task = load_task("fetch-reach-far")
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(task, 10, 3, 4, size=5 * T, target=np.zeros(3))
+    for i in range(4):
+        buffer.add(make_episode(i, rng))
+    late = buffer.chunk(2)
+    with pytest.raises(ValueError, match="up to 0, not 4"):
+        ReplayBuffer(task, 10, 3, 4, size=5 * T, target=np.zeros(3)).restore([late], 4)
+    with pytest.raises(ValueError, match="not all in the buffer"):
+        buffer.chunk(-1)

@@ -12,7 +12,8 @@ CLOCK_COLUMNS = ["wall_time_s"]  # the only column measured by a clock
 
 def tiny(task, **changes):
     config = resolve_config(task, "quick")
-    return dataclasses.replace(config, epochs=2, cycles=2, batches=5, test_rollouts=3, **changes)
+    small = {"epochs": 2, "cycles": 2, "batches": 5, "test_rollouts": 3}
+    return dataclasses.replace(config, **{**small, **changes})
 
 
 @pytest.mark.parametrize("method", ["her", "pgg"])
@@ -71,3 +72,33 @@ def test_bf16_learner_trains_and_stays_finite(tmp_path):
     metrics = train_cell(task, "her", seed=0, config=tiny(task, precision="bf16"),
                          cell_dir=tmp_path)
     assert all(np.isfinite(row["critic_loss"]) for row in metrics)
+
+
+def test_resume_with_a_wrapped_ring_and_only_needed_replay_chunks(tmp_path):
+    """A cell whose ring wrapped resumes from its per-epoch replay chunks to the same files as a
+    cell that never stopped, and replay/ keeps only chunks with episodes still in the ring."""
+    task = load_task("fetch-reach-far")
+    T = task.env.episode_length
+    small = {"buffer_size": 6 * T, "rollouts": 2}  # 4 episodes an epoch, a ring of 6
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=4, **small), cell_dir=tmp_path / "a")
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=2, **small), cell_dir=tmp_path / "b")
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=4, **small), cell_dir=tmp_path / "b")
+    for name in ("eval_episodes.csv", "cycles.csv", "eval_paths.csv"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    # 16 episodes stored, the newest 6 (10-15) kept: epoch 3 holds 8-11, epoch 4 holds 12-15
+    for cell in "ab":
+        assert sorted(p.name for p in (tmp_path / cell / "replay").iterdir()) == [
+            "epoch_00003.npz", "epoch_00004.npz"]
+
+
+def test_an_old_checkpoint_format_is_refused_clearly(tmp_path):
+    import torch
+
+    task = load_task("fetch-reach-far")
+    config = tiny(task, epochs=1)
+    train_cell(task, "her", seed=0, config=config, cell_dir=tmp_path)
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    del state["format"]
+    torch.save(state, tmp_path / "checkpoint.pt")
+    with pytest.raises(ValueError, match="format 1, this pggbench reads format 2"):
+        train_cell(task, "her", seed=0, config=tiny(task, epochs=2), cell_dir=tmp_path)
