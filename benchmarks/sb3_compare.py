@@ -5,7 +5,8 @@ Same task (the egg rotate env with a fixed start), same hyperparameters (3x256 n
 update ratio (40 updates per 2 episodes of 100 steps), one torch thread each, one after the
 other in this process. Prints env steps/s of each (medians of --repeats) and the ratio.
 
-    pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5]
+    pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5] \\
+        [--precisions fp32,bf16] [--out reports/measurements/sb3-compare.json]
 """
 
 from __future__ import annotations
@@ -13,11 +14,13 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import torch
 
 from pggbench.bench import training_steps_per_s
+from pggbench.rundir import write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
 
@@ -52,16 +55,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timed SB3 run")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--precisions", default="fp32,bf16",
+                        help="pggbench learner precisions to measure (SB3 is fp32)")
+    parser.add_argument("--out", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args()
     torch.set_num_threads(1)
     task = load_task("hand-egg-rotate-easy")
-    config = resolve_config(task, "paper")
-    cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
-    ours = training_steps_per_s(task, config, cycles=cycles, repeats=args.repeats)
-    sb3 = sb3_steps_per_s(args.steps, args.repeats)
-    print(f"pggbench DDPG+HER+PGG: {ours:,.0f} env steps/s")
-    print(f"Stable-Baselines3 DDPG + HerReplayBuffer: {sb3:,.0f} env steps/s")
-    print(f"ratio: {ours / sb3:.2f}x (target 2x)")
+    figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats}
+    for precision in args.precisions.split(","):
+        config = resolve_config(task, "paper", {"precision": precision})
+        cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
+        figures[f"pggbench_{precision}_steps_per_s"] = training_steps_per_s(
+            task, config, cycles=cycles, repeats=args.repeats)
+    sb3 = figures["sb3_steps_per_s"] = sb3_steps_per_s(args.steps, args.repeats)
+    print(f"Stable-Baselines3 DDPG + HerReplayBuffer (fp32): {sb3:,.0f} env steps/s")
+    for precision in args.precisions.split(","):
+        ours = figures[f"pggbench_{precision}_steps_per_s"]
+        figures[f"ratio_{precision}"] = ours / sb3
+        print(f"pggbench DDPG+HER+PGG ({precision}): {ours:,.0f} env steps/s, "
+              f"{ours / sb3:.2f}x SB3 (target 2x)")
+    if args.out:
+        write_json(args.out, figures)
 
 
 if __name__ == "__main__":

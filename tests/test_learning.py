@@ -1,11 +1,13 @@
 """The learning gate: on fetch-reach-far, DDPG+HER learns the far fixed target and DDPG does not.
 
-Margins from measured runs (README, "Measured"): with the quick preset (20 epochs), DDPG's mean
-final distance over its last 3 epochs was 0.313, 0.284, 0.306 (seeds 0-2) and it never came
-below the 0.05 threshold; DDPG+HER's was 0.029, 0.028, 0.029, below the threshold from epochs
-14, 14, 15. The bounds below sit between the two with room on both sides (HER under 0.1, more
-than 3x its measured value; DDPG over 0.2, 0.08 under its lowest seed); seeds are fixed, so the
-run is the same every time on the same machine.
+Margins from measured runs (README, "Measured", and benchmarks/gate.toml's draw C): with the
+quick preset (20 epochs), DDPG's mean final distance over its last 3 epochs was 0.315, 0.284,
+0.307 (seeds 0-2) and it never came below the 0.05 threshold; DDPG+HER's was 0.023, 0.037,
+0.037, below the threshold from epochs 15, 15, 12. (An earlier build, another floating-point
+path: DDPG 0.313, 0.284, 0.306; DDPG+HER 0.029, 0.028, 0.029.) The bounds below sit between the
+two with room on both sides (HER under 0.1, more than 2.5x its measured value; DDPG over 0.2,
+0.08 under its lowest seed); seeds are fixed, so the run is the same every time on the same
+machine.
 """
 
 from __future__ import annotations
