@@ -1,7 +1,8 @@
 """Throughput against the machine's limits: physics, collection, learner, end to end, two cells.
 
 Every figure is the median of `repeats` timed runs in this one process (two processes for the
-two-cell figure), and every ratio compares figures measured in the same call.
+two-cell figure), the single-process figures taken round-robin (see interleaved()), and every
+ratio compares figures measured in the same call.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ import os
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import ExitStack
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -31,11 +34,12 @@ def _median_of(repeats: int, measure) -> float:
     return statistics.median(measure() for _ in range(repeats))
 
 
-def physics_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
+def physics_meter(task: Task, stack: ExitStack, steps: int = 500) -> Callable[[], float]:
     """Seconds of one env step's physics alone: mj_step x the env's substeps, nothing else."""
     import mujoco
 
     env = TaskEnv(task, seed=0)
+    stack.callback(env.close)
     raw = env._env
     substeps = getattr(raw, "n_substeps", None) or getattr(raw, "frame_skip", 1)
     env.reset()
@@ -53,15 +57,13 @@ def physics_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
             mujoco.mj_step(raw.model, raw.data, nstep=substeps)
         return (time.perf_counter() - start) / steps
 
-    try:
-        return _median_of(repeats, measure)
-    finally:
-        env.close()
+    return measure
 
 
-def env_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
+def env_step_meter(task: Task, stack: ExitStack, steps: int = 500) -> Callable[[], float]:
     """Seconds of one step through pggbench's env path (TaskEnv.step), random actions."""
     env = TaskEnv(task, seed=0)
+    stack.callback(env.close)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-env.action_max, env.action_max, (steps, env.action_dim))
 
@@ -72,30 +74,26 @@ def env_step_s(task: Task, steps: int = 500, repeats: int = 5) -> float:
             env.step(action)
         return (time.perf_counter() - start) / steps
 
-    try:
-        return _median_of(repeats, measure)
-    finally:
-        env.close()
+    return measure
 
 
-def collection_steps_per_s(task: Task, config: Config, repeats: int = 5) -> float:
+def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[], float]:
     """Env steps/s of the collector: config.rollouts envs, batched actor, exploration noise."""
     cell = Cell(task, "her", 0, config)
-    try:
-        goals = [cell.target] * len(cell.train_envs)
+    stack.callback(cell.close)
+    goals = [cell.target] * len(cell.train_envs)
 
-        def measure() -> float:
-            start = time.perf_counter()
-            collect(cell.train_envs, cell.agent, goals, cell.T, cell.rng, cell.exploration,
-                    cell.threads)
-            return len(cell.train_envs) * cell.T / (time.perf_counter() - start)
+    def measure() -> float:
+        start = time.perf_counter()
+        collect(cell.train_envs, cell.agent, goals, cell.T, cell.rng, cell.exploration,
+                cell.threads)
+        return len(cell.train_envs) * cell.T / (time.perf_counter() - start)
 
-        return _median_of(repeats, measure)
-    finally:
-        cell.close()
+    return measure
 
 
-def update_s(task: Task, config: Config, updates: int = 50, repeats: int = 5) -> float:
+def update_meter(task: Task, config: Config, stack: ExitStack,
+                 updates: int = 50) -> Callable[[], float]:
     """Seconds of one learner update (config's networks and batch size) on a random batch."""
     torch.set_num_threads(config.torch_threads)
     env = TaskEnv(task, seed=0)
@@ -116,26 +114,41 @@ def update_s(task: Task, config: Config, updates: int = 50, repeats: int = 5) ->
             agent.update(batch)
         return (time.perf_counter() - start) / updates
 
-    return _median_of(repeats, measure)
+    return measure
 
 
-def training_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: int = 5) -> float:
+def training_meter(task: Task, config: Config, stack: ExitStack,
+                   cycles: int = 5) -> Callable[[], float]:
     """End-to-end training env steps/s of one cell (PGG goal choice, collection, normaliser,
     replay sampling, the task's updates per cycle), after a warm-up that fills the buffer."""
     cell = Cell(task, "pgg" if task.single_goal else "her", 0, config)
-    try:
-        for c in range(3):
+    stack.callback(cell.close)
+    for c in range(3):
+        cell.run_cycle(c)
+
+    def measure() -> float:
+        start = time.perf_counter()
+        for c in range(cycles):
             cell.run_cycle(c)
+        return cycles * config.rollouts * cell.T / (time.perf_counter() - start)
 
-        def measure() -> float:
-            start = time.perf_counter()
-            for c in range(cycles):
-                cell.run_cycle(c)
-            return cycles * config.rollouts * cell.T / (time.perf_counter() - start)
+    return measure
 
-        return _median_of(repeats, measure)
-    finally:
-        cell.close()
+
+def interleaved(meters: dict[str, Callable[[], float]], repeats: int) -> dict[str, float]:
+    """Median of `repeats` runs of each meter, taken round-robin: on a shared, noisy machine a
+    slow spell then touches every figure, not only the one measured during it, so the ratios
+    between figures hold up better than those of figures measured one after the other."""
+    samples: dict[str, list[float]] = {name: [] for name in meters}
+    for _ in range(repeats):
+        for name, measure in meters.items():
+            samples[name].append(measure())
+    return {name: statistics.median(values) for name, values in samples.items()}
+
+
+def training_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: int = 5) -> float:
+    with ExitStack() as stack:
+        return _median_of(repeats, training_meter(task, config, stack, cycles))
 
 
 def _training_job(args: tuple) -> float:
@@ -177,12 +190,17 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
     """All figures for one task; see the module docstring."""
     task = load_task(task_name)
     config = resolve_config(task, preset, overrides or {})
+    with ExitStack() as stack:
+        figures = interleaved({
+            "physics": physics_meter(task, stack),
+            "env_path": env_step_meter(task, stack),
+            "collection": collection_meter(task, config, stack),
+            "update": update_meter(task, config, stack),
+            "training": training_meter(task, config, stack),
+        }, repeats)
     T = task.env.episode_length
-    physics = physics_step_s(task, repeats=repeats)
-    env_path = env_step_s(task, repeats=repeats)
-    collection = collection_steps_per_s(task, config, repeats=repeats)
-    update = update_s(task, config, repeats=repeats)
-    training = training_steps_per_s(task, config, repeats=repeats)
+    physics, env_path, collection, update, training = (
+        figures[k] for k in ("physics", "env_path", "collection", "update", "training"))
     steps_per_update = config.rollouts * T / max(config.batches, 1)
     # what the end-to-end rate would be if each part ran at its measured speed, back to back
     bound = 1.0 / (1.0 / collection + update / steps_per_update) if config.batches else collection

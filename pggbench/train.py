@@ -9,6 +9,7 @@ interrupted cell resumes and ends exactly as if it had never stopped.
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
 import shutil
 import time
@@ -76,7 +77,7 @@ class Config:
         default=True, metadata={"help": "PGG never picks goals achieved off the palm"})
     torch_threads: int = 1
     device: str = "cpu"
-    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (autocast matmuls)"})
+    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (bf16 matmuls, fp32 weights)"})
     env_threads: int = field(default=1, metadata={
         "help": "threads stepping a cell's envs (MuJoCo releases the GIL)"})
 
@@ -129,6 +130,10 @@ class Cell:
         if self.method.pgg and not task.single_goal:
             raise TaskError(f"PGG needs a single fixed target; task {task.name} samples its goals")
         torch.set_num_threads(config.torch_threads)
+        if config.device.startswith("cuda"):
+            # deterministic cuBLAS needs a fixed workspace, set before its first handle exists;
+            # without it use_deterministic_algorithms makes the first matmul raise
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         torch.use_deterministic_algorithms(True)
         random.seed(seed)
         torch.manual_seed(seed)
