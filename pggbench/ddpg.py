@@ -72,13 +72,12 @@ class DDPG:
         n = x.shape[0]
 
         next_actions, _ = self.actor_target.forward(x_next)
-        q_next, _ = self.critic_target.forward(torch.cat([x_next.to(next_actions.dtype),
-                                                          next_actions], dim=-1))
-        y = (rewards + self.gamma * q_next.float()).clamp_(-self.clip_return, 0.0)
+        q_next, _ = self.critic_target.forward(torch.cat([x_next, next_actions], dim=-1))
+        y = (rewards + self.gamma * q_next).clamp_(-self.clip_return, 0.0)
 
         # critic: mean (Q(o, g, a) - y)^2
         q, critic_inputs = self.critic.forward(torch.cat([x, actions], dim=-1))
-        td = q.float() - y
+        td = q - y
         self.critic.backward(td * (2.0 / n), critic_inputs)
         self.critic_optimizer.step()
         self.critic.sync()
@@ -86,18 +85,17 @@ class DDPG:
         # actor: -mean Q(o, g, pi(o, g)) + action_l2 * mean pi^2; the gradient flows through the
         # critic's activations to the action, never into the critic's weights
         pi, actor_inputs = self.actor.forward(x)
-        q_pi, pi_inputs = self.critic.forward(torch.cat([x.to(pi.dtype), pi], dim=-1))
+        q_pi, pi_inputs = self.critic.forward(torch.cat([x, pi], dim=-1))
         dq = torch.full_like(q_pi, -1.0 / n)
-        pi32 = pi.float()
         d_pi = self.critic.backward(dq, pi_inputs, weights=False, input_columns=self.action_columns)
-        d_pi = d_pi.float() + pi32 * (2.0 * self.action_l2 / pi32.numel())
+        d_pi += pi * (2.0 * self.action_l2 / pi.numel())
         self.actor.backward(d_pi, actor_inputs)
         self.actor_optimizer.step()
         self.actor.sync()
 
-        actor_loss = -q_pi.float().mean() + self.action_l2 * pi32.pow(2).mean()
+        actor_loss = -q_pi.mean() + self.action_l2 * pi.pow(2).mean()
         critic_loss, actor_loss, mean_q = torch.stack(
-            [td.pow(2).mean(), actor_loss, q.float().mean()]).tolist()
+            [td.pow(2).mean(), actor_loss, q.mean()]).tolist()
         return UpdateStats(critic_loss, actor_loss, mean_q)
 
     @torch.no_grad()

@@ -22,26 +22,42 @@ COMPUTE_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 class MLP:
     """Linear layers with ReLU between them and an optional tanh on the output.
 
-    `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. The forward and
-    backward passes run in the compute dtype; in bf16 they read a bf16 copy of `params`, which
-    `sync()` refreshes after the master copy changed.
+    `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. With bf16, the
+    hidden-to-hidden layers (most of the arithmetic: 2 of 3 matmuls' worth in a 3x256 net) run in
+    bf16 on a bf16 copy of their weights, which `sync()` refreshes after the master copy
+    changed. The first layer stays fp32 so the observation and the goal reach the network at
+    full precision, and the last one so that Q values come out at full precision: they reach
+    1/(1-gamma) = 50 in magnitude, where bf16's step is 0.25, coarser than one step's reward.
     """
 
     def __init__(self, sizes: list[int], tanh_out: bool, device: torch.device,
                  precision: str = "fp32"):
-        self.sizes, self.tanh_out, self.dtype = list(sizes), tanh_out, COMPUTE_DTYPES[precision]
+        self.sizes, self.tanh_out = list(sizes), tanh_out
         shapes = list(zip(sizes[1:], sizes[:-1]))  # (out, in), as nn.Linear's weight
         total = sum(o * i + o for o, i in shapes)
         self.params = torch.empty(total, device=device)
         self.grad = torch.zeros(total, device=device)
         self.params.grad = self.grad  # what torch.optim steps
-        low_precision = self.dtype != torch.float32
-        self._compute = torch.empty(total, device=device, dtype=self.dtype) if low_precision \
-            else self.params
-        self._compute_grad = torch.empty_like(self._compute) if low_precision else self.grad
+        low = COMPUTE_DTYPES[precision]
+        last = len(shapes) - 1
+        self.layer_dtypes = [torch.float32 if layer in (0, last) else low
+                             for layer in range(len(shapes))]
         self.weights, self.biases = self._views(self.params, shapes)
-        self._w, self._b = self._views(self._compute, shapes)
-        self._gw, self._gb = self._views(self._compute_grad, shapes)
+        self._w, self._b = list(self.weights), list(self.biases)
+        self._gw, self._gb = self._views(self.grad, shapes)
+        # the hidden-to-hidden layers sit together in the flat tensor: one slice to cast
+        offsets = [0]
+        for o, i in shapes:
+            offsets.append(offsets[-1] + o * i + o)
+        self._low = slice(offsets[1], offsets[last]) if low != torch.float32 else slice(0, 0)
+        if self._low.stop > self._low.start:
+            self._compute = torch.empty(total, device=device, dtype=low)
+            self._compute_grad = torch.empty_like(self._compute)
+            w, b = self._views(self._compute, shapes)
+            gw, gb = self._views(self._compute_grad, shapes)
+            for layer in range(1, last):
+                self._w[layer], self._b[layer] = w[layer], b[layer]
+                self._gw[layer], self._gb[layer] = gw[layer], gb[layer]
         for (_, fan_in), w, b in zip(shapes, self.weights, self.biases):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation
             w.uniform_(-bound, bound)
@@ -59,32 +75,34 @@ class MLP:
         return weights, biases
 
     def sync(self) -> None:
-        """Refresh the compute copy after `params` changed (an optimiser step, a load)."""
-        if self._compute is not self.params:
-            self._compute.copy_(self.params)
+        """Refresh the low-precision copy after `params` changed (an optimiser step, a load)."""
+        if self._low.stop > self._low.start:
+            self._compute[self._low].copy_(self.params[self._low])
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Output for x in fp32 from the master weights, keeping nothing (acting)."""
-        return self._run(x, self.weights, self.biases, None)
+        h = x
+        for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = F.linear(h, w, b)
+            if layer < len(self.weights) - 1:
+                h = h.relu_()
+        return h.tanh_() if self.tanh_out else h
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Output in the compute dtype, and each layer's input, which backward() needs."""
+        """Output (fp32), and each layer's input in that layer's dtype, which backward() needs."""
         inputs: list[torch.Tensor] = []
-        return self._run(x.to(self.dtype), self._w, self._b, inputs), inputs
-
-    def _run(self, h, weights, biases, inputs):
-        last = len(weights) - 1
-        for layer, (w, b) in enumerate(zip(weights, biases)):
-            if inputs is not None:
-                inputs.append(h)
+        h = x
+        last = len(self._w) - 1
+        for layer, (w, b, dtype) in enumerate(zip(self._w, self._b, self.layer_dtypes)):
+            h = h.to(dtype)
+            inputs.append(h)
             h = F.linear(h, w, b)
             if layer < last:
                 h = h.relu_()
         if self.tanh_out:
             h = h.tanh_()
-        if inputs is not None:
-            inputs.append(h)  # the output: tanh's backward is written in it
-        return h
+        inputs.append(h)  # the output: tanh's backward is written in it
+        return h, inputs
 
     def backward(self, grad_out: torch.Tensor, inputs: list[torch.Tensor],
                  weights: bool = True, input_columns: slice | None = None) -> torch.Tensor | None:
@@ -94,12 +112,13 @@ class MLP:
         `input_columns`, returns d loss / d input for those columns of the input only: the actor's
         loss needs the critic's gradient with respect to the action, not to the observation.
         """
-        g = grad_out.to(self.dtype)
+        g = grad_out.to(inputs[-1].dtype)
         if self.tanh_out:
             g = torch.ops.aten.tanh_backward(g, inputs[-1])
         result = None
         for layer in range(len(self._w) - 1, -1, -1):
             h = inputs[layer]
+            g = g.to(h.dtype)
             if weights:
                 torch.mm(g.t(), h, out=self._gw[layer])
                 torch.sum(g, 0, out=self._gb[layer])
@@ -108,8 +127,8 @@ class MLP:
                 g = torch.ops.aten.threshold_backward(g @ self._w[layer], h, 0)
             elif input_columns is not None:
                 result = g @ self._w[0][:, input_columns]
-        if weights and self._compute_grad is not self.grad:
-            self.grad.copy_(self._compute_grad)
+        if weights and self._low.stop > self._low.start:
+            self.grad[self._low].copy_(self._compute_grad[self._low])
         return result
 
     def soft_update(self, source: MLP, polyak: float) -> None:

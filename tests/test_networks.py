@@ -82,6 +82,19 @@ def test_bf16_gradients_are_as_accurate_as_autocast():
     assert 0 < drift(net16.grad) < 1.5 * drift(autocast)
 
 
+def test_bf16_keeps_the_first_and_last_layers_in_fp32():
+    torch.manual_seed(0)
+    net = MLP([65, 256, 256, 256, 1], False, torch.device("cpu"), precision="bf16")
+    assert net.layer_dtypes == [torch.float32, torch.bfloat16, torch.bfloat16, torch.float32]
+    y, inputs = net.forward(torch.randn(8, 65))
+    assert y.dtype == torch.float32  # Q values at full precision
+    assert [h.dtype for h in inputs[:-1]] == net.layer_dtypes
+    # the bf16 part is exactly the hidden-to-hidden weights and biases
+    assert net._low.stop - net._low.start == 2 * (256 * 256 + 256)
+    two_layers = MLP([65, 64, 1], False, torch.device("cpu"), precision="bf16")
+    assert two_layers.layer_dtypes == [torch.float32, torch.float32]
+
+
 def test_call_uses_fp32_master_weights():
     torch.manual_seed(0)
     net = MLP(SIZES, True, torch.device("cpu"), precision="bf16")
@@ -99,6 +112,7 @@ def test_soft_update_and_state_dict():
     copy = MLP(SIZES, False, torch.device("cpu"), precision="bf16")
     copy.load_state_dict(net.state_dict())
     assert torch.equal(copy.params, net.params)
-    assert torch.equal(copy._compute, net.params.to(torch.bfloat16))  # the bf16 copy follows
+    hidden = copy._low  # the bf16 copy of the hidden layer follows the load
+    assert torch.equal(copy._compute[hidden], net.params[hidden].to(torch.bfloat16))
     with pytest.raises(ValueError, match="sizes"):
         MLP([9, 8, 3], False, torch.device("cpu")).load_state_dict(net.state_dict())
