@@ -163,8 +163,12 @@ def two_cells_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: 
     return sum(rates)
 
 
-def full_buffer_rss_mb(task: Task, config: Config) -> float:
-    """Resident memory of a cell (envs, agent) with its replay buffer full and touched."""
+def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
+    """Resident memory of a cell (envs, agent) with its replay buffer full and touched, and the
+    seconds of a checkpoint then: the first one writes every stored episode, a later one (after
+    one epoch's episodes) only that epoch's, as every epoch of a long run does."""
+    import tempfile
+
     cell = Cell(task, "pgg", 0, config)
     try:
         buffer, T = cell.buffer, cell.T
@@ -177,10 +181,20 @@ def full_buffer_rss_mb(task: Task, config: Config) -> float:
         for _ in range(buffer.capacity):
             buffer.add(episode)
         with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        raise RuntimeError("no VmRSS in /proc/self/status")
+            rss = next(int(line.split()[1]) / 1024 for line in status
+                       if line.startswith("VmRSS:"))
+        with tempfile.TemporaryDirectory() as folder:
+            start = time.perf_counter()
+            cell.save_checkpoint(Path(folder))
+            whole = time.perf_counter() - start
+            for _ in range(config.cycles * config.rollouts):
+                buffer.add(episode)
+            cell.epoch += 1
+            start = time.perf_counter()
+            cell.save_checkpoint(Path(folder))
+            epoch = time.perf_counter() - start
+        return {"full_buffer_rss_mb": rss, "checkpoint_whole_buffer_s": whole,
+                "checkpoint_one_epoch_s": epoch}
     finally:
         cell.close()
 
@@ -229,7 +243,7 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         result.update(two_cells_steps_per_s=two, one_cell_steps_per_s=one,
                       two_cells_vs_one=two / one)
     if memory:
-        result["full_buffer_rss_mb"] = full_buffer_rss_mb(task, config)
+        result.update(full_buffer_figures(task, config))
     return result
 
 
@@ -263,6 +277,9 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
     if "full_buffer_rss_mb" in result:
         rows.append(("resident memory, full 1e6 buffer", f"{result['full_buffer_rss_mb']:,.0f} MB",
                      "target under 1,536 MB"))
+        rows.append(("checkpoint with a full buffer: first / each epoch after",
+                     f"{result['checkpoint_whole_buffer_s']:.2f} s / "
+                     f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
     return rows
 
 
