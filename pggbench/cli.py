@@ -231,7 +231,8 @@ def _print_plan(record: dict, backend, quiet: bool) -> None:
             f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle; {cost}",
             highlight=False)
     if backend.name == "local":
-        where, slots = f"{backend.workers} worker processes", backend.workers
+        where = f"{backend.workers} worker process{'es' if backend.workers != 1 else ''}"
+        slots = backend.workers
     else:
         where, slots = f"Ray ({backend.address or 'local'})", len(todo)
     console.print(f"{len(todo)} cells on {where}: about "

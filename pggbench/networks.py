@@ -23,8 +23,8 @@ class MLP:
     """Linear layers with ReLU between them and an optional tanh on the output.
 
     `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. With bf16, the
-    hidden-to-hidden layers (most of the arithmetic: 2 of 3 matmuls' worth in a 3x256 net) run in
-    bf16 on a bf16 copy of their weights, which `sync()` refreshes after the master copy
+    hidden-to-hidden layers (85% of the multiply-adds of a 3x256 actor or critic) run in bf16 on
+    a bf16 copy of their weights, which `sync()` refreshes after the master copy
     changed. The first layer stays fp32 so the observation and the goal reach the network at
     full precision, and the last one so that Q values come out at full precision: they reach
     1/(1-gamma) = 50 in magnitude, where bf16's step is 0.25, coarser than one step's reward.
