@@ -25,10 +25,17 @@ def metrics(folder: Path) -> pd.DataFrame:
     return pd.read_csv(folder / "metrics.csv").drop(columns=CLOCK)
 
 
+def _as_in_a_terminal() -> None:
+    # a job started in the background by a shell (nohup ... &) inherits SIGINT ignored, and
+    # Python then never raises KeyboardInterrupt: give the run the default, as a terminal does
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(*args, **kwargs) -> subprocess.Popen:
     # own session: the test can signal the driver and its workers together, like a terminal
     return subprocess.Popen([*PGGBENCH, *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True, **kwargs)
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            preexec_fn=_as_in_a_terminal, **kwargs)
 
 
 def start_tiny_run(tmp_path: Path, task_file: Path, method: str) -> subprocess.Popen:
