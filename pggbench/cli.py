@@ -59,8 +59,8 @@ def run(
     device: Annotated[str, typer.Option(help="Torch device for the learner: cpu or cuda.")]
         = "cpu",
     precision: Annotated[str | None, typer.Option(
-        help="Learner arithmetic: fp32, or bf16 (bf16 matmuls, fp32 weights and Adam; faster on "
-        "CPUs with AMX and on GPUs). [default: fp32]")] = None,
+        help="Learner arithmetic: fp32, or bf16 (hidden-to-hidden layers in bf16; weights, Adam, "
+        "first and last layers fp32; faster on CPUs with AMX and on GPUs). [default: fp32]")] = None,
     env_threads: Annotated[int | None, typer.Option(
         help="Threads stepping each cell's envs; 2 puts the physics of one cell on two cores. "
         "[default: 1]")] = None,

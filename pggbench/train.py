@@ -77,7 +77,7 @@ class Config:
         default=True, metadata={"help": "PGG never picks goals achieved off the palm"})
     torch_threads: int = 1
     device: str = "cpu"
-    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (bf16 matmuls, fp32 weights)"})
+    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (hidden-to-hidden layers in bf16)"})
     env_threads: int = field(default=1, metadata={
         "help": "threads stepping a cell's envs (MuJoCo releases the GIL)"})
 

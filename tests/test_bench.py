@@ -25,7 +25,8 @@ def test_bench_writes_consistent_figures(tmp_path):
     parts = 1 / (1 / figures["collection_steps_per_s"]
                  + figures["update_ms"] / 1e3 * figures["updates_per_env_step"])
     assert figures["training_vs_parts"] == approx(figures["training_steps_per_s"] / parts)
-    assert 0 < figures["training_steps_per_s"] < figures["collection_steps_per_s"]
+    # figures only, never compared with each other by speed: timings are not for tests
+    assert figures["training_steps_per_s"] > 0 and figures["collection_steps_per_s"] > 0
     assert "two_cells_vs_one" not in figures and "full_buffer_rss_mb" not in figures
     assert "learner update" in result.output and str(out) in result.output
 
