@@ -41,8 +41,9 @@ def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T:
     for i, s in enumerate(first):
         obs[i, 0], achieved[i, 0], on_palm[i, 0] = s.observation, s.achieved_goal, s.on_palm
     action_max = envs[0].action_max
+    act = agent.policy(desired)
     for t in range(T):
-        u = agent.act(obs[:, t], desired)
+        u = act(obs[:, t])
         if exploration is not None:
             u = u + exploration.noise_eps * action_max * rng.standard_normal(u.shape)
             u = np.clip(u, -action_max, action_max)

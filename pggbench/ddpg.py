@@ -8,6 +8,7 @@ r + gamma * Q'(o', g, pi'(o', g)), clipped to [-1/(1-gamma), 0], the range of re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -60,7 +61,26 @@ class DDPG:
     @torch.no_grad()
     def act(self, observations: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """Deterministic actions for a batch of (observation, goal), always in fp32."""
-        return self.actor(self._inputs(observations, goals)).cpu().numpy() * self.action_max
+        return self.policy(goals)(observations)
+
+    def policy(self, goals: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """act() for one batch of goals held fixed, as over an episode: the goals are normalised
+        once and every call writes the observations into one input buffer. The same actions as
+        act(), while the normalisers stay as they were (they change between collections only).
+        """
+        goals = self.goal_normalizer.normalize(goals)
+        split = self.obs_normalizer.size
+        inputs = np.empty((goals.shape[0], split + goals.shape[1]), np.float32)
+        inputs[:, split:] = goals
+        observed = inputs[:, :split]
+        x = torch.from_numpy(inputs)  # shares the buffer
+
+        def act(observations: np.ndarray) -> np.ndarray:
+            np.clip(observations, -self.clip_obs, self.clip_obs, out=observed)
+            self.obs_normalizer.normalize(observed, out=observed)
+            return self.actor(x.to(self.device)).cpu().numpy() * self.action_max
+
+        return act
 
     @torch.no_grad()
     def update(self, batch: Batch) -> UpdateStats:

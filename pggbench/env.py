@@ -152,6 +152,12 @@ class _HandStepper:
         self.obj_qpos = slice(model.jnt_qposadr[obj], model.jnt_qposadr[obj] + 7)
         self.obj_qvel = slice(model.jnt_dofadr[obj], model.jnt_dofadr[obj] + 6)
         self.action_low, self.action_high = env.action_space.low, env.action_space.high
+        self._control = np.empty(model.nu)
+        # the observation's parts, in ManipulateEnv._get_obs' order
+        sizes = [len(self.robot_qpos), len(self.robot_qvel), 6, 7]  # object: 6 dofs, 7 qpos
+        ends = np.cumsum(sizes)
+        self.observation_parts = [slice(end - size, end) for size, end in zip(sizes, ends)]
+        self.observation_dim = int(ends[-1])
         # with both randomisations off every reset settles into the same state, so after the
         # first one a reset is a copy of that state instead of 10 settling steps of physics
         self.fixed_start = not (env.randomize_initial_position or env.randomize_initial_rotation)
@@ -169,15 +175,21 @@ class _HandStepper:
         return self.observe()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
-        data = self.data
-        achieved = data.qpos[self.obj_qpos].copy()
-        observation = np.concatenate([data.qpos[self.robot_qpos], data.qvel[self.robot_qvel],
-                                      data.qvel[self.obj_qvel], achieved])
-        return observation.astype(np.float32), achieved
+        qpos, qvel = self.data.qpos, self.data.qvel
+        achieved = qpos[self.obj_qpos].copy()
+        observation = np.empty(self.observation_dim, np.float32)
+        parts = self.observation_parts
+        observation[parts[0]] = qpos[self.robot_qpos]
+        observation[parts[1]] = qvel[self.robot_qvel]
+        observation[parts[2]] = qvel[self.obj_qvel]
+        observation[parts[3]] = achieved
+        return observation, achieved
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        data = self.data
-        action = np.clip(action, self.action_low, self.action_high)
-        data.ctrl[:] = np.clip(self.center + action * self.half_range, self.low, self.high)
-        self._mujoco.mj_step(self.model, data, nstep=self.n_substeps)
+        control = self._control  # the env's two clips and its scaling, without temporaries
+        np.clip(action, self.action_low, self.action_high, out=control)
+        np.multiply(control, self.half_range, out=control)
+        np.add(self.center, control, out=control)
+        np.clip(control, self.low, self.high, out=self.data.ctrl)
+        self._mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         return self.observe()

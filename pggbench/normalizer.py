@@ -26,8 +26,11 @@ class Normalizer:
         self.mean = mean.astype(np.float32)
         self.std = np.sqrt(var).astype(np.float32)
 
-    def normalize(self, x: np.ndarray) -> np.ndarray:
-        return np.clip((x - self.mean) / self.std, -self.clip, self.clip).astype(np.float32)
+    def normalize(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """float32 result; with `out` (float32, x's shape, may be x itself) written in place."""
+        out = np.subtract(x, self.mean, out=out)
+        np.divide(out, self.std, out=out)
+        return np.clip(out, -self.clip, self.clip, out=out).astype(np.float32, copy=False)
 
     def state_dict(self) -> dict:
         return {"sum": self.sum.copy(), "sumsq": self.sumsq.copy(), "count": self.count}

@@ -97,3 +97,29 @@ def test_state_dict_round_trip_continues_identically():
     copy.update(batch)
     for name in ("actor", "critic", "actor_target", "critic_target"):
         assert torch.equal(getattr(agent, name).params, getattr(copy, name).params)
+
+
+def test_policy_acts_as_the_formula_step_after_step():
+    """An episode's policy (goals normalised once, one reused input buffer) gives, call after
+    call, the actions of the normalised inputs computed from scratch in float64."""
+    torch.manual_seed(0)
+    agent = DDPG(OBS, GOAL, ACT, 2.0, [16, 16], 1e-3, 1e-3, GAMMA, POLYAK, L2, 3.0, 0.01, 5.0)
+    rng = np.random.default_rng(2)
+    agent.obs_normalizer.update(rng.normal(1.0, 2.0, (50, OBS)))
+    agent.goal_normalizer.update(rng.normal(-1.0, 0.5, (50, GOAL)))
+    goals = rng.normal(size=(4, GOAL))
+    actor = autograd_twin(agent.actor)
+
+    def normalised(x, normalizer):
+        mean, std = normalizer.mean.astype(np.float64), normalizer.std.astype(np.float64)
+        return np.clip((x - mean) / std, -5.0, 5.0)
+
+    act = agent.policy(goals)
+    for _ in range(3):
+        observations = rng.normal(0.0, 4.0, (4, OBS)).astype(np.float32)  # some beyond clip_obs
+        inputs = np.concatenate([normalised(np.clip(observations, -3.0, 3.0), agent.obs_normalizer),
+                                 normalised(goals, agent.goal_normalizer)], axis=-1)
+        with torch.no_grad():
+            expected = actor(torch.from_numpy(inputs)).numpy() * 2.0
+        np.testing.assert_allclose(act(observations), expected, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(agent.act(observations, goals), act(observations))

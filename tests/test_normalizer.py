@@ -28,3 +28,14 @@ def test_state_round_trip():
     b.load_state_dict(a.state_dict())
     np.testing.assert_array_equal(a.mean, b.mean)
     np.testing.assert_array_equal(a.std, b.std)
+
+
+def test_normalize_in_place_equals_the_allocating_form():
+    normalizer = Normalizer(3)
+    rng = np.random.default_rng(2)
+    normalizer.update(rng.normal(2.0, 3.0, (40, 3)))
+    x = rng.normal(0.0, 20.0, (5, 3)).astype(np.float32)
+    expected = normalizer.normalize(x)
+    buffer = x.copy()
+    assert normalizer.normalize(buffer, out=buffer) is buffer
+    np.testing.assert_array_equal(buffer, expected)
