@@ -34,51 +34,82 @@ def _median_of(repeats: int, measure) -> float:
     return statistics.median(measure() for _ in range(repeats))
 
 
-def physics_meter(task: Task, stack: ExitStack, steps: int = 500) -> Callable[[], float]:
-    """Seconds of one env step's physics alone: mj_step x the env's substeps, nothing else."""
+def recorded_actions(task: Task, config: Config, collections: int = 2) -> np.ndarray:
+    """(episodes, T, action_dim): the actions of a fresh cell's training collections (actor plus
+    exploration noise), the motion that the physics and env-path figures replay."""
+    cell = Cell(task, "her", 0, config)
+    try:
+        goals = [cell.target] * len(cell.train_envs)
+        return np.stack([episode.actions for _ in range(collections)
+                         for episode in collect(cell.train_envs, cell.agent, goals, cell.T,
+                                                cell.rng, cell.exploration, cell.threads)])
+    finally:
+        cell.close()
+
+
+def physics_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable[[], float]:
+    """Seconds of one env step's physics alone, mj_step x the env's substeps, on the recorded
+    episodes from the env's reset state: the motion env_step_meter times through pggbench's
+    path. The controls (and mocap targets, for Fetch) that the env's own action mapping gives
+    are recorded once, so a timed step is mj_step after a copy of its inputs and nothing else."""
     import mujoco
 
     env = TaskEnv(task, seed=0)
     stack.callback(env.close)
     raw = env._env
+    model, data = raw.model, raw.data
     substeps = getattr(raw, "n_substeps", None) or getattr(raw, "frame_skip", 1)
-    env.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(50):  # a realistic contact state, not the resting start
-        env.step(rng.uniform(-1, 1, env.action_dim))
-
-    low, high = raw.model.actuator_ctrlrange.T
-    controls = rng.uniform(low, high, (steps, raw.model.nu))  # moving, as in training
+    low, high = model.actuator_ctrlrange.T
+    inputs = [data.ctrl, data.mocap_pos, data.mocap_quat]
+    recorded = []
+    for episode in actions:
+        env.reset()
+        steps = []
+        for action in episode:
+            if hasattr(raw, "_set_action"):  # gymnasium-robotics' robot envs (hand, Fetch)
+                raw._set_action(action)
+            else:
+                data.ctrl[:] = np.clip(action, low, high)
+            steps.append([array.copy() for array in inputs])
+            mujoco.mj_step(model, data, nstep=substeps)
+        recorded.append(steps)
 
     def measure() -> float:
-        start = time.perf_counter()
-        for control in controls:
-            raw.data.ctrl[:] = control
-            mujoco.mj_step(raw.model, raw.data, nstep=substeps)
-        return (time.perf_counter() - start) / steps
+        elapsed = 0.0
+        for steps in recorded:
+            env.reset()
+            start = time.perf_counter()
+            for ctrl, mocap_pos, mocap_quat in steps:
+                data.ctrl, data.mocap_pos, data.mocap_quat = ctrl, mocap_pos, mocap_quat
+                mujoco.mj_step(model, data, nstep=substeps)
+            elapsed += time.perf_counter() - start
+        return elapsed / (actions.shape[0] * actions.shape[1])
 
     return measure
 
 
-def env_step_meter(task: Task, stack: ExitStack, steps: int = 500) -> Callable[[], float]:
-    """Seconds of one step through pggbench's env path (TaskEnv.step), random actions."""
+def env_step_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable[[], float]:
+    """Seconds of one step through pggbench's env path (TaskEnv.step) on the recorded episodes,
+    each from a reset (not timed)."""
     env = TaskEnv(task, seed=0)
     stack.callback(env.close)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-env.action_max, env.action_max, (steps, env.action_dim))
 
     def measure() -> float:
-        env.reset()
-        start = time.perf_counter()
-        for action in actions:
-            env.step(action)
-        return (time.perf_counter() - start) / steps
+        elapsed = 0.0
+        for episode in actions:
+            env.reset()
+            start = time.perf_counter()
+            for action in episode:
+                env.step(action)
+            elapsed += time.perf_counter() - start
+        return elapsed / (actions.shape[0] * actions.shape[1])
 
     return measure
 
 
 def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[], float]:
-    """Env steps/s of the collector: config.rollouts envs, batched actor, exploration noise."""
+    """Env steps/s of the collector: config.rollouts envs, batched actor, exploration noise,
+    resets included."""
     cell = Cell(task, "her", 0, config)
     stack.callback(cell.close)
     goals = [cell.target] * len(cell.train_envs)
@@ -193,7 +224,8 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
             start = time.perf_counter()
             cell.save_checkpoint(Path(folder))
             epoch = time.perf_counter() - start
-        return {"full_buffer_rss_mb": rss, "checkpoint_whole_buffer_s": whole,
+        return {"full_buffer_transitions": buffer.capacity * T, "full_buffer_rss_mb": rss,
+                "checkpoint_whole_buffer_s": whole,
                 "checkpoint_one_epoch_s": epoch}
     finally:
         cell.close()
@@ -204,10 +236,11 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
     """All figures for one task; see the module docstring."""
     task = load_task(task_name)
     config = resolve_config(task, preset, overrides or {})
+    actions = recorded_actions(task, config)
     with ExitStack() as stack:
         figures = interleaved({
-            "physics": physics_meter(task, stack),
-            "env_path": env_step_meter(task, stack),
+            "physics": physics_meter(task, actions, stack),
+            "env_path": env_step_meter(task, actions, stack),
             "collection": collection_meter(task, config, stack),
             "update": update_meter(task, config, stack),
             "training": training_meter(task, config, stack),
@@ -242,8 +275,9 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         one = training_steps_per_s(task, config, repeats=repeats)
         result.update(two_cells_steps_per_s=two, one_cell_steps_per_s=one,
                       two_cells_vs_one=two / one)
-    if memory:
-        result.update(full_buffer_figures(task, config))
+    if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
+        with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+            result.update(pool.submit(full_buffer_figures, task, config).result())
     return result
 
 
@@ -275,7 +309,8 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
                      f"{result['two_cells_vs_one']:.2f}x one cell's "
                      f"{result['one_cell_steps_per_s']:,.0f} (target 1.8x)"))
     if "full_buffer_rss_mb" in result:
-        rows.append(("resident memory, full 1e6 buffer", f"{result['full_buffer_rss_mb']:,.0f} MB",
+        rows.append((f"resident memory, full buffer ({result['full_buffer_transitions']:,} "
+                     "transitions)", f"{result['full_buffer_rss_mb']:,.0f} MB",
                      "target under 1,536 MB"))
         rows.append(("checkpoint with a full buffer: first / each epoch after",
                      f"{result['checkpoint_whole_buffer_s']:.2f} s / "
