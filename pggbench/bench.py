@@ -47,6 +47,20 @@ def recorded_actions(task: Task, config: Config, collections: int = 2) -> np.nda
         cell.close()
 
 
+def _seconds_per_step(env: TaskEnv, episodes, step: Callable) -> float:
+    """Seconds per call of step(item) over each episode's items, each episode from env.reset()
+    (not timed)."""
+    elapsed, count = 0.0, 0
+    for episode in episodes:
+        env.reset()
+        start = time.perf_counter()
+        for item in episode:
+            step(item)
+        elapsed += time.perf_counter() - start
+        count += len(episode)
+    return elapsed / count
+
+
 def physics_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable[[], float]:
     """Seconds of one env step's physics alone, mj_step x the env's substeps, on the recorded
     episodes from the env's reset state: the motion env_step_meter times through pggbench's
@@ -74,18 +88,11 @@ def physics_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable
             mujoco.mj_step(model, data, nstep=substeps)
         recorded.append(steps)
 
-    def measure() -> float:
-        elapsed = 0.0
-        for steps in recorded:
-            env.reset()
-            start = time.perf_counter()
-            for ctrl, mocap_pos, mocap_quat in steps:
-                data.ctrl, data.mocap_pos, data.mocap_quat = ctrl, mocap_pos, mocap_quat
-                mujoco.mj_step(model, data, nstep=substeps)
-            elapsed += time.perf_counter() - start
-        return elapsed / (actions.shape[0] * actions.shape[1])
+    def step(recorded_inputs: list[np.ndarray]) -> None:
+        data.ctrl, data.mocap_pos, data.mocap_quat = recorded_inputs
+        mujoco.mj_step(model, data, nstep=substeps)
 
-    return measure
+    return lambda: _seconds_per_step(env, recorded, step)
 
 
 def env_step_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable[[], float]:
@@ -93,18 +100,7 @@ def env_step_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callabl
     each from a reset (not timed)."""
     env = TaskEnv(task, seed=0)
     stack.callback(env.close)
-
-    def measure() -> float:
-        elapsed = 0.0
-        for episode in actions:
-            env.reset()
-            start = time.perf_counter()
-            for action in episode:
-                env.step(action)
-            elapsed += time.perf_counter() - start
-        return elapsed / (actions.shape[0] * actions.shape[1])
-
-    return measure
+    return lambda: _seconds_per_step(env, actions, env.step)
 
 
 def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[], float]:
