@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import pandas as pd
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -125,10 +126,26 @@ class Baseline(_Rule):
         return self
 
 
+class SuiteRun(BaseModel):
+    """A run a suite makes (`pggbench suite`): the flags of `pggbench run`, by name."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="the run's folder name")
+    task: str = Field(description="task name(s), comma-separated, as --task")
+    methods: str = Field(description="as --methods")
+    seeds: int = Field(ge=1, description="as --seeds")
+    preset: str = Field("paper", description="as --preset")
+    epochs: int | None = Field(None, ge=1, description="as --epochs; raising it later extends "
+                               "the run from its checkpoints")
+
+
 class Rules(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     task: str | None = Field(None, description="the task of every rule that names none")
+    runs: list[SuiteRun] = Field([], description="the runs of a suite: what `pggbench suite` "
+                                 "runs or resumes before it checks these rules")
     absolute: list[Absolute] = []
     relative: list[Relative] = []
     baseline: list[Baseline] = []
@@ -505,14 +522,17 @@ class Checked:
         return {s.lower(): sum(r.status == s for r in self.results) for s in (PASS, FAIL, SKIP)}
 
 
-def run_check(rules_path: Path, run_name: str | None, runs_dir: Path,
+def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path,
               baseline_name: str | None = None, reps: int = DEFAULT_REPS) -> Checked:
-    """Load the rules and the runs (run_name None: the latest run in runs_dir) and evaluate.
+    """Load the rules and the run (run_name None: the latest run in runs_dir) and evaluate.
+    Several runs of different tasks (Figure 3's Easy and Hard runs) are checked as one.
     CheckError or report.ReportError (one line) on bad input."""
     rules = load_rules(rules_path)
-    path = report.resolve_run(run_name, runs_dir) if run_name is not None \
-        else report.latest_run(runs_dir)
-    run = report.load_run(path)
+    names = [run_name] if isinstance(run_name, str) else list(run_name or [])
+    paths = [report.resolve_run(name, runs_dir) for name in names] or \
+        [report.latest_run(runs_dir)]
+    run = merge_runs([report.load_run(p) for p in paths])
+    path = paths[0]
     baseline = None
     if baseline_name is not None:
         base_path = report.resolve_run(baseline_name, runs_dir)
@@ -520,6 +540,24 @@ def run_check(rules_path: Path, run_name: str | None, runs_dir: Path,
             raise CheckError(f"--baseline {baseline_name} is the run being checked")
         baseline = report.load_run(base_path)
     return Checked(rules, run, baseline, evaluate(rules, run, baseline, reps))
+
+
+def merge_runs(runs: list[report.Run]) -> report.Run:
+    """Runs of disjoint tasks as one run (id a+b); a task in two runs is ambiguous."""
+    if len(runs) == 1:
+        return runs[0]
+    seen: dict[str, str] = {}
+    for run in runs:
+        for task in dict.fromkeys(run.cells["task"]):
+            if task in seen:
+                raise CheckError(f"task {task} is in both run {seen[task]} and run {run.id}; "
+                                 "check runs of different tasks together, or one at a time")
+            seen[task] = run.id
+    return report.Run("+".join(r.id for r in runs), runs[0].path, runs[0].record,
+                      pd.concat([r.cells for r in runs], ignore_index=True),
+                      pd.concat([r.metrics for r in runs], ignore_index=True),
+                      pd.concat([r.cycles for r in runs], ignore_index=True),
+                      [n for r in runs for n in r.notes])
 
 
 # -- output ---------------------------------------------------------------------------------------

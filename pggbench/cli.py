@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import re
+import shlex
 import sys
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -11,10 +13,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from pggbench import config as settings  # pydantic only: keeps --help fast
+
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
     "single-goal goal-conditioned tasks.",
     no_args_is_help=True,
+    # plain help text: rich markup would eat "[default: ...]" and "pggbench[ray]"
+    rich_markup_mode=None,
     pretty_exceptions_enable=False,
     add_completion=False,
 )
@@ -37,63 +43,97 @@ def _split(text: str) -> list[str]:
 @app.command()
 def run(
     task: Annotated[str | None, typer.Option(
-        help="Task name(s) from tasks/ or path(s) to task files, comma-separated. "
-        "[default: hand-egg-rotate-easy]")] = None,
+        help="Task name(s) from tasks/ or path(s) to task files, comma-separated.",
+        show_default="hand-egg-rotate-easy")] = None,
     methods: Annotated[str | None, typer.Option(
         help="Comma-separated methods: ddpg, her (DDPG+HER), pgg (DDPG+HER+PGG), "
-        "pgg-noher (DDPG+PGG). [default: ddpg,her,pgg]")] = None,
+        "pgg-noher (DDPG+PGG).", show_default="ddpg,her,pgg")] = None,
     seeds: Annotated[int | None, typer.Option(
-        help="Number of seeds per method: seeds 0..N-1. With --resume: grow the run to N seeds. "
-        "[default: 5]")] = None,
+        help="Number of seeds per method: seeds 0..N-1. With --resume: grow the run to N seeds.",
+        show_default="5")] = None,
     preset: Annotated[str | None, typer.Option(
-        help="Budget preset from the task file (quick, paper, ...). [default: paper]")] = None,
-    epochs: Annotated[int | None, typer.Option(help="Override the preset's epochs.")] = None,
-    gamma: Annotated[float | None, typer.Option(help="Override the discount (default 0.98).")]
+        help="Budget preset from the task file (quick, paper, ...).", show_default="paper")]
         = None,
+    epochs: Annotated[int | None, typer.Option(
+        help="Override the preset's epochs. With --resume: extend every task of the run to N "
+        "epochs (finished cells train on from their checkpoints).",
+        show_default="the preset's")] = None,
+    gamma: Annotated[float | None, typer.Option(
+        help=f"Override the {settings.describe('gamma')}.",
+        show_default=str(settings.default("gamma")))] = None,
     pgg_distance: Annotated[str | None, typer.Option(
-        help="Distance PGG minimises: task (the task's metric) or normalized (Euclidean after "
-        "the goal normaliser).")] = None,
+        help=f"The {settings.describe('pgg_distance')}.",
+        show_default=settings.default("pgg_distance"))] = None,
     pgg_allow_drops: Annotated[bool, typer.Option(
         "--pgg-allow-drops", help="Let PGG pick goals achieved with the object off the palm.")]
         = False,
-    device: Annotated[str, typer.Option(help="Torch device for the learner: cpu or cuda.")]
-        = "cpu",
+    device: Annotated[str, typer.Option(help="Torch device for the learner: cpu, cuda or "
+                                             "cuda:N.")] = "cpu",
     precision: Annotated[str | None, typer.Option(
-        help="Learner arithmetic: fp32, or bf16 (hidden-to-hidden layers in bf16; weights, Adam, "
-        "first and last layers fp32; faster on CPUs with AMX and on GPUs). [default: fp32]")] = None,
+        help=f"The {settings.describe('precision')}; faster on CPUs with AMX and on GPUs.",
+        show_default=settings.default("precision"))] = None,
     env_threads: Annotated[int | None, typer.Option(
-        help="Threads stepping each cell's envs; 2 puts the physics of one cell on two cores. "
-        "[default: 1]")] = None,
+        help=f"The {settings.describe('env_threads')}.",
+        show_default=str(settings.default("env_threads")))] = None,
     workers: Annotated[int | None, typer.Option(
-        help="Cells at once, each in its own process with one torch thread (local backend). "
-        "[default: the number of cores]")] = None,
+        help="Cells at once, each in its own process with one torch thread (local backend).",
+        show_default="the number of cores")] = None,
     backend: Annotated[str, typer.Option(
-        help="local (worker processes on this machine) or ray (Ray tasks; pip install "
-        "'pggbench[ray]').")] = "local",
+        help="local (worker processes on this machine) or ray (Ray tasks; needs "
+        "pip install 'pggbench[ray]'; see docs/ray.md).")] = "local",
     address: Annotated[str | None, typer.Option(
-        help="Ray cluster address host:port (--backend ray); default: start Ray here.")] = None,
+        help="Ray cluster address host:port (--backend ray).",
+        show_default="start Ray here")] = None,
     ray_cpus: Annotated[float, typer.Option(help="CPUs each Ray task reserves.")] = 1.0,
     ray_gpus: Annotated[float | None, typer.Option(
-        help="GPUs each Ray task reserves. [default: 1 with --device cuda, else 0]")] = None,
+        help="GPUs each Ray task reserves.", show_default="1 with --device cuda, else 0")]
+        = None,
     runs_dir: Annotated[Path, typer.Option(help="Where run directories go.")] = Path("runs"),
     run_id: Annotated[str | None, typer.Option(
-        help="Name of the new run directory (default: time stamp and random suffix).")] = None,
+        help="Name of the new run directory.", show_default="time stamp and random suffix")]
+        = None,
     resume: Annotated[str | None, typer.Option(
         help="Finish the unfinished cells of this run (an id in --runs-dir, or a path); "
-        "finished cells are not touched.")] = None,
-    quiet: Annotated[bool, typer.Option(help="Plain log lines instead of progress bars (CI).")]
-        = False,
+        "finished cells are not touched.", show_default=False)] = None,
+    yes: Annotated[bool, typer.Option(
+        "--yes", "-y", help="Start without asking, even a plan estimated at over an hour (a "
+        "terminal asks; a script or CI never does).")] = False,
+    quiet: Annotated[bool, typer.Option(
+        "--quiet", help="Plain log lines instead of progress bars (CI).")] = False,
 ) -> None:
     """Train every (task, method, seed) cell into a new run directory, or resume one."""
+    stage: dict = {"run": None, "training": False}
+    try:
+        _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
+             precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
+             run_id, resume, yes, quiet, stage)
+    except KeyboardInterrupt:  # Ctrl-C at any moment: one message, the state it left, exit 130
+        if stage["run"] is None:
+            message = "interrupted before the run started: nothing was written"
+        elif stage["training"]:
+            message = (f"interrupted: finished cells and checkpoints are kept; resume with\n"
+                       f"  {_resume_command(stage['run'])}")
+        else:
+            message = (f"interrupted before training; the run is unchanged. Resume it with\n"
+                       f"  {_resume_command(stage['run'])}")
+        console.print(message, highlight=False)
+        raise typer.Exit(130) from None
+
+
+def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
+         precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
+         run_id, resume, yes, quiet, stage: dict) -> None:
+    from contextlib import ExitStack
+
     from pggbench import grid
-    from pggbench.task import TaskError, load_task
-    from pggbench.train import METHODS, resolve_config
+    from pggbench.rundir import RunFileError, RunLocked, run_lock, write_json
+    from pggbench.task import TaskError
 
     if workers is not None and workers < 1:
         fail(f"--workers must be at least 1 (got {workers})")
     if backend not in ("local", "ray"):
         fail(f"unknown backend '{backend}'; valid backends: local, ray")
-    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+    if device not in ("cpu", "cuda") and not re.fullmatch(r"cuda:\d+", device):
         fail(f"unknown device '{device}'; valid devices: cpu, cuda, cuda:N")
     if device.startswith("cuda"):
         import torch
@@ -102,95 +142,100 @@ def run(
             fail(f"--device {device} asked for, but torch sees no CUDA device; use --device cpu")
     if seeds is not None and seeds < 1:
         fail(f"--seeds must be at least 1 (got {seeds})")
+    if epochs is not None and epochs < 1:
+        fail(f"--epochs must be at least 1 (got {epochs})")
 
-    if resume is not None:
-        changed = [name for name, value in (
-            ("--task", task), ("--methods", methods), ("--preset", preset), ("--epochs", epochs),
-            ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
-            ("--precision", precision), ("--env-threads", env_threads))
-            if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else []) + (
-            ["--device"] if device != "cpu" else [])
-        if changed:
-            fail(f"--resume continues a run with its own config; {', '.join(changed)} cannot "
-                 "change it (only --seeds can grow it)")
-        run_dir = Path(resume) if ("/" in resume or Path(resume).is_dir()) else runs_dir / resume
-        try:
-            record = grid.load_for_resume(run_dir, seeds)
-        except grid.RunError as err:
-            fail(str(err))
-        unfinished = [c for c in record["cells"] if c["status"] != grid.FINISHED]
-        if not unfinished:
-            console.print(f"run {run_dir}: every cell is done; nothing to resume", highlight=False)
-            return
-    else:
-        method_list = _split(methods or "ddpg,her,pgg")
-        unknown = [m for m in method_list if m not in METHODS]
-        if not method_list or unknown:
-            fail(f"unknown method '{(unknown or [methods])[0]}'; "
-                 f"valid methods: {', '.join(METHODS)}")
-        if len(set(method_list)) != len(method_list):
-            fail(f"--methods lists a method twice: {methods}")
-        if epochs is not None and epochs < 1:
-            fail(f"--epochs must be at least 1 (got {epochs})")
-        if run_id is not None:
-            if not run_id or "/" in run_id or run_id.startswith("."):
-                fail(f"--run-id '{run_id}' is not a plain folder name")
-            if (runs_dir / run_id).exists():
-                fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
-        try:
-            tasks = [load_task(name) for name in _split(task or "hand-egg-rotate-easy")]
-            if not tasks:
-                raise TaskError("--task is empty")
-            if len({t.name for t in tasks}) != len(tasks):
-                raise TaskError(f"--task lists a task twice: {task}")
-            if precision not in (None, "fp32", "bf16"):
-                raise TaskError(f"unknown precision '{precision}'; valid: fp32, bf16")
-            if env_threads is not None and env_threads < 1:
-                raise TaskError(f"--env-threads must be at least 1 (got {env_threads})")
+    with ExitStack() as held:
+        initial: dict[str, float | None] = {}
+        if resume is not None:
+            changed = [name for name, value in (
+                ("--task", task), ("--methods", methods), ("--preset", preset),
+                ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
+                ("--precision", precision), ("--env-threads", env_threads))
+                if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else []) + (
+                ["--device"] if device != "cpu" else [])
+            if changed:
+                fail(f"--resume continues a run with its own config; {', '.join(changed)} "
+                     "cannot change it (only --seeds and --epochs can grow it)")
+            run_dir = stage["run"] = _run_path(resume, runs_dir)
+            if not (run_dir / "run.json").is_file():
+                fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` "
+                     "lists runs")
+            try:
+                grid.read_run(run_dir)  # a corrupt run.json is refused before anything is written
+                held.enter_context(run_lock(run_dir))
+            except RunFileError as err:
+                fail(str(err))
+            except RunLocked as err:
+                fail(str(err))
+            except OSError as err:
+                fail(f"cannot resume run {run_dir}: {err.strerror or err} (its folder must be "
+                     "writable)")
+            try:
+                record = grid.load_for_resume(run_dir, seeds, epochs)
+            except grid.RunError as err:
+                fail(str(err))
+            todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+            if not todo:
+                console.print(f"run {run_dir}: every cell is done; nothing to resume "
+                              "(--epochs N trains it on)", highlight=False)
+                return
+            config = record["config"]
+        else:
+            if run_id is not None:
+                if not run_id or "/" in run_id or run_id.startswith("."):
+                    fail(f"--run-id '{run_id}' is not a plain folder name")
+                if (runs_dir / run_id).exists():
+                    fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
             overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
                          "pgg_exclude_drops": not pgg_allow_drops, "device": device,
                          "precision": precision, "env_threads": env_threads}
-            configs = {t.name: resolve_config(t, preset or "paper", overrides) for t in tasks}
-            for t in tasks:
-                if not t.single_goal and any(METHODS[m].pgg for m in method_list):
-                    raise TaskError(f"task {t.name} samples a goal per episode, so PGG does not "
-                                    "apply; use --methods ddpg,her")
-        except TaskError as err:
-            fail(str(err))
-        except (TypeError, ValueError) as err:
-            fail(f"invalid setting: {err}")
-        plan = grid.GridPlan(tasks, method_list, list(range(seeds or 5)), configs,
-                             preset or "paper")
+            try:
+                plan, initial = grid.plan_run(_split(task or "hand-egg-rotate-easy"),
+                                              _split(methods or "ddpg,her,pgg"), seeds or 5,
+                                              preset or "paper", overrides)
+            except (grid.PlanError, TaskError) as err:
+                fail(str(err))
+            config, todo = plan.record_config(), plan.cells()
 
-    if backend == "ray":
-        try:
-            grid.connect_ray(address)
-        except ImportError:
-            fail("--backend ray needs Ray: pip install 'pggbench[ray]'")
-        except (ConnectionError, ValueError, RuntimeError) as err:
-            fail(f"cannot reach the Ray cluster at {address}: {err}")
-    if resume is None:
-        try:
-            run_dir = grid.new_run(plan, runs_dir, run_id)
-        except FileExistsError:
-            fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
-        record = grid.read_run(run_dir)
-    else:
-        from pggbench.rundir import write_json
+        if backend == "ray":
+            try:
+                grid.connect_ray(address)
+            except ImportError:
+                fail("--backend ray needs Ray: pip install 'pggbench[ray]'")
+            except (ConnectionError, ValueError, RuntimeError) as err:
+                fail(f"cannot reach the Ray cluster at {address}: {err}")
+        chosen = grid.Backend(
+            backend, workers or os.cpu_count() or 1, address, ray_cpus,
+            ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
+        seconds = _print_plan(config, todo, chosen, initial)
+        if seconds > 3600 and not yes and sys.stdin.isatty() and sys.stdout.isatty():
+            if not typer.confirm(f"This plan takes about {_duration(seconds)}. Start it?",
+                                 default=False):
+                console.print("nothing was started" + (
+                    "" if resume is None else "; the run is unchanged"), highlight=False)
+                raise typer.Exit(1)
 
-        write_json(run_dir / "run.json", record)  # new seeds' cells, if any, as pending
-    chosen = grid.Backend(
-        backend, workers or os.cpu_count() or 1, address, ray_cpus,
-        ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
-    _print_plan(record, chosen, quiet)
-    resume_command = f"pggbench run --resume {run_dir} --runs-dir {runs_dir}"
-    try:
-        with _Reporter(record, quiet) as reporter:
-            final = grid.run_cells(run_dir, chosen, reporter.on_event)
-    except KeyboardInterrupt:
-        console.print(f"interrupted: finished cells and checkpoints are kept; resume with\n"
-                      f"  {resume_command}", highlight=False)
-        raise typer.Exit(130) from None
+        try:
+            if resume is None:
+                try:
+                    run_dir = stage["run"] = grid.new_run(plan, runs_dir, run_id)
+                except FileExistsError:
+                    fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
+                held.enter_context(run_lock(run_dir))
+            else:
+                write_json(run_dir / "run.json", record)  # new seeds' cells, if any, as pending
+        except OSError as err:
+            fail(f"cannot write the run in {runs_dir if resume is None else run_dir}: "
+                 f"{err.strerror or err}; nothing was written")
+        resume_command = _resume_command(run_dir)
+        stage["training"] = True
+        try:
+            with _Reporter(grid.read_run(run_dir), quiet) as reporter:
+                final = grid.run_cells(run_dir, chosen, reporter.on_event)
+        except OSError as err:  # the driver's own run.json (a full disk)
+            fail(f"run {run_dir} stopped: cannot write {err.filename or 'run.json'}: "
+                 f"{err.strerror or err}; free space, then resume with {resume_command}", 1)
     statuses = [c["status"] for c in final["cells"]]
     failed = [c for c in final["cells"] if c["status"] == "failed"]
     console.print(f"run {run_dir}: {statuses.count('done')}/{len(statuses)} cells done"
@@ -204,20 +249,45 @@ def run(
         raise typer.Exit(1)
 
 
-def _print_plan(record: dict, backend, quiet: bool) -> None:
-    """The plan and an estimate of its duration from a short calibration of each task."""
-    from pggbench.grid import estimate_cell_seconds, makespan
-    from pggbench.task import Task
-    from pggbench.train import Config
+def _run_path(name: str, runs_dir: Path) -> Path:
+    """A run given as an id in runs_dir, or as a path."""
+    return Path(name) if ("/" in name or Path(name).is_dir()) else runs_dir / name
 
-    config = record["config"]
-    todo = [c for c in record["cells"] if c["status"] != "done"]
+
+def _invoked_as() -> str:
+    """The command as the user typed it (.venv/bin/pggbench, python -m pggbench.cli, ...)."""
+    argv0 = Path(sys.argv[0] if sys.argv else "")
+    if argv0.name == "pggbench":
+        return shlex.quote(str(argv0))
+    if argv0.parent.name == "pggbench" and argv0.name in ("cli.py", "__main__.py"):
+        module = "pggbench.cli" if argv0.name == "cli.py" else "pggbench"
+        return f"{shlex.quote(sys.executable)} -m {module}"
+    return "pggbench"
+
+
+def _resume_command(run_dir: Path) -> str:
+    path = str(run_dir) if "/" in str(run_dir) else f"./{run_dir}"
+    return f"{_invoked_as()} run --resume {shlex.quote(path)}"
+
+
+def _print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float:
+    """The plan and an estimate of its duration from a short calibration of each task; returns
+    the estimate in seconds."""
+    from pggbench.env import probe
+    from pggbench.grid import estimate_cell_seconds, makespan
+    from pggbench.task import Task, TaskError
+
     cell_seconds: list[float] = []
     for name, spec in config["task_specs"].items():
-        task, c = Task.model_validate(spec), Config(**config["tasks"][name])
+        task, c = Task.model_validate(spec), settings.Config(**config["tasks"][name])
         n = sum(1 for cell in todo if cell["task"] == name)
         if not n:
             continue
+        try:
+            start = initial[name] if name in initial else probe(task)
+            start_text = "" if start is None else f"; initial distance {start:.3f}"
+        except TaskError as err:
+            start_text = f"; the env fails: {err}"
         try:
             seconds = estimate_cell_seconds(task, c)
             cost = f"about {_duration(seconds)} a cell"
@@ -228,16 +298,18 @@ def _print_plan(record: dict, backend, quiet: bool) -> None:
             f"[bold]{name}[/]: {n} cells ({', '.join(config['methods'])} x seeds "
             f"{_seed_text(sorted({cell['seed'] for cell in todo if cell['task'] == name}))}), "
             f"preset {config['preset']}: {c.epochs} epochs x {c.cycles} cycles x {c.rollouts} "
-            f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle; {cost}",
-            highlight=False)
+            f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle"
+            f"{start_text}; {cost}", highlight=False, soft_wrap=False)
     if backend.name == "local":
         where = f"{backend.workers} worker process{'es' if backend.workers != 1 else ''}"
         slots = backend.workers
     else:
         where, slots = f"Ray ({backend.address or 'local'})", len(todo)
-    console.print(f"{len(todo)} cells on {where}: about "
-                  f"{_duration(makespan(cell_seconds, slots))} in all (from a short calibration "
-                  "here; cells sharing the machine's cores run slower)", highlight=False)
+    total = makespan(cell_seconds, slots)
+    console.print(f"{len(todo)} cells on {where}: about {_duration(total)} in all (from a short "
+                  "calibration here; cells sharing the machine's cores run slower)",
+                  highlight=False, soft_wrap=False)
+    return total
 
 
 def _seed_text(seeds: list[int]) -> str:
@@ -329,7 +401,7 @@ def list_runs(
     """List the runs: id, created, tasks, methods, seeds, cell status counts, git commit."""
     from collections import Counter
 
-    from pggbench.rundir import read_run
+    from pggbench.rundir import RunFileError, read_run
 
     table = Table("run", "created", "tasks", "methods", "seeds", "cells", "commit")
     table.columns[0].no_wrap = True
@@ -337,19 +409,35 @@ def list_runs(
     for run_dir in found:
         try:
             record = read_run(run_dir)
-            config = record["config"]
-            counts = Counter(c["status"] for c in record["cells"])
-            git = record.get("git") or {}
-            commit = (git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
-            table.add_row(record["id"], record["created"], ", ".join(config["tasks"]),
-                          ", ".join(config["methods"]), str(len(config["seeds"])),
-                          ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)
-        except (ValueError, KeyError, TypeError):
+        except RunFileError:
             table.add_row(run_dir.name, "[red]corrupt run.json[/]", "", "", "", "", "")
+            continue
+        config = record["config"]
+        counts = Counter(_status(c, run_dir) for c in record["cells"])
+        git = record.get("git") if isinstance(record.get("git"), dict) else {}
+        commit = str(git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
+        table.add_row(record["id"], record["created"], ", ".join(config["tasks"]),
+                      ", ".join(map(str, config["methods"])), str(len(config["seeds"])),
+                      ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)
     if not found:
         console.print(f"no runs in {runs_dir}", highlight=False)
         return
     console.print(table)
+
+
+def _status(cell: dict, run_dir: Path, active: dict | None = None) -> str:
+    """A cell's status; 'running' or 'pending' in a run that no live process trains (killed,
+    the machine rebooted) reads 'interrupted'."""
+    from pggbench.rundir import run_is_active
+
+    if cell["status"] in ("running", "pending"):
+        if active is None:
+            active = {}
+        if run_dir not in active:
+            active[run_dir] = run_is_active(run_dir)
+        if not active[run_dir]:
+            return "interrupted"
+    return cell["status"]
 
 
 @app.command()
@@ -359,34 +447,42 @@ def show(
 ) -> None:
     """Show one run's cells: status, epochs done, latest final distance and success rate."""
     from pggbench.grid import latest_metrics
-    from pggbench.rundir import read_run
+    from pggbench.rundir import RunFileError, read_run, run_is_active
 
-    run_dir = Path(run_name) if ("/" in run_name or Path(run_name).is_dir()) else runs_dir / run_name
+    run_dir = _run_path(run_name, runs_dir)
     if not (run_dir / "run.json").is_file():
         fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` lists runs")
     try:
         record = read_run(run_dir)
         cells = record["cells"]
         epochs = {name: c["epochs"] for name, c in record["config"]["tasks"].items()}
-    except (ValueError, KeyError, TypeError) as err:
-        fail(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})")
-    console.print(f"run {record['id']}, created {record['created']}, command: "
-                  f"{' '.join(record['command'])}", highlight=False)
+        latest = [latest_metrics(run_dir / cell["folder"] / "metrics.csv") for cell in cells]
+    except RunFileError as err:
+        fail(str(err))
+    command = record.get("command")
+    console.print(f"run {record['id']}, created {record['created']}"
+                  + (f", command: {' '.join(map(str, command))}" if isinstance(command, list)
+                     else ""), highlight=False)
     table = Table("task", "method", "seed", "status", "epoch", "env steps", "final distance",
                   "success rate", "wall time")
-    for cell in cells:
-        latest = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
-        table.add_row(cell["task"], cell["method"], str(cell["seed"]), cell["status"],
-                      f"{latest['epoch']}/{epochs[cell['task']]}" if latest else
-                      f"0/{epochs[cell['task']]}",
-                      str(latest["env_steps"]) if latest else "",
-                      f"{latest['final_distance']:.4f}" if latest else "",
-                      f"{latest['success_rate']:.2f}" if latest else "",
-                      _duration(latest["wall_time_s"]) if latest else "")
+    active = {run_dir: run_is_active(run_dir)}
+    statuses = [_status(cell, run_dir, active) for cell in cells]
+    for cell, status, row in zip(cells, statuses, latest):
+        table.add_row(cell["task"], cell["method"], str(cell["seed"]), status,
+                      f"{row['epoch'] if row else 0}/{epochs[cell['task']]}",
+                      str(row["env_steps"]) if row else "",
+                      f"{row['final_distance']:.4f}" if row else "",
+                      f"{row['success_rate']:.2f}" if row else "",
+                      _duration(row["wall_time_s"]) if row else "")
     console.print(table)
     for cell in cells:
         if cell.get("error"):
             console.print(f"[red]{cell['folder']}[/]: {cell['error']}", highlight=False)
+    if active[run_dir]:
+        console.print("being trained now", highlight=False)
+    elif any(s not in ("done",) for s in statuses):
+        console.print(f"not finished and not being trained; resume with\n  "
+                      f"{_resume_command(run_dir)}", highlight=False)
 
 
 @app.command()
@@ -431,18 +527,26 @@ def bench(
 
 @app.command()
 def tasks(
+    names: Annotated[list[str] | None, typer.Argument(
+        metavar="[TASK]...", help="Task names or paths to task files.",
+        show_default="every task in tasks/")] = None,
     measure: Annotated[bool, typer.Option(
         help="Build each env and measure the initial distance to the target.")] = True,
 ) -> None:
-    """List the tasks in tasks/ with their target and measured initial distance."""
+    """List tasks with their target and measured initial distance: the shipped ones, or the
+    named ones and task files (see a new task's start before a run)."""
+    from pggbench.env import probe
     from pggbench.task import TaskError, load_task, task_names
 
     table = Table("task", "env", "distance", "target", "threshold", "T", "initial distance")
     table.columns[0].no_wrap = True
-    for name in task_names():
+    for name in names or task_names():
         try:
             t = load_task(name)
+            initial = probe(t) if measure and t.single_goal else None
         except TaskError as err:
+            if names:  # asked for by name: a bad one is bad input
+                fail(str(err))
             table.add_row(name, f"[red]{err}[/]", "", "", "", "", "")
             continue
         if t.target.from_env:
@@ -451,7 +555,6 @@ def tasks(
             target = str(list(t.target.goal))
         else:
             target = f"initial turned {t.target.angle:.4f} rad about {list(t.target.axis)}"
-        initial = initial_distance(t) if measure and t.single_goal else None
         table.add_row(t.name, t.env.id, t.goal.distance, target, f"{t.goal.threshold:g}",
                       str(t.env.episode_length), "" if initial is None else f"{initial:.3f}")
     console.print(table)
@@ -468,7 +571,8 @@ def view(
     seed: Annotated[int | None, typer.Option(help="Only this seed's cells.")] = None,
     save: Annotated[Path | None, typer.Option(
         help="Write the chosen cells' recordings to this one .rrd file instead of opening a "
-        "viewer (without a display the default is <run>/view.rrd).")] = None,
+        "viewer (without a display the default is reports/<run-id>/view.rrd; the run folder "
+        "is only read).")] = None,
     runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
 ) -> None:
     """Open the cells' goal recordings (goals.rrd) in the Rerun viewer, or write one .rrd."""
@@ -484,20 +588,44 @@ def view(
         record, cells = recording.select_cells(run_dir, task, method, seed)
     except (recording.RecordingError, ValueError, KeyError) as err:
         fail(str(err))
-    files = [recording.ensure_recording(cell, record) for cell in cells]
+    # the run folder is only read (runs/README.md): what view writes goes outside it
+    out = save if save is not None else recording.default_view_path(run_dir)
+    if recording.is_inside(out, run_dir):
+        fail(f"{out} is inside the run folder {run_dir}, which view only reads; --save to a "
+             "path outside it")
     names = ", ".join(str(cell.relative_to(run_dir)) for cell in cells)
-    if save is None and recording.has_display():
+    display = save is None and recording.has_display()
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="pggbench-view-") as scratch:
+        try:  # cells without a current goals.rrd are recorded into scratch, not into the run
+            files = [recording.ensure_recording(cell, record, Path(scratch)) for cell in cells]
+        except recording.RecordingError as err:
+            fail(str(err))
+        if display and all(f.parent == cell for f, cell in zip(files, cells)):
+            try:  # every cell's own goals.rrd is current: open those, write nothing
+                recording.spawn_viewer(files)
+            except OSError as err:
+                console.print(f"could not start the viewer ({err}); writing a file instead",
+                              highlight=False)
+                display = False
+            else:
+                console.print(f"opened {len(files)} recording(s) of run {run_dir.name} in the "
+                              f"Rerun viewer: {names}", highlight=False)
+                return
         try:
-            recording.spawn_viewer(files)
+            recording.merge_recordings(files, out)
+        except (OSError, RuntimeError) as err:
+            fail(f"could not write {out}: {err}")
+    if display:  # scratch is gone: the viewer opens the merged file
+        try:
+            recording.spawn_viewer([out])
         except OSError as err:
-            console.print(f"could not start the viewer ({err}); writing a file instead",
-                          highlight=False)
+            console.print(f"could not start the viewer ({err})", highlight=False)
         else:
-            console.print(f"opened {len(files)} recording(s) of run {run_dir.name} in the Rerun "
-                          f"viewer: {names}", highlight=False)
+            console.print(f"opened {out} in the Rerun viewer: {len(files)} recording(s) of run "
+                          f"{run_dir.name}: {names}", highlight=False)
             return
-    out = save if save is not None else run_dir / "view.rrd"
-    recording.merge_recordings(files, out)
     console.print(f"wrote {out}: {len(files)} recording(s) of run {run_dir.name}: {names}",
                   highlight=False)
     console.print(f"open it with: {recording.open_command(out)}", highlight=False)
@@ -513,7 +641,10 @@ def report(
     runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
     out: Annotated[Path | None, typer.Option(
         help="Folder for the report (default: reports/<run-id>, or reports/<runA>+<runB> for "
-        "several runs); an earlier report there is replaced whole.", show_default=False)]
+        "several runs). Each file is written atomically; files an earlier report wrote there "
+        "(listed in its .pggbench-report.json) are replaced or, if stale, removed; nothing "
+        "else in the folder is touched, and a folder of other files is refused.",
+        show_default=False)]
         = None,
     reps: Annotated[int, typer.Option(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
@@ -540,9 +671,10 @@ def report(
 
 @app.command()
 def check(
-    run_name: Annotated[str | None, typer.Argument(
-        metavar="RUN", help="Run id in --runs-dir, or a path to a run directory (default: the "
-        "latest run in --runs-dir; name it in CI).", show_default=False)] = None,
+    run_name: Annotated[list[str] | None, typer.Argument(
+        metavar="RUN...", help="Run id in --runs-dir, or a path to a run directory (default: "
+        "the latest run in --runs-dir; name it in CI). Several runs of different tasks are "
+        "checked as one (Figure 3's Easy and Hard runs).", show_default=False)] = None,
     rules: Annotated[Path | None, typer.Option(
         help="The thresholds file (TOML) of absolute, relative and baseline rules, see "
         "docs/ci.md. Required.", show_default=False)] = None,
@@ -589,16 +721,67 @@ def check(
         raise typer.Exit(1)
 
 
-def initial_distance(task) -> float:
-    """Distance from the achieved goal at reset to the original target (seed 0)."""
-    from pggbench.env import TaskEnv, original_target
+@app.command()
+def suite(
+    file: Annotated[Path, typer.Argument(
+        metavar="FILE", help="A suite: a rules file with [[runs]] tables (benchmarks/paper-fig3.toml).")],
+    runs_dir: Annotated[Path, typer.Option(help="Where the suite's runs are.")] = Path("runs"),
+    workers: Annotated[int | None, typer.Option(
+        help="Cells at once, as for run.", show_default="the number of cores")] = None,
+    check_only: Annotated[bool, typer.Option(
+        "--check-only", help="Train nothing: check and report the runs as they are.")] = False,
+    out: Annotated[Path | None, typer.Option(
+        help="Folder for the suite's report.", show_default="reports/<suite>")] = None,
+    reps: Annotated[int, typer.Option(
+        help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
+    quiet: Annotated[bool, typer.Option("--quiet", help="Plain log lines (CI).")] = False,
+) -> None:
+    """Reproduce a benchmark with one command: run every run the suite names (or resume it, or
+    extend it to the suite's epochs and seeds), then check the suite's rules and write its
+    report. Rerunning it after an interruption goes on where it stopped."""
+    import subprocess
 
-    env = TaskEnv(task, seed=0)
+    from pggbench import check as checking
+    from pggbench import report as reporting
+
     try:
-        first = env.reset()
-        return float(task.distance(first.achieved_goal, original_target(task, first)))
-    finally:
-        env.close()
+        rules = checking.load_rules(file)
+    except checking.CheckError as err:
+        fail(str(err))
+    if not rules.model.runs:
+        fail(f"suite {file} names no runs: add [[runs]] tables (id, task, methods, seeds, "
+             "preset, epochs), or use `pggbench check` for a plain rules file")
+    paths = [runs_dir / entry.id for entry in rules.model.runs]
+    for entry, run_dir in zip(rules.model.runs, paths):
+        if check_only:
+            continue
+        budget = ["--seeds", str(entry.seeds)] + (
+            ["--epochs", str(entry.epochs)] if entry.epochs is not None else [])
+        if (run_dir / "run.json").is_file():
+            args = ["run", "--resume", str(run_dir), *budget]
+        else:
+            args = ["run", "--task", entry.task, "--methods", entry.methods, "--preset",
+                    entry.preset, "--runs-dir", str(runs_dir), "--run-id", entry.id, "--yes",
+                    *budget]
+        args += (["--workers", str(workers)] if workers else []) + (["--quiet"] if quiet else [])
+        console.print(f"suite {file.stem}, run {entry.id}: {_invoked_as()} {shlex.join(args)}",
+                      highlight=False, soft_wrap=False)
+        code = subprocess.call([sys.executable, "-m", "pggbench", *args])
+        if code != 0:
+            fail(f"run {entry.id} ended with exit code {code}; run `{_invoked_as()} suite {file} "
+                 f"--runs-dir {runs_dir}` again to go on", code)
+    try:
+        checked = checking.run_check(file, [str(p) for p in paths], runs_dir, None, reps)
+        data = reporting.load_runs(paths)
+        written = reporting.write_report(data, out or Path("reports") / file.stem, reps)
+    except (checking.CheckError, reporting.ReportError) as err:
+        fail(str(err))
+    console.print(reporting.summary_table(written.summary))
+    console.print(checking.results_table(checked))
+    console.print(checking.verdict(checked), highlight=False, markup=False)
+    console.print(f"report: {written.out / 'report.md'}", highlight=False)
+    if checked.failed:
+        raise typer.Exit(1)
 
 
 if __name__ == "__main__":  # python -m pggbench.cli

@@ -19,7 +19,7 @@ import numpy as np
 with contextlib.redirect_stderr(io.StringIO()):
     import gymnasium_robotics
 
-from pggbench.task import Task, quat_about_axis, quat_mul
+from pggbench.task import Task, TaskError, quat_about_axis, quat_mul
 
 gym.register_envs(gymnasium_robotics)
 
@@ -193,3 +193,28 @@ class _HandStepper:
         np.clip(control, self.low, self.high, out=self.data.ctrl)
         self._mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
         return self.observe()
+
+
+def probe(task: Task) -> float | None:
+    """Build the task's env and reset it once (seed 0): the distance from the initial achieved
+    goal to the original target (None for multi-goal tasks). Whatever the env refuses (an id
+    gymnasium does not know, kwargs its constructor rejects, a drop site not in the model) is a
+    TaskError of one line, raised before a run writes anything."""
+    try:
+        env = TaskEnv(task, seed=0)
+    except gym.error.Error as err:  # unknown id, unregistered namespace, deprecated version
+        raise TaskError(f"task {task.name}: env.id '{task.env.id}': {err}") from None
+    except TypeError as err:  # the constructor refuses a keyword
+        raise TaskError(f"task {task.name}: env.kwargs {task.env.kwargs} are refused by "
+                        f"{task.env.id}: {err}") from None
+    except ValueError as err:
+        raise TaskError(str(err)) from None
+    try:
+        first = env.reset()
+        target = original_target(task, first)
+        return None if target is None else float(task.distance(first.achieved_goal, target))
+    except (TypeError, ValueError) as err:  # e.g. reset options the env refuses
+        raise TaskError(f"task {task.name}: the env's reset fails: {type(err).__name__}: "
+                        f"{err}") from None
+    finally:
+        env.close()

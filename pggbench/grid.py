@@ -11,8 +11,12 @@ or a shared file system), as the cells write their folders themselves.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import multiprocessing
 import os
+import signal
+import sys
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -22,15 +26,17 @@ from pathlib import Path
 from typing import Callable
 
 from pggbench.rundir import (
+    RunFileError,
     cell_folder,
     claim_run_dir,
+    git_state,
     new_run_record,
     now,
     read_run,
     write_json,
 )
 from pggbench.task import Task
-from pggbench.train import METHODS, Cell, Config, train_cell
+from pggbench.train import CHECKPOINT, METHODS, Cell, Config, train_cell
 
 FINISHED = "done"
 UNFINISHED = ("pending", "running", "failed", "interrupted")
@@ -113,25 +119,31 @@ def run_cell_job(job: dict) -> dict:
 # -- the driver ---------------------------------------------------------------------------------
 
 def new_run(plan: GridPlan, runs_dir: Path, run_id: str | None = None) -> Path:
-    """Claim a new run directory and write its run.json with every cell pending."""
+    """Claim a new run directory and write its run.json with every cell pending. If run.json
+    cannot be written (a full disk), the claimed directory is removed again: no half run."""
     run_dir = claim_run_dir(runs_dir, run_id)
-    write_json(run_dir / "run.json", new_run_record(run_dir.name, plan.record_config(),
-                                                    plan.cells()))
+    try:
+        write_json(run_dir / "run.json", new_run_record(run_dir.name, plan.record_config(),
+                                                        plan.cells()))
+    except BaseException:
+        for leftover in run_dir.iterdir():  # only what this call made: temporary files
+            leftover.unlink()
+        run_dir.rmdir()
+        raise
     return run_dir
 
 
-def load_for_resume(run_dir: Path, seeds: int | None = None) -> dict:
-    """run.json of a run to resume, with cells for new seeds added when seeds grows."""
-    if not (run_dir / "run.json").is_file():
-        raise RunError(f"no run at {run_dir} (no run.json)")
+def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None = None) -> dict:
+    """run.json of a run to resume, with cells for new seeds added when seeds grows, and every
+    task's budget raised to `epochs` when given (finished cells then train on from their last
+    checkpoint)."""
     try:
         record = read_run(run_dir)
         config = record["config"]
-        specs = config["task_specs"]
-        for cell in record["cells"]:
-            cell["task"], cell["method"], cell["seed"], cell["status"], cell["folder"]
-        tasks = [Task.model_validate(spec) for spec in specs.values()]
-    except (ValueError, KeyError, TypeError) as err:
+        tasks = [Task.model_validate(spec) for spec in config["task_specs"].values()]
+    except RunFileError as err:
+        raise RunError(str(err)) from None
+    except ValueError as err:  # a task spec that no longer validates
         raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
             from None
     if seeds is not None:
@@ -143,6 +155,19 @@ def load_for_resume(run_dir: Path, seeds: int | None = None) -> dict:
         config["seeds"] = config["seeds"] + new_seeds
         plan = GridPlan(tasks, config["methods"], new_seeds, {}, config["preset"])
         record["cells"] += plan.cells()
+    if epochs is not None:
+        for name, task_config in config["tasks"].items():
+            if epochs < task_config["epochs"]:
+                raise RunError(f"run {run_dir.name} trains {name} for {task_config['epochs']} "
+                               f"epochs; --epochs can extend a run, not shorten it")
+        for cell in record["cells"]:
+            if cell["status"] == FINISHED and epochs > config["tasks"][cell["task"]]["epochs"]:
+                if not (run_dir / cell["folder"] / CHECKPOINT).is_file():
+                    raise RunError(f"cell {cell['folder']} kept no checkpoint, so it cannot "
+                                   "train on; start a new run")
+                cell["status"] = "pending"
+        for task_config in config["tasks"].values():
+            task_config["epochs"] = epochs
     return record
 
 
@@ -150,7 +175,8 @@ def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
     config = record["config"]
     return {"task_spec": config["task_specs"][cell["task"]], "method": cell["method"],
             "seed": cell["seed"], "config": config["tasks"][cell["task"]],
-            "cell_dir": str(run_dir / cell["folder"]), "driver_pid": os.getpid(),
+            # absolute: a Ray worker's working folder is its node's, not the driver's
+            "cell_dir": str((run_dir / cell["folder"]).absolute()), "driver_pid": os.getpid(),
             "attempt": f"{os.getpid()}-{time.time_ns()}"}
 
 
@@ -176,6 +202,10 @@ def run_cells(run_dir: Path, backend: Backend,
         cell["status"] = "pending"
         for key in ("error", "traceback", "started", "finished"):
             cell.pop(key, None)
+    # every training session of the run, with the code it ran (a resumed run may mix commits)
+    record.setdefault("segments", []).append(
+        {"started": now(), "git": git_state(), "command": sys.argv[:],
+         "cells": [c["folder"] for c in todo]})
     save()
     submit, cancel = _start_backend(backend)
     running: dict[Future, dict] = {}
@@ -218,6 +248,8 @@ def run_cells(run_dir: Path, backend: Backend,
                 save()
                 emit("end", ended)
     except BaseException:
+        for child in multiprocessing.active_children():  # the workers: they ignore SIGINT
+            child.terminate()
         cancel(list(running))
         for cell in running.values():
             if cell["status"] == "running":
@@ -239,26 +271,41 @@ def _started(folder: Path, attempt: str) -> bool:
 
 
 def latest_metrics(path: Path) -> dict | None:
-    """The newest metrics row of a cell, read without pandas (cheap, polled twice a second)."""
+    """The newest metrics row of a cell (None before its first epoch), read without pandas
+    (cheap: the driver polls it twice a second). A damaged file is a RunFileError naming it."""
     try:
         lines = path.read_text().splitlines()
     except FileNotFoundError:
         return None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RunFileError(f"{path}: cannot be read ({err})") from None
     if len(lines) < 2:
         return None
-    header, last = lines[0].split(","), lines[-1].split(",")
+    header, last = next(csv.reader([lines[0]])), next(csv.reader([lines[-1]]))
+    if len(last) != len(header):
+        raise RunFileError(f"{path}: its last row has {len(last)} fields, the header "
+                           f"{len(header)} (a truncated or edited file)")
     row: dict = dict(zip(header, last))
-    for key in ("epoch", "env_steps", "updates"):
-        row[key] = int(row[key])
-    for key in ("final_distance", "success_rate", "wall_time_s"):
-        row[key] = float(row[key])
+    try:
+        for key in ("epoch", "env_steps", "updates"):
+            row[key] = int(row[key])
+        for key in ("final_distance", "success_rate", "wall_time_s"):
+            row[key] = float(row[key])
+    except KeyError as err:
+        raise RunFileError(f"{path}: column {err} is missing") from None
+    except ValueError as err:
+        raise RunFileError(f"{path}: its last row is not numbers ({err})") from None
     return row
 
 
 def _start_backend(backend: Backend):
     """(submit(job) -> Future, cancel(futures)) for the chosen backend."""
     if backend.name == "local":
-        pool = ProcessPoolExecutor(backend.workers, mp_context=get_context("spawn"))
+        # Workers ignore SIGINT from their first moment (before they import torch): Ctrl-C
+        # reaches the driver, which stops them, and no worker prints a KeyboardInterrupt trace.
+        pool = ProcessPoolExecutor(backend.workers, mp_context=get_context("spawn"),
+                                   initializer=signal.signal,
+                                   initargs=(signal.SIGINT, signal.SIG_IGN))
 
         def cancel(futures: list[Future]) -> None:
             for f in futures:
@@ -290,7 +337,8 @@ def _start_backend(backend: Backend):
 
 
 def connect_ray(address: str | None, timeout_s: float = 5.0) -> None:
-    """Connect to a Ray cluster (or start a local one); ConnectionError if it does not answer."""
+    """Connect to a Ray cluster (or start a local one); ConnectionError if it does not answer
+    or will not take this machine's auth token (Ray 2.61 clusters require one: docs/ray.md)."""
     import ray
 
     if address is not None:
@@ -300,8 +348,24 @@ def connect_ray(address: str | None, timeout_s: float = 5.0) -> None:
         _check_reachable(host or "127.0.0.1", int(port), timeout_s)
     if ray.is_initialized():  # connected before (a test, a notebook): connect to this one
         ray.shutdown()
-    ray.init(address=address, include_dashboard=False, log_to_driver=False,
-             configure_logging=False)
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False)
+    except getattr(ray.exceptions, "AuthenticationError", ()) as err:  # a ConnectionError
+        # Where Ray looks for the token, first hit wins (its AuthenticationTokenLoader).
+        path = os.environ.get("RAY_AUTH_TOKEN_PATH")
+        source = ("RAY_AUTH_TOKEN" if os.environ.get("RAY_AUTH_TOKEN") else
+                  f"RAY_AUTH_TOKEN_PATH={path}" if path else
+                  "~/.ray/auth_token" if os.path.exists(os.path.expanduser("~/.ray/auth_token"))
+                  else None)
+        found = ("(RAY_AUTH_MODE=disabled here: no token sent)"
+                 if os.environ.get("RAY_AUTH_MODE") == "disabled" else
+                 f"with the token from {source}" if source else "(no token found here)")
+        raise ConnectionError(
+            f"Ray token authentication failed {found}: give pggbench the cluster's token "
+            "(`ray get-auth-token` on its head node) in RAY_AUTH_TOKEN, in the file "
+            "RAY_AUTH_TOKEN_PATH names, or in ~/.ray/auth_token (docs/ray.md). "
+            f"Ray says: {' '.join(str(err).split())}") from err
 
 
 def _check_reachable(host: str, port: int, timeout_s: float) -> None:
@@ -344,3 +408,42 @@ def makespan(cell_seconds: list[float], workers: int) -> float:
     for seconds in sorted(cell_seconds, reverse=True):
         slots[slots.index(min(slots))] += seconds
     return max(slots)
+
+
+# -- planning a new run -------------------------------------------------------------------------
+
+class PlanError(ValueError):
+    """A run's flags that do not make a plan: unknown method, a task twice, PGG on a multi-goal
+    task."""
+
+
+def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
+             overrides: dict) -> tuple[GridPlan, dict[str, float | None]]:
+    """Validate everything a new run needs before anything is written: the methods, the task
+    files, every cell's config (config.Config's ranges) and each task's env, built and reset
+    once. Returns the plan and each task's initial distance to its target. Raises PlanError or
+    TaskError (both one line)."""
+    from pggbench.config import resolve_config
+    from pggbench.env import probe
+    from pggbench.task import load_task
+
+    unknown = [m for m in methods if m not in METHODS]
+    if not methods or unknown:
+        raise PlanError(f"unknown method '{(unknown or [''])[0]}'; "
+                        f"valid methods: {', '.join(METHODS)}")
+    if len(set(methods)) != len(methods):
+        raise PlanError(f"--methods lists a method twice: {','.join(methods)}")
+    if seeds < 1:
+        raise PlanError(f"--seeds must be at least 1 (got {seeds})")
+    if not task_names:
+        raise PlanError("--task is empty")
+    tasks = [load_task(name) for name in task_names]
+    if len({t.name for t in tasks}) != len(tasks):
+        raise PlanError(f"--task lists a task twice: {','.join(task_names)}")
+    configs = {t.name: resolve_config(t, preset, overrides) for t in tasks}
+    for t in tasks:
+        if not t.single_goal and any(METHODS[m].pgg for m in methods):
+            raise PlanError(f"task {t.name} samples a goal per episode, so PGG does not apply; "
+                            "use --methods ddpg,her")
+    initial = {t.name: probe(t) for t in tasks}
+    return GridPlan(tasks, methods, list(range(seeds)), configs, preset), initial

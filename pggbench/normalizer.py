@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 
 class Normalizer:
@@ -33,9 +34,14 @@ class Normalizer:
         return np.clip(out, -self.clip, self.clip, out=out).astype(np.float32, copy=False)
 
     def state_dict(self) -> dict:
-        return {"sum": self.sum.copy(), "sumsq": self.sumsq.copy(), "count": self.count}
+        """Tensors and ints only, so a checkpoint loads with torch.load(weights_only=True)."""
+        return {"sum": torch.from_numpy(self.sum.copy()),
+                "sumsq": torch.from_numpy(self.sumsq.copy()), "count": int(self.count)}
 
     def load_state_dict(self, state: dict) -> None:
-        self.sum, self.sumsq, self.count = state["sum"].copy(), state["sumsq"].copy(), state["count"]
+        # tensors; numpy arrays in checkpoints written before 2026-12-16
+        self.sum = torch.as_tensor(state["sum"], dtype=torch.float64).numpy().copy()
+        self.sumsq = torch.as_tensor(state["sumsq"], dtype=torch.float64).numpy().copy()
+        self.count = int(state["count"])
         if self.count:
             self.update(np.empty((0, self.size)))

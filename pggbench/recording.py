@@ -4,7 +4,10 @@
 (config.json, metrics.csv, cycles.csv, eval_episodes.csv, eval_paths.csv; see runs/README.md)
 and nothing else, so it can run after every epoch or long after training, on any run folder.
 It rewrites the whole recording each time (about 0.2 s for a paper-size hand cell, 200 epochs x
-50 cycles) under a temporary name and renames it into place.
+50 cycles) under a temporary name and renames it into place. Training writes goals.rrd; `view`
+only reads run folders: a cell without an up-to-date goals.rrd is recorded into a temporary
+folder (`ensure_recording`), and the merged view.rrd goes outside the run
+(reports/<run-id>/view.rrd by default).
 
 One recording per cell, application id `pggbench`, a recording id derived from the run id and
 the cell (the same cell always gets the same id), and the property `/__properties/cell`: task,
@@ -63,6 +66,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,6 +74,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict, read_record
 from pggbench.rundir import replacing
 
 RECORDING = "goals.rrd"
@@ -129,11 +134,62 @@ def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # -- the cell's files --------------------------------------------------------------------------
 
 
+# per file: the columns the recording needs in every row, and those it reads as numbers where
+# given (a name ending in '_' stands for the goal components <name>0, <name>1, ...)
+CSV_COLUMNS = {
+    "metrics.csv": (("epoch", "env_steps"), ("final_distance", "success_rate",
+                                             "pgg_goal_distance")),
+    "cycles.csv": (("epoch", "env_steps"), ("pursued_goal_distance", "her_goal_distance",
+                                            "critic_loss", "mean_q", "pursued_goal_")),
+    "eval_episodes.csv": (("epoch", "episode"), ("final_goal_",)),
+    "eval_paths.csv": (("epoch", "t"), ("goal_",)),
+}
+
+
 def _read_csv(path: Path) -> pd.DataFrame:
+    """One of the cell's CSV files, checked (RecordingError naming the file and the problem):
+    whole lines, the header's field count in every row, the needed columns present and
+    numbers. An absent or empty file (a cell before its first epoch) is an empty frame."""
+    required, numeric = CSV_COLUMNS[path.name]
     try:
-        return pd.read_csv(path)
-    except (FileNotFoundError, pd.errors.EmptyDataError):  # a cell before its first epoch
-        return pd.DataFrame()
+        frame = read_csv_strict(path)
+        if frame is None or not len(frame.columns):
+            return pd.DataFrame()
+        missing = [c for c in required if c not in frame.columns]
+        if missing:
+            raise CorruptFile(path, f"no column '{missing[0]}'")
+        for column in frame.columns:
+            if column in required or column in numeric or any(
+                    n.endswith("_") and column.startswith(n) for n in numeric):
+                numeric_column(frame, column, path, column in required)  # checks only
+    except CorruptFile as err:
+        raise RecordingError(str(err)) from None
+    return frame
+
+
+def _config_problem(config: object) -> str | None:
+    """What config.json lacks that a recording needs, or None."""
+    if not isinstance(config, dict):
+        return "not a JSON object"
+    for key in ("task", "method", "seed", "config", "task_spec"):
+        if key not in config:
+            return f"no '{key}'"
+    training = config["config"]
+    for key in ("epochs", "cycles"):
+        if not isinstance(training, dict) or isinstance(training.get(key), bool) \
+                or not isinstance(training.get(key), int):
+            return f"no integer 'config.{key}'"
+    goal = config["task_spec"].get("goal") if isinstance(config["task_spec"], dict) else None
+    if not isinstance(goal, dict) or goal.get("kind") not in ("orientation", "position"):
+        return "no 'task_spec.goal.kind' (orientation or position)"
+    if isinstance(goal.get("threshold"), bool) or \
+            not isinstance(goal.get("threshold"), (int, float)):
+        return "no number 'task_spec.goal.threshold'"
+    target = config.get("target")
+    if target is not None and (not isinstance(target, list) or not target or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in target)):
+        return "'target' is neither null nor a list of numbers"
+    return None
 
 
 @dataclass
@@ -149,8 +205,16 @@ class CellFiles:
         config_path = cell_dir / "config.json"
         if not config_path.is_file():
             raise RecordingError(f"{cell_dir} is not a cell folder: it has no config.json")
-        return cls(json.loads(config_path.read_text()),
-                   *(_read_csv(cell_dir / name) for name in CELL_FILES[1:]))
+        try:
+            config = json.loads(config_path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            text = str(err).strip().splitlines()
+            raise RecordingError(f"{config_path} is corrupt: "
+                                 f"{text[0] if text else type(err).__name__}") from None
+        problem = _config_problem(config)
+        if problem:
+            raise RecordingError(f"{config_path} is corrupt: {problem}")
+        return cls(config, *(_read_csv(cell_dir / name) for name in CELL_FILES[1:]))
 
     @property
     def kind(self) -> str:
@@ -400,6 +464,8 @@ class _Writer:
             return
         paths = paths[paths["epoch"].isin(self.kept_epochs)].sort_values(["epoch", "t"],
                                                                           kind="stable")
+        if not len(paths):  # no epoch of metrics.csv has a path
+            return
         epochs = paths["epoch"].unique()
         strips, colors = [], []
         for _, group in paths.groupby("epoch", sort=True):
@@ -477,8 +543,10 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
         getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", lambda: None)()
 
 
-def write_cell_recording(cell_dir: Path, run_record: dict | None = None) -> Path:
-    """Build <cell_dir>/goals.rrd from the cell's plain files; returns its path.
+def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
+                         out: Path | None = None) -> Path:
+    """Build the cell's recording from its plain files into out (default <cell_dir>/goals.rrd,
+    what training does); returns its path. RecordingError when a file is damaged.
 
     run_record is the run's run.json content (its `id` and `git.commit` become properties);
     when None, the run.json three folders up is read if there is one.
@@ -494,7 +562,7 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None) -> Path
     pgg = bool(len(files.metrics)) and "pgg_goal_distance" in files.metrics \
         and files.metrics["pgg_goal_distance"].notna().any()
 
-    out = cell_dir / RECORDING
+    out = cell_dir / RECORDING if out is None else Path(out)
     with replacing(out) as tmp:
         _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, pgg)
     return out
@@ -511,10 +579,12 @@ def list_runs(runs_dir: Path) -> list[Path]:
             run_json = path / "run.json"
             if path.is_dir() and run_json.is_file():
                 try:
-                    created = json.loads(run_json.read_text()).get("created") or ""
-                except (OSError, json.JSONDecodeError):
+                    record = json.loads(run_json.read_text())
+                except (OSError, UnicodeDecodeError, ValueError):
+                    continue  # a corrupt run is never the latest; naming it says what is wrong
+                if not isinstance(record, dict):
                     continue
-                found.append((created, path.name, path))
+                found.append((str(record.get("created") or ""), path.name, path))
     return [path for _, _, path in sorted(found)]
 
 
@@ -535,14 +605,14 @@ def find_run(runs_dir: Path, run: str | None) -> Path:
 
 def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
                  ) -> tuple[dict, list[Path]]:
-    """The run record and the folders of its cells that match and have finished an epoch."""
+    """The run record and the folders of its cells that match and have finished an epoch;
+    RecordingError (one line, naming run.json and the problem) when run.json is corrupt."""
     try:
-        record = json.loads((run_dir / "run.json").read_text())
-        cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
-                 and (run_dir / c["folder"] / "metrics.csv").is_file()]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise RecordingError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: "
-                             f"{err})") from None
+        record = read_record(run_dir)
+    except ReportError as err:
+        raise RecordingError(str(err)) from None
+    cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
+             and (run_dir / c["folder"] / "metrics.csv").is_file()]
     if not cells:
         raise RecordingError(f"run '{run_dir.name}' has no cell with a finished epoch yet")
     for name, wanted, key in (("--task", task, "task"), ("--method", method, "method"),
@@ -558,14 +628,36 @@ def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int 
     return record, [run_dir / c["folder"] for c in cells]
 
 
-def ensure_recording(cell_dir: Path, run_record: dict | None = None) -> Path:
-    """The cell's goals.rrd, (re)built when missing or older than any of the cell's files."""
+def recording_is_current(cell_dir: Path) -> bool:
+    """Whether the cell's goals.rrd exists and is no older than any of the cell's files."""
     out = cell_dir / RECORDING
-    if out.is_file():
-        newest = max((cell_dir / n).stat().st_mtime for n in CELL_FILES if (cell_dir / n).exists())
-        if out.stat().st_mtime >= newest:
-            return out
-    return write_cell_recording(cell_dir, run_record)
+    try:
+        made = out.stat().st_mtime
+        return made >= max((cell_dir / n).stat().st_mtime for n in CELL_FILES
+                           if (cell_dir / n).exists())
+    except (OSError, ValueError):
+        return False
+
+
+def ensure_recording(cell_dir: Path, run_record: dict | None, build_dir: Path) -> Path:
+    """The cell's goals.rrd when it is current; else a recording built from the cell's files
+    into build_dir (a new file there). The cell folder is only read."""
+    if recording_is_current(cell_dir):
+        return cell_dir / RECORDING
+    build_dir.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=build_dir, prefix=f"{cell_dir.name}-", suffix=".rrd")
+    os.close(fd)
+    return write_cell_recording(cell_dir, run_record, out=Path(name))
+
+
+def default_view_path(run_dir: Path, reports_dir: Path = Path("reports")) -> Path:
+    """Where `pggbench view` writes its .rrd without --save: beside the run's report."""
+    return reports_dir / run_dir.name / "view.rrd"
+
+
+def is_inside(path: Path, folder: Path) -> bool:
+    """Whether path is folder or lies under it (links resolved)."""
+    return Path(path).resolve().is_relative_to(Path(folder).resolve())
 
 
 def rerun_executable() -> list[str]:

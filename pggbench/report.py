@@ -13,7 +13,8 @@ In the order the data flows:
   aggregate_across_tasks
   figure_distance, figure_success,    matplotlib figures (Agg canvas, no pyplot state)
   figure_pgg
-  write_report                        report.md, report.html, CSVs, figures/, moved in whole
+  write_report                        report.md, report.html, CSVs, figures/, each file
+                                      atomically; only files it wrote are ever replaced
 
 A series is one method of one run: with several runs side by side (before and after a change)
 the same method appears once per run.
@@ -28,14 +29,14 @@ pandas.
 from __future__ import annotations
 
 import base64
+import csv
 import html
 import io
 import json
 import math
 import os
-import shutil
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -43,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pggbench.rundir import write_atomic
+from pggbench.rundir import replacing, write_atomic
 from pggbench.stats import (  # noqa: F401  (first_learned, distance_auc: report.<name> as before)
     DEFAULT_REPS,
     distance_auc,
@@ -69,6 +70,14 @@ RUN_LINESTYLES = ("-", "--", ":", "-.")  # the runs of a side-by-side report
 
 class ReportError(ValueError):
     """A run that cannot be reported: missing, empty or corrupt. The message is one line."""
+
+
+class CorruptFile(ReportError):
+    """A run file that cannot be read as the contract says: `<path> is corrupt: <problem>`."""
+
+    def __init__(self, path: Path, problem: str):
+        super().__init__(f"{path} is corrupt: {problem}")
+        self.path, self.problem = path, problem
 
 
 # -- finding runs ---------------------------------------------------------------------------------
@@ -116,7 +125,7 @@ def latest_run(runs_dir: Path) -> Path:
     candidates = []
     for name in run_ids(runs_dir):
         try:
-            record = _read_record(runs_dir / name)
+            record = read_record(runs_dir / name)
         except ReportError:
             continue  # a corrupt run is never "the latest"; naming it explicitly says why
         candidates.append((_created_key(record.get("created")), name))
@@ -166,7 +175,9 @@ def _record_problem(record: object) -> str | None:
     return None
 
 
-def _read_record(run_dir: Path) -> dict:
+def read_record(run_dir: Path) -> dict:
+    """run.json of run_dir, checked: a JSON object with a 'cells' list whose every cell has a
+    task, method, integer seed, status and a folder inside the run (ReportError otherwise)."""
     if not run_dir.is_dir():
         raise ReportError(f"{run_dir} is not a directory")
     path = run_dir / "run.json"
@@ -200,51 +211,106 @@ def _read_json(path: Path) -> dict | None:
     return data
 
 
-def _read_metrics(path: Path) -> pd.DataFrame | None:
-    """metrics.csv as numbers, or None when it does not exist (a cell that has not started)."""
+def _csv_problem(text: str) -> str | None:
+    """What is wrong with a CSV file's structure, or None: every file of the contract is written
+    whole, so a last line without its newline, a row with more or fewer fields than the header,
+    an empty line or a repeated column name means the file is damaged."""
+    if not text.endswith("\n"):
+        return "its last line is cut short (no newline at the end)"
+    rows = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(rows)
+        if not any(header):
+            return "line 1 (the header) is empty"
+        seen: set[str] = set()
+        for name in header:
+            if name in seen:
+                return f"the header names column '{name}' twice"
+            seen.add(name)
+        for row in rows:
+            if not row:
+                return f"line {rows.line_num} is empty"
+            if len(row) != len(header):
+                return f"line {rows.line_num} has {len(row)} fields, the header has {len(header)}"
+    except csv.Error as err:
+        return f"line {rows.line_num}: {_one_line(err)}"
+    return None
+
+
+def read_csv_strict(path: Path) -> pd.DataFrame | None:
+    """A CSV file of the run-directory contract: None when it does not exist, an empty frame
+    (no columns) when it is empty (a cell before its first row), CorruptFile when it cannot be
+    decoded or _csv_problem finds it damaged. Values are parsed by pandas as they always were;
+    whether a column holds numbers is for the caller (numeric_column) to check."""
     if not path.is_file():
         return None
     try:
-        frame = pd.read_csv(path)
-    except pd.errors.EmptyDataError:  # a cell before its first epoch
+        text = path.read_bytes().decode("utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CorruptFile(path, _one_line(err)) from None
+    if not text.strip():
+        return pd.DataFrame()
+    problem = _csv_problem(text)
+    if problem:
+        raise CorruptFile(path, problem)
+    try:
+        return pd.read_csv(io.StringIO(text))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as err:
+        raise CorruptFile(path, _one_line(err)) from None
+
+
+def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool) -> pd.Series:
+    """frame[column] as floats; CorruptFile naming the line when a value is not a number, or
+    when required and a value is empty. The conversion is pandas' own (pd.to_numeric)."""
+    values = frame[column]
+    try:
+        numbers = pd.to_numeric(values, errors="raise").astype(float)
+    except (ValueError, TypeError):
+        coerced = pd.to_numeric(values, errors="coerce")
+        bad = np.flatnonzero(coerced.isna().to_numpy() & values.notna().to_numpy())
+        where = f" (line {bad[0] + 2}: '{values.iloc[bad[0]]}')" if len(bad) else ""
+        raise CorruptFile(path, f"a value in column '{column}' is not a number{where}") from None
+    if required and numbers.isna().any():
+        row = int(np.flatnonzero(numbers.isna())[0]) + 2  # 1-based, after the header
+        raise CorruptFile(path, f"line {row} has no '{column}'")
+    return numbers
+
+
+def _read_metrics(path: Path) -> pd.DataFrame | None:
+    """metrics.csv as numbers, or None when it does not exist (a cell that has not started)."""
+    frame = read_csv_strict(path)
+    if frame is None:
+        return None
+    if not len(frame.columns):  # a cell before its first epoch
         return pd.DataFrame({c: pd.Series(dtype=float)
                              for c in REQUIRED_METRICS + OPTIONAL_METRICS})
-    except (pd.errors.ParserError, UnicodeDecodeError, OSError) as err:
-        raise ReportError(f"{path} is corrupt: {_one_line(err)}") from None
     missing = [c for c in REQUIRED_METRICS if c not in frame.columns]
     if missing:
-        raise ReportError(f"{path} is corrupt: no column '{missing[0]}'")
+        raise CorruptFile(path, f"no column '{missing[0]}'")
     for column in OPTIONAL_METRICS:
         if column not in frame.columns:
             frame[column] = np.nan
     frame = frame[list(REQUIRED_METRICS + OPTIONAL_METRICS)].copy()
     for column in frame.columns:
-        try:
-            frame[column] = pd.to_numeric(frame[column], errors="raise").astype(float)
-        except (ValueError, TypeError):
-            raise ReportError(f"{path} is corrupt: a value in column '{column}' is not a "
-                              "number") from None
-        if column in REQUIRED_METRICS and frame[column].isna().any():
-            row = int(np.flatnonzero(frame[column].isna())[0]) + 2  # 1-based, after the header
-            raise ReportError(f"{path} is corrupt: line {row} has no '{column}'")
+        frame[column] = numeric_column(frame, column, path, column in REQUIRED_METRICS)
     if len(frame) and not (np.diff(frame["epoch"].to_numpy()) > 0).all():
-        raise ReportError(f"{path} is corrupt: its epochs do not increase")
+        raise CorruptFile(path, "its epochs do not increase")
     return frame
 
 
 def _read_cycles(path: Path, last_epoch: float) -> tuple[pd.DataFrame | None, str | None]:
-    """cycles.csv (optional) up to last_epoch, or None and why it was left out."""
-    if not path.is_file():
-        return None, None
+    """cycles.csv (optional) up to last_epoch, or None and why it was left out: a damaged file
+    is left out with a note (the report falls back to metrics.csv), never read in part."""
     try:
-        frame = pd.read_csv(path)
-    except pd.errors.EmptyDataError:
-        return None, None
-    except (pd.errors.ParserError, UnicodeDecodeError, OSError) as err:
-        return None, f"{path} left out: {_one_line(err)}"
-    if any(c not in frame.columns for c in CYCLE_COLUMNS):
-        return None, None  # an older layout without the pursued goal: nothing to plot from it
-    frame = frame[list(CYCLE_COLUMNS)].apply(pd.to_numeric, errors="coerce").astype(float)
+        frame = read_csv_strict(path)
+        if frame is None or not len(frame.columns):
+            return None, None
+        if any(c not in frame.columns for c in CYCLE_COLUMNS):
+            return None, None  # an older layout without the pursued goal: nothing to plot
+        frame = pd.DataFrame({c: numeric_column(frame, c, path, c != "pursued_goal_distance")
+                              for c in CYCLE_COLUMNS})
+    except CorruptFile as err:
+        return None, f"{path} left out: {err.problem}"
     # the cell rewrites cycles.csv before metrics.csv, so a live cell's cycles can be an epoch ahead
     return frame[frame["epoch"] <= last_epoch], None
 
@@ -269,7 +335,7 @@ def _distance_name(cell_config: dict | None, spec: object) -> str:
 
 def load_run(run_dir: Path) -> Run:
     """Read one run directory; ReportError (one line) when it is missing, empty or corrupt."""
-    record = _read_record(run_dir)
+    record = read_record(run_dir)
     # the folder's name, which the contract makes the id too, and which is what the user sees
     # and types (a copied or renamed run keeps its old id inside run.json)
     run_id = run_dir.resolve().name
@@ -358,18 +424,25 @@ def load_runs(paths: Sequence[Path]) -> Dataset:
         if run_id in ids[:i]:
             raise ReportError(f"two runs are both called '{run_id}' ({runs[ids.index(run_id)].path}"
                               f" and {runs[i].path}); report them one at a time")
-    several = len(runs) > 1
+    # runs of different tasks (Figure 3's Easy and Hard runs) are one experiment: a method keeps
+    # its plain label; runs sharing a task are put side by side, each method named with its run
+    task_sets = [set(r.cells["task"]) for r in runs]
+    several = any(a & b for i, a in enumerate(task_sets) for b in task_sets[i + 1:])
     series, series_method, series_run = [], {}, {}
+    lookup: dict[tuple[str, str], str] = {}
     for run in runs:
         methods = list(dict.fromkeys(run.cells["method"]))
         labels = dict(zip(run.cells["method"], run.cells["label"]))
         for method in methods:
             name = f"{labels[method]} ({run.id})" if several else labels[method]
+            if not several and series_method.get(name) == method:  # the same method, another task
+                lookup[(run.id, method)] = name
+                continue
             if name in series_method:  # two methods sharing a label: keep them apart
                 name = f"{name} [{method}]"
             series.append(name)
             series_method[name], series_run[name] = method, run.id
-    lookup = {(series_run[s], series_method[s]): s for s in series}
+            lookup[(run.id, method)] = name
 
     def with_series(frame: pd.DataFrame) -> pd.DataFrame:
         frame = frame.copy()
@@ -557,6 +630,11 @@ def pgg_goal_curves(metrics: pd.DataFrame, cycles: pd.DataFrame) -> pd.DataFrame
     keys = ["task", "series", "run", "method"]
     parts = []
     with_cycles = cycles[cycles["series"].isin(pgg_series)].dropna(subset=["pursued_goal_distance"])
+    # a cell's first cycle has no achieved goals to choose from, so PGG pursues the target
+    # itself (distance 0): that is no point of the walk from the start to the target
+    first = (with_cycles["epoch"] == 1) & (with_cycles["cycle"] == 0) & \
+        (with_cycles["pursued_goal_distance"] == 0)
+    with_cycles = with_cycles[~first]
     covered = set(zip(with_cycles["series"], with_cycles["task"], with_cycles["seed"]))
     if len(with_cycles):
         parts.append(with_cycles.assign(source="cycles.csv")
@@ -766,8 +844,8 @@ def figure_pgg(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     return figure
 
 
-def _save(figure, folder: Path, name: str) -> dict[str, bytes]:
-    """PNG and SVG of figure under folder; returns their bytes for embedding."""
+def _render(figure) -> dict[str, bytes]:
+    """The PNG and SVG bytes of figure."""
     import matplotlib
 
     out = {}
@@ -778,15 +856,7 @@ def _save(figure, folder: Path, name: str) -> dict[str, bytes]:
             metadata = {"Date": None} if kind == "svg" else {"Software": None}
             figure.savefig(buffer, format=kind, dpi=130, metadata=metadata)
             out[kind] = buffer.getvalue()
-            _write_bytes(folder / f"{name}.{kind}", out[kind])
     return out
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
 
 
 # -- rendering ------------------------------------------------------------------------------------
@@ -1055,7 +1125,7 @@ def _run_rows(data: Dataset) -> pd.DataFrame:
 def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
     """The report's content, in reading order."""
     data = report.data
-    title = "pggbench report: " + " + ".join(r.id for r in data.runs)
+    title = TITLE + " + ".join(r.id for r in data.runs)
     blocks = [Block("h1", title),
               Block("p", "Made by `pggbench report` from the run directories below, reading "
                     "only their files (run.json, config.json, metrics.csv, cycles.csv). Lower "
@@ -1151,16 +1221,6 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
     return blocks
 
 
-def _readable(folder: Path) -> None:
-    """Give folder and its files the permissions the umask grants: mkdtemp and mkstemp make
-    them private (0700, 0600), but a report is meant to be read by others."""
-    umask = os.umask(0)
-    os.umask(umask)
-    folder.chmod(0o777 & ~umask)
-    for path in folder.rglob("*"):
-        path.chmod((0o777 if path.is_dir() else 0o666) & ~umask)
-
-
 @dataclass
 class Written:
     """Where a report went, and its summary for the terminal."""
@@ -1170,51 +1230,165 @@ class Written:
     files: list[str]
 
 
-def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
-    """Compute the report and write it to out, replacing an earlier report there as a whole.
+MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench report wrote
+FIGURES = ("distance_steps", "distance_epochs", "success", "pgg_goals")
+# what a report folder held before the manifest: such a folder is known by its report.md title
+LEGACY_FILES = ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
+                "curves.csv", "pgg_goals.csv", "across_tasks.csv",
+                *(f"figures/{name}.{kind}" for name in FIGURES for kind in ("png", "svg")))
+TITLE = "pggbench report: "
+# pggbench view's default output (reports/<run-id>/view.rrd) may share the folder
+OTHER_PGGBENCH_FILES = ("view.rrd",)
 
-    Everything is written into a temporary sibling folder first and renamed into place, so a
-    reader sees the old report or the new one, and a failure leaves nothing behind. A folder
-    at out that is not a report (no report.md) is never replaced.
-    """
-    if out.exists() and (not out.is_dir() or (any(out.iterdir())
-                                              and not (out / "report.md").is_file())):
-        raise ReportError(f"{out} exists and is not a pggbench report; choose another --out")
-    report = build_report(data, reps)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+
+def _manifest_files(path: Path) -> set[str]:
     try:
-        figures: dict[str, dict[str, bytes]] = {}
-        for name, make in (("distance_steps", lambda: figure_distance(data, report.curves)),
-                           ("distance_epochs",
-                            lambda: figure_distance(data, report.curves, x="epoch")),
-                           ("success", lambda: figure_success(data, report.curves)),
-                           ("pgg_goals",
-                            lambda: figure_pgg(data, report.goals, report.curves))):
-            if name == "pgg_goals" and not len(report.goals):
-                continue
-            figures[name] = _save(make(), tmp / "figures", name)
-        blocks = report_blocks(report, reps, list(figures))
-        title = blocks[0].text
-        tables = {"summary.csv": report.summary, "seeds.csv": report.seeds,
-                  "comparisons.csv": report.comparisons, "curves.csv": report.curves,
-                  "pgg_goals.csv": report.goals}
-        if len(report.across_tasks):
-            tables["across_tasks.csv"] = report.across_tasks
-        for name, frame in tables.items():
-            write_atomic(tmp / name, frame.to_csv(index=False))
-        write_atomic(tmp / "report.md", render_markdown(blocks))
-        write_atomic(tmp / "report.html", render_html(blocks, figures, title))
-        files = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
-        _readable(tmp)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{tmp.name.rsplit('-', 1)[-1]}")
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return Written(out, report.summary, files)
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise CorruptFile(path, _one_line(err)) from None
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise CorruptFile(path, "no 'files' list of names")
+    for name in files:
+        parts = Path(name).parts
+        if not parts or Path(name).is_absolute() or ".." in parts or name == MANIFEST:
+            raise CorruptFile(path, f"'{name}' is not a file inside the report folder")
+    return set(files)
+
+
+def _is_legacy_report(out: Path) -> bool:
+    try:
+        with open(out / "report.md", encoding="utf-8") as f:
+            return f.readline().startswith(f"# {TITLE}")
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def earlier_report_files(out: Path) -> set[str]:
+    """The files (relative names) an earlier pggbench report wrote in out: those its manifest
+    lists, or for a report from before the manifest (report.md titled by pggbench) the names
+    such a report had. ReportError when out is not a folder, or holds files but is not a
+    report: a report folder is never one that holds someone else's files alone."""
+    if not out.exists() and not out.is_symlink():
+        return set()
+    if not out.is_dir():
+        raise ReportError(f"{out} exists and is not a folder; choose another --out")
+    if (out / MANIFEST).exists():
+        return _manifest_files(out / MANIFEST)
+    if _is_legacy_report(out):
+        return {name for name in LEGACY_FILES if (out / name).is_file()}
+    others = sorted(p.name for p in out.iterdir() if p.name not in OTHER_PGGBENCH_FILES)
+    if others:
+        shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
+        raise ReportError(f"{out} holds files that pggbench report did not write ({shown}) and "
+                          "is not a pggbench report; choose another --out")
+    return set()
+
+
+@contextmanager
+def _locked(folder: Path) -> Iterator[None]:
+    """An exclusive lock on folder, so two reports into one folder take turns."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _is_there(path: Path) -> bool:
+    return path.exists() or path.is_symlink()
+
+
+def _real(path: Path, kind: str) -> bool:
+    """path is a plain file (kind 'file') or folder ('dir'), not a link to one."""
+    return not path.is_symlink() and (path.is_file() if kind == "file" else path.is_dir())
+
+
+def _write_file(path: Path, content: str | bytes) -> None:
+    if isinstance(content, str):
+        write_atomic(path, content)
+        return
+    with replacing(path) as tmp, open(tmp, "wb") as f:
+        f.write(content)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _write_manifest(out: Path, files: set[str]) -> None:
+    write_atomic(out / MANIFEST, json.dumps({"written_by": "pggbench report",
+                                             "files": sorted(files)}, indent=2) + "\n")
+
+
+def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
+    """Compute the report and write it to out, file by file.
+
+    The whole report is computed and rendered before anything is written, so a failure leaves
+    out as it was. Each file is written under a unique temporary name and renamed into place
+    (a reader sees the old file or the new one), and the manifest out/.pggbench-report.json
+    lists the files written. Only files an earlier report wrote (earlier_report_files) are ever
+    replaced or removed: a stale one (an earlier report had it, this one has not) is removed,
+    anything else in out is left alone, and a file this report would write that no report
+    wrote stops it (ReportError) before it writes anything.
+    """
+    earlier_report_files(out)  # refuse a folder that is not a report before the work
+    report = build_report(data, reps)
+    contents: dict[str, str | bytes] = {}
+    figures: dict[str, dict[str, bytes]] = {}
+    for name, make in (("distance_steps", lambda: figure_distance(data, report.curves)),
+                       ("distance_epochs", lambda: figure_distance(data, report.curves, x="epoch")),
+                       ("success", lambda: figure_success(data, report.curves)),
+                       ("pgg_goals", lambda: figure_pgg(data, report.goals, report.curves))):
+        if name == "pgg_goals" and not len(report.goals):
+            continue
+        figures[name] = _render(make())
+        for kind, data_bytes in figures[name].items():
+            contents[f"figures/{name}.{kind}"] = data_bytes
+    blocks = report_blocks(report, reps, list(figures))
+    title = blocks[0].text
+    tables = {"summary.csv": report.summary, "seeds.csv": report.seeds,
+              "comparisons.csv": report.comparisons, "curves.csv": report.curves,
+              "pgg_goals.csv": report.goals}
+    if len(report.across_tasks):
+        tables["across_tasks.csv"] = report.across_tasks
+    for name, frame in tables.items():
+        contents[name] = frame.to_csv(index=False)
+    contents["report.md"] = render_markdown(blocks)
+    contents["report.html"] = render_html(blocks, figures, title)
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with _locked(out):
+            earlier = earlier_report_files(out)  # again: another report may have run meanwhile
+            for name in sorted(contents):
+                for folder in reversed(Path(name).parents[:-1]):  # figures/ of figures/x.png
+                    if _is_there(out / folder) and not _real(out / folder, "dir"):
+                        raise ReportError(f"{out / folder} is not a folder pggbench report made; "
+                                          "move it away or choose another --out")
+                if _is_there(out / name) and not (name in earlier and _real(out / name, "file")):
+                    raise ReportError(f"{out / name} was not written by pggbench report; move "
+                                      "it away or choose another --out")
+            # the manifest first lists both, so whatever happens next, it names every file a
+            # report wrote there
+            _write_manifest(out, earlier | set(contents))
+            for name in sorted(contents):
+                _write_file(out / name, contents[name])
+            for name in sorted(earlier - set(contents)):
+                if _real(out / name, "file"):
+                    (out / name).unlink()
+                for parent in Path(name).parents[:-1]:
+                    try:
+                        (out / parent).rmdir()  # only when the stale file left it empty
+                    except OSError:
+                        break
+            _write_manifest(out, set(contents))
+    except OSError as err:
+        raise ReportError(f"could not write the report to {out}: "
+                          f"{err.strerror or _one_line(err)}"
+                          + (f" ({err.filename})" if err.filename else "")) from None
+    return Written(out, report.summary, sorted(contents))

@@ -146,5 +146,106 @@ def new_run_record(run_id: str, config: dict, cells: list[dict]) -> dict:
     }
 
 
+class RunFileError(ValueError):
+    """A run file that is missing, truncated or not what the contract says: one line, naming it."""
+
+
 def read_run(run_dir: Path) -> dict:
-    return json.loads((run_dir / "run.json").read_text())
+    """run.json, checked against the contract (runs/README.md): a RunFileError names the file and
+    the first thing wrong with it."""
+    path = run_dir / "run.json"
+    try:
+        record = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFileError(f"no run at {run_dir} (no run.json)") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise RunFileError(f"{path}: cannot be read ({err})") from None
+    except json.JSONDecodeError as err:
+        raise RunFileError(f"{path}: not valid JSON ({err})") from None
+    _check_run_record(record, path)
+    return record
+
+
+def _check_run_record(record, path: Path) -> None:
+    def wrong(what: str) -> RunFileError:
+        return RunFileError(f"{path}: {what}")
+
+    if not isinstance(record, dict):
+        raise wrong(f"a JSON object was expected, not {type(record).__name__}")
+    for key, kind in (("id", str), ("created", str), ("config", dict), ("cells", list)):
+        if not isinstance(record.get(key), kind):
+            raise wrong(f"'{key}' is missing or not a {kind.__name__}")
+    config = record["config"]
+    for key in ("tasks", "task_specs", "methods", "seeds"):
+        if key not in config:
+            raise wrong(f"'config.{key}' is missing")
+    if not isinstance(config["tasks"], dict) or not isinstance(config["task_specs"], dict):
+        raise wrong("'config.tasks' and 'config.task_specs' must be objects")
+    for i, cell in enumerate(record["cells"]):
+        if not isinstance(cell, dict):
+            raise wrong(f"cells[{i}] is not an object")
+        for key, kind in (("task", str), ("method", str), ("seed", int), ("status", str),
+                          ("folder", str)):
+            if not isinstance(cell.get(key), kind) or isinstance(cell.get(key), bool):
+                raise wrong(f"cells[{i}].{key} is missing or not a {kind.__name__}")
+        folder = Path(cell["folder"])
+        if folder.is_absolute() or ".." in folder.parts:
+            raise wrong(f"cells[{i}].folder '{cell['folder']}' is not a folder inside the run")
+        if cell["task"] not in config["tasks"] or cell["task"] not in config["task_specs"]:
+            raise wrong(f"cells[{i}].task '{cell['task']}' is not in config.tasks")
+        if not isinstance(config["tasks"][cell["task"]], dict) or \
+                not isinstance(config["tasks"][cell["task"]].get("epochs"), int):
+            raise wrong(f"config.tasks.{cell['task']}.epochs is missing")
+
+
+# -- who is training a run -----------------------------------------------------------------------
+
+LOCK = ".lock"
+
+
+class RunLocked(RuntimeError):
+    """Another live process trains this run."""
+
+
+@contextmanager
+def run_lock(run_dir: Path, wait_s: float = 2.0) -> Iterator[None]:
+    """Hold the run's lock while training it. The lock is an flock on run_dir/.lock: the kernel
+    drops it when its process dies (kill -9 included), so a dead run never stays locked."""
+    import fcntl
+    import time
+
+    fd = os.open(run_dir / LOCK, os.O_RDWR | os.O_CREAT, 0o666 & ~UMASK)
+    try:
+        deadline = time.monotonic() + wait_s  # `ls` and `show` take it shared for a moment
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+                    raise RunLocked(f"run {run_dir} is being trained by another process (pid "
+                                    f"{holder}); wait for it to end or stop it first") from None
+                time.sleep(0.1)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+def run_is_active(run_dir: Path) -> bool:
+    """Whether a live process holds the run's lock (reads only; works on a read-only folder)."""
+    import fcntl
+
+    try:
+        fd = os.open(run_dir / LOCK, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)

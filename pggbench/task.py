@@ -13,7 +13,11 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-TASKS_DIR = Path(__file__).resolve().parent.parent / "tasks"
+# The task files: inside the package after a wheel or sdist install (pyproject maps tasks/ to
+# pggbench/tasks), at the repository's top in a checkout (an editable install).
+_PACKAGED_TASKS = Path(__file__).resolve().parent / "tasks"
+TASKS_DIR = (_PACKAGED_TASKS if _PACKAGED_TASKS.is_dir()
+             else Path(__file__).resolve().parent.parent / "tasks")
 
 
 class TaskError(ValueError):

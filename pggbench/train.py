@@ -8,13 +8,15 @@ interrupted cell resumes and ends exactly as if it had never stopped.
 
 from __future__ import annotations
 
-import dataclasses
+import io
 import os
+import pickle
+import re
 import random
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 
 from pggbench import pgg
+from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
@@ -46,67 +49,6 @@ METHODS: dict[str, Method] = {
 }
 
 
-@dataclass
-class Config:
-    """Everything a cell's training depends on. Defaults are baselines' HER (see FACTS)."""
-
-    epochs: int = field(default=10, metadata={"help": "epochs to train"})
-    cycles: int = field(default=50, metadata={"help": "cycles per epoch"})
-    rollouts: int = field(default=2, metadata={"help": "episodes collected per cycle"})
-    batches: int = field(default=40, metadata={"help": "learner updates per cycle"})
-    test_rollouts: int = field(default=10, metadata={"help": "evaluation episodes per epoch"})
-    hidden: list[int] = field(default_factory=lambda: [256, 256, 256],
-                              metadata={"help": "hidden layer widths of actor and critic"})
-    lr_actor: float = 1e-3
-    lr_critic: float = 1e-3
-    batch_size: int = 256
-    buffer_size: int = field(default=1_000_000, metadata={"help": "transitions kept"})
-    polyak: float = field(default=0.95, metadata={"help": "target <- polyak*target + (1-polyak)*net"})
-    # 0.98 as in HGG (the method PGG is built from) and the PyTorch HER reproductions; baselines
-    # uses 1 - 1/T = 0.99 for T = 100. 0.98 looks about 50 steps ahead, half an episode.
-    gamma: float = field(default=0.98, metadata={"help": "discount"})
-    action_l2: float = 1.0
-    clip_obs: float = 200.0
-    norm_eps: float = 0.01
-    norm_clip: float = 5.0
-    random_eps: float = field(default=0.3, metadata={"help": "probability of a random action"})
-    noise_eps: float = field(default=0.2, metadata={"help": "Gaussian action noise std"})
-    replay_k: int = field(default=4, metadata={"help": "HER future: k relabelled per real goal"})
-    pgg_distance: str = field(default="task", metadata={"help": "task | normalized"})
-    pgg_exclude_drops: bool = field(
-        default=True, metadata={"help": "PGG never picks goals achieved off the palm"})
-    torch_threads: int = 1
-    device: str = "cpu"
-    precision: str = field(default="fp32", metadata={"help": "fp32 | bf16 (hidden-to-hidden layers in bf16)"})
-    env_threads: int = field(default=1, metadata={
-        "help": "threads stepping a cell's envs (MuJoCo releases the GIL)"})
-
-    @property
-    def future_p(self) -> float:
-        return 1.0 - 1.0 / (1.0 + self.replay_k)
-
-
-CONFIG_FIELDS = {f.name for f in dataclasses.fields(Config)}
-
-
-def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Config:
-    """Defaults <- the task's [learner] table <- the preset <- explicit overrides."""
-    if preset not in task.presets:
-        raise TaskError(f"task {task.name} has no preset '{preset}'; "
-                        f"valid presets: {', '.join(sorted(task.presets))}")
-    for key in task.learner:
-        if key not in CONFIG_FIELDS:
-            raise TaskError(f"task file {task.source}: field 'learner.{key}': unknown setting; "
-                            f"valid: {', '.join(sorted(CONFIG_FIELDS))}")
-    values = {**task.learner, **task.presets[preset].model_dump(),
-              **{k: v for k, v in (overrides or {}).items() if v is not None}}
-    config = Config(**values)
-    if config.pgg_distance not in pgg.PGG_DISTANCES:
-        raise TaskError(f"unknown PGG distance '{config.pgg_distance}'; "
-                        f"valid: {', '.join(pgg.PGG_DISTANCES)}")
-    return config
-
-
 def make_agent(env: TaskEnv, config: Config) -> DDPG:
     """A DDPG learner sized for env, with config's hyperparameters."""
     return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
@@ -116,9 +58,17 @@ def make_agent(env: TaskEnv, config: Config) -> DDPG:
 
 
 CHECKPOINT = "checkpoint.pt"
+# what a weights-only load may build besides tensors and builtins: the numpy arrays in the
+# normalisers of checkpoints written before they were stored as tensors (same format)
+CHECKPOINT_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
+                      np.dtypes.Float64DType]
 CHECKPOINT_FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
 REPLAY_DIR = "replay"
 RECORD_EVERY_S = 30.0
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is not plain data, or belongs to another cell or config."""
 
 
 class Cell:
@@ -282,7 +232,7 @@ class Cell:
             "task": self.task.name, "method": self.method_name,
             "method_label": self.method.label, "seed": self.seed,
             "target": None if self.target is None else self.target.tolist(),
-            "config": dataclasses.asdict(self.config),
+            "config": as_dict(self.config),
             "task_spec": self.task.model_dump(mode="json"),
         }
 
@@ -304,10 +254,10 @@ class Cell:
             return {**description, "config": {**description["config"], "epochs": None}}
 
         if state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"the checkpoint has format {state.get('format', 1)}, this pggbench "
+            raise CheckpointError(f"the checkpoint has format {state.get('format', 1)}, this pggbench "
                              f"reads format {CHECKPOINT_FORMAT}: start a new run")
         if comparable(state["describe"]) != comparable(self.describe()):
-            raise ValueError("the checkpoint belongs to another cell or config")
+            raise CheckpointError("the checkpoint belongs to another cell or config")
         self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
         self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
         self.agent.load_state_dict(state["agent"])
@@ -339,16 +289,33 @@ class Cell:
                 np.savez(file, **self.buffer.chunk(saved))
             self.replay_chunks.append((name, saved, self.buffer.n_stored))
         self.replay_chunks = [c for c in self.replay_chunks if c[2] > oldest]
-        with replacing(cell_dir / CHECKPOINT) as tmp:
-            torch.save(self.state_dict(), tmp)
+        data = io.BytesIO()  # serialised in memory, so a full disk is an OSError ("No space
+        torch.save(self.state_dict(), data)  # left on device"), not torch's zip writer's error
+        with replacing(cell_dir / CHECKPOINT) as tmp, open(tmp, "wb") as file:
+            file.write(data.getbuffer())
+            file.flush()
+            os.fsync(file.fileno())
         needed = {name for name, _, _ in self.replay_chunks}
         for path in replay.glob("*.npz"):
             if path.name not in needed:
                 path.unlink()
 
     def load_checkpoint(self, cell_dir: Path) -> None:
-        self.load_state_dict(torch.load(cell_dir / CHECKPOINT, weights_only=False),
-                             cell_dir / REPLAY_DIR)
+        """Run folders are shared and downloaded, so a checkpoint is read as data only: torch's
+        weights-only unpickler, which builds tensors, numbers, strings and containers (and the
+        numpy arrays of format-2 checkpoints) and refuses any other object, so nothing in the
+        file can run code."""
+        path = cell_dir / CHECKPOINT
+        try:
+            with torch.serialization.safe_globals(CHECKPOINT_GLOBALS):
+                state = torch.load(path, weights_only=True)
+        except pickle.UnpicklingError as err:
+            found = re.search(r"GLOBAL ([\w.]+)", str(err))
+            reason = f"it asks for {found.group(1)}" if found else "it holds other objects"
+            raise CheckpointError(f"{path} is not a pggbench checkpoint of plain data ({reason}); "
+                                  "refusing to load it. Delete it (and replay/) to retrain the "
+                                  "cell from the start.") from None
+        self.load_state_dict(state, cell_dir / REPLAY_DIR)
 
     @staticmethod
     def remove_checkpoint(cell_dir: Path) -> None:

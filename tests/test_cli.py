@@ -15,7 +15,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
     (["--epochs", "0"], "--epochs must be at least 1"),
     (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-reach-far"),
     (["--preset", "huge"], "no preset 'huge'; valid presets: paper, quick"),
-    (["--pgg-distance", "cosine"], "unknown PGG distance 'cosine'; valid: task, normalized"),
+    (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
     (["--device", "tpu"], "unknown device 'tpu'"),
     (["--task", "benchmarks/fetch-reach.toml"], "PGG does not apply"),
 ])

@@ -11,47 +11,23 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import invoke
+from helpers import error_line, invoke, start, wait_for_rows
 
 from pggbench.rundir import claim_run_dir
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
 
 CLOCK = ["wall_time_s"]  # the only column measured by a clock
-PGGBENCH = [sys.executable, "-m", "pggbench.cli"]
 
 
 def metrics(folder: Path) -> pd.DataFrame:
     return pd.read_csv(folder / "metrics.csv").drop(columns=CLOCK)
 
 
-def _as_in_a_terminal() -> None:
-    # a job started in the background by a shell (nohup ... &) inherits SIGINT ignored, and
-    # Python then never raises KeyboardInterrupt: give the run the default, as a terminal does
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def start(*args, **kwargs) -> subprocess.Popen:
-    # own session: the test can signal the driver and its workers together, like a terminal
-    return subprocess.Popen([*PGGBENCH, *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                            preexec_fn=_as_in_a_terminal, **kwargs)
-
-
 def start_tiny_run(tmp_path: Path, task_file: Path, method: str) -> subprocess.Popen:
     """A real `pggbench run` of one cell in run 'r', in its own process group."""
     return start("run", "--task", task_file, "--methods", method, "--seeds", 1, "--preset",
                  "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
-
-
-def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: float = 120) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and len(path.read_text().splitlines()) > rows:
-            return
-        assert process.poll() is None, process.stdout.read()
-        time.sleep(0.05)
-    raise AssertionError(f"{path} did not reach {rows} rows")
 
 
 def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
@@ -137,7 +113,8 @@ def test_ctrl_c_keeps_checkpoints_prints_the_resume_command_and_exits_130(tmp_pa
     os.killpg(process.pid, signal.SIGINT)
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 130, output
-    assert f"pggbench run --resume {tmp_path / 'r'}" in output
+    # the command as it was invoked (here python -m pggbench.cli), so it can be pasted
+    assert f"{sys.executable} -m pggbench.cli run --resume {tmp_path / 'r'}" in output
     record = json.loads((tmp_path / "r" / "run.json").read_text())
     assert record["cells"][0]["status"] == "interrupted"
     assert (cell / "checkpoint.pt").exists()
@@ -166,7 +143,8 @@ def test_concurrent_claims_never_share_a_run_directory(tmp_path):
 
 @pytest.mark.parametrize("args, expected", [
     (["--resume", "missing"], "no run at"),
-    (["--resume", "r", "--epochs", "3"], "--epochs cannot change it"),
+    (["--resume", "r", "--preset", "quick"], "--preset cannot change it"),
+    (["--resume", "r"], "run.json: 'id' is missing"),
     (["--workers", "0"], "--workers must be at least 1"),
     (["--backend", "slurm"], "unknown backend 'slurm'; valid backends: local, ray"),
 ])
@@ -184,14 +162,15 @@ def test_corrupt_run_json_is_refused(tmp_path):
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "run.json").write_text('{"config": ')
     result = invoke("run", "--resume", "r", "--runs-dir", tmp_path)
-    assert result.exit_code == 2 and "corrupt run.json" in result.stderr
+    assert result.exit_code == 2 and "run.json: not valid JSON" in error_line(result)
 
 
 def test_ls_and_show(tmp_path, tiny_task):
     assert invoke("run", "--task", tiny_task(), "--methods", "ddpg", "--seeds", 1, "--preset",
                   "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet").exit_code == 0
     listed = invoke("ls", "--runs-dir", tmp_path)
-    assert listed.exit_code == 0 and "r" in listed.output and "1 done" in listed.output
+    rows = [line for line in listed.output.splitlines() if line.strip("│ ").startswith("r ")]
+    assert listed.exit_code == 0 and len(rows) == 1 and "1 done" in rows[0], listed.output
     shown = invoke("show", "r", "--runs-dir", tmp_path)
     final = pd.read_csv(tmp_path / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv")
     assert shown.exit_code == 0 and f"{final['final_distance'].iloc[-1]:.4f}" in shown.output

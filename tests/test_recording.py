@@ -5,6 +5,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -379,21 +380,24 @@ def files_under(path: Path) -> dict[str, int]:
 
 
 @pytest.fixture
-def no_display(monkeypatch):
+def no_display(monkeypatch, tmp_path):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)  # view's default output goes to ./reports/<run-id>/
 
 
 def test_view_save_writes_one_rrd_with_every_cell(run_copy, tmp_path, no_display):
     out = tmp_path / "all.rrd"
+    before = files_under(run_copy)
     result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--save", out)
     assert result.exit_code == 0, result.output
     assert f"rerun {out}" in result.output or f"/rerun {out}" in result.output
+    assert files_under(run_copy) == before  # recorded on the way, outside the run
     ids = {}
     for task, method, seed in CELLS:
         cell = run_copy / f"{task}/{method}/seed_{seed}"
-        assert (cell / "goals.rrd").is_file()  # built from the files on the way
-        ids[read_rrd(cell / "goals.rrd")[0].recording_id] = (task, method, seed)
+        reference = write_cell_recording(cell, out=tmp_path / f"{task}-{method}-{seed}.rrd")
+        ids[read_rrd(reference)[0].recording_id] = (task, method, seed)
     stores = RrdReader(out).recordings()
     assert {s.recording_id for s in stores} == set(ids)
     for store in stores:
@@ -404,39 +408,151 @@ def test_view_save_writes_one_rrd_with_every_cell(run_copy, tmp_path, no_display
     assert not (run_copy / "fetch-reach-far/ddpg/seed_0").exists()  # the pending cell
 
 
-def test_view_defaults_to_the_latest_run_and_writes_view_rrd(run_copy, no_display):
+def test_view_defaults_to_the_latest_run_and_writes_view_rrd(run_copy, tmp_path, no_display):
     older = run_copy.parent / "older"
     shutil.copytree(run_copy, older)
     record = json.loads((older / "run.json").read_text())
     write_json(older / "run.json", {**record, "id": "older", "created": "2025-01-01T00:00:00"})
+    before = files_under(run_copy.parent)
     result = invoke("view", "--runs-dir", run_copy.parent, "--method", "pgg", "--task",
                     "fetch-reach-far", "--seed", "0")
     assert result.exit_code == 0, result.output
-    out = run_copy / "view.rrd"
-    assert [s.recording_id for s in RrdReader(out).recordings()] == [
-        read_rrd(run_copy / "fetch-reach-far/pgg/seed_0/goals.rrd")[0].recording_id]
-    assert not (older / "view.rrd").exists()
-    assert not (run_copy / "hand-egg-rotate-easy/pgg/seed_0/goals.rrd").exists()
+    out = Path("reports") / RUN_ID / "view.rrd"
+    assert f"wrote {out}:" in result.output
+    cell = run_copy / "fetch-reach-far/pgg/seed_0"
+    assert [s.recording_id for s in RrdReader(tmp_path / out).recordings()] == [
+        read_rrd(write_cell_recording(cell, out=tmp_path / "ref.rrd"))[0].recording_id]
+    assert files_under(run_copy.parent) == before
+    assert not (tmp_path / "reports" / "older").exists()
 
 
-def test_view_opens_the_viewer_where_there_is_a_display(run_copy, monkeypatch):
+def test_view_opens_the_viewer_where_there_is_a_display(run_copy, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("DISPLAY", ":0")
     opened = []
     monkeypatch.setattr(recording, "spawn_viewer", opened.extend)
+    cell = run_copy / "fetch-reach-far/her/seed_0"
+    before = files_under(run_copy)
+    # no goals.rrd in the cell: recorded outside the run, merged beside its report, opened
     result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--method", "her")
     assert result.exit_code == 0, result.output
-    assert opened == [run_copy / "fetch-reach-far/her/seed_0/goals.rrd"]
-    assert not (run_copy / "view.rrd").exists()
+    assert opened == [Path("reports") / RUN_ID / "view.rrd"]
+    assert (tmp_path / opened[0]).is_file() and files_under(run_copy) == before
+    # a current goals.rrd (training writes one): opened as it is, nothing written
+    write_cell_recording(cell)
+    (tmp_path / opened[0]).unlink()
+    opened.clear()
+    result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--method", "her")
+    assert result.exit_code == 0, result.output
+    assert opened == [cell / "goals.rrd"]
+    assert not (tmp_path / "reports" / RUN_ID / "view.rrd").exists()
 
 
-def test_view_rebuilds_a_stale_recording(run_copy):
+def test_view_rebuilds_a_stale_recording_outside_the_cell(run_copy, tmp_path):
     cell = run_copy / "fetch-reach-far/her/seed_0"
-    first = recording.ensure_recording(cell)
-    stamp = first.stat().st_mtime_ns
-    assert recording.ensure_recording(cell).stat().st_mtime_ns == stamp  # up to date: kept
+    scratch = tmp_path / "scratch"
+    first = recording.ensure_recording(cell, None, scratch)  # none yet: built in scratch
+    assert first.parent == scratch and not (cell / "goals.rrd").exists()
+    own = write_cell_recording(cell)  # as training writes it
+    assert recording.ensure_recording(cell, None, scratch) == own  # current: used as it is
     later = time.time() + 5
     os.utime(cell / "metrics.csv", (later, later))  # a new epoch was written
-    assert recording.ensure_recording(cell).stat().st_mtime_ns != stamp
+    before = files_under(cell)
+    rebuilt = recording.ensure_recording(cell, None, scratch)
+    assert rebuilt.parent == scratch and rebuilt != first
+    assert files_under(cell) == before
+    assert read_rrd(rebuilt)[0].recording_id == read_rrd(own)[0].recording_id
+
+
+def test_view_never_writes_inside_the_run_folder(run_copy, tmp_path, no_display, monkeypatch):
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where view records stale cells
+    # one cell with a current goals.rrd, one whose goals.rrd is stale, the others without one
+    hand = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    write_cell_recording(hand)
+    fetch = run_copy / "fetch-reach-far/pgg/seed_0"
+    write_cell_recording(fetch)
+    metrics = pd.read_csv(fetch / "metrics.csv")
+    metrics.loc[metrics.index[-1], "final_distance"] = 0.123  # a new value after goals.rrd
+    write_csv(fetch / "metrics.csv", metrics.to_dict("records"))
+    later = time.time() + 5
+    os.utime(fetch / "metrics.csv", (later, later))
+    before = files_under(run_copy)
+    result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--task", "fetch-reach-far")
+    assert result.exit_code == 0, result.output
+    assert files_under(run_copy) == before
+    out = tmp_path / "reports" / RUN_ID / "view.rrd"
+    stores = {store.recording_id: store for store in RrdReader(out).recordings()}
+    _, entities = read_rrd(out, stores[read_rrd(fetch / "goals.rrd")[0].recording_id])
+    assert rows_of(entities, "/distance/eval_final")[-1]["Scalars:scalars"] == [0.123]
+    assert not list(scratch.iterdir())  # the temporary recordings are gone
+    # --save into the run folder is refused: the run is only read
+    result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--save",
+                    run_copy / "view.rrd")
+    assert result.exit_code == 2
+    assert f"{run_copy / 'view.rrd'} is inside the run folder" in error_line(result)
+    assert files_under(run_copy) == before
+
+
+def _break(run_dir: Path, name: str, edit) -> None:
+    path = run_dir / name
+    path.write_text(edit(path.read_text()))
+
+
+def _cell_2(change):
+    """An edit of run.json's third cell (fetch-reach-far her seed 0)."""
+    def edit(text: str) -> str:
+        record = json.loads(text)
+        change(record["cells"][2])
+        return json.dumps(record)
+    return edit
+
+
+@pytest.mark.parametrize("name, edit, expected", [
+    ("run.json", lambda t: "[]", "run.json is corrupt: not a JSON object"),
+    ("run.json", lambda t: "{}", "run.json is corrupt: no 'cells' list"),
+    ("run.json", lambda t: "not json", "run.json is corrupt: Expecting value"),
+    ("run.json", _cell_2(lambda cell: cell.pop("folder")),
+     "run.json is corrupt: cell 2 lacks 'folder'"),
+    ("run.json", _cell_2(lambda cell: cell.update(folder="../elsewhere")),
+     "run.json is corrupt: cell 2 has a folder outside the run (../elsewhere)"),
+    ("fetch-reach-far/her/seed_0/config.json", lambda t: t[:20],
+     "fetch-reach-far/her/seed_0/config.json is corrupt: "),
+    ("fetch-reach-far/her/seed_0/config.json", lambda t: "[]",
+     "fetch-reach-far/her/seed_0/config.json is corrupt: not a JSON object"),
+    ("fetch-reach-far/her/seed_0/metrics.csv", lambda t: t[:-4],
+     "fetch-reach-far/her/seed_0/metrics.csv is corrupt: its last line is cut short"),
+    ("fetch-reach-far/her/seed_0/metrics.csv",
+     lambda t: "\n".join(t.splitlines()[:-1] + [t.splitlines()[-1].rsplit(",", 2)[0]]) + "\n",
+     "fetch-reach-far/her/seed_0/metrics.csv is corrupt: line 3 has "),
+    ("fetch-reach-far/her/seed_0/cycles.csv",
+     lambda t: t.replace("\n1,", "\nx,", 1),
+     "fetch-reach-far/her/seed_0/cycles.csv is corrupt: a value in column 'epoch' is not a "
+     "number (line 2: 'x')"),
+    ("fetch-reach-far/her/seed_0/eval_paths.csv", lambda t: t.replace("epoch,t,", "epoch,step,"),
+     "fetch-reach-far/her/seed_0/eval_paths.csv is corrupt: no column 't'"),
+])
+def test_view_of_a_corrupt_run_is_one_line_exit_2_and_writes_nothing(run_copy, tmp_path,
+                                                                    no_display, name, edit,
+                                                                    expected):
+    _break(run_copy, name, edit)
+    runs = run_copy.parent
+    before = files_under(tmp_path)
+    result = invoke("view", RUN_ID, "--runs-dir", runs, "--method", "her")
+    assert result.exit_code == 2, result.output
+    line = error_line(result)
+    assert f"{run_copy / name}" in line and expected in line, line
+    assert files_under(tmp_path) == before
+
+
+def test_a_corrupt_run_beside_does_not_stop_view(run_copy, tmp_path, no_display):
+    broken = run_copy.parent / "zz-broken"
+    broken.mkdir()
+    (broken / "run.json").write_text("[]")
+    result = invoke("view", "--runs-dir", run_copy.parent, "--method", "her")  # the latest
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "reports" / RUN_ID / "view.rrd").is_file()
 
 
 @pytest.mark.parametrize("args, expected", [

@@ -7,6 +7,7 @@ writes, never by the report's own functions.
 import json
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -274,13 +275,16 @@ def test_pgg_goal_progression_from_cycles(tmp_path):
     result = invoke(run_dir, "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
     goals = pd.read_csv(tmp_path / "out" / "pgg_goals.csv")
-    assert list(goals["source"].unique()) == ["cycles.csv"] and len(goals) == 8
-    second = goals.iloc[1]  # epoch 1, cycle 1: 0.3 and 0.2
+    # the first cycle pursues the target itself (no achieved goals yet): not a point of the walk
+    assert list(goals["source"].unique()) == ["cycles.csv"] and len(goals) == 7
+    assert not ((goals["epoch"] == 1) & (goals["cycle"] == 0)).any()
+    second = goals.iloc[0]  # epoch 1, cycle 1: 0.3 and 0.2
     assert (second["epoch"], second["cycle"], second["n"]) == (1, 1, 2)
     assert second["env_steps"] == STEPS
     assert second["pursued_goal_distance_mean"] == pytest.approx(0.25)
     assert second["pursued_goal_distance_std"] == pytest.approx(np.std([0.3, 0.2], ddof=1))
-    assert goals.iloc[3]["pursued_goal_distance_mean"] == pytest.approx(0.15)  # 0.1 and 0.2
+    assert goals.iloc[2]["pursued_goal_distance_mean"] == pytest.approx(0.15)  # 0.1 and 0.2
+    assert goals.iloc[5]["pursued_goal_distance_mean"] == pytest.approx(0.025)  # a later 0 stays
     assert (tmp_path / "out" / "figures" / "pgg_goals.svg").is_file()
 
 
@@ -288,9 +292,11 @@ def test_an_earlier_report_is_replaced_but_another_folder_is_not(tmp_path):
     run_dir = full_run(tmp_path / "runs")
     out = tmp_path / "out"
     assert invoke(run_dir, "--out", out).exit_code == 0
-    (out / "stale.txt").write_text("from an older report")
+    (out / "notes.txt").write_text("added beside the report")  # not pggbench's: kept
+    (out / "summary.csv").write_text("from an older report")  # pggbench's: replaced
     assert invoke(run_dir, "--out", out).exit_code == 0
-    assert not (out / "stale.txt").exists() and (out / "report.md").is_file()
+    assert (out / "notes.txt").read_text() == "added beside the report"
+    assert pd.read_csv(out / "summary.csv")["n"].tolist() == [3, 3]
     other = tmp_path / "notes"
     other.mkdir()
     (other / "mine.txt").write_text("keep")
@@ -311,6 +317,22 @@ def _non_numeric_metrics(run_dir: Path) -> None:
     path.write_text(path.read_text().replace(",0.09,", ",oops,"))
 
 
+def _lines(edit: Callable[[list[str]], list[str]]) -> Callable[[str], str]:
+    return lambda text: "\n".join(edit(text.splitlines())) + "\n"
+
+
+_BROKEN_METRICS = {  # the last row short, a row long, cut mid-line, ...
+    "short-row": _lines(lambda lines: lines[:-1] + [lines[-1].rsplit(",", 1)[0]]),
+    "long-row": _lines(lambda lines: lines[:2] + [lines[2] + ",9"] + lines[3:]),
+    "truncated": lambda text: text[:-3],
+    "text-value": _lines(lambda lines: [lines[0], "1,abc" + lines[1][len("1,100"):]]
+                         + lines[2:]),
+    "empty-line": _lines(lambda lines: lines[:2] + [""] + lines[2:]),
+    "twin-column": _lines(lambda lines: [lines[0].replace("final_distance_std",
+                                                          "success_rate")] + lines[1:]),
+}
+
+
 @pytest.mark.parametrize("setup, args, expected", [
     ("none", ["nope"], "no run 'nope' (neither a run id in {runs} nor a directory); valid runs "
                        "in {runs}: good"),
@@ -327,6 +349,18 @@ def _non_numeric_metrics(run_dir: Path) -> None:
     ("done-no-metrics", ["good"], "seed_2/metrics.csv is missing, but run.json says the cell is "
                                   "done"),
     ("twice", ["good", "good"], "is given twice"),
+    ("short-row", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 5 has 6 "
+                            "fields, the header has 7"),
+    ("long-row", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 has 8 "
+                           "fields, the header has 7"),
+    ("truncated", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: its last line "
+                            "is cut short (no newline at the end)"),
+    ("text-value", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: a value in "
+                             "column 'env_steps' is not a number (line 2: 'abc')"),
+    ("empty-line", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 is "
+                             "empty"),
+    ("twin-column", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: the header "
+                              "names column 'success_rate' twice"),
 ])
 def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, setup, args,
                                                         expected):
@@ -340,6 +374,9 @@ def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, s
             _non_numeric_metrics(good)
         elif setup == "done-no-metrics":
             (good / "reach" / "her" / "seed_2" / "metrics.csv").unlink()
+        elif setup in _BROKEN_METRICS:
+            path = good / "reach" / "her" / "seed_0" / "metrics.csv"
+            path.write_text(_BROKEN_METRICS[setup](path.read_text()))
     if setup == "empty-dir":
         (runs / "empty").mkdir()
     if setup in ("bad-json", "no-cells"):
@@ -370,3 +407,100 @@ def test_across_tasks_pools_distances_over_thresholds():
     assert row["normalised_distance_mean"] == pytest.approx(normalised.mean())
     assert row["normalised_distance_iqm"] == pytest.approx(np.mean([1.0, 1.5, 0.5]))  # cut 1 each
     assert row["normalised_distance_ci_low"] >= 0.5 and row["normalised_distance_ci_high"] <= 2.0
+
+
+# -- writing into a folder: never delete or overwrite what pggbench did not write ----------------
+
+def _pgg_run(root: Path, run_id: str = "pgg") -> Path:
+    return write_run(root, run_id, [{"method": "pgg", "seed": s, "status": "done",
+                                     "distances": HER[s], "goals": g}
+                                    for s, g in PGG_GOALS.items()])
+
+
+def _listing(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_a_folder_with_someone_elses_report_md_is_left_alone(tmp_path):
+    run_dir = full_run(tmp_path / "runs")
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "report.md").write_text("x\n")
+    (out / "thesis.tex").write_text("y\n")
+    result = invoke(run_dir, "--out", out)
+    assert result.exit_code == 2, result.output
+    assert f"{out} holds files that pggbench report did not write" in error_line(result)
+    assert _listing(out) == {"report.md": b"x\n", "thesis.tex": b"y\n"}
+
+
+def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_ones(tmp_path):
+    out = tmp_path / "out"
+    assert invoke(_pgg_run(tmp_path / "runs"), "--out", out).exit_code == 0
+    assert (out / "figures" / "pgg_goals.svg").is_file()
+    (out / "thesis.tex").write_text("mine")
+    (out / "figures" / "mine.png").write_bytes(b"mine")
+    (out / "figures" / ".success.png.tmp").write_bytes(b"mine too")  # a fixed temp name
+    result = invoke(full_run(tmp_path / "runs"), "--out", out)  # no PGG: no pgg_goals figure
+    assert result.exit_code == 0, result.output
+    assert (out / "thesis.tex").read_text() == "mine"
+    assert (out / "figures" / "mine.png").read_bytes() == b"mine"
+    assert (out / "figures" / ".success.png.tmp").read_bytes() == b"mine too"
+    assert not (out / "figures" / "pgg_goals.svg").exists()  # an earlier report wrote it
+    assert not (out / "figures" / "pgg_goals.png").exists()
+    assert "pggbench report: full" in (out / "report.md").read_text()
+    manifest = json.loads((out / report.MANIFEST).read_text())
+    written = sorted(p for p in _listing(out) if p not in (
+        "thesis.tex", "figures/mine.png", "figures/.success.png.tmp", report.MANIFEST))
+    assert manifest["files"] == written
+    assert not [p for p in out.rglob(".*.tmp") if p.name != ".success.png.tmp"]
+
+
+def test_a_report_never_overwrites_a_file_it_did_not_write(tmp_path):
+    out = tmp_path / "out"
+    assert invoke(full_run(tmp_path / "runs"), "--out", out).exit_code == 0
+    (out / "figures" / "pgg_goals.png").write_bytes(b"a figure of mine")
+    before = _listing(out)
+    result = invoke(_pgg_run(tmp_path / "runs"), "--out", out)
+    assert result.exit_code == 2, result.output
+    assert f"{out / 'figures' / 'pgg_goals.png'} was not written by pggbench report" \
+        in error_line(result)
+    assert _listing(out) == before
+
+
+def test_a_report_from_before_the_manifest_is_rewritten_in_place(tmp_path):
+    out = tmp_path / "out"
+    assert invoke(_pgg_run(tmp_path / "runs"), "--out", out).exit_code == 0
+    (out / report.MANIFEST).unlink()  # as an older pggbench wrote it
+    (out / "thesis.tex").write_text("mine")
+    result = invoke(full_run(tmp_path / "runs"), "--out", out)
+    assert result.exit_code == 0, result.output
+    assert (out / "thesis.tex").read_text() == "mine"
+    assert not (out / "figures" / "pgg_goals.png").exists()
+    assert "pggbench report: full" in (out / "report.md").read_text()
+    assert "thesis.tex" not in json.loads((out / report.MANIFEST).read_text())["files"]
+
+
+def test_a_corrupt_cycles_csv_is_left_out_with_a_note(tmp_path):
+    run_dir = _pgg_run(tmp_path / "runs")
+    path = run_dir / "reach" / "pgg" / "seed_1" / "cycles.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:-1] + [lines[-1].rsplit(",", 1)[0]]) + "\n")  # a short row
+    result = invoke(run_dir, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert f"{path} left out: line 9 has 3 fields, the header has 4" in md
+    goals = pd.read_csv(tmp_path / "out" / "pgg_goals.csv")
+    assert set(goals["source"]) == {"cycles.csv", "metrics.csv"}  # seed 1 from metrics.csv
+
+
+def test_the_view_rrd_of_pggbench_view_may_share_the_report_folder(tmp_path, monkeypatch):
+    run_dir = full_run(tmp_path / "runs")
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "reports" / "full"
+    out.mkdir(parents=True)
+    (out / "view.rrd").write_bytes(b"rrd")  # `pggbench view`'s default output
+    for _ in range(2):
+        result = invoke(run_dir, "--runs-dir", tmp_path / "runs")
+        assert result.exit_code == 0, result.output
+    assert (out / "view.rrd").read_bytes() == b"rrd" and (out / "report.md").is_file()
+    assert "view.rrd" not in json.loads((out / report.MANIFEST).read_text())["files"]

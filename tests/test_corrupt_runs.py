@@ -1,0 +1,93 @@
+"""Every reader of run files against damaged run files: a real run, one of its contract files
+truncated, garbled, emptied or removed, then ls, show, report, check and view on it. Each must
+answer (exit 0, or 1 for a failing rule) or refuse with one line and exit 2: never a traceback,
+and never a write inside the run."""
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+from helpers import invoke
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+CONTRACT = ["run.json", "tiny/her/seed_0/config.json", "tiny/her/seed_0/metrics.csv",
+            "tiny/her/seed_0/cycles.csv", "tiny/her/seed_0/eval_episodes.csv",
+            "tiny/her/seed_0/eval_paths.csv", "tiny/ddpg/seed_0/metrics.csv"]
+RULES = """task = "tiny"
+[[absolute]]
+method = "her"
+max = 10.0
+"""
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    """One real run of the tiny task (two cells), made once."""
+    conftest_tasks = Path(__file__).resolve().parent.parent / "tasks"
+    root = tmp_path_factory.mktemp("pristine")
+    text = (conftest_tasks / "fetch-reach-far.toml").read_text()
+    text = text.replace('name = "fetch-reach-far"', 'name = "tiny"')
+    quick = text.index("[presets.quick]")
+    text = (text[:quick] + "[presets.quick]\nepochs = 2\ncycles = 2\nrollouts = 2\nbatches = 5\n"
+            "test_rollouts = 2\n\n" + text[text.index("[presets.paper]"):])
+    (root / "tiny.toml").write_text(text)
+    result = invoke("run", "--task", root / "tiny.toml", "--methods", "ddpg,her", "--seeds", 1,
+                    "--preset", "quick", "--runs-dir", root / "runs", "--run-id", "r", "--quiet")
+    assert result.exit_code == 0, result.output
+    (root / "rules.toml").write_text(RULES)
+    return root
+
+
+def _damage(path: Path, how: str, where: float, junk: bytes) -> None:
+    data = path.read_bytes()
+    cut = int(where * len(data))
+    if how == "truncate":
+        path.write_bytes(data[:cut])
+    elif how == "garble":
+        path.write_bytes(data[:cut] + junk + data[cut + len(junk):])
+    elif how == "insert":
+        path.write_bytes(data[:cut] + junk + data[cut:])
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "remove":
+        path.unlink()
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(name=st.sampled_from(CONTRACT),
+       how=st.sampled_from(["truncate", "garble", "insert", "empty", "remove"]),
+       where=st.floats(0.0, 1.0),
+       junk=st.sampled_from([b",", b"\n", b"x", b"nan", b'"', b"{", b"]", b"\xff\xfe", b",,\n1,2"]))
+def test_every_reader_answers_or_refuses_in_one_line(pristine, name, how, where, junk):
+    with tempfile.TemporaryDirectory() as scratch:
+        scratch = Path(scratch)
+        runs = scratch / "runs"
+        shutil.copytree(pristine / "runs", runs)
+        _damage(runs / "r" / name, how, where, junk)
+        before = _snapshot(runs / "r")
+        commands = [
+            ["ls", "--runs-dir", runs],
+            ["show", "r", "--runs-dir", runs],
+            ["report", "r", "--runs-dir", runs, "--out", scratch / "report", "--reps", 100],
+            ["check", "r", "--runs-dir", runs, "--rules", pristine / "rules.toml", "--reps", 100],
+            ["view", "r", "--runs-dir", runs, "--save", scratch / "view.rrd"],
+        ]
+        for command in commands:
+            result = invoke(*command)
+            assert result.exception is None or isinstance(result.exception, SystemExit), (
+                f"{command[0]} after {how} of {name}: {result.exception!r}\n{result.output}")
+            assert result.exit_code in (0, 1, 2), (command[0], result.exit_code)
+            if result.exit_code == 1:
+                assert command[0] == "check", (command[0], result.output)
+            if result.exit_code == 2:
+                lines = [line for line in result.stderr.splitlines() if line.strip()]
+                assert len(lines) == 1, (command[0], how, name, result.stderr)
+        assert _snapshot(runs / "r") == before, "a reader wrote inside the run"

@@ -1,0 +1,345 @@
+"""Faults and bad input, tried as a user would (docs/faults.md lists them): each ends with one
+line, a non-zero exit code and nothing lost or half-written."""
+
+import fcntl
+import json
+import os
+import pty
+import re
+import select
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import termios
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from helpers import error_line, invoke, start, wait_for_rows
+
+REPO = Path(__file__).resolve().parent.parent
+CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
+
+
+def tiny_run(tmp_path, task_file, *extra, methods="ddpg", run_id="r"):
+    result = invoke("run", "--task", task_file, "--methods", methods, "--seeds", 1, "--preset",
+                    "quick", "--runs-dir", tmp_path, "--run-id", run_id, "--quiet", *extra)
+    assert result.exit_code == 0, result.output
+    return tmp_path / run_id
+
+
+def snapshot(folder: Path) -> dict:
+    return {p.relative_to(folder): (p.read_bytes() if p.is_file() else None)
+            for p in sorted(folder.rglob("*"))}
+
+
+# -- a checkpoint is data ---------------------------------------------------------------------
+
+class _Planted:
+    """What an attacker would save as checkpoint.pt: unpickling it runs a shell command."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_planted_pickle_checkpoint_runs_nothing_on_resume(tmp_path, tiny_task):
+    run_dir = tiny_run(tmp_path, tiny_task())
+    cell = run_dir / "tiny" / "ddpg" / "seed_0"
+    marker = tmp_path / "owned"
+    torch.save({"format": 2, "payload": _Planted(marker)}, cell / "checkpoint.pt")
+    record = json.loads((run_dir / "run.json").read_text())
+    record["cells"][0]["status"] = "interrupted"
+    record["config"]["tasks"]["tiny"]["epochs"] = 2
+    (run_dir / "run.json").write_text(json.dumps(record))
+    result = invoke("run", "--resume", run_dir, "--epochs", 3, "--quiet")
+    assert not marker.exists(), "loading the checkpoint ran the planted command"
+    assert result.exit_code == 1
+    assert "is not a pggbench checkpoint of plain data (it asks for posix.system)" in result.output
+
+
+def test_a_real_checkpoint_loads_as_weights_only_data(tmp_path, tiny_task):
+    cell = tiny_run(tmp_path, tiny_task()) / "tiny" / "ddpg" / "seed_0"
+    # torch's own list of what a weights-only load would refuse: nothing
+    assert torch.serialization.get_unsafe_globals_in_checkpoint(cell / "checkpoint.pt") == []
+
+
+# -- everything is validated before anything is written ------------------------------------------
+
+@pytest.mark.parametrize("edit, flags, expected", [
+    (('id = "FetchReach-v4"', 'id = "FetchNope-v4"'), [], "env.id 'FetchNope-v4'"),
+    (('id = "FetchReach-v4"', 'id = "FetchPush-v4"\nkwargs = { obj_range = 0.2 }'), [],
+     "env.kwargs {'obj_range': 0.2} are refused by FetchPush-v4"),
+    (("hidden = [64, 64]", "hidden = [64, 64]\nbatch_size = -5"), [],
+     "learner.batch_size = -5: Input should be greater than or equal to 1"),
+    (("hidden = [64, 64]", 'hidden = [64, 64]\nlr_actor = "fast"'), [],
+     "learner.lr_actor = 'fast': Input should be a valid number"),
+    (("hidden = [64, 64]", "hidden = [64, 0]"), [], "every hidden layer width must be at least 1"),
+    (None, ["--gamma", "2.5"], "--gamma 2.5: Input should be less than 1"),
+    (None, ["--gamma", "-1"], "--gamma -1.0: Input should be greater than 0"),
+    (None, ["--precision", "fp8"], "--precision fp8: Input should be 'fp32' or 'bf16'"),
+])
+def test_bad_task_or_setting_is_one_line_exit_2_and_writes_nothing(tmp_path, tiny_task, edit,
+                                                                    flags, expected):
+    task_file = tiny_task()
+    if edit is not None:
+        text = task_file.read_text()
+        assert edit[0] in text
+        task_file.write_text(text.replace(edit[0], edit[1], 1))
+    runs = tmp_path / "runs"
+    result = invoke("run", "--task", task_file, "--preset", "quick", "--runs-dir", runs, *flags)
+    assert result.exit_code == 2, result.output
+    assert expected in error_line(result)
+    assert not runs.exists()
+
+
+def _mount_tmpfs(path: Path, options: str) -> None:
+    path.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                          capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 4 MB file system: a disk that fills up."""
+    disk = tmp_path / "disk"
+    _mount_tmpfs(disk, "size=4m")
+    yield disk
+    subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def fill(disk: Path) -> Path:
+    filler = disk / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\0" * 65536)
+                f.flush()
+        except OSError:
+            pass
+    return filler
+
+
+def test_read_only_runs_folder_is_one_line_and_leaves_nothing(tmp_path, tiny_task):
+    runs = tmp_path / "ro"
+    _mount_tmpfs(runs, "size=1m,ro")
+    try:
+        result = invoke("run", "--task", tiny_task(), "--preset", "quick", "--runs-dir", runs)
+        assert result.exit_code == 2
+        assert "Read-only file system; nothing was written" in error_line(result)
+    finally:
+        subprocess.run(["umount", "-l", str(runs)], check=False)
+
+
+def test_full_disk_at_the_start_is_one_line_and_leaves_no_empty_run(tmp_path, tiny_task,
+                                                                    small_disk):
+    filler = fill(small_disk)
+    result = invoke("run", "--task", tiny_task(), "--preset", "quick", "--runs-dir", small_disk,
+                    "--run-id", "r")
+    assert result.exit_code == 2
+    assert "No space left on device; nothing was written" in error_line(result)
+    assert sorted(p.name for p in small_disk.iterdir()) == [filler.name]
+
+
+def test_full_disk_mid_run_says_so_and_resume_equals_an_uninterrupted_run(tmp_path, tiny_task,
+                                                                          small_disk):
+    task_file = tiny_task(epochs=4)
+    reference = tiny_run(tmp_path / "ref", task_file, methods="her")
+    process = start("run", "--task", task_file, "--methods", "her", "--seeds", 1, "--preset",
+                    "quick", "--workers", 1, "--runs-dir", small_disk, "--run-id", "r", "--quiet")
+    cell = small_disk / "r" / "tiny" / "her" / "seed_0"
+    wait_for_rows(cell / "metrics.csv", 1, process)
+    filler = fill(small_disk)
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 1, output
+    assert "No space left on device" in output
+    assert "inline_container" not in output
+    filler.unlink()
+    resumed = invoke("run", "--resume", small_disk / "r", "--quiet")
+    assert resumed.exit_code == 0, resumed.output
+    pd.testing.assert_frame_equal(
+        pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
+        pd.read_csv(reference / "tiny" / "her" / "seed_0" / "metrics.csv")
+        .drop(columns=["wall_time_s"]))
+
+
+# -- managing a job ------------------------------------------------------------------------------
+
+def test_a_second_resume_of_a_run_in_training_is_refused(tmp_path, tiny_task):
+    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
+                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
+                    "--run-id", "r", "--quiet")
+    try:
+        wait_for_rows(tmp_path / "r" / "tiny" / "her" / "seed_0" / "metrics.csv", 1, process)
+        before = (tmp_path / "r" / "run.json").read_bytes()
+        second = invoke("run", "--resume", tmp_path / "r", "--quiet")
+        assert second.exit_code == 2
+        assert f"is being trained by another process (pid {process.pid})" in error_line(second)
+        assert (tmp_path / "r" / "run.json").read_bytes() == before
+        shown = invoke("show", tmp_path / "r")
+        assert "being trained now" in shown.output and "running" in shown.output
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate(timeout=60)
+    # the lock died with its process: the run is shown as interrupted, and resumes
+    shown = invoke("show", tmp_path / "r")
+    assert shown.exit_code == 0
+    assert "interrupted" in shown.output and "running" not in shown.output
+    assert f"resume with\n  pggbench run --resume {tmp_path / 'r'}" in shown.output
+    listed = invoke("ls", "--runs-dir", tmp_path)
+    assert "1 interrupted" in listed.output
+    assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
+
+
+@pytest.mark.parametrize("delay_s", [0.2, 1.5, 4.0])
+def test_ctrl_c_at_any_moment_is_one_message_and_exit_130(tmp_path, tiny_task, delay_s):
+    """While the command imports, calibrates, or its workers import torch."""
+    process = start("run", "--task", tiny_task(epochs=40), "--methods", "ddpg,her", "--seeds", 1,
+                    "--preset", "quick", "--workers", 2, "--runs-dir", tmp_path, "--quiet",
+                    command=[str(CONSOLE_SCRIPT)])
+    time.sleep(delay_s)
+    os.killpg(process.pid, signal.SIGINT)
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 130, output
+    assert "Traceback" not in output and "KeyboardInterrupt" not in output, output
+    assert "interrupted" in output
+    runs = list(tmp_path.glob("*/run.json"))
+    if "nothing was written" in output:
+        assert runs == []
+    else:  # the command as the user typed it, so that it can be pasted
+        assert f"{CONSOLE_SCRIPT} run --resume {runs[0].parent}" in output
+
+
+def _in_a_terminal(args: list[str], answer: bytes, columns: int = 80) -> tuple[int, str]:
+    """Run pggbench on a pseudo-terminal of `columns` columns, answer its question, return the
+    exit code and everything it printed."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: a terminal session of its own
+        os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *args])
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, columns, 0, 0))
+    output, answered = b"", False
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            output += chunk
+            if not answered and b"Start it?" in output:
+                os.write(fd, answer)
+                answered = True
+    _, status = os.waitpid(pid, 0)
+    return os.waitstatus_to_exitcode(status), output.decode(errors="replace").replace("\r", "")
+
+
+def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
+    code, output = _in_a_terminal(["run", "--methods", "ddpg,her,pgg", "--seeds", "5",
+                                   "--runs-dir", str(tmp_path)], b"n\n")
+    assert "This plan takes about" in output and "Start it? [y/N]" in output, output
+    assert code == 1 and "nothing was started" in output
+    assert list(tmp_path.iterdir()) == []
+    # the plan is wrapped at word boundaries: every word of it is whole on one line
+    lines = [re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", line).strip() for line in output.splitlines()]
+    plan = " ".join(line for line in lines if line)
+    for word in ("hand-egg-rotate-easy:", "calibration", "distance", "episodes"):
+        assert word in plan.split(), plan
+    assert max(len(line) for line in lines) <= 80
+
+
+def test_yes_skips_the_question_and_scripts_are_never_asked(tmp_path, tiny_task):
+    result = invoke("run", "--task", tiny_task(), "--methods", "ddpg", "--seeds", 1, "--preset",
+                    "quick", "--runs-dir", tmp_path, "--yes", "--quiet")
+    assert result.exit_code == 0 and "Start it?" not in result.output
+
+
+def test_resume_with_more_epochs_equals_a_run_of_that_many(tmp_path, tiny_task):
+    task_file = tiny_task(epochs=2)
+    short = tiny_run(tmp_path, task_file, methods="pgg", run_id="short")
+    extended = invoke("run", "--resume", short, "--epochs", 4, "--quiet")
+    assert extended.exit_code == 0, extended.output
+    straight = tiny_run(tmp_path, task_file, "--epochs", 4, methods="pgg", run_id="straight")
+    for name in ("metrics.csv", "cycles.csv", "eval_episodes.csv"):
+        a = pd.read_csv(short / "tiny" / "pgg" / "seed_0" / name)
+        b = pd.read_csv(straight / "tiny" / "pgg" / "seed_0" / name)
+        pd.testing.assert_frame_equal(a.drop(columns=["wall_time_s"], errors="ignore"),
+                                      b.drop(columns=["wall_time_s"], errors="ignore"))
+    record = json.loads((short / "run.json").read_text())
+    assert record["config"]["tasks"]["tiny"]["epochs"] == 4
+    # each training session records the code it ran
+    assert len(record["segments"]) == 2
+    assert all(len(s["git"]["commit"] or "") in (0, 40) for s in record["segments"])
+    shorter = invoke("run", "--resume", short, "--epochs", 3)
+    assert shorter.exit_code == 2 and "not shorten it" in error_line(shorter)
+
+
+# -- tasks ---------------------------------------------------------------------------------------
+
+def test_tasks_takes_a_task_file_and_shows_its_initial_distance(tmp_path, tiny_task):
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    task_file = tiny_task()
+    env = gym.make("FetchReach-v4").unwrapped
+    obs, _ = env.reset(seed=0)
+    target = np.array([1.162, 0.929, 0.685])
+    expected = float(np.linalg.norm(obs["achieved_goal"] - target))
+    env.close()
+    result = invoke("tasks", task_file)
+    assert result.exit_code == 0, result.output
+    assert "tiny" in result.output and f"{expected:.3f}" in result.output
+    missing = invoke("tasks", tmp_path / "nope.toml")
+    assert missing.exit_code == 2 and "does not exist" in error_line(missing)
+
+
+def test_a_wheel_install_finds_its_tasks_from_any_folder(tmp_path):
+    pytest.importorskip("setuptools")
+    source, wheel_dir, target = tmp_path / "src", tmp_path / "wheel", tmp_path / "site"
+    source.mkdir()
+    for part in ("pyproject.toml", "README.md", "pggbench", "tasks"):  # what a wheel is built of
+        copy = shutil.copytree if (REPO / part).is_dir() else shutil.copy
+        copy(REPO / part, source / part, **({"ignore": shutil.ignore_patterns("__pycache__")}
+                                            if (REPO / part).is_dir() else {}))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "-q", "-w", str(wheel_dir), str(source)], check=True, capture_output=True)
+    wheel = next(wheel_dir.glob("pggbench-*.whl"))
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                    str(target), str(wheel)], check=True, capture_output=True)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    listed = subprocess.run([sys.executable, "-m", "pggbench", "tasks", "--no-measure"],
+                            cwd=elsewhere, env={**os.environ, "PYTHONPATH": str(target)},
+                            capture_output=True, text=True, timeout=120)
+    assert listed.returncode == 0, listed.stderr
+    shipped = sorted(p.stem for p in (REPO / "tasks").glob("*.toml"))
+    assert [name for name in shipped if name in listed.stdout] == shipped
+    assert str(target) in subprocess.run(
+        [sys.executable, "-c", "import pggbench.task as t; print(t.TASKS_DIR)"], cwd=elsewhere,
+        env={**os.environ, "PYTHONPATH": str(target)}, capture_output=True, text=True).stdout
+
+
+# -- help ----------------------------------------------------------------------------------------
+
+def test_help_shows_every_default_and_flags_take_no_value():
+    result = invoke("run", "--help")
+    text = " ".join(result.output.split())
+    for shown in ("[default: (hand-egg-rotate-easy)]", "[default: (ddpg,her,pgg)]",
+                  "[default: (5)]", "[default: (paper)]", "[default: (fp32)]",
+                  "[default: (0.98)]", "[default: (the number of cores)]",
+                  "pip install 'pggbench[ray]'"):
+        assert shown in text, shown
+    assert "<bool>" not in text
+    assert "--pgg-allow-drops Let PGG" in text and "--quiet Plain" in text
