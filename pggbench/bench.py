@@ -70,7 +70,7 @@ def physics_meter(task: Task, actions: np.ndarray, stack: ExitStack) -> Callable
 
     env = TaskEnv(task, seed=0)
     stack.callback(env.close)
-    raw = env._env
+    raw = env.raw
     model, data = raw.model, raw.data
     substeps = getattr(raw, "n_substeps", None) or getattr(raw, "frame_skip", 1)
     low, high = model.actuator_ctrlrange.T

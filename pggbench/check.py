@@ -45,8 +45,7 @@ from pggbench.stats import (
     DEFAULT_REPS,
     STATISTICS,
     bootstrap_difference_ci,
-    distance_auc,
-    first_learned,
+    seed_results,
     stratified_bootstrap_ci,
 )
 
@@ -272,32 +271,21 @@ class SeedValues:
 def seed_values(run: report.Run, task: str, method: str, metric: str, where: str | int
                 ) -> SeedValues | None:
     """The metric per seed at epoch `where` ('last': the last epoch any seed of the series
-    reached), over the seeds that reached it; None when no seed did."""
+    reached), over the seeds that reached it; None when no seed did. The per-seed figures are
+    stats.seed_results', the report's own; a seed that never learned is infinitely late."""
     rows = run.metrics[(run.metrics["task"] == task) & (run.metrics["method"] == method)]
     cells = int(((run.cells["task"] == task) & (run.cells["method"] == method)).sum())
     if not len(rows):
         return None
     epoch = int(rows["epoch"].max()) if where == "last" else int(where)
-    values, seeds = [], []
-    for seed, group in rows.groupby("seed", sort=True):
-        group = group[group["epoch"] <= epoch].sort_values("epoch")
-        if not len(group) or int(group["epoch"].iloc[-1]) != epoch:
-            continue  # this seed has not reached the epoch
-        distances = group["final_distance"].to_numpy(float)
-        if metric == "final_distance":
-            value = distances[-1]
-        elif metric == "success_rate":
-            value = float(group["success_rate"].iloc[-1])
-        elif metric == "epochs_to_learned":
-            first = first_learned(group["epoch"], distances, float(group["threshold"].iloc[0]))
-            value = math.inf if first is None else float(group["epoch"].iloc[first])
-        else:
-            value = distance_auc(distances)
-        values.append(float(value))
-        seeds.append(int(seed))
-    if not values:
+    per_seed = seed_results(rows[rows["epoch"] <= epoch])
+    per_seed = per_seed[per_seed["epochs"] == epoch].sort_values("seed", kind="stable")
+    if not len(per_seed):
         return None
-    return SeedValues(np.array(values), seeds, epoch, cells)
+    values = per_seed[metric].astype(float)
+    if metric == "epochs_to_learned":
+        values = values.fillna(math.inf)
+    return SeedValues(values.to_numpy(float), [int(s) for s in per_seed["seed"]], epoch, cells)
 
 
 # -- evaluation -----------------------------------------------------------------------------------

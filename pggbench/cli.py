@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pggbench import config as settings  # pydantic only: keeps --help fast
+from pggbench.__main__ import is_ctrl_c
 
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
@@ -107,17 +108,25 @@ def run(
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
              run_id, resume, yes, quiet, stage)
+    except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
+        if not is_ctrl_c(err):
+            raise
+        _interrupted_run(stage)
     except KeyboardInterrupt:  # Ctrl-C at any moment: one message, the state it left, exit 130
-        if stage["run"] is None:
-            message = "interrupted before the run started: nothing was written"
-        elif stage["training"]:
-            message = (f"interrupted: finished cells and checkpoints are kept; resume with\n"
-                       f"  {_resume_command(stage['run'])}")
-        else:
-            message = (f"interrupted before training; the run is unchanged. Resume it with\n"
-                       f"  {_resume_command(stage['run'])}")
-        console.print(message, highlight=False)
-        raise typer.Exit(130) from None
+        _interrupted_run(stage)
+
+
+def _interrupted_run(stage: dict) -> NoReturn:
+    if stage["run"] is None:
+        message = "interrupted before the run started: nothing was written"
+    elif stage["training"]:
+        message = (f"interrupted: finished cells and checkpoints are kept; resume with\n"
+                   f"  {_resume_command(stage['run'])}")
+    else:
+        message = (f"interrupted before training; the run is unchanged. Resume it with\n"
+                   f"  {_resume_command(stage['run'])}")
+    console.print(message, highlight=False)
+    raise typer.Exit(130) from None
 
 
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
@@ -162,7 +171,8 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                 fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` "
                      "lists runs")
             try:
-                grid.read_run(run_dir)  # a corrupt run.json is refused before anything is written
+                # a corrupt run.json is refused before anything (the lock file) is written
+                grid.read_run(run_dir, complete=True)
                 held.enter_context(run_lock(run_dir))
             except RunFileError as err:
                 fail(str(err))
@@ -408,7 +418,7 @@ def list_runs(
     found = sorted(p.parent for p in runs_dir.glob("*/run.json")) if runs_dir.is_dir() else []
     for run_dir in found:
         try:
-            record = read_run(run_dir)
+            record = read_run(run_dir, complete=True)
         except RunFileError:
             table.add_row(run_dir.name, "[red]corrupt run.json[/]", "", "", "", "", "")
             continue
@@ -453,7 +463,7 @@ def show(
     if not (run_dir / "run.json").is_file():
         fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` lists runs")
     try:
-        record = read_run(run_dir)
+        record = read_run(run_dir, complete=True)
         cells = record["cells"]
         epochs = {name: c["epochs"] for name, c in record["config"]["tasks"].items()}
         latest = [latest_metrics(run_dir / cell["folder"] / "metrics.csv") for cell in cells]
@@ -577,6 +587,7 @@ def view(
 ) -> None:
     """Open the cells' goal recordings (goals.rrd) in the Rerun viewer, or write one .rrd."""
     from pggbench import recording
+    from pggbench.rundir import latest_run, resolve_run
     from pggbench.train import METHODS
 
     if method is not None and method not in METHODS:
@@ -584,7 +595,7 @@ def view(
     if save is not None and save.suffix != ".rrd":
         fail(f"--save must name a .rrd file (got {save})")
     try:
-        run_dir = recording.find_run(runs_dir, run_name)
+        run_dir = resolve_run(run_name, runs_dir) if run_name is not None else latest_run(runs_dir)
         record, cells = recording.select_cells(run_dir, task, method, seed)
     except (recording.RecordingError, ValueError, KeyError) as err:
         fail(str(err))
@@ -782,6 +793,35 @@ def suite(
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     if checked.failed:
         raise typer.Exit(1)
+
+
+@app.command()
+def export(
+    run_name: Annotated[str, typer.Argument(
+        metavar="RUN", help="Run id in --runs-dir, or a path to a run directory.")],
+    dest: Annotated[Path | None, typer.Argument(
+        metavar="DIR", help="--to tensorboard: the folder for the event files (the run goes "
+        "to DIR/<run-id>/, rewritten whole each time).", show_default=False)] = None,
+    to: Annotated[str | None, typer.Option(
+        "--to", help="The tracker: mlflow (pip install 'pggbench[mlflow]') or tensorboard "
+        "(pip install 'pggbench[tensorboard]').", show_default=False)] = None,
+    tracking_uri: Annotated[str | None, typer.Option(
+        help="--to mlflow: the MLflow tracking URI.",
+        show_default="$MLFLOW_TRACKING_URI, else sqlite:///mlflow.db here")] = None,
+    experiment: Annotated[str, typer.Option(
+        help="--to mlflow: the MLflow experiment.")] = "pggbench",
+    runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
+) -> None:
+    """Export a run's metrics, config and recordings to MLflow or TensorBoard (docs/trackers.md);
+    exporting again adds only what is new, so a run in training can be exported as it goes."""
+    from pggbench import export as exporting  # reads run files only, never the training code
+
+    try:
+        done = exporting.export(run_name, runs_dir, to, dest, tracking_uri, experiment)
+    except exporting.ExportError as err:
+        fail(str(err))
+    for line in done.lines():
+        console.print(line, highlight=False, markup=False)
 
 
 if __name__ == "__main__":  # python -m pggbench.cli

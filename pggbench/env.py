@@ -55,6 +55,12 @@ class TaskEnv:
         self.action_dim = int(self._env.action_space.shape[0])
         self.action_max = float(self._env.action_space.high[0])
 
+    @property
+    def raw(self):
+        """The gymnasium-robotics env underneath (unwrapped): its MuJoCo model and data, for
+        meters that time the physics alone (pggbench bench)."""
+        return self._env
+
     def _goal_of(self, raw: np.ndarray) -> np.ndarray:
         if self.task.goal.kind == "orientation":
             return np.asarray(raw[3:7], dtype=np.float64)

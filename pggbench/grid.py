@@ -39,6 +39,7 @@ from pggbench.task import Task
 from pggbench.train import CHECKPOINT, METHODS, Cell, Config, train_cell
 
 FINISHED = "done"
+RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
 UNFINISHED = ("pending", "running", "failed", "interrupted")
 
 
@@ -91,11 +92,20 @@ def run_cell_job(job: dict) -> dict:
     Runs in a worker process (or Ray worker). It stops by itself if its driver dies, so a killed
     run never leaves cells training in the background.
     """
+    from pggbench.recording import write_cell_recording
+
     cell_dir = Path(job["cell_dir"])
     parent = job.get("driver_pid")
     log_path = cell_dir / "log.txt"
+    epochs = job["config"]["epochs"]
+    recorded = [time.monotonic()]
 
     def on_epoch(row: dict) -> None:
+        # the Rerun recording is rebuilt from the cell's files (0.1-0.4 s): at most every
+        # RECORD_EVERY_S while training, always at the end
+        if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
+            write_cell_recording(cell_dir)
+            recorded[0] = time.monotonic()
         with log_path.open("a") as log:
             log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
                       f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
@@ -138,7 +148,7 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
     task's budget raised to `epochs` when given (finished cells then train on from their last
     checkpoint)."""
     try:
-        record = read_run(run_dir)
+        record = read_run(run_dir, complete=True)
         config = record["config"]
         tasks = [Task.model_validate(spec) for spec in config["task_specs"].values()]
     except RunFileError as err:
@@ -188,7 +198,7 @@ def run_cells(run_dir: Path, backend: Backend,
     on_event(kind, cell) is called with kind "start", "epoch" (cell["latest"] holds the newest
     metrics row) and "end". KeyboardInterrupt marks the running cells interrupted and re-raises.
     """
-    record = read_run(run_dir)
+    record = read_run(run_dir, complete=True)
     todo = [c for c in record["cells"] if c["status"] != FINISHED]
 
     def save() -> None:
@@ -394,7 +404,7 @@ def estimate_cell_seconds(task: Task, config: Config) -> float:
             cell.run_cycle(c)
         cycle_s = (time.perf_counter() - start) / 2
         start = time.perf_counter()
-        cell._evaluate()
+        cell.evaluate()
         evaluation_s = time.perf_counter() - start
     finally:
         cell.close()

@@ -74,7 +74,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict, read_record
+from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict
+from pggbench.rundir import read_run
 from pggbench.rundir import replacing
 
 RECORDING = "goals.rrd"
@@ -571,44 +572,12 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
 # -- viewing a run ------------------------------------------------------------------------------
 
 
-def list_runs(runs_dir: Path) -> list[Path]:
-    """Run folders in runs_dir, oldest first (by run.json `created`, then name)."""
-    found = []
-    if runs_dir.is_dir():
-        for path in runs_dir.iterdir():
-            run_json = path / "run.json"
-            if path.is_dir() and run_json.is_file():
-                try:
-                    record = json.loads(run_json.read_text())
-                except (OSError, UnicodeDecodeError, ValueError):
-                    continue  # a corrupt run is never the latest; naming it says what is wrong
-                if not isinstance(record, dict):
-                    continue
-                found.append((str(record.get("created") or ""), path.name, path))
-    return [path for _, _, path in sorted(found)]
-
-
-def find_run(runs_dir: Path, run: str | None) -> Path:
-    """The run folder named by `run` (an id in runs_dir or a path), or the latest one."""
-    runs = list_runs(runs_dir)
-    if run is None:
-        if not runs:
-            raise RecordingError(f"no runs in {runs_dir}; start one with `pggbench run` or "
-                                 "name a run folder")
-        return runs[-1]
-    for candidate in (runs_dir / run, Path(run)):
-        if (candidate / "run.json").is_file():
-            return candidate
-    names = ", ".join(p.name for p in runs[-10:][::-1]) or "none"
-    raise RecordingError(f"no run '{run}' in {runs_dir}; runs there (newest first): {names}")
-
-
 def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
                  ) -> tuple[dict, list[Path]]:
     """The run record and the folders of its cells that match and have finished an epoch;
     RecordingError (one line, naming run.json and the problem) when run.json is corrupt."""
     try:
-        record = read_record(run_dir)
+        record = read_run(run_dir)
     except ReportError as err:
         raise RecordingError(str(err)) from None
     cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()

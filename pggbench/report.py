@@ -38,13 +38,20 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from pggbench.rundir import replacing, write_atomic
+from pggbench.rundir import (  # noqa: F401  (latest_run, resolve_run: report.<name> as before)
+    RunFileError,
+    one_line,
+    latest_run,
+    read_run,
+    replacing,
+    resolve_run,
+    write_atomic,
+)
 from pggbench.stats import (  # noqa: F401  (first_learned, distance_auc: report.<name> as before)
     DEFAULT_REPS,
     distance_auc,
@@ -68,8 +75,9 @@ SPARE_COLOURS = ("#E69F00", "#56B4E9", "#000000", "#F0E442")
 RUN_LINESTYLES = ("-", "--", ":", "-.")  # the runs of a side-by-side report
 
 
-class ReportError(ValueError):
-    """A run that cannot be reported: missing, empty or corrupt. The message is one line."""
+# A run that cannot be reported (missing, empty or corrupt), one line: the run directory
+# reader's error, so one `except` catches whatever a file of the run says is wrong.
+ReportError = RunFileError
 
 
 class CorruptFile(ReportError):
@@ -81,59 +89,6 @@ class CorruptFile(ReportError):
 
 
 # -- finding runs ---------------------------------------------------------------------------------
-
-def run_ids(runs_dir: Path) -> list[str]:
-    """Names of the folders in runs_dir that hold a run.json, sorted."""
-    if not runs_dir.is_dir():
-        return []
-    return sorted(p.name for p in runs_dir.iterdir() if (p / "run.json").is_file())
-
-
-def _valid_choices(runs_dir: Path) -> str:
-    names = run_ids(runs_dir)
-    if not names:
-        return f"{runs_dir} has no runs"
-    shown = ", ".join(names[-12:])
-    return f"valid runs in {runs_dir}: " + (f"... {shown}" if len(names) > 12 else shown)
-
-
-def resolve_run(name: str, runs_dir: Path) -> Path:
-    """A run id inside runs_dir, or a path to a run directory."""
-    if name and "/" not in name and (runs_dir / name).is_dir():
-        return runs_dir / name
-    path = Path(name)
-    if path.is_dir():
-        return path
-    if path.exists():
-        raise ReportError(f"{name} is not a directory; give a run id or a run directory")
-    raise ReportError(f"no run '{name}' (neither a run id in {runs_dir} nor a directory); "
-                      + _valid_choices(runs_dir))
-
-
-def _created_key(created: object) -> float:
-    try:
-        when = datetime.fromisoformat(str(created))
-    except ValueError:
-        return -math.inf
-    if when.tzinfo is None:
-        when = when.replace(tzinfo=timezone.utc)
-    return when.timestamp()
-
-
-def latest_run(runs_dir: Path) -> Path:
-    """The run in runs_dir created last (run.json `created`, then the folder name)."""
-    candidates = []
-    for name in run_ids(runs_dir):
-        try:
-            record = read_record(runs_dir / name)
-        except ReportError:
-            continue  # a corrupt run is never "the latest"; naming it explicitly says why
-        candidates.append((_created_key(record.get("created")), name))
-    if not candidates:
-        raise ReportError(f"no runs in {runs_dir} (no folder with a valid run.json); "
-                          "make one with `pggbench run`")
-    return runs_dir / max(candidates)[1]
-
 
 # -- loading --------------------------------------------------------------------------------------
 
@@ -150,62 +105,13 @@ class Run:
     notes: list[str] = field(default_factory=list)
 
 
-def _record_problem(record: object) -> str | None:
-    if not isinstance(record, dict):
-        return "not a JSON object"
-    cells = record.get("cells")
-    if not isinstance(cells, list):
-        return "no 'cells' list"
-    seen = set()
-    for i, cell in enumerate(cells):
-        if not isinstance(cell, dict):
-            return f"cell {i} is not an object"
-        for key in ("task", "method", "seed", "status", "folder"):
-            if key not in cell:
-                return f"cell {i} lacks '{key}'"
-        if not isinstance(cell["seed"], int):
-            return f"cell {i} has a seed that is not an integer"
-        folder = Path(str(cell["folder"]))
-        if folder.is_absolute() or ".." in folder.parts:
-            return f"cell {i} has a folder outside the run ({cell['folder']})"
-        key = (cell["task"], cell["method"], cell["seed"])
-        if key in seen:
-            return f"cell {i} repeats task {key[0]}, method {key[1]}, seed {key[2]}"
-        seen.add(key)
-    return None
-
-
-def read_record(run_dir: Path) -> dict:
-    """run.json of run_dir, checked: a JSON object with a 'cells' list whose every cell has a
-    task, method, integer seed, status and a folder inside the run (ReportError otherwise)."""
-    if not run_dir.is_dir():
-        raise ReportError(f"{run_dir} is not a directory")
-    path = run_dir / "run.json"
-    if not path.is_file():
-        what = "is empty" if not any(run_dir.iterdir()) else "has no run.json"
-        raise ReportError(f"{run_dir} {what}: not a run directory")
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ReportError(f"{path} is corrupt: {_one_line(err)}") from None
-    problem = _record_problem(record)
-    if problem:
-        raise ReportError(f"{path} is corrupt: {problem}")
-    return record
-
-
-def _one_line(err: BaseException) -> str:
-    text = str(err).strip()
-    return text.splitlines()[0] if text else type(err).__name__
-
-
 def _read_json(path: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ReportError(f"{path} is corrupt: {_one_line(err)}") from None
+        raise ReportError(f"{path} is corrupt: {one_line(err)}") from None
     if not isinstance(data, dict):
         raise ReportError(f"{path} is corrupt: not a JSON object")
     return data
@@ -233,7 +139,7 @@ def _csv_problem(text: str) -> str | None:
             if len(row) != len(header):
                 return f"line {rows.line_num} has {len(row)} fields, the header has {len(header)}"
     except csv.Error as err:
-        return f"line {rows.line_num}: {_one_line(err)}"
+        return f"line {rows.line_num}: {one_line(err)}"
     return None
 
 
@@ -247,7 +153,7 @@ def read_csv_strict(path: Path) -> pd.DataFrame | None:
     try:
         text = path.read_bytes().decode("utf-8-sig")
     except (OSError, UnicodeDecodeError) as err:
-        raise CorruptFile(path, _one_line(err)) from None
+        raise CorruptFile(path, one_line(err)) from None
     if not text.strip():
         return pd.DataFrame()
     problem = _csv_problem(text)
@@ -256,7 +162,7 @@ def read_csv_strict(path: Path) -> pd.DataFrame | None:
     try:
         return pd.read_csv(io.StringIO(text))
     except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as err:
-        raise CorruptFile(path, _one_line(err)) from None
+        raise CorruptFile(path, one_line(err)) from None
 
 
 def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool) -> pd.Series:
@@ -335,7 +241,7 @@ def _distance_name(cell_config: dict | None, spec: object) -> str:
 
 def load_run(run_dir: Path) -> Run:
     """Read one run directory; ReportError (one line) when it is missing, empty or corrupt."""
-    record = read_record(run_dir)
+    record = read_run(run_dir)
     # the folder's name, which the contract makes the id too, and which is what the user sees
     # and types (a copied or renamed run keeps its old id inside run.json)
     run_id = run_dir.resolve().name
@@ -1245,7 +1151,7 @@ def _manifest_files(path: Path) -> set[str]:
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise CorruptFile(path, _one_line(err)) from None
+        raise CorruptFile(path, one_line(err)) from None
     files = data.get("files") if isinstance(data, dict) else None
     if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
         raise CorruptFile(path, "no 'files' list of names")
@@ -1389,6 +1295,6 @@ def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
             _write_manifest(out, set(contents))
     except OSError as err:
         raise ReportError(f"could not write the report to {out}: "
-                          f"{err.strerror or _one_line(err)}"
+                          f"{err.strerror or one_line(err)}"
                           + (f" ({err.filename})" if err.filename else "")) from None
     return Written(out, report.summary, sorted(contents))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import platform
 import secrets
@@ -150,52 +151,141 @@ class RunFileError(ValueError):
     """A run file that is missing, truncated or not what the contract says: one line, naming it."""
 
 
-def read_run(run_dir: Path) -> dict:
-    """run.json, checked against the contract (runs/README.md): a RunFileError names the file and
-    the first thing wrong with it."""
+# -- the one reader of run directories ------------------------------------------------------------
+# report, check, view, ls, show and the driver's --resume all find and read runs here, and so can
+# a notebook: `from pggbench.rundir import latest_run, read_run`.
+
+def run_ids(runs_dir: Path) -> list[str]:
+    """Names of the folders in runs_dir that hold a run.json, sorted."""
+    if not runs_dir.is_dir():
+        return []
+    return sorted(p.name for p in runs_dir.iterdir() if (p / "run.json").is_file())
+
+
+def _valid_choices(runs_dir: Path) -> str:
+    names = run_ids(runs_dir)
+    if not names:
+        return f"{runs_dir} has no runs"
+    shown = ", ".join(names[-12:])
+    return f"valid runs in {runs_dir}: " + (f"... {shown}" if len(names) > 12 else shown)
+
+
+def resolve_run(name: str, runs_dir: Path) -> Path:
+    """A run id inside runs_dir, or a path to a run directory."""
+    if name and "/" not in name and (runs_dir / name).is_dir():
+        return runs_dir / name
+    path = Path(name)
+    if path.is_dir():
+        return path
+    if path.exists():
+        raise RunFileError(f"{name} is not a directory; give a run id or a run directory")
+    raise RunFileError(f"no run '{name}' (neither a run id in {runs_dir} nor a directory); "
+                       + _valid_choices(runs_dir))
+
+
+def created_at(record: dict) -> float:
+    """run.json `created` as a UTC timestamp; -inf when it is missing or not ISO 8601."""
+    try:
+        when = datetime.fromisoformat(str(record.get("created")))
+    except ValueError:
+        return -math.inf
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=timezone.utc)
+    return when.timestamp()
+
+
+def latest_run(runs_dir: Path) -> Path:
+    """The run in runs_dir created last: run.json `created` (parsed, so time zones compare),
+    then the folder name. A renamed folder keeps its place; a corrupt run is never the latest."""
+    candidates = []
+    for name in run_ids(runs_dir):
+        try:
+            record = read_run(runs_dir / name)
+        except RunFileError:
+            continue  # naming it explicitly says what is wrong with it
+        candidates.append((created_at(record), name))
+    if not candidates:
+        raise RunFileError(f"no runs in {runs_dir} (no folder with a valid run.json); "
+                           "make one with `pggbench run`")
+    return runs_dir / max(candidates)[1]
+
+
+def one_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def read_run(run_dir: Path, complete: bool = False) -> dict:
+    """run.json, checked against the contract (runs/README.md): a JSON object whose `cells` are
+    objects with a task, method, integer seed, status and a folder inside the run, no cell twice.
+    complete: also what training and `show` need (`config.tasks` with each cell's task and its
+    epochs, `config.task_specs`, `methods`, `seeds`). A RunFileError names the file and the
+    first thing wrong with it."""
+    if not run_dir.is_dir():
+        raise RunFileError(f"{run_dir} is not a directory")
     path = run_dir / "run.json"
+    if not path.is_file():
+        what = "is empty" if not any(run_dir.iterdir()) else "has no run.json"
+        raise RunFileError(f"{run_dir} {what}: not a run directory")
     try:
         record = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RunFileError(f"no run at {run_dir} (no run.json)") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise RunFileError(f"{path}: cannot be read ({err})") from None
-    except json.JSONDecodeError as err:
-        raise RunFileError(f"{path}: not valid JSON ({err})") from None
-    _check_run_record(record, path)
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise RunFileError(f"{path} is corrupt: {one_line(err)}") from None
+    problem = _record_problem(record) or (_config_problem(record) if complete else None)
+    if problem:
+        raise RunFileError(f"{path} is corrupt: {problem}")
     return record
 
 
-def _check_run_record(record, path: Path) -> None:
-    def wrong(what: str) -> RunFileError:
-        return RunFileError(f"{path}: {what}")
-
+def _record_problem(record: object) -> str | None:
     if not isinstance(record, dict):
-        raise wrong(f"a JSON object was expected, not {type(record).__name__}")
-    for key, kind in (("id", str), ("created", str), ("config", dict), ("cells", list)):
-        if not isinstance(record.get(key), kind):
-            raise wrong(f"'{key}' is missing or not a {kind.__name__}")
-    config = record["config"]
-    for key in ("tasks", "task_specs", "methods", "seeds"):
-        if key not in config:
-            raise wrong(f"'config.{key}' is missing")
-    if not isinstance(config["tasks"], dict) or not isinstance(config["task_specs"], dict):
-        raise wrong("'config.tasks' and 'config.task_specs' must be objects")
-    for i, cell in enumerate(record["cells"]):
+        return "not a JSON object"
+    cells = record.get("cells")
+    if not isinstance(cells, list):
+        return "no 'cells' list"
+    if "config" in record and not isinstance(record["config"], dict):
+        return "'config' is not an object"
+    seen = set()
+    for i, cell in enumerate(cells):
         if not isinstance(cell, dict):
-            raise wrong(f"cells[{i}] is not an object")
-        for key, kind in (("task", str), ("method", str), ("seed", int), ("status", str),
-                          ("folder", str)):
-            if not isinstance(cell.get(key), kind) or isinstance(cell.get(key), bool):
-                raise wrong(f"cells[{i}].{key} is missing or not a {kind.__name__}")
+            return f"cell {i} is not an object"
+        for key in ("task", "method", "seed", "status", "folder"):
+            if key not in cell:
+                return f"cell {i} lacks '{key}'"
+        for key in ("task", "method", "status", "folder"):
+            if not isinstance(cell[key], str):
+                return f"cell {i} has a {key} that is not a string"
+        if not isinstance(cell["seed"], int) or isinstance(cell["seed"], bool):
+            return f"cell {i} has a seed that is not an integer"
         folder = Path(cell["folder"])
         if folder.is_absolute() or ".." in folder.parts:
-            raise wrong(f"cells[{i}].folder '{cell['folder']}' is not a folder inside the run")
-        if cell["task"] not in config["tasks"] or cell["task"] not in config["task_specs"]:
-            raise wrong(f"cells[{i}].task '{cell['task']}' is not in config.tasks")
-        if not isinstance(config["tasks"][cell["task"]], dict) or \
-                not isinstance(config["tasks"][cell["task"]].get("epochs"), int):
-            raise wrong(f"config.tasks.{cell['task']}.epochs is missing")
+            return f"cell {i} has a folder outside the run ({cell['folder']})"
+        key = (cell["task"], cell["method"], cell["seed"])
+        if key in seen:
+            return f"cell {i} repeats task {key[0]}, method {key[1]}, seed {key[2]}"
+        seen.add(key)
+    return None
+
+
+def _config_problem(record: dict) -> str | None:
+    for key, kind in (("id", str), ("created", str), ("config", dict)):
+        if not isinstance(record.get(key), kind):
+            return f"'{key}' is missing or not a {kind.__name__}"
+    config = record["config"]
+    for key, kind in (("tasks", dict), ("task_specs", dict), ("methods", list),
+                      ("seeds", list)):
+        if not isinstance(config.get(key), kind):
+            return f"'config.{key}' is missing or not a {kind.__name__}"
+    if not all(isinstance(s, int) and not isinstance(s, bool) for s in config["seeds"]):
+        return "'config.seeds' holds a seed that is not an integer"
+    for i, cell in enumerate(record["cells"]):
+        task = cell["task"]
+        if task not in config["tasks"] or task not in config["task_specs"]:
+            return f"cell {i}'s task '{task}' is not in config.tasks and config.task_specs"
+        settings = config["tasks"][task]
+        if not isinstance(settings, dict) or not isinstance(settings.get("epochs"), int):
+            return f"config.tasks.{task}.epochs is missing or not an integer"
+    return None
 
 
 # -- who is training a run -----------------------------------------------------------------------

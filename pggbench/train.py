@@ -28,7 +28,6 @@ from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resol
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
-from pggbench.recording import write_cell_recording
 from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import replacing, write_csv, write_json
 from pggbench.task import Task, TaskError
@@ -64,7 +63,6 @@ CHECKPOINT_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
                       np.dtypes.Float64DType]
 CHECKPOINT_FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
 REPLAY_DIR = "replay"
-RECORD_EVERY_S = 30.0
 
 
 class CheckpointError(ValueError):
@@ -163,7 +161,7 @@ class Cell:
         cycles = [self.run_cycle(c) for c in range(self.config.cycles)]
         self.cycle_rows += cycles
         self.epoch += 1
-        episodes = self._evaluate()
+        episodes = self.evaluate()
         threshold = self.task.goal.threshold
         distances = []
         for i, e in enumerate(episodes):
@@ -210,7 +208,7 @@ class Cell:
         sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
         self.agent.goal_normalizer.update(sample.goals)
 
-    def _evaluate(self) -> list[Episode]:
+    def evaluate(self) -> list[Episode]:
         """test_rollouts deterministic episodes pursuing the original target."""
         episodes: list[Episode] = []
         while len(episodes) < self.config.test_rollouts:
@@ -346,16 +344,10 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
             cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
         else:
             write_json(cell_dir / "config.json", cell.describe())
-        recorded = time.monotonic()
         while cell.epoch < config.epochs:
             row = cell.run_epoch()
             cell.save_checkpoint(cell_dir)
             cell.write_files(cell_dir)
-            # the Rerun recording is rebuilt from the files (0.1-0.4 s): at most every
-            # RECORD_EVERY_S while training, always at the end
-            if cell.epoch == config.epochs or time.monotonic() - recorded > RECORD_EVERY_S:
-                write_cell_recording(cell_dir)
-                recorded = time.monotonic()
             if on_epoch is not None:
                 on_epoch(row)
         if not keep_checkpoint:

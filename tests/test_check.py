@@ -490,8 +490,16 @@ def test_bootstrap_difference_of_constants_is_a_point():
     assert math.isnan(stats.bootstrap_difference_ci([1], [1, 2], lambda x: x.mean(axis=-1))[0])
 
 
-def test_check_module_reads_rules_as_data(tmp_path):
-    rules = check.load_rules(REPO / "benchmarks" / "gate.toml")
-    assert {r.method for _, r in rules.rules()} == {"ddpg", "her", "pgg"}
-    assert {r.where for _, r in rules.rules()} == {20}
-    assert rules.lines["absolute #1"] < rules.lines["relative #1"]
+def test_rule_ids_name_their_header_lines_in_the_file():
+    path = REPO / "benchmarks" / "gate.toml"
+    rules = check.load_rules(path)
+    # the header lines counted from the text, independently of check's own locator
+    headers: dict[str, list[int]] = {}
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if line.strip() in ("[[absolute]]", "[[relative]]", "[[baseline]]"):
+            headers.setdefault(line.strip()[2:-2], []).append(number)
+    expected = {f"{kind} #{i}": n for kind, lines in headers.items()
+                for i, n in enumerate(lines, start=1)}
+    assert rules.lines == expected
+    assert [rule_id for rule_id, _ in rules.rules()] == sorted(
+        expected, key=lambda r: (check.KINDS.index(r.split(" #")[0]), int(r.split("#")[1])))

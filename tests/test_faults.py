@@ -343,3 +343,18 @@ def test_help_shows_every_default_and_flags_take_no_value():
         assert shown in text, shown
     assert "<bool>" not in text
     assert "--pgg-allow-drops Let PGG" in text and "--quiet Plain" in text
+
+
+def test_a_ctrl_c_that_broke_an_import_is_still_a_ctrl_c():
+    """A C extension (mujoco) whose import a Ctrl-C interrupts raises ImportError: initialization
+    failed, from the KeyboardInterrupt; pggbench treats it as the Ctrl-C it is."""
+    from pggbench.__main__ import is_ctrl_c
+
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise ImportError("initialization failed") from interrupt
+    except ImportError as err:
+        assert is_ctrl_c(err)
+    assert not is_ctrl_c(ImportError("no module named x"))

@@ -144,7 +144,7 @@ def test_concurrent_claims_never_share_a_run_directory(tmp_path):
 @pytest.mark.parametrize("args, expected", [
     (["--resume", "missing"], "no run at"),
     (["--resume", "r", "--preset", "quick"], "--preset cannot change it"),
-    (["--resume", "r"], "run.json: 'id' is missing"),
+    (["--resume", "r"], "run.json is corrupt: no 'cells' list"),
     (["--workers", "0"], "--workers must be at least 1"),
     (["--backend", "slurm"], "unknown backend 'slurm'; valid backends: local, ray"),
 ])
@@ -162,7 +162,7 @@ def test_corrupt_run_json_is_refused(tmp_path):
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "run.json").write_text('{"config": ')
     result = invoke("run", "--resume", "r", "--runs-dir", tmp_path)
-    assert result.exit_code == 2 and "run.json: not valid JSON" in error_line(result)
+    assert result.exit_code == 2 and "run.json is corrupt: " in error_line(result)
 
 
 def test_ls_and_show(tmp_path, tiny_task):

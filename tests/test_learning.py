@@ -7,7 +7,8 @@ quick preset (20 epochs), DDPG's mean final distance over its last 3 epochs was 
 path: DDPG 0.313, 0.284, 0.306; DDPG+HER 0.029, 0.028, 0.029.) The bounds below sit between the
 two with room on both sides (HER under 0.1, more than 2.5x its measured value; DDPG over 0.2,
 0.08 under its lowest seed); seeds are fixed, so the run is the same every time on the same
-machine.
+machine. The test trains seeds 0 and 1 of the three measured (four cells, two at a time), to
+keep the suite short; the CI gate runs all three.
 """
 
 from __future__ import annotations

@@ -556,7 +556,8 @@ def test_a_corrupt_run_beside_does_not_stop_view(run_copy, tmp_path, no_display)
 
 
 @pytest.mark.parametrize("args, expected", [
-    (["missing"], f"no run 'missing' in {{runs}}; runs there (newest first): {RUN_ID}"),
+    (["missing"], f"no run 'missing' (neither a run id in {{runs}} nor a directory); valid runs "
+                  f"in {{runs}}: {RUN_ID}"),
     ([RUN_ID, "--method", "sac"], "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher"),
     ([RUN_ID, "--method", "pgg-noher"],
      f"no cell of run '{RUN_ID}' has --method pgg-noher; valid: her, pgg"),
