@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from pggbench import checkpoint
 from pggbench.collector import collect
 from pggbench.env import TaskEnv
 from pggbench.replay import Batch, Episode
@@ -212,13 +213,13 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
                        if line.startswith("VmRSS:"))
         with tempfile.TemporaryDirectory() as folder:
             start = time.perf_counter()
-            cell.save_checkpoint(Path(folder))
+            checkpoint.save(cell, Path(folder))
             whole = time.perf_counter() - start
             for _ in range(config.cycles * config.rollouts):
                 buffer.add(episode)
             cell.epoch += 1
             start = time.perf_counter()
-            cell.save_checkpoint(Path(folder))
+            checkpoint.save(cell, Path(folder))
             epoch = time.perf_counter() - start
         return {"full_buffer_transitions": buffer.capacity * T, "full_buffer_rss_mb": rss,
                 "checkpoint_whole_buffer_s": whole,

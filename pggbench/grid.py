@@ -36,7 +36,8 @@ from pggbench.rundir import (
     write_json,
 )
 from pggbench.task import Task
-from pggbench.train import CHECKPOINT, METHODS, Cell, Config, train_cell
+from pggbench import checkpoint
+from pggbench.train import METHODS, Cell, Config, train_cell
 
 FINISHED = "done"
 RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
@@ -172,7 +173,7 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
                                f"epochs; --epochs can extend a run, not shorten it")
         for cell in record["cells"]:
             if cell["status"] == FINISHED and epochs > config["tasks"][cell["task"]]["epochs"]:
-                if not (run_dir / cell["folder"] / CHECKPOINT).is_file():
+                if not checkpoint.exists(run_dir / cell["folder"]):
                     raise RunError(f"cell {cell['folder']} kept no checkpoint, so it cannot "
                                    "train on; start a new run")
                 cell["status"] = "pending"

@@ -8,12 +8,8 @@ interrupted cell resumes and ends exactly as if it had never stopped.
 
 from __future__ import annotations
 
-import io
 import os
-import pickle
-import re
 import random
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -23,13 +19,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from pggbench import pgg
+from pggbench import checkpoint, metrics, pgg
 from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Episode, ReplayBuffer
-from pggbench.rundir import replacing, write_csv, write_json
+from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError
 
 
@@ -56,35 +52,18 @@ def make_agent(env: TaskEnv, config: Config) -> DDPG:
                 config.precision)
 
 
-CHECKPOINT = "checkpoint.pt"
-# what a weights-only load may build besides tensors and builtins: the numpy arrays in the
-# normalisers of checkpoints written before they were stored as tensors (same format)
-CHECKPOINT_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype,
-                      np.dtypes.Float64DType]
-CHECKPOINT_FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
-REPLAY_DIR = "replay"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is not plain data, or belongs to another cell or config."""
-
-
 class Cell:
-    """Everything one (task, method, seed) cell trains with; run_epoch() advances it one epoch."""
+    """Everything one (task, method, seed) cell trains with; run_epoch() advances it one epoch.
+
+    Making one seeds the process (Python's, numpy's and torch's global generators, deterministic
+    torch): the networks are drawn from torch's generator, so a cell is one per process."""
 
     def __init__(self, task: Task, method_name: str, seed: int, config: Config):
         self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
         self.method = METHODS[method_name]
         if self.method.pgg and not task.single_goal:
             raise TaskError(f"PGG needs a single fixed target; task {task.name} samples its goals")
-        torch.set_num_threads(config.torch_threads)
-        if config.device.startswith("cuda"):
-            # deterministic cuBLAS needs a fixed workspace, set before its first handle exists;
-            # without it use_deterministic_algorithms makes the first matmul raise
-            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True)
-        random.seed(seed)
-        torch.manual_seed(seed)
+        seed_process(seed, config)
         self.rng = np.random.default_rng(seed)
         env_seeds = np.random.SeedSequence(seed).generate_state(2 * config.rollouts)
         self.train_envs = [TaskEnv(task, int(s)) for s in env_seeds[: config.rollouts]]
@@ -111,50 +90,57 @@ class Cell:
     def T(self) -> int:
         return self.task.env.episode_length
 
+    # -- one cycle, top to bottom: choose the goal, collect, store, update ----------------------
+
     def run_cycle(self, cycle: int) -> dict:
-        task, target, config = self.task, self.target, self.config
-        choice = None
-        if self.method.pgg:
-            choice = pgg.choose_goal(self.buffer, target, config.pgg_distance,
-                                     self.agent.goal_normalizer, config.pgg_exclude_drops)
-        pursued = choice.goal if choice is not None else target
+        pursued = self.choose_goal()
         episodes = collect(self.train_envs, self.agent, [pursued] * len(self.train_envs), self.T,
                            self.rng, self.exploration, self.threads)
+        self.store(episodes)
+        losses, her_distance = self.learn(cycle)
+        return metrics.cycle_row(self.task, self.target, self.epoch + 1, cycle, self.env_steps,
+                                 pursued, episodes, losses, her_distance)
+
+    def choose_goal(self) -> np.ndarray | None:
+        """The goal this cycle's episodes pursue: PGG's choice, or the original target (None
+        for multi-goal tasks: each episode pursues the goal its env samples)."""
+        if self.method.pgg:
+            choice = pgg.choose_goal(self.buffer, self.target, self.config.pgg_distance,
+                                     self.agent.goal_normalizer, self.config.pgg_exclude_drops)
+            if choice is not None:
+                return choice.goal
+        return self.target
+
+    def store(self, episodes: list[Episode]) -> None:
+        """Into the replay buffer; the normalisers see the new episodes' observations and the
+        goals training will see for them (relabelled ones included), as baselines does."""
         slots = np.array([self.buffer.add(episode) for episode in episodes])
         self.env_steps += self.T * len(episodes)
-        self._update_normalizers(episodes, slots)
+        clip = self.config.clip_obs
+        observations = np.concatenate([e.observations for e in episodes])
+        self.agent.obs_normalizer.update(np.clip(observations, -clip, clip))
+        sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
+        self.agent.goal_normalizer.update(sample.goals)
 
+    def learn(self, cycle: int) -> tuple[list[tuple], float | None]:
+        """The cycle's updates, then the target networks'. Returns each update's losses and the
+        mean distance to the target of the first batch's relabelled goals (HER)."""
         losses, her_distance = [], None
-        for b in range(config.batches):
-            batch = self.buffer.sample(config.batch_size, self.rng, self.future_p)
+        for b in range(self.config.batches):
+            batch = self.buffer.sample(self.config.batch_size, self.rng, self.future_p)
             stats = self.agent.update(batch)
             if not np.isfinite(stats.critic_loss):
                 raise FloatingPointError(f"critic loss is {stats.critic_loss} at epoch "
                                          f"{self.epoch + 1}, cycle {cycle}: training stopped")
             losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
-            if b == 0 and target is not None and batch.relabelled.any():
-                her_distance = float(task.distance(batch.goals[batch.relabelled], target).mean())
+            if b == 0 and self.target is not None and batch.relabelled.any():
+                her_distance = float(self.task.distance(batch.goals[batch.relabelled],
+                                                        self.target).mean())
             self.updates += 1
         self.agent.update_targets()
+        return losses, her_distance
 
-        finals = np.stack([e.achieved_goals[-1] for e in episodes])
-        pursued_all = np.stack([e.desired_goal for e in episodes])
-        # multi-goal tasks have no single target: measure against each episode's own goal
-        reference = target if target is not None else pursued_all
-        loss = np.mean(losses, axis=0) if losses else (np.nan,) * 3
-        row = {
-            "epoch": self.epoch + 1, "cycle": cycle, "env_steps": self.env_steps,
-            "pursued_goal_distance": (float(task.distance(pursued, target))
-                                      if target is not None else ""),
-            "pursued_success_rate": float(np.mean(
-                task.distance(finals, pursued_all) < task.goal.threshold)),
-            "train_final_distance": float(np.mean(task.distance(finals, reference))),
-            "train_drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
-            "her_goal_distance": "" if her_distance is None else her_distance,
-            "critic_loss": float(loss[0]), "actor_loss": float(loss[1]), "mean_q": float(loss[2]),
-        }
-        row.update({f"pursued_goal_{i}": float(v) for i, v in enumerate(pursued_all[0])})
-        return row
+    # -- one epoch: its cycles, then the evaluation ---------------------------------------------
 
     def run_epoch(self) -> dict:
         started = time.perf_counter()
@@ -162,51 +148,14 @@ class Cell:
         self.cycle_rows += cycles
         self.epoch += 1
         episodes = self.evaluate()
-        threshold = self.task.goal.threshold
-        distances = []
-        for i, e in enumerate(episodes):
-            # the original target, or the env's own goal for multi-goal tasks
-            d = float(self.task.distance(e.achieved_goals[-1], e.desired_goal))
-            distances.append(d)
-            row = {"epoch": self.epoch, "episode": i, "final_distance": d,
-                   "success": int(d < threshold), "dropped": int(not e.on_palm[-1])}
-            row.update({f"final_goal_{j}": float(v) for j, v in enumerate(e.achieved_goals[-1])})
-            self.eval_rows.append(row)
-        for t, goal in enumerate(episodes[0].achieved_goals):  # one path an epoch, for viewing
-            self.eval_paths.append({"epoch": self.epoch, "t": t,
-                                    **{f"goal_{j}": float(v) for j, v in enumerate(goal)}})
-        distances = np.array(distances)
-
-        def mean_of(key: str):
-            values = [r[key] for r in cycles if r[key] != ""]
-            return float(np.mean(values)) if values else ""
-
+        evaluation = metrics.eval_rows(self.task, self.epoch, episodes)
+        self.eval_rows += evaluation
+        self.eval_paths += metrics.path_rows(self.epoch, episodes[0])  # one path an epoch
         self.wall_time_s += time.perf_counter() - started
-        row = {
-            "epoch": self.epoch, "env_steps": self.env_steps, "updates": self.updates,
-            "wall_time_s": round(self.wall_time_s, 3),
-            "final_distance": float(distances.mean()),
-            "final_distance_std": float(distances.std()),
-            "success_rate": float(np.mean(distances < threshold)),
-            "drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
-            "train_final_distance": mean_of("train_final_distance"),
-            "train_drop_rate": mean_of("train_drop_rate"),
-            "pgg_goal_distance": cycles[-1]["pursued_goal_distance"] if self.method.pgg else "",
-            "her_goal_distance": mean_of("her_goal_distance"),
-            "critic_loss": mean_of("critic_loss"), "actor_loss": mean_of("actor_loss"),
-            "mean_q": mean_of("mean_q"),
-        }
+        row = metrics.epoch_row(self.task, self.epoch, self.env_steps, self.updates,
+                                self.wall_time_s, evaluation, episodes, cycles, self.method.pgg)
         self.metrics.append(row)
         return row
-
-    def _update_normalizers(self, episodes: list[Episode], slots: np.ndarray) -> None:
-        """The new episodes' observations, and the goals training will see for them (relabelled
-        ones included), as baselines does."""
-        clip = self.config.clip_obs
-        observations = np.concatenate([e.observations for e in episodes])
-        self.agent.obs_normalizer.update(np.clip(observations, -clip, clip))
-        sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
-        self.agent.goal_normalizer.update(sample.goals)
 
     def evaluate(self) -> list[Episode]:
         """test_rollouts deterministic episodes pursuing the original target."""
@@ -217,7 +166,7 @@ class Cell:
                                 exploration=None, threads=self.threads)
         return episodes
 
-    # -- files ------------------------------------------------------------------------------
+    # -- files and state ------------------------------------------------------------------------
 
     def write_files(self, cell_dir: Path) -> None:
         write_csv(cell_dir / "cycles.csv", self.cycle_rows)
@@ -234,10 +183,10 @@ class Cell:
             "task_spec": self.task.model_dump(mode="json"),
         }
 
-    def state_dict(self) -> dict:
-        """Everything but the replay buffer's episodes, which live in replay/ chunk files."""
+    def state_dict(self, format: int) -> dict:
+        """Everything but the replay buffer's episodes (pggbench.checkpoint keeps those)."""
         return {
-            "format": CHECKPOINT_FORMAT,
+            "format": format,
             "describe": self.describe(),
             "counters": (self.epoch, self.env_steps, self.updates, self.wall_time_s),
             "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
@@ -247,84 +196,41 @@ class Cell:
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
         }
 
-    def load_state_dict(self, state: dict, replay_dir: Path) -> None:
+    def load_state_dict(self, state: dict, replay_chunks: list[dict]) -> None:
         def comparable(description: dict) -> dict:  # a resumed cell may train more epochs
             return {**description, "config": {**description["config"], "epochs": None}}
 
-        if state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"the checkpoint has format {state.get('format', 1)}, this pggbench "
-                             f"reads format {CHECKPOINT_FORMAT}: start a new run")
         if comparable(state["describe"]) != comparable(self.describe()):
-            raise CheckpointError("the checkpoint belongs to another cell or config")
+            raise checkpoint.CheckpointError("the checkpoint belongs to another cell or config")
         self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
         self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
         self.agent.load_state_dict(state["agent"])
         self.replay_chunks = [tuple(c) for c in state["replay"]["chunks"]]
-        chunks = []
-        for name, _, _ in self.replay_chunks:
-            with np.load(replay_dir / name) as chunk:
-                chunks.append(dict(chunk))
-        self.buffer.restore(chunks, state["replay"]["n_stored"])
+        self.buffer.restore(replay_chunks, state["replay"]["n_stored"])
         self.rng.bit_generator.state, python_state, torch_state = state["rng"]
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
         for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
             env.load_state_dict(env_state)
 
-    def save_checkpoint(self, cell_dir: Path) -> None:
-        """The episodes stored since the last checkpoint go to replay/epoch_<k>.npz, the rest of
-        the state to checkpoint.pt; both are renamed into place, and chunk files whose episodes
-        have all left the buffer are removed once the checkpoint that no longer needs them is in
-        place. A full hand buffer is 370 MB; an epoch's new episodes are 1% of that."""
-        replay = cell_dir / REPLAY_DIR
-        replay.mkdir(exist_ok=True)
-        saved = self.replay_chunks[-1][2] if self.replay_chunks else 0
-        oldest = self.buffer.n_stored - self.buffer.capacity
-        saved = max(saved, oldest)  # an epoch may store more episodes than the buffer holds
-        if self.buffer.n_stored > saved:
-            name = f"epoch_{self.epoch:05d}.npz"
-            with replacing(replay / name) as tmp, open(tmp, "wb") as file:
-                np.savez(file, **self.buffer.chunk(saved))
-            self.replay_chunks.append((name, saved, self.buffer.n_stored))
-        self.replay_chunks = [c for c in self.replay_chunks if c[2] > oldest]
-        data = io.BytesIO()  # serialised in memory, so a full disk is an OSError ("No space
-        torch.save(self.state_dict(), data)  # left on device"), not torch's zip writer's error
-        with replacing(cell_dir / CHECKPOINT) as tmp, open(tmp, "wb") as file:
-            file.write(data.getbuffer())
-            file.flush()
-            os.fsync(file.fileno())
-        needed = {name for name, _, _ in self.replay_chunks}
-        for path in replay.glob("*.npz"):
-            if path.name not in needed:
-                path.unlink()
-
-    def load_checkpoint(self, cell_dir: Path) -> None:
-        """Run folders are shared and downloaded, so a checkpoint is read as data only: torch's
-        weights-only unpickler, which builds tensors, numbers, strings and containers (and the
-        numpy arrays of format-2 checkpoints) and refuses any other object, so nothing in the
-        file can run code."""
-        path = cell_dir / CHECKPOINT
-        try:
-            with torch.serialization.safe_globals(CHECKPOINT_GLOBALS):
-                state = torch.load(path, weights_only=True)
-        except pickle.UnpicklingError as err:
-            found = re.search(r"GLOBAL ([\w.]+)", str(err))
-            reason = f"it asks for {found.group(1)}" if found else "it holds other objects"
-            raise CheckpointError(f"{path} is not a pggbench checkpoint of plain data ({reason}); "
-                                  "refusing to load it. Delete it (and replay/) to retrain the "
-                                  "cell from the start.") from None
-        self.load_state_dict(state, cell_dir / REPLAY_DIR)
-
-    @staticmethod
-    def remove_checkpoint(cell_dir: Path) -> None:
-        (cell_dir / CHECKPOINT).unlink(missing_ok=True)
-        shutil.rmtree(cell_dir / REPLAY_DIR, ignore_errors=True)
-
     def close(self) -> None:
         if self.threads is not None:
             self.threads.shutdown()
         for env in self.train_envs + self.test_envs:
             env.close()
+
+
+def seed_process(seed: int, config: Config) -> None:
+    """The process-wide state a cell's numbers depend on: torch's threads and deterministic
+    algorithms, and the seeds of Python's, numpy's and torch's global generators."""
+    torch.set_num_threads(config.torch_threads)
+    if config.device.startswith("cuda"):
+        # deterministic cuBLAS needs a fixed workspace, set before its first handle exists;
+        # without it use_deterministic_algorithms makes the first matmul raise
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True)
+    random.seed(seed)
+    torch.manual_seed(seed)
 
 
 def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir: Path,
@@ -338,20 +244,19 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
     cell = Cell(task, method_name, seed, config)
     try:
         cell_dir.mkdir(parents=True, exist_ok=True)
-        checkpoint = cell_dir / CHECKPOINT
-        if checkpoint.exists():
-            cell.load_checkpoint(cell_dir)
+        if checkpoint.exists(cell_dir):
+            checkpoint.load(cell, cell_dir)
             cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
         else:
             write_json(cell_dir / "config.json", cell.describe())
         while cell.epoch < config.epochs:
             row = cell.run_epoch()
-            cell.save_checkpoint(cell_dir)
+            checkpoint.save(cell, cell_dir)
             cell.write_files(cell_dir)
             if on_epoch is not None:
                 on_epoch(row)
         if not keep_checkpoint:
-            cell.remove_checkpoint(cell_dir)
+            checkpoint.remove(cell_dir)
         return cell.metrics
     finally:
         cell.close()

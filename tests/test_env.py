@@ -19,7 +19,8 @@ def easy():
 def test_every_episode_starts_in_the_same_state(easy):
     task, env = easy
     first = env.reset()
-    # FACTS: the egg's quaternion with both randomisations off
+    # the egg's quaternion with both randomisations off, as measured with gymnasium-robotics
+    # 1.4.2 directly (gym.make("HandManipulateEggRotate-v1", randomize_initial_*=False).reset())
     np.testing.assert_allclose(first.achieved_goal, [0.9987, 0.048, -0.014, 0.013], atol=2e-3)
     for _ in range(3):
         env.step(np.random.default_rng(0).uniform(-1, 1, 20))
