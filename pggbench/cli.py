@@ -47,8 +47,9 @@ def run(
         help="Task name(s) from tasks/ or path(s) to task files, comma-separated.",
         show_default="hand-egg-rotate-easy")] = None,
     methods: Annotated[str | None, typer.Option(
-        help="Comma-separated methods: ddpg, her (DDPG+HER), pgg (DDPG+HER+PGG), "
-        "pgg-noher (DDPG+PGG).", show_default="ddpg,her,pgg")] = None,
+        help="Comma-separated methods (`pggbench methods` lists them with what they do): "
+        "ddpg, her (DDPG+HER), pgg (DDPG+HER+PGG), pgg-noher, hgg, mega, or a plug-in's.",
+        show_default="ddpg,her,pgg")] = None,
     seeds: Annotated[int | None, typer.Option(
         help="Number of seeds per method: seeds 0..N-1. With --resume: grow the run to N seeds.",
         show_default="5")] = None,
@@ -135,6 +136,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     from contextlib import ExitStack
 
     from pggbench import grid
+    from pggbench.methods import MethodError
     from pggbench.rundir import RunFileError, RunLocked, run_lock, write_json
     from pggbench.task import TaskError
 
@@ -204,7 +206,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                 plan, initial = grid.plan_run(_split(task or "hand-egg-rotate-easy"),
                                               _split(methods or "ddpg,her,pgg"), seeds or 5,
                                               preset or "paper", overrides)
-            except (grid.PlanError, TaskError) as err:
+            except (grid.PlanError, TaskError, MethodError) as err:
                 fail(str(err))
             config, todo = plan.record_config(), plan.cells()
 
@@ -535,6 +537,23 @@ def bench(
     console.print(f"figures written to {out}", highlight=False)
 
 
+@app.command(name="methods")
+def list_methods() -> None:
+    """List the methods: built-in and installed plug-ins (entry point group pggbench.methods)."""
+    from pggbench.methods import MethodError, methods
+
+    try:
+        known = methods()
+    except MethodError as err:
+        fail(str(err))
+    table = Table("method", "label", "relabelling", "goals", "what")
+    table.columns[0].no_wrap = True
+    for m in known.values():
+        table.add_row(m.name, m.label, "HER future" if m.her else "none",
+                      "strategy" if m.strategy is not None else "the target", m.summary)
+    console.print(table)
+
+
 @app.command()
 def tasks(
     names: Annotated[list[str] | None, typer.Argument(
@@ -577,7 +596,7 @@ def view(
         = None,
     task: Annotated[str | None, typer.Option(help="Only this task's cells.")] = None,
     method: Annotated[str | None, typer.Option(
-        help="Only this method's cells: ddpg, her, pgg or pgg-noher.")] = None,
+        help="Only this method's cells (`pggbench methods` lists them).")] = None,
     seed: Annotated[int | None, typer.Option(help="Only this seed's cells.")] = None,
     save: Annotated[Path | None, typer.Option(
         help="Write the chosen cells' recordings to this one .rrd file instead of opening a "
@@ -588,10 +607,14 @@ def view(
     """Open the cells' goal recordings (goals.rrd) in the Rerun viewer, or write one .rrd."""
     from pggbench import recording
     from pggbench.rundir import latest_run, resolve_run
-    from pggbench.train import METHODS
+    from pggbench.methods import MethodError, methods
 
-    if method is not None and method not in METHODS:
-        fail(f"unknown method '{method}'; valid methods: {', '.join(METHODS)}")
+    try:
+        known = methods()
+    except MethodError as err:
+        fail(str(err))
+    if method is not None and method not in known:
+        fail(f"unknown method '{method}'; valid methods: {', '.join(known)}")
     if save is not None and save.suffix != ".rrd":
         fail(f"--save must name a .rrd file (got {save})")
     try:

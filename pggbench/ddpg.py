@@ -83,6 +83,15 @@ class DDPG:
         return act
 
     @torch.no_grad()
+    def value(self, observations: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """V(o, g) = Q(o, g, pi(o, g)) for a batch, clipped to the returns' range
+        [-1/(1-gamma), 0] (what HGG and MEGA weigh goals by)."""
+        x = self._inputs(observations, goals)
+        pi = self.actor(x)
+        q = self.critic(torch.cat([x, pi], dim=-1))
+        return q.clamp_(-self.clip_return, 0.0).squeeze(-1).cpu().numpy().astype(np.float64)
+
+    @torch.no_grad()
     def update(self, batch: Batch) -> UpdateStats:
         """One critic step, then one actor step against the updated critic."""
         x = self._inputs(batch.observations, batch.goals)

@@ -31,14 +31,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from pggbench.report import (
-    CorruptFile,
-    ReportError,
-    numeric_column,
-    read_csv_strict,
-    resolve_run,
-)
-from pggbench.rundir import RunFileError, read_run, run_is_active
+# the contract's strict CSV readers; a damaged file is a CorruptFile, itself a RunFileError
+from pggbench.report import CorruptFile, numeric_column, read_csv_strict
+from pggbench.rundir import RunFileError, read_run, resolve_run, run_is_active
 
 TARGETS = ("mlflow", "tensorboard")
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"  # MLflow's own default: what `mlflow ui` opens
@@ -148,7 +143,7 @@ def read_export_run(run_dir: Path) -> RunData:
     """The run's files as exports need them; ExportError (one line) when one is bad."""
     try:
         record = read_run(run_dir)
-    except (RunFileError, ReportError) as err:
+    except RunFileError as err:
         raise ExportError(str(err)) from None
     run_id = run_dir.resolve().name  # the folder's name, as report, check and view use
     config = record.get("config") if isinstance(record.get("config"), dict) else {}
@@ -162,7 +157,7 @@ def read_export_run(run_dir: Path) -> RunData:
         cell_config = _read_cell_config(folder / "config.json")
         try:
             metrics = read_metrics(folder / "metrics.csv")
-        except (ReportError, RunFileError) as err:
+        except RunFileError as err:
             raise ExportError(str(err)) from None
         status = str(cell["status"])
         if status == "done" and not (folder / "metrics.csv").is_file():
@@ -235,7 +230,7 @@ def export(run_name: str, runs_dir: Path, to: str | None, dest: Path | None = No
         raise ExportError("--tracking-uri is for --to mlflow")
     try:
         run_dir = resolve_run(run_name, runs_dir)
-    except (ReportError, RunFileError) as err:
+    except RunFileError as err:
         raise ExportError(str(err)) from None
     data = read_export_run(run_dir)
     if to == "mlflow":
@@ -303,6 +298,7 @@ def export_mlflow(data: RunData, tracking_uri: str | None = None,
         raise _missing_extra("mlflow", err) from None
     uri = resolved_tracking_uri(tracking_uri)
     _refuse_inside_run(uri, data)
+    _check_server(uri)
     with _quiet_mlflow():
         try:
             client = MlflowClient(tracking_uri=uri)
@@ -316,14 +312,30 @@ def _one_line(text: object) -> str:
     return " ".join(lines[:1]) if lines else "(no message)"
 
 
+def _check_server(uri: str, timeout_s: float = 5.0) -> None:
+    """Fail fast: MLflow's client retries a dead server with backoff for minutes, silently."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(uri)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        return
+    try:
+        port = parts.port or (443 if parts.scheme == "https" else 80)
+        with socket.create_connection((parts.hostname, port), timeout=timeout_s):
+            return
+    except (OSError, ValueError) as err:
+        raise ExportError(f"no MLflow tracking server answers at {uri} ({err})") from None
+
+
 def _refuse_inside_run(uri: str, data: RunData) -> None:
     """The run folder is only read (runs/README.md): no database inside it."""
     if uri.startswith("sqlite:///"):
         db = Path(uri[len("sqlite:///"):])
         if db.resolve().is_relative_to(data.path.resolve()):
             raise ExportError(f"the MLflow database {db} would be inside the run folder "
-                              f"{data.path}, which export only reads; run export from another "
-                              "folder or give --tracking-uri")
+                              f"{data.path}, which export only reads; give a --tracking-uri "
+                              "outside it (or run export from another folder)")
 
 
 def _experiment_id(client, name: str) -> str:

@@ -37,7 +37,8 @@ from pggbench.rundir import (
 )
 from pggbench.task import Task
 from pggbench import checkpoint
-from pggbench.train import METHODS, Cell, Config, train_cell
+from pggbench.methods import methods as known_methods
+from pggbench.train import Cell, Config, train_cell
 
 FINISHED = "done"
 RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
@@ -70,7 +71,7 @@ class GridPlan:
             "seeds": self.seeds,
             "tasks": {name: dataclasses.asdict(c) for name, c in self.configs.items()},
             "task_specs": {t.name: t.model_dump(mode="json") for t in self.tasks},
-            "method_labels": {m: METHODS[m].label for m in self.methods},
+            "method_labels": {m: known_methods()[m].label for m in self.methods},
         }
 
 
@@ -438,10 +439,11 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
     from pggbench.env import probe
     from pggbench.task import load_task
 
-    unknown = [m for m in methods if m not in METHODS]
+    registry = known_methods()  # MethodError (one line) for a broken plug-in
+    unknown = [m for m in methods if m not in registry]
     if not methods or unknown:
         raise PlanError(f"unknown method '{(unknown or [''])[0]}'; "
-                        f"valid methods: {', '.join(METHODS)}")
+                        f"valid methods: {', '.join(registry)}")
     if len(set(methods)) != len(methods):
         raise PlanError(f"--methods lists a method twice: {','.join(methods)}")
     if seeds < 1:
@@ -453,8 +455,9 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
         raise PlanError(f"--task lists a task twice: {','.join(task_names)}")
     configs = {t.name: resolve_config(t, preset, overrides) for t in tasks}
     for t in tasks:
-        if not t.single_goal and any(METHODS[m].pgg for m in methods):
-            raise PlanError(f"task {t.name} samples a goal per episode, so PGG does not apply; "
-                            "use --methods ddpg,her")
+        needing = [m for m in methods if registry[m].needs_target]
+        if not t.single_goal and needing:
+            raise PlanError(f"task {t.name} samples a goal per episode, so {', '.join(needing)} "
+                            "(which need one fixed target) do not apply; use --methods ddpg,her")
     initial = {t.name: probe(t) for t in tasks}
     return GridPlan(tasks, methods, list(range(seeds)), configs, preset), initial

@@ -54,7 +54,7 @@ def path_rows(epoch: int, episode: Episode) -> list[dict]:
 
 def epoch_row(task: Task, epoch: int, env_steps: int, updates: int, wall_time_s: float,
               evaluation: list[dict], episodes: list[Episode], cycles: list[dict],
-              pgg: bool) -> dict:
+              strategy: bool) -> dict:
     distances = np.array([r["final_distance"] for r in evaluation])
 
     def mean_of(key: str):
@@ -70,7 +70,8 @@ def epoch_row(task: Task, epoch: int, env_steps: int, updates: int, wall_time_s:
         "drop_rate": float(np.mean([not e.on_palm[-1] for e in episodes])),
         "train_final_distance": mean_of("train_final_distance"),
         "train_drop_rate": mean_of("train_drop_rate"),
-        "pgg_goal_distance": cycles[-1]["pursued_goal_distance"] if pgg else "",
+        # the goal the method's strategy chose in the epoch's last cycle (PGG, HGG, MEGA, ...)
+        "pursued_goal_distance": cycles[-1]["pursued_goal_distance"] if strategy else "",
         "her_goal_distance": mean_of("her_goal_distance"),
         "critic_loss": mean_of("critic_loss"), "actor_loss": mean_of("actor_loss"),
         "mean_q": mean_of("mean_q"),

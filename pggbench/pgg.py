@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pggbench.methods import GoalContext, Pursued, Stateless
 from pggbench.normalizer import Normalizer
 from pggbench.replay import ReplayBuffer
 
@@ -62,3 +63,19 @@ def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
     episode, step = np.unravel_index(np.argmin(distances), distances.shape)
     goal = buffer.achieved_goals[episode, step].copy()
     return GoalChoice(goal, float(buffer.target_distances[episode, step]), int(episode), int(step))
+
+
+class PGG(Stateless):
+    """PGG as a goal strategy: every episode of the cycle pursues the one nearest goal."""
+
+    def __init__(self, metric: str = "task", exclude_drops: bool = True):
+        self.metric, self.exclude_drops = metric, exclude_drops
+
+    def choose(self, context: GoalContext) -> Pursued | None:
+        choice = choose_goal(context.buffer, context.target, self.metric,
+                             context.agent.goal_normalizer, self.exclude_drops)
+        if choice.episode < 0:  # nothing stored yet: the target itself
+            return None
+        n = context.episodes
+        return Pursued(np.repeat(choice.goal[None], n, axis=0),
+                       np.full(n, choice.distance_to_target))

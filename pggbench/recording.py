@@ -21,7 +21,7 @@ Entity paths:
 
     /distance/eval_final     Scalars  metrics.csv final_distance, per epoch
     /distance/threshold      Scalars  the task's success threshold, per epoch (a reference line)
-    /distance/pgg_goal       Scalars  cycles.csv pursued_goal_distance, per cycle (PGG methods)
+    /distance/pursued_goal       Scalars  cycles.csv pursued_goal_distance, per cycle (methods that choose goals)
     /distance/her_goals      Scalars  cycles.csv her_goal_distance, per cycle (HER methods)
     /success_rate            Scalars  metrics.csv success_rate, per epoch
     /learner/critic_loss     Scalars  cycles.csv critic_loss, per cycle
@@ -29,7 +29,7 @@ Entity paths:
     /world                   ViewCoordinates (MuJoCo's world: right-handed, z up), static
     /world/target/...        the original target (config.json `target`), static
     /world/initial/...       the achieved goal at reset (eval_paths.csv, first row), static
-    /world/pgg_goal/...      the goal PGG selected for each cycle (cycles.csv pursued_goal_*)
+    /world/pursued_goal/...      the goal chosen for each cycle (PGG, HGG, MEGA) (cycles.csv pursued_goal_*)
     /world/achieved/...      every evaluation episode's final achieved goal, per epoch
                              (eval_episodes.csv final_goal_*)
     /world/eval_path         LineStrips3D, per epoch: the first evaluation episode's path
@@ -75,8 +75,8 @@ import numpy as np
 import pandas as pd
 
 from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict
-from pggbench.rundir import read_run
-from pggbench.rundir import replacing
+from pggbench.report.load import FORMAT_1_NAMES
+from pggbench.rundir import read_run, replacing
 
 RECORDING = "goals.rrd"
 APPLICATION_ID = "pggbench"
@@ -90,7 +90,7 @@ CELL_FILES = ("config.json", "metrics.csv", "cycles.csv", "eval_episodes.csv", "
 COLORS = {  # RGB
     "target": (40, 170, 70),
     "initial": (150, 150, 150),
-    "pgg_goal": (240, 130, 20),
+    "pursued_goal": (240, 130, 20),
     "her_goals": (150, 80, 200),
     "achieved": (40, 110, 220),
     "threshold": (120, 120, 120),
@@ -139,7 +139,7 @@ def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # given (a name ending in '_' stands for the goal components <name>0, <name>1, ...)
 CSV_COLUMNS = {
     "metrics.csv": (("epoch", "env_steps"), ("final_distance", "success_rate",
-                                             "pgg_goal_distance")),
+                                             "pursued_goal_distance")),
     "cycles.csv": (("epoch", "env_steps"), ("pursued_goal_distance", "her_goal_distance",
                                             "critic_loss", "mean_q", "pursued_goal_")),
     "eval_episodes.csv": (("epoch", "episode"), ("final_goal_",)),
@@ -156,6 +156,9 @@ def _read_csv(path: Path) -> pd.DataFrame:
         frame = read_csv_strict(path)
         if frame is None or not len(frame.columns):
             return pd.DataFrame()
+        if path.name == "metrics.csv":  # a run of format 1
+            frame = frame.rename(columns={old: new for old, new in FORMAT_1_NAMES.items()
+                                          if new not in frame.columns})
         missing = [c for c in required if c not in frame.columns]
         if missing:
             raise CorruptFile(path, f"no column '{missing[0]}'")
@@ -283,7 +286,7 @@ def blueprint():
                 rrb.Spatial3DView(
                     name="goal trail", origin="/world",
                     contents=["/world/target/**", "/world/initial/**",
-                              "/world/pgg_goal/tips", "/world/pgg_goal/point",
+                              "/world/pursued_goal/tips", "/world/pursued_goal/point",
                               "/world/achieved/tips", "/world/achieved/point"],
                     time_ranges=trail),
             ),
@@ -362,7 +365,7 @@ class _Writer:
         self.rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(
             scalars=rows[column].to_numpy(dtype=np.float64)))
 
-    def scalars(self, pgg: bool) -> None:
+    def scalars(self, chose: bool) -> None:
         cyc, ep = self.per_cycle, self.per_epoch
         self.series("/distance/eval_final", "achieved", "evaluation final distance", ep,
                     "final_distance", per_cycle=False)
@@ -371,8 +374,8 @@ class _Writer:
             ep = ep.assign(threshold=threshold)
             self.series("/distance/threshold", "threshold", "threshold", ep, "threshold",
                         per_cycle=False)
-        if pgg:
-            self.series("/distance/pgg_goal", "pgg_goal", "PGG goal", cyc,
+        if chose:
+            self.series("/distance/pursued_goal", "pursued_goal", "pursued goal", cyc,
                         "pursued_goal_distance", per_cycle=True)
         self.series("/distance/her_goals", "her_goals", "HER goals (mean)", cyc,
                     "her_goal_distance", per_cycle=True)
@@ -424,7 +427,7 @@ class _Writer:
                 self.rec.send_columns(entity, indexes=times, columns=archetype.columns(
                     **fields).partition(rows * per_goal))
 
-    def world(self, pgg: bool) -> None:
+    def world(self, chose: bool) -> None:
         rr = self.rr
         files = self.files
         self.rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -440,9 +443,9 @@ class _Writer:
         paths = files.eval_paths
         if len(paths):
             self._static_pose("/world/initial", "initial", goal_columns(paths.iloc[:1], "goal_"))
-        if pgg and len(self.per_cycle):
+        if chose and len(self.per_cycle):
             rows = self.per_cycle
-            self.poses("/world/pgg_goal", "pgg_goal", goal_columns(rows, "pursued_goal_"), None,
+            self.poses("/world/pursued_goal", "pursued_goal", goal_columns(rows, "pursued_goal_"), None,
                        self.cycle_times(rows), self.cycle_index / self.total_cycles)
         episodes = files.eval_episodes
         if len(episodes):
@@ -515,7 +518,7 @@ def _save_with_blueprint(rec, path: str):
 
 
 def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit: str | None,
-            pgg: bool) -> None:
+            chose: bool) -> None:
     import rerun as rr
     import rerun_bindings
 
@@ -530,8 +533,8 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
             task=config["task"], method=config["method"], method_label=label,
             seed=int(config["seed"]), run_id=run_id, git_commit=commit))
         writer = _Writer(rec, files)
-        writer.scalars(pgg)
-        writer.world(pgg)
+        writer.scalars(chose)
+        writer.world(chose)
         del writer  # holds rec
         rec.flush()
     finally:
@@ -559,13 +562,14 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
     run_id = (run_record or {}).get("id")
     commit = ((run_record or {}).get("git") or {}).get("commit")
     config = files.config
-    # data decides, as runs/README.md defines: pgg_goal_distance is empty unless PGG chose goals
-    pgg = bool(len(files.metrics)) and "pgg_goal_distance" in files.metrics \
-        and files.metrics["pgg_goal_distance"].notna().any()
+    # data decides, as runs/README.md defines: pursued_goal_distance is empty unless the
+    # method's strategy chose goals (PGG, HGG, MEGA, a plug-in's)
+    chose = bool(len(files.metrics)) and "pursued_goal_distance" in files.metrics \
+        and files.metrics["pursued_goal_distance"].notna().any()
 
     out = cell_dir / RECORDING if out is None else Path(out)
     with replacing(out) as tmp:
-        _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, pgg)
+        _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, chose)
     return out
 
 

@@ -124,3 +124,9 @@ class ReplayBuffer:
 
     def filled(self) -> slice:
         return slice(0, self.n_episodes)
+
+    def recent(self, n: int) -> np.ndarray:
+        """Slots of the n most recently stored episodes (fewer if fewer are stored), oldest
+        first."""
+        n = min(n, self.n_episodes)
+        return np.arange(self.n_stored - n, self.n_stored) % self.capacity

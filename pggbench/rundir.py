@@ -29,7 +29,8 @@ from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
-RUN_FORMAT = 1
+# 2: metrics.csv's pgg_goal_distance is pursued_goal_distance, for every goal strategy
+RUN_FORMAT = 2
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 

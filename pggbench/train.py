@@ -12,36 +12,21 @@ import os
 import random
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
-from pggbench import checkpoint, metrics, pgg
+from pggbench import checkpoint, metrics
 from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
+from pggbench.methods import GoalContext, Pursued, resolve
 from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError
-
-
-@dataclass(frozen=True)
-class Method:
-    her: bool
-    pgg: bool
-    label: str
-
-
-METHODS: dict[str, Method] = {
-    "ddpg": Method(her=False, pgg=False, label="DDPG"),
-    "her": Method(her=True, pgg=False, label="DDPG+HER"),
-    "pgg": Method(her=True, pgg=True, label="DDPG+HER+PGG"),
-    "pgg-noher": Method(her=False, pgg=True, label="DDPG+PGG"),
-}
 
 
 def make_agent(env: TaskEnv, config: Config) -> DDPG:
@@ -60,16 +45,20 @@ class Cell:
 
     def __init__(self, task: Task, method_name: str, seed: int, config: Config):
         self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
-        self.method = METHODS[method_name]
-        if self.method.pgg and not task.single_goal:
-            raise TaskError(f"PGG needs a single fixed target; task {task.name} samples its goals")
+        self.method = resolve(method_name)
+        if self.method.needs_target and not task.single_goal:
+            raise TaskError(f"{self.method.label} needs a single fixed target; task {task.name} "
+                            "samples its goals")
         seed_process(seed, config)
         self.rng = np.random.default_rng(seed)
         env_seeds = np.random.SeedSequence(seed).generate_state(2 * config.rollouts)
         self.train_envs = [TaskEnv(task, int(s)) for s in env_seeds[: config.rollouts]]
         self.test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts:]]
         spec = self.train_envs[0]
-        self.target = original_target(task, spec.reset())
+        self.start = spec.reset()  # the fixed start (a multi-goal task: the first one)
+        self.target = original_target(task, self.start)
+        self.strategy = (self.method.strategy(task, config)
+                         if self.method.strategy is not None else None)
         self.agent = make_agent(spec, config)
         self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                                    config.buffer_size, self.target)
@@ -93,23 +82,26 @@ class Cell:
     # -- one cycle, top to bottom: choose the goal, collect, store, update ----------------------
 
     def run_cycle(self, cycle: int) -> dict:
-        pursued = self.choose_goal()
-        episodes = collect(self.train_envs, self.agent, [pursued] * len(self.train_envs), self.T,
-                           self.rng, self.exploration, self.threads)
+        pursued = self.choose_goals()
+        goals = list(pursued.goals) if pursued is not None else [self.target] * len(self.train_envs)
+        episodes = collect(self.train_envs, self.agent, goals, self.T, self.rng,
+                           self.exploration, self.threads)
+        if self.strategy is not None:
+            self.strategy.observe(episodes, pursued)
         self.store(episodes)
         losses, her_distance = self.learn(cycle)
         return metrics.cycle_row(self.task, self.target, self.epoch + 1, cycle, self.env_steps,
-                                 pursued, episodes, losses, her_distance)
+                                 goals[0], episodes, losses, her_distance)
 
-    def choose_goal(self) -> np.ndarray | None:
-        """The goal this cycle's episodes pursue: PGG's choice, or the original target (None
-        for multi-goal tasks: each episode pursues the goal its env samples)."""
-        if self.method.pgg:
-            choice = pgg.choose_goal(self.buffer, self.target, self.config.pgg_distance,
-                                     self.agent.goal_normalizer, self.config.pgg_exclude_drops)
-            if choice is not None:
-                return choice.goal
-        return self.target
+    def choose_goals(self) -> Pursued | None:
+        """The goals this cycle's episodes pursue: the method's strategy's (PGG, HGG, MEGA, a
+        plug-in's), or None: the original target (for multi-goal tasks, the goal each env
+        samples)."""
+        if self.strategy is None:
+            return None
+        return self.strategy.choose(GoalContext(
+            self.task, self.target, self.buffer, self.agent, self.start,
+            len(self.train_envs), self.config, self.rng))
 
     def store(self, episodes: list[Episode]) -> None:
         """Into the replay buffer; the normalisers see the new episodes' observations and the
@@ -153,7 +145,8 @@ class Cell:
         self.eval_paths += metrics.path_rows(self.epoch, episodes[0])  # one path an epoch
         self.wall_time_s += time.perf_counter() - started
         row = metrics.epoch_row(self.task, self.epoch, self.env_steps, self.updates,
-                                self.wall_time_s, evaluation, episodes, cycles, self.method.pgg)
+                                self.wall_time_s, evaluation, episodes, cycles,
+                                self.strategy is not None)
         self.metrics.append(row)
         return row
 
@@ -194,6 +187,7 @@ class Cell:
             "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks)},
             "rng": (self.rng.bit_generator.state, random.getstate(), torch.get_rng_state()),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
+            "strategy": self.strategy.state_dict() if self.strategy is not None else {},
         }
 
     def load_state_dict(self, state: dict, replay_chunks: list[dict]) -> None:
@@ -212,6 +206,8 @@ class Cell:
         torch.set_rng_state(torch_state)
         for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
             env.load_state_dict(env_state)
+        if self.strategy is not None:
+            self.strategy.load_state_dict(state.get("strategy", {}))
 
     def close(self) -> None:
         if self.threads is not None:

@@ -17,7 +17,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
     (["--preset", "huge"], "no preset 'huge'; valid presets: paper, quick"),
     (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
     (["--device", "tpu"], "unknown device 'tpu'"),
-    (["--task", "benchmarks/fetch-reach.toml"], "PGG does not apply"),
+    (["--task", "benchmarks/fetch-reach.toml"], "so pgg (which need one fixed target) do not apply"),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, expected):
     runs = tmp_path / "runs"

@@ -128,8 +128,8 @@ def test_mlflow_export_reads_back_and_twice_adds_nothing(made, monkeypatch):
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
         assert {"goals.rrd", "config.json"} <= artifacts
     assert len(histories(client, by_cell, run_dir)[("tiny/pgg/seed_0",
-                                                    "pgg_goal_distance")]) == 2
-    assert histories(client, by_cell, run_dir)[("tiny/ddpg/seed_0", "pgg_goal_distance")] == []
+                                                    "pursued_goal_distance")]) == 2
+    assert histories(client, by_cell, run_dir)[("tiny/ddpg/seed_0", "pursued_goal_distance")] == []
 
     before = histories(client, by_cell, run_dir)
     again = invoke("export", run_dir, "--to", "mlflow")  # the run by its path this time

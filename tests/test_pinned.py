@@ -25,4 +25,6 @@ def test_metrics_equal_the_pinned_ones(tmp_path, task_name, method):
         ours = pd.read_csv(tmp_path / name).drop(columns=["wall_time_s"], errors="ignore")
         pinned = pd.read_csv(PINNED / task_name / method / name).drop(columns=["wall_time_s"],
                                                                       errors="ignore")
+        # run format 2 names PGG's column for every goal strategy: the same numbers
+        pinned = pinned.rename(columns={"pgg_goal_distance": "pursued_goal_distance"})
         pd.testing.assert_frame_equal(ours, pinned, check_exact=True)

@@ -142,17 +142,17 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
     store, entities = read_rrd(out)
     assert store.application_id == "pggbench"
 
-    for path in ["/distance/eval_final", "/distance/pgg_goal", "/distance/her_goals",
+    for path in ["/distance/eval_final", "/distance/pursued_goal", "/distance/her_goals",
                  "/distance/threshold", "/success_rate", "/learner/critic_loss",
                  "/learner/mean_q", "/world", "/world/target/egg", "/world/target/tips",
-                 "/world/initial/egg", "/world/pgg_goal/egg", "/world/pgg_goal/axes",
-                 "/world/pgg_goal/tips", "/world/achieved/egg", "/world/achieved/tips",
+                 "/world/initial/egg", "/world/pursued_goal/egg", "/world/pursued_goal/axes",
+                 "/world/pursued_goal/tips", "/world/achieved/egg", "/world/achieved/tips",
                  "/world/eval_path"]:
         assert path in entities, path
 
     cycles = pd.read_csv(cell / "cycles.csv")
     metrics = pd.read_csv(cell / "metrics.csv")
-    for path, column in [("/distance/pgg_goal", "pursued_goal_distance"),
+    for path, column in [("/distance/pursued_goal", "pursued_goal_distance"),
                          ("/distance/her_goals", "her_goal_distance"),
                          ("/learner/critic_loss", "critic_loss"), ("/learner/mean_q", "mean_q")]:
         rows = rows_of(entities, path)
@@ -172,12 +172,12 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
     # the selected goals: Rerun holds x, y, z, w of the file's w, x, y, z ...
     wxyz = cycles[[f"pursued_goal_{i}" for i in range(4)]].to_numpy()
     stored = np.array([r["Ellipsoids3D:quaternions"][0] for r in rows_of(entities,
-                                                                         "/world/pgg_goal/egg")])
+                                                                         "/world/pursued_goal/egg")])
     np.testing.assert_allclose(stored, wxyz[:, [1, 2, 3, 0]] / np.linalg.norm(wxyz, axis=1,
                                                                                keepdims=True),
                                rtol=1e-6, atol=1e-7)
     # ... and the tips are those quaternions (read as Rerun reads them) applied to the egg's axes
-    tips = np.array([r["Points3D:positions"] for r in rows_of(entities, "/world/pgg_goal/tips")])
+    tips = np.array([r["Points3D:positions"] for r in rows_of(entities, "/world/pursued_goal/tips")])
     for q, (z_tip, x_tip) in zip(stored, tips):
         np.testing.assert_allclose(z_tip, xyzw_matrix(q) @ [0, 0, EGG_HALF_SIZES[2]], atol=1e-6)
         np.testing.assert_allclose(x_tip, xyzw_matrix(q) @ [EGG_HALF_SIZES[0], 0, 0], atol=1e-6)
@@ -241,7 +241,7 @@ def test_fetch_cells_record_positions(run_copy):
     record = json.loads((run_copy / "run.json").read_text())
     _, entities = read_rrd(write_cell_recording(cell, record))
     cycles = pd.read_csv(cell / "cycles.csv")
-    points = rows_of(entities, "/world/pgg_goal/point")
+    points = rows_of(entities, "/world/pursued_goal/point")
     np.testing.assert_allclose([r["Points3D:positions"][0] for r in points],
                                cycles[["pursued_goal_0", "pursued_goal_1", "pursued_goal_2"]],
                                rtol=1e-6)
@@ -256,13 +256,13 @@ def test_fetch_cells_record_positions(run_copy):
     for row, (_, group) in zip(strips, paths.groupby("epoch")):
         [strip] = row["LineStrips3D:strips"]
         np.testing.assert_allclose(strip, group[["goal_0", "goal_1", "goal_2"]], rtol=1e-6)
-    assert "/world/egg" not in entities and "/world/pgg_goal/egg" not in entities
+    assert "/world/egg" not in entities and "/world/pursued_goal/egg" not in entities
 
     # HER alone: HER's goal distances, no PGG goals
     her = run_copy / "fetch-reach-far/her/seed_0"
     _, entities = read_rrd(write_cell_recording(her, record))
     assert "/distance/her_goals" in entities and "/world/achieved/point" in entities
-    assert not any(path.startswith(("/distance/pgg_goal", "/world/pgg_goal"))
+    assert not any(path.startswith(("/distance/pursued_goal", "/world/pursued_goal"))
                    for path in entities)
     her_cycles = pd.read_csv(her / "cycles.csv")
     np.testing.assert_allclose(
@@ -310,7 +310,7 @@ def test_long_cells_are_subsampled_consistently(run_copy, monkeypatch):
     _, entities = read_rrd(write_cell_recording(cell))
     cycles = pd.read_csv(cell / "cycles.csv")
     kept = keep_every(len(cycles), 2)
-    for path in ["/distance/pgg_goal", "/learner/critic_loss", "/world/pgg_goal/egg"]:
+    for path in ["/distance/pursued_goal", "/learner/critic_loss", "/world/pursued_goal/egg"]:
         assert [r["cycle"] for r in rows_of(entities, path)] == kept.tolist()
     np.testing.assert_allclose(
         [r["Scalars:scalars"][0] for r in rows_of(entities, "/learner/critic_loss")],
@@ -368,7 +368,7 @@ def test_a_paper_size_hand_cell_stays_under_20_mb(trained_run, tmp_path):
     print(f"paper-size hand cell: {size / 1e6:.1f} MB in {seconds:.2f} s")
     assert size < 20e6
     _, entities = read_rrd(out)
-    assert len(rows_of(entities, "/world/pgg_goal/egg")) == 10_000  # nothing dropped
+    assert len(rows_of(entities, "/world/pursued_goal/egg")) == 10_000  # nothing dropped
     assert len(rows_of(entities, "/world/eval_path")) == 200
 
 

@@ -254,12 +254,12 @@ def test_latest_run_is_by_created_then_name(tmp_path):
 def test_outputs_exist_and_html_is_self_contained(full):
     out, _ = full
     for name in ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
-                 "curves.csv", "pgg_goals.csv"):
+                 "curves.csv", "pursued_goals.csv"):
         assert (out / name).is_file(), name
     for figure in ("distance_steps", "distance_epochs", "success"):
         assert (out / "figures" / f"{figure}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert b"<svg" in (out / "figures" / f"{figure}.svg").read_bytes()[:2000]
-    assert not (out / "figures" / "pgg_goals.png").exists()  # no PGG in this run
+    assert not (out / "figures" / "pursued_goals.png").exists()  # no PGG in this run
     page = (out / "report.html").read_text()
     links = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", page, flags=re.IGNORECASE)
     assert links and all(link.startswith("data:") for link in links), links
@@ -274,7 +274,7 @@ def test_pgg_goal_progression_from_cycles(tmp_path):
     run_dir = write_run(tmp_path / "runs", "pgg", cells)
     result = invoke(run_dir, "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
-    goals = pd.read_csv(tmp_path / "out" / "pgg_goals.csv")
+    goals = pd.read_csv(tmp_path / "out" / "pursued_goals.csv")
     # the first cycle pursues the target itself (no achieved goals yet): not a point of the walk
     assert list(goals["source"].unique()) == ["cycles.csv"] and len(goals) == 7
     assert not ((goals["epoch"] == 1) & (goals["cycle"] == 0)).any()
@@ -285,7 +285,7 @@ def test_pgg_goal_progression_from_cycles(tmp_path):
     assert second["pursued_goal_distance_std"] == pytest.approx(np.std([0.3, 0.2], ddof=1))
     assert goals.iloc[2]["pursued_goal_distance_mean"] == pytest.approx(0.15)  # 0.1 and 0.2
     assert goals.iloc[5]["pursued_goal_distance_mean"] == pytest.approx(0.025)  # a later 0 stays
-    assert (tmp_path / "out" / "figures" / "pgg_goals.svg").is_file()
+    assert (tmp_path / "out" / "figures" / "pursued_goals.svg").is_file()
 
 
 def test_an_earlier_report_is_replaced_but_another_folder_is_not(tmp_path):
@@ -436,17 +436,17 @@ def test_a_folder_with_someone_elses_report_md_is_left_alone(tmp_path):
 def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_ones(tmp_path):
     out = tmp_path / "out"
     assert invoke(_pgg_run(tmp_path / "runs"), "--out", out).exit_code == 0
-    assert (out / "figures" / "pgg_goals.svg").is_file()
+    assert (out / "figures" / "pursued_goals.svg").is_file()
     (out / "thesis.tex").write_text("mine")
     (out / "figures" / "mine.png").write_bytes(b"mine")
     (out / "figures" / ".success.png.tmp").write_bytes(b"mine too")  # a fixed temp name
-    result = invoke(full_run(tmp_path / "runs"), "--out", out)  # no PGG: no pgg_goals figure
+    result = invoke(full_run(tmp_path / "runs"), "--out", out)  # no goal-choosing method: no pursued_goals figure
     assert result.exit_code == 0, result.output
     assert (out / "thesis.tex").read_text() == "mine"
     assert (out / "figures" / "mine.png").read_bytes() == b"mine"
     assert (out / "figures" / ".success.png.tmp").read_bytes() == b"mine too"
-    assert not (out / "figures" / "pgg_goals.svg").exists()  # an earlier report wrote it
-    assert not (out / "figures" / "pgg_goals.png").exists()
+    assert not (out / "figures" / "pursued_goals.svg").exists()  # an earlier report wrote it
+    assert not (out / "figures" / "pursued_goals.png").exists()
     assert "pggbench report: full" in (out / "report.md").read_text()
     manifest = json.loads((out / report.MANIFEST).read_text())
     written = sorted(p for p in _listing(out) if p not in (
@@ -458,11 +458,11 @@ def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_one
 def test_a_report_never_overwrites_a_file_it_did_not_write(tmp_path):
     out = tmp_path / "out"
     assert invoke(full_run(tmp_path / "runs"), "--out", out).exit_code == 0
-    (out / "figures" / "pgg_goals.png").write_bytes(b"a figure of mine")
+    (out / "figures" / "pursued_goals.png").write_bytes(b"a figure of mine")
     before = _listing(out)
     result = invoke(_pgg_run(tmp_path / "runs"), "--out", out)
     assert result.exit_code == 2, result.output
-    assert f"{out / 'figures' / 'pgg_goals.png'} was not written by pggbench report" \
+    assert f"{out / 'figures' / 'pursued_goals.png'} was not written by pggbench report" \
         in error_line(result)
     assert _listing(out) == before
 
@@ -475,7 +475,7 @@ def test_a_report_from_before_the_manifest_is_rewritten_in_place(tmp_path):
     result = invoke(full_run(tmp_path / "runs"), "--out", out)
     assert result.exit_code == 0, result.output
     assert (out / "thesis.tex").read_text() == "mine"
-    assert not (out / "figures" / "pgg_goals.png").exists()
+    assert not (out / "figures" / "pursued_goals.png").exists()
     assert "pggbench report: full" in (out / "report.md").read_text()
     assert "thesis.tex" not in json.loads((out / report.MANIFEST).read_text())["files"]
 
@@ -489,7 +489,7 @@ def test_a_corrupt_cycles_csv_is_left_out_with_a_note(tmp_path):
     assert result.exit_code == 0, result.output
     md = (tmp_path / "out" / "report.md").read_text()
     assert f"{path} left out: line 9 has 3 fields, the header has 4" in md
-    goals = pd.read_csv(tmp_path / "out" / "pgg_goals.csv")
+    goals = pd.read_csv(tmp_path / "out" / "pursued_goals.csv")
     assert set(goals["source"]) == {"cycles.csv", "metrics.csv"}  # seed 1 from metrics.csv
 
 

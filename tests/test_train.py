@@ -40,7 +40,7 @@ def test_metrics_rows_and_columns(tmp_path):
     assert list(metrics["env_steps"]) == [steps_per_epoch, 2 * steps_per_epoch]
     assert list(metrics["updates"]) == [config.cycles * config.batches,
                                         2 * config.cycles * config.batches]
-    for column in ("wall_time_s", "final_distance", "success_rate", "pgg_goal_distance",
+    for column in ("wall_time_s", "final_distance", "success_rate", "pursued_goal_distance",
                    "drop_rate", "critic_loss"):
         assert metrics[column].notna().all(), column
     episodes = pd.read_csv(tmp_path / "eval_episodes.csv")

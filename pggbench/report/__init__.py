@@ -1,0 +1,66 @@
+"""`pggbench report`: tables, statistics and figures from run directories, in the order the data
+flows (each module reads on its own):
+
+  load      run directories -> tidy DataFrames (Run, Dataset), every file read strictly
+  tables    aggregation over seeds (curves, summary, comparisons, across tasks, pursued goals) and
+            the same tables as text
+  figures   the matplotlib figures and their PNG and SVG bytes
+  render    Markdown and self-contained HTML from a list of Blocks
+  assemble  a Dataset -> the report's tables, its Blocks in reading order (prose from
+            prose.md) and its files
+  write     write_report: the files into their folder, atomically, under a manifest
+
+Nothing here imports the training code. A series is one method of one run: with several runs
+side by side (before and after a change) the same method appears once per run.
+"""
+
+from pggbench.report.assemble import Report, build_report, report_blocks, report_files
+from pggbench.report.figures import figure_distance, figure_pursued, figure_success, series_styles
+from pggbench.report.load import (
+    CorruptFile,
+    Dataset,
+    ReportError,
+    Run,
+    load_run,
+    load_runs,
+    numeric_column,
+    read_csv_strict,
+    report_name,
+)
+from pggbench.report.render import Block, render_html, render_markdown
+from pggbench.report.tables import (
+    aggregate_across_tasks,
+    aggregate_curves,
+    compare_series,
+    pursued_goal_curves,
+    summarise,
+    summary_display,
+    summary_table,
+)
+from pggbench.report.write import (
+    MANIFEST,
+    OTHER_PGGBENCH_FILES,
+    Written,
+    earlier_report_files,
+    write_report,
+)
+from pggbench.rundir import latest_run, resolve_run  # report.<name> as before rundir held them
+from pggbench.stats import (  # report.<name> as before stats held them
+    DEFAULT_REPS,
+    distance_auc,
+    first_learned,
+    iqm,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+)
+
+__all__ = [
+    "DEFAULT_REPS", "MANIFEST", "OTHER_PGGBENCH_FILES", "Block", "CorruptFile", "Dataset",
+    "Report", "ReportError", "Run", "Written", "aggregate_across_tasks", "aggregate_curves",
+    "build_report", "compare_series", "distance_auc", "earlier_report_files", "figure_distance",
+    "figure_pursued", "figure_success", "first_learned", "iqm", "latest_run", "load_run",
+    "load_runs", "numeric_column", "pursued_goal_curves", "probability_of_improvement",
+    "read_csv_strict", "render_html", "render_markdown", "report_blocks", "report_files",
+    "report_name", "resolve_run", "series_styles", "stratified_bootstrap_ci", "summarise",
+    "summary_display", "summary_table", "write_report",
+]

@@ -1,0 +1,358 @@
+"""Run directories -> tidy DataFrames: one Run per directory, several as one Dataset.
+
+Only the plain files of the run-directory contract (runs/README.md) are read: run.json and, per
+cell, config.json, metrics.csv and cycles.csv. Nothing here imports the training code, so a report
+can be made wherever the files are, and from runs written by older versions, whose optional files
+and columns may be missing. Every file is read whole and strictly: a damaged one is a
+ReportError (one line naming the file), never read in part; only cycles.csv, which the report
+can do without, is left out with a note instead.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pggbench.rundir import RunFileError, one_line, read_run
+
+REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
+# absent in cells of methods without a goal strategy in runs of format 1
+OPTIONAL_METRICS = ("pursued_goal_distance",)
+FORMAT_1_NAMES = {"pgg_goal_distance": "pursued_goal_distance"}  # runs before 2026-12-16
+CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
+STATUS_ORDER = ("done", "running", "pending", "interrupted", "failed")
+
+
+# A run that cannot be reported (missing, empty or corrupt), one line: the run directory
+# reader's error, so one `except` catches whatever a file of the run says is wrong.
+ReportError = RunFileError
+
+
+class CorruptFile(ReportError):
+    """A run file that cannot be read as the contract says: `<path> is corrupt: <problem>`."""
+
+    def __init__(self, path: Path, problem: str):
+        super().__init__(f"{path} is corrupt: {problem}")
+        self.path, self.problem = path, problem
+
+
+@dataclass
+class Run:
+    """One run directory as tidy tables."""
+
+    id: str
+    path: Path
+    record: dict
+    cells: pd.DataFrame    # one row per cell of run.json
+    metrics: pd.DataFrame  # one row per (cell, epoch)
+    cycles: pd.DataFrame   # one row per (cell, cycle); empty where cycles.csv is missing
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Dataset:
+    """Several runs in one set of tables, with a `series` column: a method of a run."""
+
+    runs: list[Run]
+    cells: pd.DataFrame
+    metrics: pd.DataFrame
+    cycles: pd.DataFrame
+    tasks: list[str]
+    series: list[str]             # display names, in order: runs as given, methods as run
+    series_method: dict[str, str]
+    series_run: dict[str, str]
+    notes: list[str]
+
+    def series_of(self, task: str) -> list[str]:
+        """The series that have cells in task, in order."""
+        present = set(self.cells.loc[self.cells["task"] == task, "series"])
+        return [s for s in self.series if s in present]
+
+    def thresholds(self, task: str) -> list[float]:
+        """The task's thresholds, ascending: one, unless cells disagree."""
+        known = self.cells.loc[self.cells["task"] == task, "threshold"].dropna()
+        return sorted(known.unique())
+
+    def distance_label(self, task: str) -> str:
+        """'final distance (euclidean)': the task's distance, as its cells name it."""
+        names = self.cells.loc[self.cells["task"] == task, "distance"]
+        names = [n for n in dict.fromkeys(names) if n]
+        return "final distance" + (f" ({', '.join(names)})" if names else "")
+
+
+# -- strict file reading --------------------------------------------------------------------------
+
+def _read_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ReportError(f"{path} is corrupt: {one_line(err)}") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path} is corrupt: not a JSON object")
+    return data
+
+
+def _csv_problem(text: str) -> str | None:
+    """What is wrong with a CSV file's structure, or None: every file of the contract is written
+    whole, so a last line without its newline, a row with more or fewer fields than the header,
+    an empty line or a repeated column name means the file is damaged."""
+    if not text.endswith("\n"):
+        return "its last line is cut short (no newline at the end)"
+    rows = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(rows)
+        if not any(header):
+            return "line 1 (the header) is empty"
+        seen: set[str] = set()
+        for name in header:
+            if name in seen:
+                return f"the header names column '{name}' twice"
+            seen.add(name)
+        for row in rows:
+            if not row:
+                return f"line {rows.line_num} is empty"
+            if len(row) != len(header):
+                return f"line {rows.line_num} has {len(row)} fields, the header has {len(header)}"
+    except csv.Error as err:
+        return f"line {rows.line_num}: {one_line(err)}"
+    return None
+
+
+def read_csv_strict(path: Path) -> pd.DataFrame | None:
+    """A CSV file of the run-directory contract: None when it does not exist, an empty frame
+    (no columns) when it is empty (a cell before its first row), CorruptFile when it cannot be
+    decoded or _csv_problem finds it damaged. Values are parsed by pandas as they always were;
+    whether a column holds numbers is for the caller (numeric_column) to check."""
+    if not path.is_file():
+        return None
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CorruptFile(path, one_line(err)) from None
+    if not text.strip():
+        return pd.DataFrame()
+    problem = _csv_problem(text)
+    if problem:
+        raise CorruptFile(path, problem)
+    try:
+        return pd.read_csv(io.StringIO(text))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as err:
+        raise CorruptFile(path, one_line(err)) from None
+
+
+def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool) -> pd.Series:
+    """frame[column] as floats; CorruptFile naming the line when a value is not a number, or
+    when required and a value is empty. The conversion is pandas' own (pd.to_numeric)."""
+    values = frame[column]
+    try:
+        numbers = pd.to_numeric(values, errors="raise").astype(float)
+    except (ValueError, TypeError):
+        coerced = pd.to_numeric(values, errors="coerce")
+        bad = np.flatnonzero(coerced.isna().to_numpy() & values.notna().to_numpy())
+        where = f" (line {bad[0] + 2}: '{values.iloc[bad[0]]}')" if len(bad) else ""
+        raise CorruptFile(path, f"a value in column '{column}' is not a number{where}") from None
+    if required and numbers.isna().any():
+        row = int(np.flatnonzero(numbers.isna())[0]) + 2  # 1-based, after the header
+        raise CorruptFile(path, f"line {row} has no '{column}'")
+    return numbers
+
+
+# -- one cell's files -----------------------------------------------------------------------------
+
+def _read_metrics(path: Path) -> pd.DataFrame | None:
+    """metrics.csv as numbers, or None when it does not exist (a cell that has not started)."""
+    frame = read_csv_strict(path)
+    if frame is None:
+        return None
+    frame = frame.rename(columns={old: new for old, new in FORMAT_1_NAMES.items()
+                                  if new not in frame.columns})
+    if not len(frame.columns):  # a cell before its first epoch
+        return pd.DataFrame({c: pd.Series(dtype=float)
+                             for c in REQUIRED_METRICS + OPTIONAL_METRICS})
+    missing = [c for c in REQUIRED_METRICS if c not in frame.columns]
+    if missing:
+        raise CorruptFile(path, f"no column '{missing[0]}'")
+    for column in OPTIONAL_METRICS:
+        if column not in frame.columns:
+            frame[column] = np.nan
+    frame = frame[list(REQUIRED_METRICS + OPTIONAL_METRICS)].copy()
+    for column in frame.columns:
+        frame[column] = numeric_column(frame, column, path, column in REQUIRED_METRICS)
+    if len(frame) and not (np.diff(frame["epoch"].to_numpy()) > 0).all():
+        raise CorruptFile(path, "its epochs do not increase")
+    return frame
+
+
+def _read_cycles(path: Path, last_epoch: float) -> tuple[pd.DataFrame | None, str | None]:
+    """cycles.csv (optional) up to last_epoch, or None and why it was left out: a damaged file
+    is left out with a note (the report falls back to metrics.csv), never read in part."""
+    try:
+        frame = read_csv_strict(path)
+        if frame is None or not len(frame.columns):
+            return None, None
+        if any(c not in frame.columns for c in CYCLE_COLUMNS):
+            return None, None  # an older layout without the pursued goal: nothing to plot
+        frame = pd.DataFrame({c: numeric_column(frame, c, path, c != "pursued_goal_distance")
+                              for c in CYCLE_COLUMNS})
+    except CorruptFile as err:
+        return None, f"{path} left out: {err.problem}"
+    # the cell rewrites cycles.csv before metrics.csv, so a live cell's cycles can be an epoch ahead
+    return frame[frame["epoch"] <= last_epoch], None
+
+
+def _threshold(cell_config: dict | None, spec: object) -> float | None:
+    for source in (cell_config.get("task_spec") if cell_config else None, spec):
+        try:
+            return float(source["goal"]["threshold"])  # type: ignore[index]
+        except (TypeError, KeyError, ValueError):
+            continue
+    return None
+
+
+def _distance_name(cell_config: dict | None, spec: object) -> str:
+    for source in (cell_config.get("task_spec") if cell_config else None, spec):
+        try:
+            return str(source["goal"]["distance"])  # type: ignore[index]
+        except (TypeError, KeyError):
+            continue
+    return ""
+
+
+def status_counts(statuses: pd.Series) -> str:
+    """'2 done, 1 failed': how many cells have each status, in STATUS_ORDER, others after."""
+    counts = statuses.value_counts()
+    names = [s for s in STATUS_ORDER if s in counts] + \
+        sorted(s for s in counts.index if s not in STATUS_ORDER)
+    return ", ".join(f"{counts[s]} {s}" for s in names)
+
+
+# -- runs -----------------------------------------------------------------------------------------
+
+def load_run(run_dir: Path) -> Run:
+    """Read one run directory; ReportError (one line) when it is missing, empty or corrupt."""
+    record = read_run(run_dir)
+    # the folder's name, which the contract makes the id too, and which is what the user sees
+    # and types (a copied or renamed run keeps its old id inside run.json)
+    run_id = run_dir.resolve().name
+    config = record.get("config") if isinstance(record.get("config"), dict) else {}
+    labels = config.get("method_labels") if isinstance(config.get("method_labels"), dict) else {}
+    specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
+    cells, metric_frames, cycle_frames, notes = [], [], [], []
+    for cell in record["cells"]:
+        folder = run_dir / str(cell["folder"])
+        task, method, seed, status = str(cell["task"]), str(cell["method"]), cell["seed"], \
+            str(cell["status"])
+        cell_config = _read_json(folder / "config.json")
+        metrics = _read_metrics(folder / "metrics.csv")
+        if metrics is None and status == "done":
+            raise ReportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "
+                              "is done")
+        threshold = _threshold(cell_config, specs.get(task))
+        if metrics is not None and len(metrics) and threshold is None:
+            raise ReportError(f"{folder / 'config.json'} is missing or has no "
+                              "task_spec.goal.threshold, so 'learned' cannot be judged")
+        label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
+        keys = {"run": run_id, "task": task, "method": method, "label": label, "seed": seed}
+        epochs = 0 if metrics is None else len(metrics)
+        cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
+                      "distance": _distance_name(cell_config, specs.get(task)),
+                      "folder": str(cell["folder"]), "error": str(cell.get("error") or "")})
+        if epochs:
+            metric_frames.append(metrics.assign(**keys, threshold=threshold))
+            cycles, note = _read_cycles(folder / "cycles.csv", float(metrics["epoch"].max()))
+            if note:
+                notes.append(note)
+            if cycles is not None and len(cycles):
+                cycle_frames.append(cycles.assign(**keys))
+    if not metric_frames:
+        counts = status_counts(pd.Series([c["status"] for c in cells], dtype=object))
+        raise ReportError(f"run {run_id} ({run_dir}) has no finished epoch yet"
+                          + (f" (cells: {counts})" if counts else " (no cells)"))
+    key_columns = ["run", "task", "method", "label", "seed"]
+    metrics = pd.concat(metric_frames, ignore_index=True)
+    metrics = metrics[key_columns + list(REQUIRED_METRICS + OPTIONAL_METRICS) + ["threshold"]]
+    for column in ("epoch", "env_steps"):
+        metrics[column] = metrics[column].astype(int)
+    cycles = (pd.concat(cycle_frames, ignore_index=True)[key_columns + list(CYCLE_COLUMNS)]
+              if cycle_frames else pd.DataFrame(columns=key_columns + list(CYCLE_COLUMNS)))
+    cells = pd.DataFrame(cells)
+    cells["threshold"] = cells["threshold"].astype(float)  # None (no config.json yet) -> NaN
+    return Run(run_id, run_dir, record, cells, metrics, cycles, notes)
+
+
+def _series_names(runs: list[Run]) -> tuple[list[str], dict, dict, dict[tuple[str, str], str]]:
+    """The series of the runs: names in order, series -> method, series -> run id, and
+    (run id, method) -> series.
+
+    Runs of different tasks (Figure 3's Easy and Hard runs) are one experiment: a method keeps
+    its plain label. Runs sharing a task are put side by side, each method named with its run."""
+    task_sets = [set(r.cells["task"]) for r in runs]
+    several = any(a & b for i, a in enumerate(task_sets) for b in task_sets[i + 1:])
+    series, series_method, series_run = [], {}, {}
+    lookup: dict[tuple[str, str], str] = {}
+    for run in runs:
+        methods = list(dict.fromkeys(run.cells["method"]))
+        labels = dict(zip(run.cells["method"], run.cells["label"]))
+        for method in methods:
+            name = f"{labels[method]} ({run.id})" if several else labels[method]
+            if not several and series_method.get(name) == method:  # the same method, another task
+                lookup[(run.id, method)] = name
+                continue
+            if name in series_method:  # two methods sharing a label: keep them apart
+                name = f"{name} [{method}]"
+            series.append(name)
+            series_method[name], series_run[name] = method, run.id
+            lookup[(run.id, method)] = name
+    return series, series_method, series_run, lookup
+
+
+def load_runs(paths: Sequence[Path]) -> Dataset:
+    """Read one or more run directories into a Dataset (ReportError on any bad one)."""
+    resolved = [p.resolve() for p in paths]
+    for i, p in enumerate(resolved):
+        if p in resolved[:i]:
+            raise ReportError(f"run {paths[i]} is given twice")
+    runs = [load_run(p) for p in paths]
+    ids = [r.id for r in runs]
+    for i, run_id in enumerate(ids):
+        if run_id in ids[:i]:
+            raise ReportError(f"two runs are both called '{run_id}' ({runs[ids.index(run_id)].path}"
+                              f" and {runs[i].path}); report them one at a time")
+    series, series_method, series_run, lookup = _series_names(runs)
+
+    def with_series(frame: pd.DataFrame) -> pd.DataFrame:
+        frame = frame.copy()
+        frame.insert(0, "series", [lookup[k] for k in zip(frame["run"], frame["method"])])
+        return frame
+
+    cells = with_series(pd.concat([r.cells for r in runs], ignore_index=True))
+    metrics = with_series(pd.concat([r.metrics for r in runs], ignore_index=True))
+    cycles = pd.concat([r.cycles for r in runs if len(r.cycles)], ignore_index=True) \
+        if any(len(r.cycles) for r in runs) else runs[0].cycles.iloc[0:0]
+    cycles = with_series(cycles)
+    tasks = list(dict.fromkeys(cells["task"]))
+    notes = [n for r in runs for n in r.notes]
+    for task in tasks:
+        known = cells.loc[(cells["task"] == task) & cells["threshold"].notna(), "threshold"]
+        if known.nunique() > 1:
+            notes.append(f"task {task} has different thresholds across cells "
+                         f"({', '.join(f'{t:g}' for t in sorted(known.unique()))}); each cell "
+                         "is judged by its own")
+        if len(known):  # cells that never started have no config.json: the task's threshold
+            missing = (cells["task"] == task) & cells["threshold"].isna()
+            cells.loc[missing, "threshold"] = known.iloc[0]
+    return Dataset(runs, cells, metrics, cycles, tasks, series, series_method, series_run, notes)
+
+
+def report_name(data: Dataset) -> str:
+    """Default output folder name: the run id, or the run ids joined by '+'."""
+    return "+".join(r.id for r in data.runs)

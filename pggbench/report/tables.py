@@ -1,0 +1,425 @@
+"""Aggregation over seeds, and the tables a reader sees.
+
+In the order the data flows:
+  aggregate_curves        per task x series x epoch: mean, std (ddof=1), n of seeds
+  seed_table              per task x series x seed (pggbench.stats.seed_results): final distance,
+                          learned, AUC
+  summarise,              per task x series, per pair of series, per series across tasks
+  compare_series,
+  aggregate_across_tasks
+  pursued_goal_curves     the goal a strategy pursued, per cycle (or per epoch), over seeds
+  coverage_notes          where fewer seeds stand behind a number than the series has
+  *_display, summary_table  the same tables as text: for report.md and report.html, and a rich
+                          table for the terminal
+
+Statistics library: scipy (the Mann-Whitney U test) and a stratified percentile bootstrap, both
+in pggbench/stats.py, which `pggbench check` shares. rliable implements both, but it pins arch<8;
+arch 7.2 fails at import with pandas 3 (pandas changed deprecate_kwarg's signature) and arch 8
+rejects the random_state=None that rliable passes, so rliable cannot work beside this project's
+pandas.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from pggbench.report.load import Dataset, status_counts
+from pggbench.stats import (
+    DEFAULT_REPS,
+    iqm,
+    mann_whitney,
+    probability_of_improvement,
+    probability_of_improvement_ci,
+    seed_results,
+    smallest_p,
+    stratified_bootstrap_ci,
+)
+
+
+# -- aggregation over seeds (the statistics themselves: pggbench/stats.py) ------------------------
+
+def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per (task, series, epoch): env steps, the number of seeds n, and the mean and standard
+    deviation (ddof=1, the sample std; NaN for one seed) of final_distance and success_rate.
+    n_series is the most seeds any epoch of that series has: n < n_series marks an epoch that
+    fewer seeds reached (a partial run)."""
+    keys = [k for k in ("task", "series", "run", "method") if k in metrics.columns] + ["epoch"]
+    grouped = metrics.groupby(keys, sort=False)
+    curves = grouped.agg(
+        env_steps=("env_steps", "mean"), n=("seed", "nunique"),
+        final_distance_mean=("final_distance", "mean"),
+        final_distance_std=("final_distance", lambda x: x.std(ddof=1)),
+        success_rate_mean=("success_rate", "mean"),
+        success_rate_std=("success_rate", lambda x: x.std(ddof=1)),
+    ).reset_index()
+    curves["n_series"] = curves.groupby(keys[:-1], sort=False)["n"].transform("max")
+    return curves.sort_values(keys, kind="stable", key=_order_key(metrics, keys)).reset_index(
+        drop=True)
+
+
+def _order_key(reference: pd.DataFrame, keys: list[str]) -> Callable[[pd.Series], pd.Series]:
+    """Sort task and series in their order of first appearance, numbers by value."""
+    orders = {k: {v: i for i, v in enumerate(dict.fromkeys(reference[k]))}
+              for k in keys if k in ("task", "series", "run", "method")}
+    return lambda col: col.map(orders[col.name]) if col.name in orders else col
+
+
+def seed_table(metrics: pd.DataFrame, cells: pd.DataFrame) -> pd.DataFrame:
+    """seed_results per cell, sorted by task and series as they first appear, then by seed."""
+    seeds = seed_results(metrics, cells)
+    return seeds.sort_values(["task", "series", "seed"], kind="stable",
+                             key=_order_key(cells, ["task", "series"])).reset_index(drop=True)
+
+
+def _final_set(group: pd.DataFrame) -> pd.DataFrame:
+    """The seeds of a series that reached its last epoch: what final-epoch statistics are over."""
+    final_epoch = group["epochs"].max()
+    return group[(group["epochs"] == final_epoch) & (group["epochs"] > 0)]
+
+
+def _median_with_never(values: pd.Series) -> float:
+    # a seed that never learned counts as infinitely late, so the median says 'never' when half
+    # or more of the seeds never learned, instead of quietly dropping them
+    numbers = values.astype("Float64").fillna(math.inf).to_numpy(float)
+    return float(np.median(numbers)) if numbers.size else math.nan
+
+
+def summarise(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Per (task, series) from seed_results(..., cells): status, the final-epoch distance (mean,
+    std ddof=1, bootstrap CIs of the mean and of the IQM), success rate, learned, epochs and env
+    steps to learned (per seed, median, how many seeds), and the AUC."""
+    keys = [k for k in ("task", "series", "run", "method") if k in seeds.columns]
+    rows = []
+    for values, group in seeds.groupby(keys, sort=False):
+        final = _final_set(group).sort_values("seed")
+        d = final["final_distance"].to_numpy(float)
+        n = d.size
+        threshold = float(group["threshold"].dropna().iloc[0]) if group["threshold"].notna().any() \
+            else math.nan
+        mean = float(d.mean()) if n else math.nan
+        ci = stratified_bootstrap_ci([d], lambda x: x.mean(axis=1), reps)
+        iqm_ci = stratified_bootstrap_ci([d], iqm, reps)
+        learned_epochs = final["epochs_to_learned"]
+        rows.append({
+            **dict(zip(keys, values)),
+            "status": status_counts(group["status"]) if "status" in group else "",
+            "seeds": len(group), "final_epoch": int(final["epochs"].max()) if n else 0,
+            "n": n, "final_env_steps": int(final["env_steps"].max()) if n else None,
+            "final_distance_mean": mean,
+            "final_distance_std": float(np.std(d, ddof=1)) if n > 1 else math.nan,
+            "final_distance_ci_low": ci[0], "final_distance_ci_high": ci[1],
+            "final_distance_iqm": float(iqm(d)) if n else math.nan,
+            "final_distance_iqm_ci_low": iqm_ci[0], "final_distance_iqm_ci_high": iqm_ci[1],
+            "success_rate_mean": float(final["success_rate"].mean()) if n else math.nan,
+            "threshold": threshold,
+            "learned": bool(mean < threshold) if n else False,
+            "n_learned": int(learned_epochs.notna().sum()),
+            "epochs_to_learned": ", ".join(_never(v) for v in learned_epochs),
+            "epochs_to_learned_median": _median_with_never(learned_epochs) if n else math.nan,
+            "env_steps_to_learned_median":
+                _median_with_never(final["env_steps_to_learned"]) if n else math.nan,
+            "auc_mean": float(final["auc"].mean()) if n else math.nan,
+            "auc_std": float(np.std(final["auc"], ddof=1)) if n > 1 else math.nan,
+        })
+    return pd.DataFrame(rows)
+
+
+def compare_series(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Every pair of series within a task, on the final-epoch distance and on the AUC: the
+    seed counts, P(A better than B) with its bootstrap CI, and the Mann-Whitney U test."""
+    rows = []
+    for task, in_task in seeds.groupby("task", sort=False):
+        finals = {s: _final_set(g) for s, g in in_task.groupby("series", sort=False)}
+        names = [s for s, f in finals.items() if len(f)]
+        # A is the later series (the newer method, or the run after a change), B the earlier,
+        # so P(A better) reads as "does the change help"
+        for i, b in enumerate(names):
+            for a in names[i + 1:]:
+                for metric in ("final_distance", "auc"):
+                    x, y = finals[a][metric].to_numpy(float), finals[b][metric].to_numpy(float)
+                    u, p = mann_whitney(x, y)
+                    low, high = probability_of_improvement_ci(x, y, reps)
+                    rows.append({
+                        "task": task, "a": a, "b": b, "metric": metric,
+                        "epoch_a": int(finals[a]["epochs"].max()),
+                        "epoch_b": int(finals[b]["epochs"].max()),
+                        "n_a": x.size, "n_b": y.size, "median_a": float(np.median(x)),
+                        "median_b": float(np.median(y)),
+                        "p_a_better": probability_of_improvement(x, y),
+                        "p_a_better_ci_low": low, "p_a_better_ci_high": high,
+                        "mann_whitney_u_a": u, "p_value": p,
+                        "smallest_possible_p": smallest_p(x.size, y.size),
+                    })
+    return pd.DataFrame(rows, columns=[
+        "task", "a", "b", "metric", "epoch_a", "epoch_b", "n_a", "n_b", "median_a", "median_b",
+        "p_a_better", "p_a_better_ci_low", "p_a_better_ci_high", "mann_whitney_u_a", "p_value",
+        "smallest_possible_p"])
+
+
+def aggregate_across_tasks(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Per series over all its tasks: the final distance divided by the task threshold (below 1
+    is learned; unit-free, so tasks in metres and radians can be pooled), its mean and IQM with
+    95% stratified bootstrap CIs (each task's seeds resampled on their own)."""
+    rows = []
+    for series, group in seeds.groupby("series", sort=False):
+        strata = []
+        for _, in_task in group.groupby("task", sort=False):
+            final = _final_set(in_task)
+            if len(final):
+                strata.append((final["final_distance"] / final["threshold"]).to_numpy(float))
+        if not strata:
+            continue
+        pooled = np.concatenate(strata)
+        mean_ci = stratified_bootstrap_ci(strata, lambda x: x.mean(axis=1), reps)
+        iqm_ci = stratified_bootstrap_ci(strata, iqm, reps)
+        rows.append({"series": series, "tasks": len(strata),
+                     "n": "+".join(str(len(s)) for s in strata),
+                     "normalised_distance_mean": float(pooled.mean()),
+                     "normalised_distance_ci_low": mean_ci[0],
+                     "normalised_distance_ci_high": mean_ci[1],
+                     "normalised_distance_iqm": float(iqm(pooled)),
+                     "normalised_distance_iqm_ci_low": iqm_ci[0],
+                     "normalised_distance_iqm_ci_high": iqm_ci[1]})
+    return pd.DataFrame(rows)
+
+
+def pursued_goal_curves(metrics: pd.DataFrame, cycles: pd.DataFrame) -> pd.DataFrame:
+    """The goal a method's strategy pursued (PGG, HGG, MEGA, a plug-in's), as its distance to
+    the original target, averaged over seeds.
+
+    Per cycle from cycles.csv (pursued_goal_distance) for the series that record chosen goals
+    (metrics pursued_goal_distance); per epoch from metrics.csv (the last cycle's goal) where a cell
+    has no cycles.csv. Columns: task, series, run, method, source, epoch, cycle, env_steps, n,
+    pursued_goal_distance_mean, pursued_goal_distance_std (ddof=1)."""
+    chose = metrics.groupby("series", sort=False)["pursued_goal_distance"].apply(
+        lambda x: x.notna().any())
+    choosing = [s for s, has in chose.items() if has]
+    keys = ["task", "series", "run", "method"]
+    parts = []
+    with_cycles = cycles[cycles["series"].isin(choosing)].dropna(subset=["pursued_goal_distance"])
+    # a cell's first cycle has no achieved goals to choose from, so it pursues the target
+    # itself (distance 0): that is no point of the walk from the start to the target
+    first = (with_cycles["epoch"] == 1) & (with_cycles["cycle"] == 0) & \
+        (with_cycles["pursued_goal_distance"] == 0)
+    with_cycles = with_cycles[~first]
+    covered = set(zip(with_cycles["series"], with_cycles["task"], with_cycles["seed"]))
+    if len(with_cycles):
+        parts.append(with_cycles.assign(source="cycles.csv")
+                     .rename(columns={"pursued_goal_distance": "goal"}))
+    per_epoch = metrics[metrics["series"].isin(choosing)
+                        & metrics["pursued_goal_distance"].notna()]
+    per_epoch = per_epoch[[k not in covered for k in
+                           zip(per_epoch["series"], per_epoch["task"], per_epoch["seed"])]]
+    if len(per_epoch):
+        parts.append(per_epoch.assign(source="metrics.csv", cycle=-1)
+                     .rename(columns={"pursued_goal_distance": "goal"}))
+    columns = keys + ["source", "epoch", "cycle", "env_steps", "n", "pursued_goal_distance_mean",
+                      "pursued_goal_distance_std"]
+    if not parts:
+        return pd.DataFrame(columns=columns)
+    joined = pd.concat([p[keys + ["source", "seed", "epoch", "cycle", "env_steps", "goal"]]
+                        for p in parts], ignore_index=True)
+    grouped = joined.groupby(keys + ["source", "epoch", "cycle"], sort=False).agg(
+        env_steps=("env_steps", "mean"), n=("seed", "nunique"),
+        pursued_goal_distance_mean=("goal", "mean"),
+        pursued_goal_distance_std=("goal", lambda x: x.std(ddof=1))).reset_index()
+    order = keys + ["source", "epoch", "cycle"]
+    return grouped.sort_values(order, kind="stable", key=_order_key(metrics, order))[
+        columns].reset_index(drop=True)
+
+
+def coverage_notes(curves: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
+    """Notes on numbers over fewer seeds or shorter training than the rest: a series whose n
+    varies along its curve, and a task whose series end at different epochs."""
+    notes = []
+    for (task, series), c in curves.groupby(["task", "series"], sort=False):
+        fewer = c[c["n"] < c["n_series"]]
+        if len(fewer):
+            notes.append(f"{task}, {series}: n varies along the curve ({int(c['n'].min())} to "
+                         f"{int(c['n'].max())} seeds); epochs {_ranges(fewer['epoch'])} average "
+                         "fewer seeds (hollow markers in the figures)")
+    for task, s in summary.groupby("task", sort=False):
+        if s.loc[s["n"] > 0, "final_epoch"].nunique() > 1:
+            ends = ", ".join(f"{a}: {b}" for a, b in zip(s["series"], s["final_epoch"]))
+            notes.append(f"{task}: the series end at different epochs ({ends}); their final "
+                         "distances and AUCs are not over the same training")
+    return notes
+
+
+def _ranges(values: pd.Series) -> str:
+    """'3-5, 8' for epochs 3, 4, 5, 8."""
+    numbers = sorted({int(v) for v in values})
+    parts, start = [], numbers[0]
+    for prev, cur in zip(numbers, numbers[1:] + [None]):
+        if cur is None or cur != prev + 1:
+            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = cur
+    return ", ".join(parts)
+
+
+# -- the tables as text ---------------------------------------------------------------------------
+
+def _fmt(value: object, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)) or value is pd.NA:
+        return "n/a"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "never"
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _count(value: float) -> str:
+    """An epoch or step count that may be a median between two seeds, or never."""
+    if math.isnan(value):
+        return "n/a"
+    if math.isinf(value):
+        return "never"
+    return str(int(value)) if float(value).is_integer() else f"{value:.1f}"
+
+
+def _never(value: object) -> str:
+    return "never" if pd.isna(value) else str(int(value))
+
+
+def _pm(mean: float, std: float) -> str:
+    return f"{_fmt(mean)} +- {_fmt(std)}" if not math.isnan(std) else f"{_fmt(mean)} (one seed)"
+
+
+def _ci(low: float, high: float, digits: int = 3) -> str:
+    return "n/a (n<2)" if math.isnan(low) else f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"
+
+
+def _per_seed(row) -> str:
+    """The per-seed epochs to learned, or one 'never' when no seed learned."""
+    return "never" if row.n and not row.n_learned else row.epochs_to_learned
+
+
+def runs_display(data: Dataset) -> pd.DataFrame:
+    """One row per run: id, when, preset, tasks, methods, seeds, cells, commit, path."""
+    rows = []
+    for run in data.runs:
+        config = run.record.get("config") if isinstance(run.record.get("config"), dict) else {}
+        git = run.record.get("git") if isinstance(run.record.get("git"), dict) else {}
+        commit = str(git.get("commit") or "unknown")[:10] + (" (dirty)" if git.get("dirty") else "")
+        rows.append({
+            "run": run.id, "created": str(run.record.get("created", "")),
+            "preset": str(config.get("preset", "")),
+            "tasks": ", ".join(dict.fromkeys(run.cells["task"])),
+            "methods": ", ".join(dict.fromkeys(run.cells["label"])),
+            "seeds": ", ".join(str(s) for s in sorted(set(run.cells["seed"]))),
+            "cells": status_counts(run.cells["status"]), "commit": commit,
+            "path": str(run.path),
+        })
+    return pd.DataFrame(rows)
+
+
+def unfinished_display(seeds: pd.DataFrame) -> pd.DataFrame:
+    """The cells that are not done: task, method, seed, status, epochs so far, error."""
+    unfinished = seeds[seeds["status"] != "done"]
+    return pd.DataFrame({
+        "task": unfinished["task"], "method": unfinished["series"],
+        "seed": unfinished["seed"], "status": unfinished["status"],
+        "epochs": unfinished["epochs"], "error": unfinished["error"].fillna("")})
+
+
+def summary_display(summary: pd.DataFrame) -> pd.DataFrame:
+    """The summary table as text, one row per task x series (report.md, report.html, and the
+    terminal's summary_table)."""
+    rows = []
+    for r in summary.itertuples(index=False):
+        rows.append({
+            "task": r.task, "method": r.series, "cells": r.status,
+            "final epoch (n)": f"{r.final_epoch} ({r.n})",
+            "final distance": _pm(r.final_distance_mean, r.final_distance_std),
+            "95% CI": _ci(r.final_distance_ci_low, r.final_distance_ci_high),
+            "IQM [95% CI]": f"{_fmt(r.final_distance_iqm)} "
+                            f"{_ci(r.final_distance_iqm_ci_low, r.final_distance_iqm_ci_high)}",
+            "success": _fmt(r.success_rate_mean, 2),
+            "learned": ("yes" if r.learned else "no") + f" (< {r.threshold:g})",
+            "epochs to learned (median)":
+                f"{_per_seed(r)} ({_count(r.epochs_to_learned_median)})",
+            "env steps to learned (median)": _count(r.env_steps_to_learned_median),
+            "seeds ever below threshold": f"{r.n_learned}/{r.n}",
+            "AUC": _pm(r.auc_mean, r.auc_std),
+        })
+    return pd.DataFrame(rows)
+
+
+# the terminal's columns, from summary_display's: (its name, the terminal's)
+TERMINAL_COLUMNS = (("method", "method"), ("cells", "cells"), ("final epoch (n)", "epoch (n)"),
+                    ("final distance", "final distance"), ("IQM [95% CI]", "IQM [95% CI]"),
+                    ("success", "success"), ("learned", "learned (seeds ever below)"),
+                    ("epochs to learned (median)", "epochs to learned (median)"), ("AUC", "AUC"))
+
+
+def summary_table(summary: pd.DataFrame):
+    """The summary for the terminal: one rich Table per task, in a Group; its text is
+    summary_display's, learned with the seeds ever below the threshold instead of it."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    if not len(summary):
+        return Group()
+    shown = summary_display(summary).set_axis(summary.index)
+    shown["learned"] = [f"{'yes' if learned else 'no'} ({below})" for learned, below in
+                        zip(summary["learned"], shown["seeds ever below threshold"])]
+    tables = []
+    for task, rows in summary.groupby("task", sort=False):
+        thresholds = ", ".join(f"{t:g}" for t in rows["threshold"].dropna().unique())
+        table = Table(title=f"{task} (threshold {thresholds}): final epoch, mean +- std "
+                      "(ddof=1) over n seeds", title_justify="left")
+        for _, column in TERMINAL_COLUMNS:
+            # Text, not str: '[0.01, 0.04]' and the like must never be read as rich markup
+            table.add_column(Text(column), no_wrap=column in ("method", "cells", "final distance"))
+        for values in shown.loc[rows.index, [c for c, _ in TERMINAL_COLUMNS]].itertuples(
+                index=False):
+            table.add_row(*(Text(v) for v in values))
+        tables.append(table)
+    return Group(*tables)
+
+
+def seeds_display(seeds: pd.DataFrame) -> pd.DataFrame:
+    """One row per seed: status, epochs, final distance, success, when it learned, AUC."""
+    return pd.DataFrame({
+        "method": seeds["series"], "seed": seeds["seed"], "status": seeds["status"],
+        "epochs": seeds["epochs"], "env steps": seeds["env_steps"].map(_fmt),
+        "final distance": seeds["final_distance"].map(_fmt),
+        "success": seeds["success_rate"].map(lambda v: _fmt(v, 2)),
+        "first epoch learned": seeds["epochs_to_learned"].map(_never),
+        "env steps to learned": seeds["env_steps_to_learned"].map(_never),
+        "AUC": seeds["auc"].map(_fmt),
+    })
+
+
+def comparisons_display(comparisons: pd.DataFrame) -> pd.DataFrame:
+    """One row per pair of series and metric: epochs, n, medians, P(A better), the U test."""
+    return pd.DataFrame({
+        "A": comparisons["a"], "B": comparisons["b"], "metric": comparisons["metric"],
+        "epochs A/B": [f"{a}/{b}" for a, b in zip(comparisons["epoch_a"], comparisons["epoch_b"])],
+        "n A/B": [f"{a}/{b}" for a, b in zip(comparisons["n_a"], comparisons["n_b"])],
+        "median A / B": [f"{_fmt(a)} / {_fmt(b)}" for a, b in
+                         zip(comparisons["median_a"], comparisons["median_b"])],
+        "P(A better) [95% CI]": [f"{_fmt(p, 2)} {_ci(lo, hi, 2)}" for p, lo, hi in zip(
+            comparisons["p_a_better"], comparisons["p_a_better_ci_low"],
+            comparisons["p_a_better_ci_high"])],
+        "Mann-Whitney p (two-sided)": comparisons["p_value"].map(_fmt),
+        "smallest possible p": comparisons["smallest_possible_p"].map(_fmt),
+    })
+
+
+def across_tasks_display(across: pd.DataFrame) -> pd.DataFrame:
+    """One row per series: tasks, seeds per task, the normalised distance's mean and IQM."""
+    return pd.DataFrame({
+        "method": across["series"], "tasks": across["tasks"], "n": across["n"],
+        "mean [95% CI]": [f"{_fmt(m)} {_ci(lo, hi)}" for m, lo, hi in zip(
+            across["normalised_distance_mean"], across["normalised_distance_ci_low"],
+            across["normalised_distance_ci_high"])],
+        "IQM [95% CI]": [f"{_fmt(m)} {_ci(lo, hi)}" for m, lo, hi in zip(
+            across["normalised_distance_iqm"], across["normalised_distance_iqm_ci_low"],
+            across["normalised_distance_iqm_ci_high"])]})
