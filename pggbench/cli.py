@@ -749,10 +749,16 @@ def check(
     if json_output:
         typer.echo(checking.results_json(checked))
     else:
-        console.print(checking.results_table(checked))
-        console.print(checking.verdict(checked), highlight=False, markup=False)
+        _print_check(checked)
     if checked.failed:
         raise typer.Exit(1)
+
+
+def _print_check(checked) -> None:
+    from pggbench import check as checking
+
+    console.print(checking.results_table(checked))
+    console.print(checking.verdict(checked), highlight=False, markup=False)
 
 
 @app.command()
@@ -811,8 +817,7 @@ def suite(
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))
     console.print(reporting.summary_table(written.summary))
-    console.print(checking.results_table(checked))
-    console.print(checking.verdict(checked), highlight=False, markup=False)
+    _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     if checked.failed:
         raise typer.Exit(1)

@@ -26,14 +26,13 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 import pandas as pd
 
 # the contract's strict CSV readers; a damaged file is a CorruptFile, itself a RunFileError
-from pggbench.report import CorruptFile, numeric_column, read_csv_strict
-from pggbench.rundir import RunFileError, read_run, resolve_run, run_is_active
+from pggbench.report import CorruptFile, numeric_column, read_csv_strict, read_json
+from pggbench.rundir import RunFileError, created_at, read_run, resolve_run, run_is_active
 
 TARGETS = ("mlflow", "tensorboard")
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"  # MLflow's own default: what `mlflow ui` opens
@@ -99,25 +98,9 @@ class RunData:
 
 
 def _ms(when: object) -> int | None:
-    try:
-        stamp = datetime.fromisoformat(str(when))
-    except ValueError:
-        return None
-    if stamp.tzinfo is None:
-        stamp = stamp.replace(tzinfo=timezone.utc)
-    return round(stamp.timestamp() * 1000)
-
-
-def _read_cell_config(path: Path) -> dict | None:
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ExportError(f"{path} is corrupt: {str(err).splitlines()[0]}") from None
-    if not isinstance(data, dict):
-        raise ExportError(f"{path} is corrupt: not a JSON object")
-    return data
+    """run.json `created` in milliseconds (rundir.created_at's reading of it)."""
+    stamp = created_at({"created": when})
+    return None if math.isinf(stamp) else round(stamp * 1000)
 
 
 def read_metrics(path: Path) -> pd.DataFrame:
@@ -154,8 +137,8 @@ def read_export_run(run_dir: Path) -> RunData:
     cells = []
     for cell in record["cells"]:
         folder = run_dir / cell["folder"]
-        cell_config = _read_cell_config(folder / "config.json")
         try:
+            cell_config = read_json(folder / "config.json")
             metrics = read_metrics(folder / "metrics.csv")
         except RunFileError as err:
             raise ExportError(str(err)) from None

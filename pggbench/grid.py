@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Callable
 
 from pggbench.rundir import (
+    RUN_FORMAT,
     RunFileError,
     cell_folder,
     claim_run_dir,
@@ -158,6 +159,7 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
     except ValueError as err:  # a task spec that no longer validates
         raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
             from None
+    record["format"] = RUN_FORMAT  # the cells rewrite their files in this format when resumed
     if seeds is not None:
         have = max(config["seeds"]) + 1
         if seeds < have:

@@ -198,6 +198,9 @@ class Cell:
             raise checkpoint.CheckpointError("the checkpoint belongs to another cell or config")
         self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
         self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
+        # rows of a run of format 1 (runs/README.md) take format 2's column name, in place
+        self.metrics = [{("pursued_goal_distance" if k == "pgg_goal_distance" else k): v
+                         for k, v in row.items()} for row in self.metrics]
         self.agent.load_state_dict(state["agent"])
         self.replay_chunks = [tuple(c) for c in state["replay"]["chunks"]]
         self.buffer.restore(replay_chunks, state["replay"]["n_stored"])

@@ -25,6 +25,7 @@ from pggbench.report.load import (
     load_runs,
     numeric_column,
     read_csv_strict,
+    read_json,
     report_name,
 )
 from pggbench.report.render import Block, render_html, render_markdown
@@ -60,7 +61,7 @@ __all__ = [
     "build_report", "compare_series", "distance_auc", "earlier_report_files", "figure_distance",
     "figure_pursued", "figure_success", "first_learned", "iqm", "latest_run", "load_run",
     "load_runs", "numeric_column", "pursued_goal_curves", "probability_of_improvement",
-    "read_csv_strict", "render_html", "render_markdown", "report_blocks", "report_files",
+    "read_csv_strict", "read_json", "render_html", "render_markdown", "report_blocks", "report_files",
     "report_name", "resolve_run", "series_styles", "stratified_bootstrap_ci", "summarise",
     "summary_display", "summary_table", "write_report",
 ]

@@ -89,7 +89,9 @@ class Dataset:
 
 # -- strict file reading --------------------------------------------------------------------------
 
-def _read_json(path: Path) -> dict | None:
+def read_json(path: Path) -> dict | None:
+    """A run's JSON file (config.json) as an object, or None if it is absent; CorruptFile-style
+    ReportError when it is not JSON or not an object."""
     if not path.is_file():
         return None
     try:
@@ -251,7 +253,7 @@ def load_run(run_dir: Path) -> Run:
         folder = run_dir / str(cell["folder"])
         task, method, seed, status = str(cell["task"]), str(cell["method"]), cell["seed"], \
             str(cell["status"])
-        cell_config = _read_json(folder / "config.json")
+        cell_config = read_json(folder / "config.json")
         metrics = _read_metrics(folder / "metrics.csv")
         if metrics is None and status == "done":
             raise ReportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "

@@ -1,0 +1,63 @@
+"""`pggbench suite`: one command makes a benchmark's runs, resumes or extends them, checks the
+suite's rules and writes its report."""
+
+import json
+
+import pandas as pd
+from helpers import error_line, invoke
+
+
+def write_suite(path, task, epochs):
+    path.write_text(f"""
+[[runs]]
+id = "a"
+task = "{task}"
+methods = "her"
+seeds = 1
+preset = "quick"
+epochs = {epochs}
+
+[[absolute]]
+task = "tiny"
+method = "her"
+max = 10.0
+""")
+
+
+def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    suite = tmp_path / "suite.toml"
+    write_suite(suite, tiny_task(), 2)
+    runs = tmp_path / "runs"
+    first = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    assert first.exit_code == 0, first.output
+    metrics = runs / "a" / "tiny" / "her" / "seed_0" / "metrics.csv"
+    assert list(pd.read_csv(metrics)["epoch"]) == [1, 2]
+    assert "PASS" in first.output and (tmp_path / "reports" / "suite" / "report.md").is_file()
+    again = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    assert again.exit_code == 0 and list(pd.read_csv(metrics)["epoch"]) == [1, 2]
+    write_suite(suite, tiny_task(), 3)  # raise the budget: the run trains on
+    extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    assert extended.exit_code == 0, extended.output
+    assert list(pd.read_csv(metrics)["epoch"]) == [1, 2, 3]
+    record = json.loads((runs / "a" / "run.json").read_text())
+    assert record["config"]["tasks"]["tiny"]["epochs"] == 3 and len(record["segments"]) == 2
+
+
+def test_a_rules_file_without_runs_is_not_a_suite(tmp_path):
+    rules = tmp_path / "rules.toml"
+    rules.write_text('[[absolute]]\ntask = "t"\nmethod = "her"\nmax = 1\n')
+    result = invoke("suite", rules, "--runs-dir", tmp_path)
+    assert result.exit_code == 2 and "names no runs" in error_line(result)
+
+
+def test_the_paper_suite_file_is_valid():
+    from pathlib import Path
+
+    from pggbench.check import load_rules
+
+    rules = load_rules(Path(__file__).resolve().parent.parent / "benchmarks" / "paper-fig3.toml")
+    assert [r.id for r in rules.model.runs] == ["fig3-easy", "fig3-hard"]
+    claims = {(rule.task, rule.method) for _, rule in rules.rules()}
+    for task in ("hand-egg-rotate-easy", "hand-egg-rotate-hard"):
+        assert {(task, "ddpg"), (task, "her"), (task, "pgg")} <= claims
