@@ -5,3 +5,15 @@ choosing the collector's goal; train runs one cell, grid a run of cells, rundir 
 """
 
 __version__ = "0.1.0"
+
+
+def is_ctrl_c(err: BaseException | None) -> bool:
+    """Whether err is a Ctrl-C: a KeyboardInterrupt, or an error raised because of one (a C
+    extension whose import it broke raises ImportError: initialization failed)."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False

@@ -6,6 +6,8 @@ second ends the command with exit 130 and one line instead of an import tracebac
 
 import sys
 
+from pggbench import is_ctrl_c
+
 
 def main() -> None:
     try:
@@ -16,18 +18,6 @@ def main() -> None:
         print("interrupted before the command started: nothing was written", file=sys.stderr)
         raise SystemExit(130) from None
     app()
-
-
-def is_ctrl_c(err: BaseException | None) -> bool:
-    """Whether err is a Ctrl-C: a KeyboardInterrupt, or an error raised because of one (a C
-    extension whose import it broke raises ImportError: initialization failed)."""
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, KeyboardInterrupt):
-            return True
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return False
 
 
 if __name__ == "__main__":

@@ -16,15 +16,11 @@ import pickle
 import re
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from pggbench.rundir import replacing
-
-if TYPE_CHECKING:
-    from pggbench.train import Cell
 
 CHECKPOINT = "checkpoint.pt"
 REPLAY_DIR = "replay"
@@ -42,11 +38,12 @@ def exists(cell_dir: Path) -> bool:
     return (cell_dir / CHECKPOINT).is_file()
 
 
-def save(cell: Cell, cell_dir: Path) -> None:
-    """The episodes stored since the last checkpoint go to replay/epoch_<k>.npz, the rest of
-    the state to checkpoint.pt; both are renamed into place, and chunk files whose episodes
-    have all left the buffer are removed once the checkpoint that no longer needs them is in
-    place. A full hand buffer is 370 MB; an epoch's new episodes are 1% of that."""
+def save(cell, cell_dir: Path) -> None:
+    """Checkpoint cell (a train.Cell). The episodes stored since the last checkpoint go to
+    replay/epoch_<k>.npz, the rest of the state to checkpoint.pt; both are renamed into place,
+    and chunk files whose episodes have all left the buffer are removed once the checkpoint that
+    no longer needs them is in place. A full hand buffer is 370 MB; an epoch's new episodes are
+    1% of that."""
     replay = cell_dir / REPLAY_DIR
     replay.mkdir(exist_ok=True)
     buffer = cell.buffer
@@ -71,9 +68,9 @@ def save(cell: Cell, cell_dir: Path) -> None:
             path.unlink()
 
 
-def load(cell: Cell, cell_dir: Path) -> None:
-    """Restore cell from its folder's checkpoint; CheckpointError (one line) for a file that is
-    not plain data, another format, or another cell's."""
+def load(cell, cell_dir: Path) -> None:
+    """Restore cell (a train.Cell) from its folder's checkpoint; CheckpointError (one line) for
+    a file that is not plain data, another format, or another cell's."""
     path = cell_dir / CHECKPOINT
     try:
         with torch.serialization.safe_globals(SAFE_GLOBALS):

@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pggbench import config as settings  # pydantic only: keeps --help fast
-from pggbench.__main__ import is_ctrl_c
+from pggbench import is_ctrl_c
 
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
@@ -133,13 +133,58 @@ def _interrupted_run(stage: dict) -> NoReturn:
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
          precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
          run_id, resume, yes, quiet, stage: dict) -> None:
+    """`run` in its steps: check the flags, open the run to resume or plan a new one, show the
+    plan (and ask, on a terminal, if it is long), write the run, train it, summarise."""
     from contextlib import ExitStack
 
     from pggbench import grid
-    from pggbench.methods import MethodError
-    from pggbench.rundir import RunFileError, RunLocked, run_lock, write_json
-    from pggbench.task import TaskError
+    from pggbench.rundir import read_run, run_lock, write_json
 
+    _check_run_flags(workers, backend, device, seeds, epochs)
+    with ExitStack() as held:
+        initial: dict[str, float | None] = {}
+        if resume is not None:
+            refused = [name for name, value in (
+                ("--task", task), ("--methods", methods), ("--preset", preset),
+                ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
+                ("--precision", precision), ("--env-threads", env_threads),
+                ("--pgg-allow-drops", pgg_allow_drops or None),
+                ("--device", None if device == "cpu" else device)) if value is not None]
+            run_dir = stage["run"] = _run_path(resume, runs_dir)
+            record = _open_resume(run_dir, runs_dir, refused, seeds, epochs, held)
+            if record is None:
+                return
+            config = record["config"]
+            todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+        else:
+            overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
+                         "pgg_exclude_drops": not pgg_allow_drops, "device": device,
+                         "precision": precision, "env_threads": env_threads}
+            plan, initial = _plan_new(task, methods, seeds, preset, overrides, runs_dir, run_id)
+            config, todo = plan.record_config(), plan.cells()
+        chosen = _backend(backend, address, workers, ray_cpus, ray_gpus, device)
+        _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
+        try:
+            if resume is None:
+                run_dir = stage["run"] = _new_run_dir(plan, runs_dir, run_id)
+                held.enter_context(run_lock(run_dir))
+            else:
+                write_json(run_dir / "run.json", record)  # new cells, if any, as pending
+        except OSError as err:
+            fail(f"cannot write the run in {runs_dir if resume is None else run_dir}: "
+                 f"{err.strerror or err}; nothing was written")
+        stage["training"] = True
+        try:
+            with _Reporter(read_run(run_dir), quiet) as reporter:
+                final = grid.run_cells(run_dir, chosen, reporter.on_event)
+        except OSError as err:  # the driver's own run.json (a full disk)
+            fail(f"run {run_dir} stopped: cannot write {err.filename or 'run.json'}: "
+                 f"{err.strerror or err}; free space, then resume with "
+                 f"{_resume_command(run_dir)}", 1)
+    _summarise(final, run_dir)
+
+
+def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
     if workers is not None and workers < 1:
         fail(f"--workers must be at least 1 (got {workers})")
     if backend not in ("local", "ray"):
@@ -156,98 +201,87 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
 
-    with ExitStack() as held:
-        initial: dict[str, float | None] = {}
-        if resume is not None:
-            changed = [name for name, value in (
-                ("--task", task), ("--methods", methods), ("--preset", preset),
-                ("--gamma", gamma), ("--pgg-distance", pgg_distance), ("--run-id", run_id),
-                ("--precision", precision), ("--env-threads", env_threads))
-                if value is not None] + (["--pgg-allow-drops"] if pgg_allow_drops else []) + (
-                ["--device"] if device != "cpu" else [])
-            if changed:
-                fail(f"--resume continues a run with its own config; {', '.join(changed)} "
-                     "cannot change it (only --seeds and --epochs can grow it)")
-            run_dir = stage["run"] = _run_path(resume, runs_dir)
-            if not (run_dir / "run.json").is_file():
-                fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` "
-                     "lists runs")
-            try:
-                # a corrupt run.json is refused before anything (the lock file) is written
-                grid.read_run(run_dir, complete=True)
-                held.enter_context(run_lock(run_dir))
-            except RunFileError as err:
-                fail(str(err))
-            except RunLocked as err:
-                fail(str(err))
-            except OSError as err:
-                fail(f"cannot resume run {run_dir}: {err.strerror or err} (its folder must be "
-                     "writable)")
-            try:
-                record = grid.load_for_resume(run_dir, seeds, epochs)
-            except grid.RunError as err:
-                fail(str(err))
-            todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
-            if not todo:
-                console.print(f"run {run_dir}: every cell is done; nothing to resume "
-                              "(--epochs N trains it on)", highlight=False)
-                return
-            config = record["config"]
-        else:
-            if run_id is not None:
-                if not run_id or "/" in run_id or run_id.startswith("."):
-                    fail(f"--run-id '{run_id}' is not a plain folder name")
-                if (runs_dir / run_id).exists():
-                    fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
-            overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
-                         "pgg_exclude_drops": not pgg_allow_drops, "device": device,
-                         "precision": precision, "env_threads": env_threads}
-            try:
-                plan, initial = grid.plan_run(_split(task or "hand-egg-rotate-easy"),
-                                              _split(methods or "ddpg,her,pgg"), seeds or 5,
-                                              preset or "paper", overrides)
-            except (grid.PlanError, TaskError, MethodError) as err:
-                fail(str(err))
-            config, todo = plan.record_config(), plan.cells()
 
-        if backend == "ray":
-            try:
-                grid.connect_ray(address)
-            except ImportError:
-                fail("--backend ray needs Ray: pip install 'pggbench[ray]'")
-            except (ConnectionError, ValueError, RuntimeError) as err:
-                fail(f"cannot reach the Ray cluster at {address}: {err}")
-        chosen = grid.Backend(
-            backend, workers or os.cpu_count() or 1, address, ray_cpus,
-            ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
-        seconds = _print_plan(config, todo, chosen, initial)
-        if seconds > 3600 and not yes and sys.stdin.isatty() and sys.stdout.isatty():
-            if not typer.confirm(f"This plan takes about {_duration(seconds)}. Start it?",
-                                 default=False):
-                console.print("nothing was started" + (
-                    "" if resume is None else "; the run is unchanged"), highlight=False)
-                raise typer.Exit(1)
+def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epochs, held
+                 ) -> dict | None:
+    """The run's record, locked for this process, grown by --seeds and --epochs; None when
+    every cell is done."""
+    from pggbench import grid
+    from pggbench.rundir import RunFileError, RunLocked, read_run, run_lock
 
+    if refused:
+        fail(f"--resume continues a run with its own config; {', '.join(refused)} cannot "
+             "change it (only --seeds and --epochs can grow it)")
+    if not (run_dir / "run.json").is_file():
+        fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` lists runs")
+    try:
+        read_run(run_dir, complete=True)  # refused before anything (the lock) is written
+        held.enter_context(run_lock(run_dir))
+        record = grid.load_for_resume(run_dir, seeds, epochs)
+    except (RunFileError, RunLocked, grid.RunError) as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"cannot resume run {run_dir}: {err.strerror or err} (its folder must be writable)")
+    if all(c["status"] == grid.FINISHED for c in record["cells"]):
+        console.print(f"run {run_dir}: every cell is done; nothing to resume (--epochs N trains "
+                      "it on)", highlight=False)
+        return None
+    return record
+
+
+def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
+    from pggbench import grid
+    from pggbench.methods import MethodError
+    from pggbench.task import TaskError
+
+    if run_id is not None:
+        if not run_id or "/" in run_id or run_id.startswith("."):
+            fail(f"--run-id '{run_id}' is not a plain folder name")
+        if (runs_dir / run_id).exists():
+            fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
+    try:
+        return grid.plan_run(_split(task or "hand-egg-rotate-easy"),
+                             _split(methods or "ddpg,her,pgg"), seeds or 5, preset or "paper",
+                             overrides)
+    except (grid.PlanError, TaskError, MethodError) as err:
+        fail(str(err))
+
+
+def _backend(backend, address, workers, ray_cpus, ray_gpus, device):
+    from pggbench import grid
+
+    if backend == "ray":
         try:
-            if resume is None:
-                try:
-                    run_dir = stage["run"] = grid.new_run(plan, runs_dir, run_id)
-                except FileExistsError:
-                    fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
-                held.enter_context(run_lock(run_dir))
-            else:
-                write_json(run_dir / "run.json", record)  # new seeds' cells, if any, as pending
-        except OSError as err:
-            fail(f"cannot write the run in {runs_dir if resume is None else run_dir}: "
-                 f"{err.strerror or err}; nothing was written")
-        resume_command = _resume_command(run_dir)
-        stage["training"] = True
-        try:
-            with _Reporter(grid.read_run(run_dir), quiet) as reporter:
-                final = grid.run_cells(run_dir, chosen, reporter.on_event)
-        except OSError as err:  # the driver's own run.json (a full disk)
-            fail(f"run {run_dir} stopped: cannot write {err.filename or 'run.json'}: "
-                 f"{err.strerror or err}; free space, then resume with {resume_command}", 1)
+            grid.connect_ray(address)
+        except ImportError:
+            fail("--backend ray needs Ray: pip install 'pggbench[ray]'")
+        except (ConnectionError, ValueError, RuntimeError) as err:
+            fail(f"cannot reach the Ray cluster at {address}: {err}")
+    return grid.Backend(
+        backend, workers or os.cpu_count() or 1, address, ray_cpus,
+        ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
+
+
+def _confirm(seconds: float, yes: bool, resuming: bool) -> None:
+    """On a terminal, a plan of over an hour asks before it starts (--yes does not ask)."""
+    if seconds > 3600 and not yes and sys.stdin.isatty() and sys.stdout.isatty():
+        if not typer.confirm(f"This plan takes about {_duration(seconds)}. Start it?",
+                             default=False):
+            console.print("nothing was started" + ("; the run is unchanged" if resuming else ""),
+                          highlight=False)
+            raise typer.Exit(1)
+
+
+def _new_run_dir(plan, runs_dir: Path, run_id) -> Path:
+    from pggbench import grid
+
+    try:
+        return grid.new_run(plan, runs_dir, run_id)
+    except FileExistsError:
+        fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
+
+
+def _summarise(final: dict, run_dir: Path) -> None:
     statuses = [c["status"] for c in final["cells"]]
     failed = [c for c in final["cells"] if c["status"] == "failed"]
     console.print(f"run {run_dir}: {statuses.count('done')}/{len(statuses)} cells done"
@@ -256,7 +290,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
         console.print(f"  [red]failed[/] {cell['folder']}: {cell['error']} "
                       f"(log: {run_dir / cell['folder'] / 'log.txt'})", highlight=False)
     if failed:
-        console.print(f"after fixing the cause, rerun them with\n  {resume_command}",
+        console.print(f"after fixing the cause, rerun them with\n  {_resume_command(run_dir)}",
                       highlight=False)
         raise typer.Exit(1)
 
@@ -764,7 +798,8 @@ def _print_check(checked) -> None:
 @app.command()
 def suite(
     file: Annotated[Path, typer.Argument(
-        metavar="FILE", help="A suite: a rules file with [[runs]] tables (benchmarks/paper-fig3.toml).")],
+        metavar="FILE",
+        help="A suite: a rules file with [[runs]] tables (benchmarks/paper-fig3.toml).")],
     runs_dir: Annotated[Path, typer.Option(help="Where the suite's runs are.")] = Path("runs"),
     workers: Annotated[int | None, typer.Option(
         help="Cells at once, as for run.", show_default="the number of cores")] = None,

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from pggbench.methods import GoalContext, Pursued, Stateless
+from pggbench.goals import GoalContext, Pursued, Stateless
 
 POOL = 1000      # recent achieved trajectories considered
 MIN_MOVE = 0.01  # a trajectory whose achieved goal moved less is left out (HGG's test)

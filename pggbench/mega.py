@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from sklearn.neighbors import KernelDensity
 
-from pggbench.methods import GoalContext, Pursued
+from pggbench.goals import GoalContext, Pursued
 from pggbench.replay import Episode
 from pggbench.task import Task
 

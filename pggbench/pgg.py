@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pggbench.methods import GoalContext, Pursued, Stateless
+from pggbench.goals import GoalContext, Pursued, Stateless
 from pggbench.normalizer import Normalizer
 from pggbench.replay import ReplayBuffer
 

@@ -60,7 +60,6 @@ k-th epoch beyond. The last cycle and the last epoch are always kept.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -74,7 +73,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict
+from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict, read_json
 from pggbench.report.load import FORMAT_1_NAMES
 from pggbench.rundir import read_run, replacing
 
@@ -210,11 +209,9 @@ class CellFiles:
         if not config_path.is_file():
             raise RecordingError(f"{cell_dir} is not a cell folder: it has no config.json")
         try:
-            config = json.loads(config_path.read_text())
-        except (OSError, UnicodeDecodeError, ValueError) as err:
-            text = str(err).strip().splitlines()
-            raise RecordingError(f"{config_path} is corrupt: "
-                                 f"{text[0] if text else type(err).__name__}") from None
+            config = read_json(config_path)
+        except ReportError as err:
+            raise RecordingError(str(err)) from None
         problem = _config_problem(config)
         if problem:
             raise RecordingError(f"{config_path} is corrupt: {problem}")
@@ -243,13 +240,14 @@ def keep_every(n: int, cap: int) -> np.ndarray:
 
 
 def _run_record_of(cell_dir: Path) -> dict | None:
-    run_json = cell_dir.parents[2] / "run.json" if len(cell_dir.parents) > 2 else None
-    if run_json is not None and run_json.is_file():
-        try:
-            return json.loads(run_json.read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
-    return None
+    """The run.json three folders up (run/task/method/seed_k), or None: a cell recorded on its
+    own, or a damaged run.json (the recording then has no run id)."""
+    if len(cell_dir.parents) <= 2 or not (cell_dir.parents[2] / "run.json").is_file():
+        return None
+    try:
+        return read_run(cell_dir.parents[2])
+    except ReportError:
+        return None
 
 
 def recording_id(config: dict, run_id: str | None, cell_dir: Path) -> str:

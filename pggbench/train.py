@@ -23,7 +23,8 @@ from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resol
 from pggbench.collector import Exploration, collect
 from pggbench.ddpg import DDPG
 from pggbench.env import TaskEnv, original_target
-from pggbench.methods import GoalContext, Pursued, resolve
+from pggbench.goals import GoalContext, Pursued
+from pggbench.methods import resolve
 from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError

@@ -348,7 +348,7 @@ def test_help_shows_every_default_and_flags_take_no_value():
 def test_a_ctrl_c_that_broke_an_import_is_still_a_ctrl_c():
     """A C extension (mujoco) whose import a Ctrl-C interrupts raises ImportError: initialization
     failed, from the KeyboardInterrupt; pggbench treats it as the Ctrl-C it is."""
-    from pggbench.__main__ import is_ctrl_c
+    from pggbench import is_ctrl_c
 
     try:
         try:
