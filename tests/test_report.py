@@ -504,3 +504,14 @@ def test_the_view_rrd_of_pggbench_view_may_share_the_report_folder(tmp_path, mon
         assert result.exit_code == 0, result.output
     assert (out / "view.rrd").read_bytes() == b"rrd" and (out / "report.md").is_file()
     assert "view.rrd" not in json.loads((out / report.MANIFEST).read_text())["files"]
+
+
+def test_a_method_with_no_finished_epoch_says_no_seed_not_one_seed(tmp_path):
+    cells = [{"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in (0, 1)]
+    cells += [{"method": "ddpg", "seed": s, "status": "pending"} for s in (0, 1)]
+    run_dir = write_run(tmp_path / "runs", "partial", cells)
+    result = invoke(run_dir, "--out", tmp_path / "out", "--reps", 200)
+    assert result.exit_code == 0, result.output
+    summary = (tmp_path / "out" / "report.md").read_text()
+    row = [line for line in summary.splitlines() if line.startswith("| reach | DDPG | 2 pending")]
+    assert len(row) == 1 and "n/a (no seed yet)" in row[0] and "one seed" not in row[0]

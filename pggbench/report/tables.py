@@ -287,6 +287,8 @@ def _never(value: object) -> str:
 
 
 def _pm(mean: float, std: float) -> str:
+    if math.isnan(mean):
+        return "n/a (no seed yet)"  # a method none of whose cells finished an epoch
     return f"{_fmt(mean)} +- {_fmt(std)}" if not math.isnan(std) else f"{_fmt(mean)} (one seed)"
 
 
