@@ -37,7 +37,6 @@ from pggbench.rundir import (
     write_json,
 )
 from pggbench.task import Task
-from pggbench import checkpoint
 from pggbench.methods import methods as known_methods
 from pggbench.train import Cell, Config, train_cell
 
@@ -175,10 +174,10 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
                 raise RunError(f"run {run_dir.name} trains {name} for {task_config['epochs']} "
                                f"epochs; --epochs can extend a run, not shorten it")
         for cell in record["cells"]:
+            # a cell trains on from its checkpoint; one that kept none (a result committed
+            # without them) trains again from the start, to the same numbers: cells are
+            # deterministic
             if cell["status"] == FINISHED and epochs > config["tasks"][cell["task"]]["epochs"]:
-                if not checkpoint.exists(run_dir / cell["folder"]):
-                    raise RunError(f"cell {cell['folder']} kept no checkpoint, so it cannot "
-                                   "train on; start a new run")
                 cell["status"] = "pending"
         for task_config in config["tasks"].values():
             task_config["epochs"] = epochs

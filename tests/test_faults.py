@@ -358,3 +358,22 @@ def test_a_ctrl_c_that_broke_an_import_is_still_a_ctrl_c():
     except ImportError as err:
         assert is_ctrl_c(err)
     assert not is_ctrl_c(ImportError("no module named x"))
+
+
+def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numbers(tmp_path,
+                                                                                   tiny_task):
+    """A result committed as contract files only (benchmarks/results/): --epochs retrains its
+    cells from the start, and they end as a run of that many epochs does."""
+    import shutil
+
+    task_file = tiny_task(epochs=2)
+    short = tiny_run(tmp_path, task_file, methods="her", run_id="committed")
+    cell = short / "tiny" / "her" / "seed_0"
+    (cell / "checkpoint.pt").unlink()
+    shutil.rmtree(cell / "replay")
+    assert invoke("run", "--resume", short, "--epochs", 3, "--quiet").exit_code == 0
+    straight = tiny_run(tmp_path, task_file, "--epochs", 3, methods="her", run_id="straight")
+    pd.testing.assert_frame_equal(
+        pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
+        pd.read_csv(straight / "tiny" / "her" / "seed_0" / "metrics.csv")
+        .drop(columns=["wall_time_s"]))
