@@ -22,12 +22,11 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import pandas as pd
@@ -85,6 +84,24 @@ class _Rule(BaseModel):
             return value
         raise ValueError(f"must be 'last' or an epoch number 1, 2, ... (got {value!r})")
 
+    needs_baseline: ClassVar[bool] = False  # compared with a --baseline run
+
+    def methods(self) -> list[str]:
+        """The methods the rule reads, in the checked run."""
+        return [self.method]
+
+    def describe(self) -> str:
+        """The rule's name: its own, or one made from its fields."""
+        return self.name or f"{self.task}: {self.method}, {self._what()}"
+
+    def _what(self) -> str:
+        return f"{self.statistic} {self.metric} at {_where_text(self.where)}"
+
+    def judge(self, current: SeedValues, other: SeedValues | None, reps: int) -> Verdict:
+        """The verdict on the method's values (current), against the other method's or the
+        baseline's values where the rule compares (other)."""
+        raise NotImplementedError
+
 
 class Absolute(_Rule):
     max: float | None = Field(None, description="pass when the statistic is at most this")
@@ -98,6 +115,17 @@ class Absolute(_Rule):
             raise ValueError(f"min ({self.min:g}) is above max ({self.max:g})")
         return self
 
+    def judge(self, current: SeedValues, other: SeedValues | None, reps: int) -> Verdict:
+        value, low, high = _estimate(current, self.statistic, reps)
+        ok = (self.max is None or value <= self.max) and (self.min is None or value >= self.min)
+        if self.max is not None and self.min is not None:
+            bound = f"in [{self.min:g}, {self.max:g}]"
+        else:
+            bound = f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
+        seeds = ", ".join(number(v, self.metric) for v in current.values)
+        return Verdict(value, low, high, bound, ok,
+                       f"seeds {seeds}{_seeds_note(current, self.method)}")
+
 
 class Relative(_Rule):
     beats: str = Field(description="method B, which method (A) must beat")
@@ -109,6 +137,34 @@ class Relative(_Rule):
         if self.beats == self.method:
             raise ValueError(f"method and beats are both '{self.method}'")
         return self
+
+    def methods(self) -> list[str]:
+        return [self.method, self.beats]
+
+    def describe(self) -> str:
+        return self.name or f"{self.task}: {self.method} beats {self.beats}, {self._what()}"
+
+    def judge(self, current: SeedValues, other: SeedValues | None, reps: int) -> Verdict:
+        assert other is not None
+        statistic, metric = STATISTICS[self.statistic], self.metric
+        # how much better A is, in the metric's unit, positive when A is better: A - B where
+        # higher is better, B - A where lower is
+        higher = metric in HIGHER_IS_BETTER
+        first, second = (current.values, other.values) if higher else \
+            (other.values, current.values)
+        with np.errstate(invalid="ignore"):
+            gain = float(statistic(first) - statistic(second))
+        low, high = bootstrap_difference_ci(first, second, statistic, reps)
+        detail = (f"{self.method} {number(float(statistic(current.values)), metric)}, "
+                  f"{self.beats} {number(float(statistic(other.values)), metric)}"
+                  + (f", at epochs {current.epoch} and {other.epoch}"
+                     if current.epoch != other.epoch else "")
+                  + _seeds_note(current, self.method) + _seeds_note(other, self.beats))
+        difference = f"{self.method} - {self.beats}" if higher else \
+            f"{self.beats} - {self.method}"
+        # NaN (neither ever learned) fails
+        return Verdict(gain, low, high, f"{difference} >= {self.margin:g}",
+                       gain >= self.margin, detail, min(len(current.seeds), len(other.seeds)))
 
 
 class Baseline(_Rule):
@@ -123,6 +179,42 @@ class Baseline(_Rule):
         if (self.tolerance is None) == (self.interval is None):
             raise ValueError("give exactly one of tolerance or interval")
         return self
+
+    needs_baseline: ClassVar[bool] = True
+
+    def describe(self) -> str:
+        return self.name or f"{self.task}: {self.method} against the baseline, {self._what()}"
+
+    def judge(self, current: SeedValues, other: SeedValues | None, reps: int) -> Verdict:
+        assert other is not None
+        metric, lower = self.metric, self.metric not in HIGHER_IS_BETTER
+        value, low, high = _estimate(current, self.statistic, reps)
+        value_base, base_low, base_high = _estimate(other, self.statistic, reps)
+        detail = (f"baseline {other.run}: {number(value_base, metric)} "
+                  f"{_interval(base_low, base_high, metric)}, n={len(other.seeds)}"
+                  + (f", at its epoch {other.epoch}" if other.epoch != current.epoch else "")
+                  + _seeds_note(current, self.method))
+        if self.tolerance is not None:
+            with np.errstate(invalid="ignore"):
+                worse_by = value - value_base if lower else value_base - value
+            ok = bool(worse_by <= self.tolerance) or value == value_base  # inf == inf: same
+            edge = value_base + self.tolerance if lower else value_base - self.tolerance
+            bound = (f"{'<=' if lower else '>='} {number(edge, metric)} "
+                     f"(baseline {'+' if lower else '-'} {self.tolerance:g})")
+        elif math.isnan(base_low):
+            raise CheckError(f"the baseline interval needs 2 or more seeds, but {self.method} "
+                             f"in run {other.run} has {len(other.seeds)} at epoch "
+                             f"{other.epoch}; use tolerance instead")
+        elif self.interval == "outside":
+            ok = base_low <= value <= base_high
+            bound = f"in {_interval(base_low, base_high, metric)} (baseline's 95% CI)"
+        elif lower:
+            ok = value <= base_high
+            bound = f"<= {number(base_high, metric)} (baseline's 95% CI high)"
+        else:
+            ok = value >= base_low
+            bound = f">= {number(base_low, metric)} (baseline's 95% CI low)"
+        return Verdict(value, low, high, bound, ok, detail)
 
 
 class SuiteRun(BaseModel):
@@ -158,11 +250,10 @@ class Rules(BaseModel):
 
 @dataclass
 class RulesFile:
-    """A validated rules file, and where each rule is in it (for messages)."""
+    """A validated rules file and its path (for messages)."""
 
     model: Rules
     source: str
-    lines: dict[str, int]  # rule id -> line of its [[kind]] header
 
     def rules(self) -> list[tuple[str, _Rule]]:
         """(id, rule) in kind order, then file order; the id is e.g. 'absolute #2'."""
@@ -170,64 +261,32 @@ class RulesFile:
                 for i, rule in enumerate(getattr(self.model, kind), start=1)]
 
     def where(self, rule_id: str) -> str:
-        """'rules file F, line N: [[absolute]] #2', the start of a message about one rule."""
-        line = self.lines.get(rule_id)
+        """'rules file F: [[absolute]] #2 "its name"', the start of a message about one rule."""
         kind, number = rule_id.split(" #")
-        return (f"rules file {self.source}" + (f", line {line}" if line else "")
-                + f": [[{kind}]] #{number}")
+        rule = getattr(self.model, kind)[int(number) - 1]
+        return f"rules file {self.source}: {_rule_label(kind, int(number), rule)}"
 
 
-_HEADER = re.compile(r"^\s*\[\[\s*([A-Za-z0-9_-]+)\s*\]\]")
-_TABLE = re.compile(r"^\s*\[")
-
-
-def _rule_lines(text: str) -> dict[tuple[str, int], int]:
-    """(kind, 0-based index) -> 1-based line of that [[kind]] header."""
-    counts: dict[str, int] = {}
-    found = {}
-    for number, line in enumerate(text.splitlines(), start=1):
-        match = _HEADER.match(line)
-        if match:
-            kind = match.group(1)
-            found[(kind, counts.get(kind, 0))] = number
-            counts[kind] = counts.get(kind, 0) + 1
-    return found
-
-
-def _key_line(text: str, header: int | None, key: str) -> int | None:
-    """The 1-based line of `key = ...` in the table whose header is on line header (None: the
-    top level, before any table)."""
-    lines = text.splitlines()
-    pattern = re.compile(rf"""^\s*["']?{re.escape(key)}["']?\s*=""")
-    for index in range(header or 0, len(lines)):  # lines[header]: the line after the header
-        if _TABLE.match(lines[index]):
-            break
-        if pattern.match(lines[index]):
-            return index + 1
-    return None
-
-
-def _validation_message(path: Path, text: str, err: ValidationError) -> str:
+def _validation_message(path: Path, data: dict, err: ValidationError) -> str:
+    """One line naming the rule (its table, number and name) and the field. TOML parsers give
+    no line numbers, so a rule is named as the file writes it: `[[absolute]] #2 "its name"`."""
     first = err.errors()[0]
     loc = list(first["loc"])
     message = first["msg"].removeprefix("Value error, ")
-    headers = _rule_lines(text)
     if len(loc) >= 2 and loc[0] in KINDS and isinstance(loc[1], int):
-        header = headers.get((loc[0], loc[1]))
-        what = f"[[{loc[0]}]] #{loc[1] + 1}"
+        what = _rule_label(loc[0], loc[1] + 1, data[loc[0]][loc[1]])
         if len(loc) > 2:
-            field = ".".join(str(part) for part in loc[2:])
-            line = (_key_line(text, header, str(loc[2])) if header else None) or header
-            what += f", field '{field}'"
-        else:
-            line = header
+            what += f", field '{'.'.join(str(part) for part in loc[2:])}'"
     elif loc:
-        field = ".".join(str(part) for part in loc)
-        what, line = f"field '{field}'", _key_line(text, None, str(loc[0]))
+        what = f"field '{'.'.join(str(part) for part in loc)}'"
     else:
-        what, line = "", None
-    where = f"rules file {path}" + (f", line {line}" if line else "")
-    return f"{where}: {what + ': ' if what else ''}{message}"
+        what = ""
+    return f"rules file {path}: {what + ': ' if what else ''}{message}"
+
+
+def _rule_label(kind: str, number: int, rule: object) -> str:
+    name = rule.get("name") if isinstance(rule, dict) else getattr(rule, "name", None)
+    return f"[[{kind}]] #{number}" + (f' "{name}"' if isinstance(name, str) and name else "")
 
 
 def load_rules(path: Path) -> RulesFile:
@@ -250,10 +309,8 @@ def load_rules(path: Path) -> RulesFile:
     try:
         model = Rules.model_validate(data)
     except ValidationError as err:
-        raise CheckError(_validation_message(path, text, err)) from None
-    headers = _rule_lines(text)
-    lines = {f"{kind} #{i + 1}": line for (kind, i), line in headers.items() if kind in KINDS}
-    return RulesFile(model, str(path), lines)
+        raise CheckError(_validation_message(path, data, err)) from None
+    return RulesFile(model, str(path))
 
 
 # -- per-seed values ------------------------------------------------------------------------------
@@ -266,6 +323,28 @@ class SeedValues:
     seeds: list[int]
     epoch: int
     cells: int  # cells of the series in the run, however far they got
+    run: str    # the run's id
+
+
+@dataclass
+class Verdict:
+    """What a rule concludes from the values: the observed value with its 95% bootstrap
+    interval, the bound as text, and whether it holds."""
+
+    observed: float
+    ci_low: float
+    ci_high: float
+    bound: str
+    ok: bool
+    detail: str
+    n: int | None = None  # seeds behind it, where not those of the checked method
+
+
+def _estimate(values: SeedValues, statistic: str, reps: int) -> tuple[float, float, float]:
+    """The statistic over the seeds and its 95% bootstrap interval."""
+    function = STATISTICS[statistic]
+    low, high = stratified_bootstrap_ci([values.values], function, reps)
+    return float(function(values.values)), low, high
 
 
 def seed_values(run: report.Run, task: str, method: str, metric: str, where: str | int
@@ -285,7 +364,8 @@ def seed_values(run: report.Run, task: str, method: str, metric: str, where: str
     values = per_seed[metric].astype(float)
     if metric == "epochs_to_learned":
         values = values.fillna(math.inf)
-    return SeedValues(values.to_numpy(float), [int(s) for s in per_seed["seed"]], epoch, cells)
+    return SeedValues(values.to_numpy(float), [int(s) for s in per_seed["seed"]], epoch, cells,
+                      run.id)
 
 
 # -- evaluation -----------------------------------------------------------------------------------
@@ -313,18 +393,6 @@ class Result:
 
 def _where_text(where: str | int) -> str:
     return "last epoch" if where == "last" else f"epoch {where}"
-
-
-def describe(kind: str, rule: _Rule) -> str:
-    """A rule's name: its own, or one made from its fields."""
-    if rule.name:
-        return rule.name
-    what = f"{rule.statistic} {rule.metric} at {_where_text(rule.where)}"
-    if isinstance(rule, Relative):
-        return f"{rule.task}: {rule.method} beats {rule.beats}, {what}"
-    if isinstance(rule, Baseline):
-        return f"{rule.task}: {rule.method} against the baseline, {what}"
-    return f"{rule.task}: {rule.method}, {what}"
 
 
 def number(value: float, metric: str) -> str:
@@ -379,84 +447,25 @@ def _values(rules: RulesFile, rule_id: str, run: report.Run, rule: _Rule, method
 
 def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: report.Run,
               baseline: report.Run | None, reps: int) -> Result:
-    statistic = STATISTICS[rule.statistic]
-    metric = rule.metric
-    better = "higher" if metric in HIGHER_IS_BETTER else "lower"
     current = _values(rules, rule_id, run, rule, rule.method)
-    value = float(statistic(current.values))
-    low, high = stratified_bootstrap_ci([current.values], statistic, reps)
-    note = _seeds_note(current, rule.method)
-    fields = dict(id=rule_id, kind=kind, rule=describe(kind, rule), task=rule.task,
-                  method=rule.method, metric=metric, statistic=rule.statistic,
-                  epoch=current.epoch, n=len(current.seeds))
-
-    if isinstance(rule, Absolute):
-        ok = ((rule.max is None or value <= rule.max) and (rule.min is None or value >= rule.min))
-        if rule.max is not None and rule.min is not None:
-            bound = f"in [{rule.min:g}, {rule.max:g}]"
-        else:
-            bound = f"<= {rule.max:g}" if rule.max is not None else f">= {rule.min:g}"
-        seeds = ", ".join(number(v, metric) for v in current.values)
-        return Result(**fields, observed=value, ci_low=low, ci_high=high, bound=bound,
-                      status=PASS if ok else FAIL, detail=f"seeds {seeds}{note}")
-
-    if isinstance(rule, Relative):
-        other = _values(rules, rule_id, run, rule, rule.beats)
-        value_b = float(statistic(other.values))
-        # how much better A is, in the metric's unit, positive when A is better: A - B where
-        # higher is better, B - A where lower is
-        first, second = (current.values, other.values) if better == "higher" else \
-            (other.values, current.values)
-        with np.errstate(invalid="ignore"):
-            gain = float(statistic(first) - statistic(second))
-        low, high = bootstrap_difference_ci(first, second, statistic, reps)
-        ok = gain >= rule.margin  # NaN (neither ever learned) fails
-        detail = (f"{rule.method} {number(value, metric)}, {rule.beats} "
-                  f"{number(value_b, metric)}"
-                  + (f", at epochs {current.epoch} and {other.epoch}"
-                     if current.epoch != other.epoch else "")
-                  + note + _seeds_note(other, rule.beats))
-        difference = f"{rule.method} - {rule.beats}" if better == "higher" else \
-            f"{rule.beats} - {rule.method}"
-        return Result(**{**fields, "n": min(len(current.seeds), len(other.seeds))},
-                      observed=gain, ci_low=low, ci_high=high,
-                      bound=f"{difference} >= {rule.margin:g}", status=PASS if ok else FAIL,
-                      detail=detail)
-
-    assert isinstance(rule, Baseline) and baseline is not None
-    base = _values(rules, rule_id, baseline, rule, rule.method)
-    value_base = float(statistic(base.values))
-    base_low, base_high = stratified_bootstrap_ci([base.values], statistic, reps)
-    detail = (f"baseline {baseline.id}: {number(value_base, metric)} "
-              f"{_interval(base_low, base_high, metric)}, n={len(base.seeds)}"
-              + (f", at its epoch {base.epoch}" if base.epoch != current.epoch else "") + note)
-    if rule.tolerance is not None:
-        with np.errstate(invalid="ignore"):
-            worse_by = value - value_base if better == "lower" else value_base - value
-        ok = bool(worse_by <= rule.tolerance) or value == value_base  # inf == inf: no change
-        edge = value_base + rule.tolerance if better == "lower" else value_base - rule.tolerance
-        bound = (f"{'<=' if better == 'lower' else '>='} {number(edge, metric)} "
-                 f"(baseline {'+' if better == 'lower' else '-'} {rule.tolerance:g})")
-    else:
-        if math.isnan(base_low):
-            raise CheckError(f"{rules.where(rule_id)}: the baseline interval needs 2 or more "
-                             f"seeds, but {rule.method} in run {baseline.id} has "
-                             f"{len(base.seeds)} at epoch {base.epoch}; use tolerance instead")
-        if rule.interval == "outside":
-            ok = base_low <= value <= base_high
-            bound = f"in {_interval(base_low, base_high, metric)} (baseline's 95% CI)"
-        elif better == "lower":
-            ok = value <= base_high
-            bound = f"<= {number(base_high, metric)} (baseline's 95% CI high)"
-        else:
-            ok = value >= base_low
-            bound = f">= {number(base_low, metric)} (baseline's 95% CI low)"
-    return Result(**fields, observed=value, ci_low=low, ci_high=high, bound=bound,
-                  status=PASS if ok else FAIL, detail=detail)
+    other = None
+    if rule.needs_baseline:
+        assert baseline is not None
+        other = _values(rules, rule_id, baseline, rule, rule.method)
+    elif len(rule.methods()) > 1:
+        other = _values(rules, rule_id, run, rule, rule.methods()[1])
+    try:
+        verdict = rule.judge(current, other, reps)
+    except CheckError as err:
+        raise CheckError(f"{rules.where(rule_id)}: {err}") from None
+    return Result(rule_id, kind, rule.describe(), rule.task, rule.method, rule.metric,
+                  rule.statistic, current.epoch, verdict.n or len(current.seeds),
+                  verdict.observed, verdict.ci_low, verdict.ci_high, verdict.bound,
+                  PASS if verdict.ok else FAIL, verdict.detail)
 
 
 def _skipped(rule_id: str, kind: str, rule: _Rule, why: str) -> Result:
-    return Result(rule_id, kind, describe(kind, rule), rule.task, rule.method, rule.metric,
+    return Result(rule_id, kind, rule.describe(), rule.task, rule.method, rule.metric,
                   rule.statistic, None, 0, math.nan, math.nan, math.nan, "", SKIP, why)
 
 
@@ -473,16 +482,15 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
     results = []
     for rule_id, rule in rules.rules():
         kind = rule_id.split(" ")[0]
-        if isinstance(rule, Baseline) and baseline is None:
+        if rule.needs_baseline and baseline is None:
             if rule.optional:
                 results.append(_skipped(rule_id, kind, rule, "no --baseline run given"))
                 continue
             raise CheckError(f"{rules.where(rule_id)} compares with a baseline run; give "
                              "--baseline RUN (or set optional = true to skip it without one)")
-        methods = [rule.method] + ([rule.beats] if isinstance(rule, Relative) else [])
-        why = _lacks(run, rule, methods)
-        if why is None and isinstance(rule, Baseline):
-            why = _lacks(baseline, rule, methods, "baseline run")
+        why = _lacks(run, rule, rule.methods())
+        if why is None and rule.needs_baseline:
+            why = _lacks(baseline, rule, rule.methods(), "baseline run")
         if why is not None:
             if rule.optional:
                 results.append(_skipped(rule_id, kind, rule, why))

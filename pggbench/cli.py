@@ -639,9 +639,9 @@ def view(
     runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
 ) -> None:
     """Open the cells' goal recordings (goals.rrd) in the Rerun viewer, or write one .rrd."""
-    from pggbench import recording
-    from pggbench.rundir import latest_run, resolve_run
+    from pggbench import view as viewing
     from pggbench.methods import MethodError, methods
+    from pggbench.rundir import latest_run, resolve_run
 
     try:
         known = methods()
@@ -653,50 +653,20 @@ def view(
         fail(f"--save must name a .rrd file (got {save})")
     try:
         run_dir = resolve_run(run_name, runs_dir) if run_name is not None else latest_run(runs_dir)
-        record, cells = recording.select_cells(run_dir, task, method, seed)
-    except (recording.RecordingError, ValueError, KeyError) as err:
+        viewed = viewing.view_run(run_dir, task, method, seed, save, viewing.has_display())
+    except (viewing.RecordingError, ValueError, KeyError) as err:
         fail(str(err))
-    # the run folder is only read (runs/README.md): what view writes goes outside it
-    out = save if save is not None else recording.default_view_path(run_dir)
-    if recording.is_inside(out, run_dir):
-        fail(f"{out} is inside the run folder {run_dir}, which view only reads; --save to a "
-             "path outside it")
-    names = ", ".join(str(cell.relative_to(run_dir)) for cell in cells)
-    display = save is None and recording.has_display()
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix="pggbench-view-") as scratch:
-        try:  # cells without a current goals.rrd are recorded into scratch, not into the run
-            files = [recording.ensure_recording(cell, record, Path(scratch)) for cell in cells]
-        except recording.RecordingError as err:
-            fail(str(err))
-        if display and all(f.parent == cell for f, cell in zip(files, cells)):
-            try:  # every cell's own goals.rrd is current: open those, write nothing
-                recording.spawn_viewer(files)
-            except OSError as err:
-                console.print(f"could not start the viewer ({err}); writing a file instead",
-                              highlight=False)
-                display = False
-            else:
-                console.print(f"opened {len(files)} recording(s) of run {run_dir.name} in the "
-                              f"Rerun viewer: {names}", highlight=False)
-                return
-        try:
-            recording.merge_recordings(files, out)
-        except (OSError, RuntimeError) as err:
-            fail(f"could not write {out}: {err}")
-    if display:  # scratch is gone: the viewer opens the merged file
-        try:
-            recording.spawn_viewer([out])
-        except OSError as err:
-            console.print(f"could not start the viewer ({err})", highlight=False)
-        else:
-            console.print(f"opened {out} in the Rerun viewer: {len(files)} recording(s) of run "
-                          f"{run_dir.name}: {names}", highlight=False)
-            return
-    console.print(f"wrote {out}: {len(files)} recording(s) of run {run_dir.name}: {names}",
-                  highlight=False)
-    console.print(f"open it with: {recording.open_command(out)}", highlight=False)
+    names = ", ".join(str(cell.relative_to(run_dir)) for cell in viewed.cells)
+    if viewed.problem:
+        console.print(f"could not start the viewer ({viewed.problem}); wrote a file instead",
+                      highlight=False)
+    what = f"{len(viewed.cells)} recording(s) of run {run_dir.name}: {names}"
+    if viewed.opened:
+        where = f" {viewed.out}" if viewed.out else ""
+        console.print(f"opened{where} in the Rerun viewer: {what}", highlight=False)
+        return
+    console.print(f"wrote {viewed.out}: {what}", highlight=False)
+    console.print(f"open it with: {viewing.open_command(viewed.out)}", highlight=False)
 
 
 @app.command()

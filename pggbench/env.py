@@ -19,7 +19,8 @@ import numpy as np
 with contextlib.redirect_stderr(io.StringIO()):
     import gymnasium_robotics
 
-from pggbench.task import Task, TaskError, quat_about_axis, quat_mul
+from pggbench.quaternion import about_axis, multiply
+from pggbench.task import Task, TaskError
 
 gym.register_envs(gymnasium_robotics)
 

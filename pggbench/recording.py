@@ -1,71 +1,17 @@
 """Rerun recordings of a cell's goals: where PGG leads the agent, where HER's goals stay.
 
 `write_cell_recording(cell_dir)` builds `<cell_dir>/goals.rrd` from the cell's plain files
-(config.json, metrics.csv, cycles.csv, eval_episodes.csv, eval_paths.csv; see runs/README.md)
-and nothing else, so it can run after every epoch or long after training, on any run folder.
-It rewrites the whole recording each time (about 0.2 s for a paper-size hand cell, 200 epochs x
-50 cycles) under a temporary name and renames it into place. Training writes goals.rrd; `view`
-only reads run folders: a cell without an up-to-date goals.rrd is recorded into a temporary
-folder (`ensure_recording`), and the merged view.rrd goes outside the run
-(reports/<run-id>/view.rrd by default).
-
-One recording per cell, application id `pggbench`, a recording id derived from the run id and
-the cell (the same cell always gets the same id), and the property `/__properties/cell`: task,
-method, method_label, seed, run_id and git_commit (run_id and git_commit from run.json).
-
-Timelines (all sequences): `epoch` (1-based, as in the files), `cycle` (the global 0-based cycle
-index, the row number in cycles.csv) and `env_steps` (training env steps). Per-epoch data sits at
-the cycle index of the epoch's last cycle, right before its evaluation.
-
-Entity paths:
-
-    /distance/eval_final     Scalars  metrics.csv final_distance, per epoch
-    /distance/threshold      Scalars  the task's success threshold, per epoch (a reference line)
-    /distance/pursued_goal       Scalars  cycles.csv pursued_goal_distance, per cycle (methods that choose goals)
-    /distance/her_goals      Scalars  cycles.csv her_goal_distance, per cycle (HER methods)
-    /success_rate            Scalars  metrics.csv success_rate, per epoch
-    /learner/critic_loss     Scalars  cycles.csv critic_loss, per cycle
-    /learner/mean_q          Scalars  cycles.csv mean_q, per cycle
-    /world                   ViewCoordinates (MuJoCo's world: right-handed, z up), static
-    /world/target/...        the original target (config.json `target`), static
-    /world/initial/...       the achieved goal at reset (eval_paths.csv, first row), static
-    /world/pursued_goal/...      the goal chosen for each cycle (PGG, HGG, MEGA) (cycles.csv pursued_goal_*)
-    /world/achieved/...      every evaluation episode's final achieved goal, per epoch
-                             (eval_episodes.csv final_goal_*)
-    /world/eval_path         LineStrips3D, per epoch: the first evaluation episode's path
-                             (eval_paths.csv goal_* over t)
-
-For orientation tasks (task_spec.goal.kind == "orientation") each pose in /world/<role>/ is
-`egg` (Ellipsoids3D with the egg's half sizes 0.03 0.03 0.04 at the origin, rotated by the goal
-quaternion), `axes` (Arrows3D: body x and body z, the long axis) and `tips` (Points3D: the tips
-of body z and body x on the egg's surface); /world/eval_path holds two strips, the path of the
-body-z tip and that of the body-x tip. Both are traced because the hand targets turn the egg
-about world z while its long axis points nearly along world z: the long-axis tip hardly moves
-between the initial state and the target, the body-x tip turns by the target angle.
-MuJoCo quaternions are w,x,y,z and Rerun's are x,y,z,w: `rerun_quaternion` converts.
-For position tasks each is `point` (Points3D); /world/target/region is a wireframe sphere of
-the threshold's radius and /world/eval_path a single strip of gripper positions.
-
-The default blueprint shows the distances (eval final, PGG goal, HER goals, threshold), the
-success rate, critic loss and mean Q as time series, a 3D view "now" (latest values at the time
-cursor) and a 3D view "goal trail" that shows every selected goal's and every evaluation's tips
-(points) from the start up to the cursor, coloured from pale (early) to dark (late).
-
-Subsampling, so that a recording stays small enough to open (a paper-size hand cell is about
-3 MB and nothing is dropped): per-cycle rows (scalars and the selected goal's pose) are kept
-whole up to MAX_CYCLE_ROWS and thinned to every k-th cycle beyond; per-epoch rows (evaluation
-scalars, final achieved goals, paths) are kept whole up to MAX_EPOCH_ROWS and thinned to every
-k-th epoch beyond. The last cycle and the last epoch are always kept.
+(config.json, metrics.csv, cycles.csv, eval_episodes.csv, eval_paths.csv) and nothing else, so
+it runs after every epoch of training or long after it, on any run folder. It rewrites the whole
+recording each time (about 0.2 s for a paper-size hand cell) under a temporary name and renames
+it into place. runs/README.md documents what a recording holds: its ids and properties, its
+timelines, every entity path, the egg's drawing and the subsampling of long cells. `blueprint()`
+is the layout `pggbench view` (pggbench/view.py) opens them with.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import subprocess
-import sys
-import tempfile
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,7 +19,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pggbench.report import CorruptFile, ReportError, numeric_column, read_csv_strict, read_json
+from pggbench.quaternion import rotation_matrices
+from pggbench.report import (
+    CorruptFile,
+    ReportError,
+    numeric_column,
+    read_csv_strict,
+    read_json,
+)
 from pggbench.report.load import FORMAT_1_NAMES
 from pggbench.rundir import read_run, replacing
 
@@ -111,17 +64,6 @@ def rerun_quaternion(wxyz: np.ndarray) -> np.ndarray:
     q = np.asarray(wxyz, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
-
-
-def rotation_matrices(wxyz: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices of unit quaternions (w, x, y, z): body frame to world."""
-    q = np.asarray(wxyz, dtype=np.float64)
-    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
 
 
 def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -487,34 +429,6 @@ class _Writer:
                               columns=columns.partition(np.full(len(epochs), per_epoch)))
 
 
-def _save_with_blueprint(rec, path: str):
-    """rec.save(path, default_blueprint=blueprint()) that returns the blueprint's stream to close.
-
-    rerun 0.41's save() builds the blueprint in a stream that it never closes: each call leaves
-    two threads and their buffers behind, thousands over a training run that rewrites its
-    recordings every epoch. This does what save() does, with the stream in hand; if rerun's
-    internals differ (another version), it falls back to save() itself.
-    """
-    import rerun_bindings
-    from rerun.recording_stream import RecordingStream
-
-    stream = None
-    try:
-        stream = RecordingStream._from_native(rerun_bindings.new_blueprint(
-            application_id=APPLICATION_ID, make_default=False, make_thread_default=False,
-            default_enabled=True))
-        stream.set_time("blueprint", sequence=0)
-        blueprint().to_blueprint()._log_to_stream(stream)
-        rerun_bindings.save(path=str(path), default_blueprint=stream.memory_recording().storage,
-                            recording=rec.to_native(), write_footer=True)
-        return stream
-    except (AttributeError, TypeError):
-        if stream is not None:
-            stream.disconnect()
-        rec.save(path, default_blueprint=blueprint())
-        return None
-
-
 def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit: str | None,
             chose: bool) -> None:
     import rerun as rr
@@ -522,9 +436,11 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
 
     config = files.config
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=rec_id)
-    blueprint_stream = None
     try:
-        blueprint_stream = _save_with_blueprint(rec, path)
+        # no default blueprint in the file: rerun's save(default_blueprint=...) leaves a stream
+        # and its threads behind on every call (rerun 0.41), thousands over a training run
+        # that rewrites its recordings every epoch; `pggbench view` adds the layout
+        rec.save(path)
         label = config.get("method_label", config["method"])
         rec.send_recording_name(f"{config['task']} {label} seed {config['seed']}")
         rec.send_property("cell", rr.AnyValues(
@@ -537,9 +453,7 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
         rec.flush()
     finally:
         rec.disconnect()  # closes the file: writes its footer
-        if blueprint_stream is not None:
-            blueprint_stream.disconnect()
-        del rec, blueprint_stream
+        del rec
         # without this sweep every recording leaves its threads and buffers behind (rr.init does
         # the same); called after each epoch, a training process would accumulate them
         getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", lambda: None)()
@@ -569,97 +483,3 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
     with replacing(out) as tmp:
         _record(files, tmp, recording_id(config, run_id, cell_dir), run_id, commit, chose)
     return out
-
-
-# -- viewing a run ------------------------------------------------------------------------------
-
-
-def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
-                 ) -> tuple[dict, list[Path]]:
-    """The run record and the folders of its cells that match and have finished an epoch;
-    RecordingError (one line, naming run.json and the problem) when run.json is corrupt."""
-    try:
-        record = read_run(run_dir)
-    except ReportError as err:
-        raise RecordingError(str(err)) from None
-    cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
-             and (run_dir / c["folder"] / "metrics.csv").is_file()]
-    if not cells:
-        raise RecordingError(f"run '{run_dir.name}' has no cell with a finished epoch yet")
-    for name, wanted, key in (("--task", task, "task"), ("--method", method, "method"),
-                              ("--seed", seed, "seed")):
-        if wanted is None:
-            continue
-        matching = [c for c in cells if c[key] == wanted]
-        if not matching:
-            have = sorted({str(c[key]) for c in cells}, key=lambda s: (len(s), s))
-            raise RecordingError(f"no cell of run '{run_dir.name}' has {name} {wanted}; "
-                                 f"valid: {', '.join(have)}")
-        cells = matching
-    return record, [run_dir / c["folder"] for c in cells]
-
-
-def recording_is_current(cell_dir: Path) -> bool:
-    """Whether the cell's goals.rrd exists and is no older than any of the cell's files."""
-    out = cell_dir / RECORDING
-    try:
-        made = out.stat().st_mtime
-        return made >= max((cell_dir / n).stat().st_mtime for n in CELL_FILES
-                           if (cell_dir / n).exists())
-    except (OSError, ValueError):
-        return False
-
-
-def ensure_recording(cell_dir: Path, run_record: dict | None, build_dir: Path) -> Path:
-    """The cell's goals.rrd when it is current; else a recording built from the cell's files
-    into build_dir (a new file there). The cell folder is only read."""
-    if recording_is_current(cell_dir):
-        return cell_dir / RECORDING
-    build_dir.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=build_dir, prefix=f"{cell_dir.name}-", suffix=".rrd")
-    os.close(fd)
-    return write_cell_recording(cell_dir, run_record, out=Path(name))
-
-
-def default_view_path(run_dir: Path, reports_dir: Path = Path("reports")) -> Path:
-    """Where `pggbench view` writes its .rrd without --save: beside the run's report."""
-    return reports_dir / run_dir.name / "view.rrd"
-
-
-def is_inside(path: Path, folder: Path) -> bool:
-    """Whether path is folder or lies under it (links resolved)."""
-    return Path(path).resolve().is_relative_to(Path(folder).resolve())
-
-
-def rerun_executable() -> list[str]:
-    """The command that runs the rerun binary shipped with rerun-sdk."""
-    return [sys.executable, "-m", "rerun_cli"]
-
-
-def merge_recordings(recordings: list[Path], out: Path) -> Path:
-    """One .rrd holding every given recording, each with its own recording id (atomic)."""
-    with replacing(out) as tmp:
-        if len(recordings) == 1:
-            shutil.copyfile(recordings[0], tmp)
-        else:
-            done = subprocess.run([*rerun_executable(), "rrd", "merge", *map(str, recordings),
-                                   "-o", tmp], capture_output=True, text=True)
-            if done.returncode != 0:
-                raise RuntimeError(f"rerun rrd merge failed: {done.stderr.strip()[-500:]}")
-    return out
-
-
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
-def spawn_viewer(recordings: list[Path]) -> None:
-    """Open the recordings in a native Rerun viewer, detached from this process."""
-    subprocess.Popen([*rerun_executable(), *map(str, recordings)], start_new_session=True,
-                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def open_command(path: Path) -> str:
-    """How to open path in the viewer: `rerun` when it is on PATH, else the venv's."""
-    rerun = "rerun" if shutil.which("rerun") else str(Path(sys.executable).parent / "rerun")
-    return f"{rerun} {path}"

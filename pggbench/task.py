@@ -13,6 +13,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pggbench.quaternion import rotation_distance
+
 # The task files: inside the package after a wheel or sdist install (pyproject maps tasks/ to
 # pggbench/tasks), at the repository's top in a checkout (an editable install).
 _PACKAGED_TASKS = Path(__file__).resolve().parent / "tasks"
@@ -128,39 +130,6 @@ class Task(_Strict):
         """Sparse reward: 0 where the goal is reached, -1 elsewhere (float32)."""
         reached = self.distance(achieved_goal, desired_goal) < self.goal.threshold
         return reached.astype(np.float32) - 1.0
-
-
-def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
-    """Angle in [0, pi] of the rotation between unit quaternions (w,x,y,z); q and -q are the same.
-
-    gymnasium-robotics' own 2*arccos(w) of q_a*conj(q_b) has no abs(), so it puts q and -q
-    2*pi apart; the true angle is 2*arccos(|<q_a, q_b>|).
-    """
-    quat_a = np.asarray(quat_a, dtype=np.float64)
-    quat_b = np.asarray(quat_b, dtype=np.float64)
-    dot = np.abs(np.sum(quat_a * quat_b, axis=-1))
-    dot /= np.linalg.norm(quat_a, axis=-1) * np.linalg.norm(quat_b, axis=-1)
-    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
-
-
-def quat_about_axis(axis: tuple[float, float, float], angle: float) -> np.ndarray:
-    axis_arr = np.asarray(axis, dtype=np.float64)
-    axis_arr = axis_arr / np.linalg.norm(axis_arr)
-    return np.concatenate([[np.cos(angle / 2.0)], np.sin(angle / 2.0) * axis_arr])
-
-
-def quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Hamilton product of (w,x,y,z) quaternions."""
-    w1, x1, y1, z1 = q
-    w2, x2, y2, z2 = r
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
 
 
 def task_names() -> list[str]:

@@ -4,8 +4,10 @@ import signal
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from pathlib import Path
 
+from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from pggbench.cli import app
@@ -49,3 +51,40 @@ def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: flo
         assert process.poll() is None, process.stdout.read()
         time.sleep(0.05)
     raise AssertionError(f"{path} did not reach {rows} rows")
+
+
+# -- recordings: a small trained run (conftest.py trained_run) and rerun's reader ----------
+
+RUN_ID = "20260101-000000-abcdef"
+COMMIT = "0123456789abcdef0123456789abcdef01234567"
+CELLS = [("hand-egg-rotate-easy", "pgg", 0), ("fetch-reach-far", "pgg", 0),
+         ("fetch-reach-far", "her", 0)]
+
+
+def read_rrd(path: Path, store=None):
+    """Rerun's reader: the store entry and {entity path: [record batches]} of one recording."""
+    reader = RrdReader(path)
+    if store is None:
+        [store] = reader.recordings()
+    entities = defaultdict(list)
+    for chunk in reader.stream(store=store):
+        entities[chunk.entity_path].append(chunk.to_record_batch())
+    return store, entities
+
+
+def rows_of(entities, path: str, temporal: bool = True) -> list[dict]:
+    """Every logged row of one entity, ordered by the cycle timeline (temporal rows only)."""
+    rows = [row for batch in entities[path] for row in batch.to_pylist()
+            if ("cycle" in batch.schema.names) == temporal]
+    return sorted(rows, key=lambda r: r["cycle"]) if temporal else rows
+
+
+def static_value(entities, path: str, component: str):
+    values = [row[component] for row in rows_of(entities, path, temporal=False)
+              if row.get(component) is not None]
+    assert values, f"{path} has no static {component}"
+    return values[-1]
+
+
+def files_under(path: Path) -> dict[str, int]:
+    return {str(p.relative_to(path)): p.stat().st_mtime_ns for p in path.rglob("*")}

@@ -350,27 +350,30 @@ def test_json_is_strict_and_complete(tmp_path, run_dir):
 
 @pytest.mark.parametrize("text, expected", [
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\nmetric = "distance"\nmax = 1\n',
-     "line 4: [[absolute]] #1, field 'metric': Input should be 'final_distance'"),
+     "[[absolute]] #1, field 'metric': Input should be 'final_distance'"),
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\nmax = 1\n\n[[absolute]]\ntask = "reach"\n'
-     'method = "her"\nmaxx = 1\n', "line 9: [[absolute]] #2, field 'maxx': Extra inputs"),
+     'method = "her"\nmaxx = 1\n', "[[absolute]] #2, field 'maxx': Extra inputs"),
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\n',
-     "line 1: [[absolute]] #1: give a bound: max, min or both"),
+     "[[absolute]] #1: give a bound: max, min or both"),
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\nmax = 1\nwhere = 0\n',
-     "line 5: [[absolute]] #1, field 'where': must be 'last' or an epoch number"),
+     "[[absolute]] #1, field 'where': must be 'last' or an epoch number"),
     ('[[relative]]\ntask = "reach"\nmethod = "her"\nbeats = "her"\n',
-     "line 1: [[relative]] #1: method and beats are both 'her'"),
+     "[[relative]] #1: method and beats are both 'her'"),
     ('[[baseline]]\ntask = "reach"\nmethod = "her"\n',
-     "line 1: [[baseline]] #1: give exactly one of tolerance or interval"),
+     "[[baseline]] #1: give exactly one of tolerance or interval"),
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\nmax = 1\nstatistic = "mode"\n',
-     "line 5: [[absolute]] #1, field 'statistic'"),
-    ('[[absolute]]\nmethod = "her"\nmax = 1\n', "line 1: [[absolute]] #1, field 'task': Field "
+     "[[absolute]] #1, field 'statistic'"),
+    ('[[absolute]]\nmethod = "her"\nmax = 1\n', "[[absolute]] #1, field 'task': Field "
                                                 "required"),
-    ('threshold = 1\n', "line 1: field 'threshold': Extra inputs are not permitted"),
+    ('threshold = 1\n', "field 'threshold': Extra inputs are not permitted"),
+    ('[[absolute]]\nname = "HER learns"\ntask = "reach"\nmethod = "her"\nmax = "low"\n',
+     'rules file {rules}: [[absolute]] #1 "HER learns", field \'max\': Input should be a valid '
+     'number'),
     ('', "no rules"),
     ('[[absolute]\ntask = "reach"\n', "not valid TOML: Expected ']]' at the end of an array "
                                       "declaration (at line 1, column 11)"),
     ('[[absolute]]\ntask = "reach"\nmethod = "her"\nmax = 1\n\n[[absolute]]\ntask = "nope"\n'
-     'method = "her"\nmax = 1\n', "line 6: [[absolute]] #2 names task 'nope', which run main "
+     'method = "her"\nmax = 1\n', "[[absolute]] #2 names task 'nope', which run main "
                                   "lacks (its tasks: reach); set optional = true"),
     ('[[absolute]]\ntask = "reach"\nmethod = "pgg-noher"\nmax = 1\n',
      "names method 'pgg-noher', which run main lacks in task reach (its methods there: ddpg, "
@@ -388,7 +391,7 @@ def test_bad_rules_are_one_line_exit_2_and_write_nothing(tmp_path, run_dir, text
     result = invoke(run_dir, "--rules", rules, "--junit", tmp_path / "out.xml")
     assert result.exit_code == 2, result.output
     line = error_line(result)
-    assert f"rules file {rules}" in line and expected in line, line
+    assert f"rules file {rules}" in line and expected.format(rules=rules) in line, line
     assert sorted(tmp_path.rglob("*")) == before  # no JUnit file
     assert result.stdout == ""
 
@@ -490,16 +493,19 @@ def test_bootstrap_difference_of_constants_is_a_point():
     assert math.isnan(stats.bootstrap_difference_ci([1], [1, 2], lambda x: x.mean(axis=-1))[0])
 
 
-def test_rule_ids_name_their_header_lines_in_the_file():
-    path = REPO / "benchmarks" / "gate.toml"
+def test_rule_ids_count_each_kind_in_file_order_and_carry_the_rule_name():
+    path = REPO / "benchmarks" / "paper-fig3.toml"
     rules = check.load_rules(path)
-    # the header lines counted from the text, independently of check's own locator
-    headers: dict[str, list[int]] = {}
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    # the tables and their names read from the text, independently of check
+    tables: dict[str, list[str]] = {}
+    kind = None
+    for line in path.read_text().splitlines():
         if line.strip() in ("[[absolute]]", "[[relative]]", "[[baseline]]"):
-            headers.setdefault(line.strip()[2:-2], []).append(number)
-    expected = {f"{kind} #{i}": n for kind, lines in headers.items()
-                for i, n in enumerate(lines, start=1)}
-    assert rules.lines == expected
-    assert [rule_id for rule_id, _ in rules.rules()] == sorted(
-        expected, key=lambda r: (check.KINDS.index(r.split(" #")[0]), int(r.split("#")[1])))
+            kind = line.strip()[2:-2]
+            tables.setdefault(kind, [])
+        elif kind and line.startswith("name = "):
+            tables[kind].append(line.removeprefix("name = ").strip('"'))
+    expected = [(f"{kind} #{i}", name) for kind in check.KINDS
+                for i, name in enumerate(tables.get(kind, []), start=1)]
+    assert [(rule_id, rule.describe()) for rule_id, rule in rules.rules()] == expected
+    assert rules.where("relative #2") == (f'rules file {path}: [[relative]] #2 "{expected[7][1]}"')
