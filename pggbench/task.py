@@ -44,6 +44,10 @@ class GoalSpec(_Strict):
     )
     distance: Literal["rotation", "euclidean"]
     threshold: float = Field(gt=0, description="a goal is reached when the distance is below this")
+    unit: str | None = Field(
+        None, pattern=r"^\S{1,12}$",
+        description="unit of the distance and the threshold as reports show it (m, rad); "
+        "none: reports show bare numbers")
 
     @model_validator(mode="after")
     def _distance_fits_kind(self) -> GoalSpec:

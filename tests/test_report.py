@@ -7,6 +7,7 @@ writes, never by the report's own functions.
 import json
 import math
 import re
+import shlex
 from collections.abc import Callable
 from pathlib import Path
 
@@ -31,15 +32,20 @@ PGG_GOALS = {0: [0.0, 0.3, 0.2, 0.1, 0.1, 0.05, 0.0, 0.0],
 
 def write_cell(run_dir: Path, task: str, method: str, seed: int, distances: list[float],
                pgg_goals: list[float] | None = None, threshold: float = THRESHOLD,
-               config: bool = True) -> None:
-    """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG."""
+               config: bool = True, unit: str | None = None,
+               distance: str = "euclidean") -> None:
+    """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG;
+    with unit, its task_spec.goal records one, as task files with a unit do."""
     folder = run_dir / task / method / f"seed_{seed}"
     folder.mkdir(parents=True)
     if config:
+        goal = {"kind": "position" if distance == "euclidean" else "orientation",
+                "distance": distance, "threshold": threshold}
+        if unit:
+            goal["unit"] = unit
         (folder / "config.json").write_text(json.dumps({
             "task": task, "method": method, "seed": seed,
-            "task_spec": {"name": task, "goal": {"kind": "position", "distance": "euclidean",
-                                                 "threshold": threshold}}}))
+            "task_spec": {"name": task, "goal": goal}}))
     lines = ["epoch,env_steps,updates,wall_time_s,final_distance,final_distance_std,success_rate"
              + (",pgg_goal_distance" if pgg_goals else "")]
     for e, d in enumerate(distances, start=1):
@@ -56,16 +62,21 @@ def write_cell(run_dir: Path, task: str, method: str, seed: int, distances: list
 
 
 def write_run(root: Path, run_id: str, cells: list[dict],
-              created: str = "2026-01-01T00:00:00+00:00", task: str = "reach") -> Path:
-    """A run: cells are dicts with method, seed, status and optionally distances, error, goals."""
+              created: str = "2026-01-01T00:00:00+00:00", task: str = "reach",
+              unit: str | None = None, distance: str = "euclidean",
+              record: dict | None = None) -> Path:
+    """A run: cells are dicts with method, seed, status and optionally distances, error, goals;
+    record: more of run.json (command, segments, versions, config.tasks)."""
     run_dir = root / run_id
     run_dir.mkdir(parents=True)
     labels = {"ddpg": "DDPG", "her": "DDPG+HER", "pgg": "DDPG+HER+PGG"}
     methods = list(dict.fromkeys(c["method"] for c in cells))
+    extra = dict(record or {})
     record = {"format": 1, "id": run_id, "created": created,
               "config": {"preset": "quick", "methods": methods,
-                         "method_labels": {m: labels[m] for m in methods}},
-              "git": {"commit": "abc", "dirty": False}, "cells": []}
+                         "method_labels": {m: labels[m] for m in methods},
+                         **extra.pop("config", {})},
+              "git": {"commit": "abc", "dirty": False}, "cells": [], **extra}
     for c in cells:
         entry = {"task": task, "method": c["method"], "seed": c["seed"], "status": c["status"],
                  "folder": f"{task}/{c['method']}/seed_{c['seed']}"}
@@ -73,29 +84,53 @@ def write_run(root: Path, run_id: str, cells: list[dict],
             entry["error"] = c["error"]
         record["cells"].append(entry)
         if "distances" in c:
-            write_cell(run_dir, task, c["method"], c["seed"], c["distances"], c.get("goals"))
+            write_cell(run_dir, task, c["method"], c["seed"], c["distances"], c.get("goals"),
+                       unit=unit, distance=distance)
     (run_dir / "run.json").write_text(json.dumps(record))
     return run_dir
 
 
-def full_run(root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:00+00:00"
-             ) -> Path:
+def full_run(root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:00+00:00",
+             **kwargs) -> Path:
     cells = [{"method": "ddpg", "seed": s, "status": "done", "distances": d}
              for s, d in DDPG.items()]
     cells += [{"method": "her", "seed": s, "status": "done", "distances": d}
               for s, d in HER.items()]
-    return write_run(root, run_id, cells, created)
+    return write_run(root, run_id, cells, created, **kwargs)
 
 
 def invoke(*args):
     return CliRunner().invoke(app, ["report", *map(str, args), "--reps", "200"])
 
 
+# run.json as pggbench run writes it: the command, its training sessions, the resolved config
+# of the task (2 cycles x 2 episodes x 25 steps = STEPS an epoch), versions and host
+COMMAND = ["pggbench", "run", "--task", "reach", "--methods", "ddpg,her", "--seeds", "3",
+           "--run-id", "full"]
+RESUME = ["pggbench", "run", "--resume", "full", "--epochs", "4"]
+RECORD = {
+    "command": COMMAND,
+    "segments": [{"started": "2026-01-01T00:00:00+00:00", "git": {"commit": "abc1234567ff",
+                                                                   "dirty": False},
+                  "command": COMMAND, "cells": ["reach/ddpg/seed_0"]},
+                 {"started": "2026-01-02T00:00:00+00:00", "git": {"commit": "def7654321aa",
+                                                                   "dirty": True},
+                  "command": RESUME, "cells": ["reach/ddpg/seed_0"]}],
+    "config": {"tasks": {"reach": {"epochs": 4, "cycles": 2, "rollouts": 2, "batches": 5,
+                                   "test_rollouts": 10, "hidden": [64, 64], "gamma": 0.98}},
+               "task_specs": {"reach": {"env": {"episode_length": 25}}}},
+    "versions": {"python": "3.11.7", "pggbench": "0.1.0", "torch": "2.13.0+cpu",
+                 "mujoco": "3.11.0", "gymnasium-robotics": "1.4.2"},
+    "host": {"machine": "x86_64", "cpus": 2},
+}
+
+
 @pytest.fixture(scope="module")
 def full(tmp_path_factory):
-    """One report of the full run, shared by the tests that only read it."""
+    """One report of the full run (distances in metres, run.json with its command, config and
+    versions), shared by the tests that only read it."""
     root = tmp_path_factory.mktemp("full")
-    run_dir = full_run(root / "runs")
+    run_dir = full_run(root / "runs", unit="m", record=RECORD)
     result = invoke(run_dir, "--out", root / "out")
     assert result.exit_code == 0, result.output
     return root / "out", result
@@ -131,6 +166,8 @@ def test_summary_table_by_hand(full):
     assert her["epochs_to_learned_median"] == 3
     assert her["env_steps_to_learned_median"] == 3 * STEPS
     assert her["n_learned"] == 3
+    assert her["n_below_final"] == 3 and ddpg["n_below_final"] == 0  # 0.05, 0.09, 0.07 < 0.1
+    assert her["unit"] == "m"
     aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
     assert her["auc_mean"] == pytest.approx(np.mean(aucs))
     assert her["auc_std"] == pytest.approx(np.std(aucs, ddof=1))
@@ -251,21 +288,33 @@ def test_latest_run_is_by_created_then_name(tmp_path):
 
 # -- the files ----------------------------------------------------------------------------------
 
+FIGURES = ("distance_steps", "success", "intervals", "improvement")  # of the full run
+
+
 def test_outputs_exist_and_html_is_self_contained(full):
     out, _ = full
     for name in ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
                  "curves.csv", "pursued_goals.csv"):
         assert (out / name).is_file(), name
-    for figure in ("distance_steps", "distance_epochs", "success"):
+    for figure in FIGURES:
         assert (out / "figures" / f"{figure}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-        assert b"<svg" in (out / "figures" / f"{figure}.svg").read_bytes()[:2000]
-    assert not (out / "figures" / "pursued_goals.png").exists()  # no PGG in this run
+        svg = (out / "figures" / f"{figure}.svg").read_bytes()
+        assert svg.startswith(b"<?xml") and b"<svg" in svg[:2000] and svg.rstrip().endswith(
+            b"</svg>")
+        pdf = (out / "figures" / f"{figure}.pdf").read_bytes()
+        assert pdf.startswith(b"%PDF-") and pdf.rstrip().endswith(b"%%EOF")
+    # no PGG in this run; the curves against epochs are the top axis of distance_steps
+    assert not (out / "figures" / "pursued_goals.png").exists()
+    assert not (out / "figures" / "distance_epochs.png").exists()
     page = (out / "report.html").read_text()
     links = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", page, flags=re.IGNORECASE)
     assert links and all(link.startswith("data:") for link in links), links
     assert "<link" not in page and "url(" not in page
-    assert page.count("data:image/svg+xml;base64,") == 3
+    assert page.count("data:image/svg+xml;base64,") == len(FIGURES)
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temp left
+    md = (out / "report.md").read_text()
+    for figure in FIGURES:
+        assert f"(figures/{figure}.png)" in md and f"(figures/{figure}.pdf)" in md
 
 
 def test_pgg_goal_progression_from_cycles(tmp_path):
@@ -440,7 +489,8 @@ def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_one
     (out / "thesis.tex").write_text("mine")
     (out / "figures" / "mine.png").write_bytes(b"mine")
     (out / "figures" / ".success.png.tmp").write_bytes(b"mine too")  # a fixed temp name
-    result = invoke(full_run(tmp_path / "runs"), "--out", out)  # no goal-choosing method: no pursued_goals figure
+    # no goal-choosing method: no pursued_goals figure
+    result = invoke(full_run(tmp_path / "runs"), "--out", out)
     assert result.exit_code == 0, result.output
     assert (out / "thesis.tex").read_text() == "mine"
     assert (out / "figures" / "mine.png").read_bytes() == b"mine"
@@ -512,6 +562,152 @@ def test_a_method_with_no_finished_epoch_says_no_seed_not_one_seed(tmp_path):
     run_dir = write_run(tmp_path / "runs", "partial", cells)
     result = invoke(run_dir, "--out", tmp_path / "out", "--reps", 200)
     assert result.exit_code == 0, result.output
-    summary = (tmp_path / "out" / "report.md").read_text()
-    row = [line for line in summary.splitlines() if line.startswith("| reach | DDPG | 2 pending")]
+    md = (tmp_path / "out" / "report.md").read_text()
+    results = md[md.index("## Results"):md.index("## Statistics")]
+    row = [line for line in results.splitlines() if line.startswith("| DDPG | n/a | 0 of 2 |")]
     assert len(row) == 1 and "n/a (no seed yet)" in row[0] and "one seed" not in row[0]
+
+
+# -- the page a reader sees: figure first, units, honest statistics, how to make it again -------
+
+def _section(md: str, heading: str) -> str:
+    """The text of the '## heading' section of report.md, up to the next '## '."""
+    start = md.index(f"\n## {heading}\n")
+    end = md.find("\n## ", start + 1)
+    return md[start:end if end > 0 else None]
+
+
+def test_the_page_opens_with_the_figure_and_results_then_the_statistics(full):
+    out, _ = full
+    page = (out / "report.html").read_text()
+    body = page[page.index("<body>"):]
+    figure = body.index('<img alt="Final distance to the original target against env steps')
+    results_table = body.index("<table", figure)
+    statistics = body.index("<h2>Statistics</h2>")
+    intervals = body.index('<img alt="Final distance at the final epoch: mean and IQM')
+    improvement = body.index('<img alt="P(X better than Y)')
+    reproduce = body.index("<h2>Reproduce</h2>")
+    assert body.index("<h1>") < figure < results_table < statistics < intervals < improvement \
+        < reproduce
+    assert "<table" not in body[:figure]  # no table before the figure
+    assert body.index("<h2>") == body.index("<h2>Results</h2>")
+    # the intro's `pggbench report` is code, not literal backticks
+    assert "<code>pggbench report</code>" in body[:figure] and "`" not in page
+    # numbers never wrap; the figures sit in a CSS grid within a max width
+    assert re.search(r"td \{[^}]*white-space: nowrap", page)
+    assert "display: grid" in page and "max-width" in page
+    md = (out / "report.md").read_text()
+    assert md.index("## Results") < md.index("(figures/distance_steps.png)") < \
+        md.index("| method |") < md.index("## Statistics") < md.index("## Reproduce")
+
+
+def test_the_results_table_has_units_and_the_numbers_by_hand(full):
+    out, _ = full
+    md = (out / "report.md").read_text()
+    results = _section(md, "Results")
+    assert "### reach: threshold 0.1 m" in results  # the task is the heading, not a column
+    aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
+    auc = f"{np.mean(aucs):.3f} ± {np.std(aucs, ddof=1):.3f} m"
+    assert f"| DDPG+HER | 4 | 3 | 0.070 ± 0.020 m | 3 of 3 below 0.1 m | 3 (3, 4, 2) | {auc} |" \
+        in results
+    # ddpg: 0.5, 0.6, 0.7 at every epoch: mean 0.6, sample std 0.1, the AUC the same
+    assert "| DDPG | 4 | 3 | 0.600 ± 0.100 m | 0 of 3 below 0.1 m | never | 0.600 ± 0.100 m |" \
+        in results
+    assert "| reach |" not in results
+    statistics = _section(md, "Statistics")
+    # the 2.5% and 97.5% bootstrap quantiles of 3 seeds' mean are the smallest and largest seed
+    assert "| DDPG+HER | 3 | 0.070 m [0.050, 0.090] | 0.070 m [0.050, 0.090] |" in statistics
+    seeds = _section(md, "Seeds")
+    assert "final distance (m)" in seeds and "| DDPG+HER | 2 | done | 4 | 400 | 0.070 |" in seeds
+    page = (out / "report.html").read_text()
+    assert "<td>0.070 ± 0.020 m</td>" in page
+
+
+@pytest.mark.parametrize("distance, unit, shown", [
+    ("euclidean", None, "0.070 ± 0.020 |"),      # a run from before task files had a unit
+    ("rotation", None, "0.070 ± 0.020 rad |"),   # the rotation distance is an angle in radians
+    ("euclidean", "mm", "0.070 ± 0.020 mm |"),   # whatever the task file says
+])
+def test_the_unit_is_the_recorded_one_and_an_old_run_still_reports(tmp_path, distance, unit,
+                                                                   shown):
+    run_dir = write_run(tmp_path / "runs", "old", [
+        {"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER],
+        unit=unit, distance=distance)
+    result = invoke(run_dir, "--out", tmp_path / "out")
+    assert result.exit_code == 0, result.output
+    assert shown in _section((tmp_path / "out" / "report.md").read_text(), "Results")
+
+
+# two more seeds for the five-seed runs
+HER5 = {**HER, 3: [0.5, 0.2, 0.1, 0.06], 4: [0.5, 0.3, 0.1, 0.08]}
+DDPG5 = {**DDPG, 3: [0.8] * 4, 4: [0.9] * 4}
+
+
+def _two_methods(root: Path, run_id: str, seeds: int) -> Path:
+    cells = [{"method": "ddpg", "seed": s, "status": "done", "distances": DDPG5[s]}
+             for s in range(seeds)]
+    cells += [{"method": "her", "seed": s, "status": "done", "distances": HER5[s]}
+              for s in range(seeds)]
+    return write_run(root, run_id, cells)
+
+
+def test_two_seeds_say_in_words_what_their_statistics_cannot_and_five_do_not(tmp_path):
+    out2, out5 = tmp_path / "out2", tmp_path / "out5"
+    assert invoke(_two_methods(tmp_path / "runs", "two", 2), "--out", out2).exit_code == 0
+    assert invoke(_two_methods(tmp_path / "runs", "five", 5), "--out", out5).exit_code == 0
+    two = (out2 / "report.md").read_text()
+    row = pd.read_csv(out2 / "comparisons.csv").iloc[0]
+    # her 0.05, 0.09 against ddpg 0.5, 0.6: every pair and every resample favours her
+    assert (row["p_a_better"], row["p_a_better_ci_low"], row["p_a_better_ci_high"]) == (1, 1, 1)
+    statistics = _section(two, "Statistics")
+    assert "1.00 [1.00, 1.00]" in statistics
+    assert "DDPG has 2 seeds and DDPG+HER has 2 seeds: fewer than 3 seeds" in statistics
+    assert "not that X is certainly better" in statistics
+    assert "the interval is the two seeds' range, the IQM is the mean" in statistics
+    assert "fewer than 3 seeds" in (out2 / "report.html").read_text()
+    five = (out5 / "report.md").read_text()
+    assert "fewer than 3 seeds" not in five
+    assert "fewer than 3 seeds" not in (out5 / "report.html").read_text()
+    assert "trims nothing" not in five  # 5 seeds: the IQM cuts one off each end
+    # still P = 1 [1, 1] with 5 against 5: said to be no certainty, with the least p there is
+    statistics = _section(five, "Statistics")
+    assert "Zero-width intervals" in statistics
+    assert f"no p below {2 / math.comb(10, 5):.2g}" in statistics  # 0.0079
+
+
+def test_the_end_holds_the_commands_budget_wall_time_config_and_versions(full):
+    out, _ = full
+    md = (out / "report.md").read_text()
+    assert md.index("## Statistics") < md.index("## Reproduce") < md.index("## Files")
+    end = _section(md, "Reproduce")
+    assert f"```\n{shlex.join(COMMAND)}\n```" in end
+    assert f"```\n{shlex.join(RESUME)}\n```" in end
+    assert "trained 2026-01-01T00:00:00+00:00 on commit abc1234567" in end
+    assert "resumed 2026-01-02T00:00:00+00:00 on commit def7654321 (dirty)" in end
+    for name, version in RECORD["versions"].items():
+        assert f"| {name} | {version} |" in end
+    assert "| git commit | abc |" in end and "| host | machine x86_64, cpus 2 |" in end
+    # 2 cycles x 2 episodes x 25 steps = 100 env steps an epoch (as metrics.csv has them),
+    # 4 epochs: 400 a cell; 2 cycles x 5 updates x 4 epochs = 40 updates
+    assert "| 4 | 2 cycles × 2 episodes × 25 steps, 5 updates a cycle | 100 | 400 | 40 | " \
+           "10 episodes an epoch | 6 done |" in end
+    # wall_time_s at the last epoch is 4 x 1.5 = 6 s in every cell: 3 cells, 18 s
+    assert "| DDPG+HER | 3 | 6 s (6 s to 6 s) | 18 s |" in end
+    assert "| hidden | 64, 64 |" in end and "| gamma | 0.98 |" in end
+    page = (out / "report.html").read_text()
+    assert f"<pre><code>{shlex.join(COMMAND)}</code></pre>" in page
+
+
+def test_how_to_read_it_speaks_of_this_report(full):
+    out, _ = full
+    md = (out / "report.md").read_text()
+    how = _section(md, "How to read it")
+    assert "n: 3 for every method" in how and "threshold (0.1 m)" in how
+    assert "metres (m)" in how and "10 evaluation episodes" in how
+    assert "(100 an epoch)" in how
+    # exact two-sided Mann-Whitney with 3 against 3: p >= 2 / C(6, 3) = 0.1
+    assert "with 3 seeds against 3 it can give no p below 0.1, so no difference here can " \
+           "reach p < 0.05" in how
+    page = (out / "report.html").read_text()
+    for internal in ("pandas", "arch<8", "rliable was not used"):
+        assert internal not in page and internal not in md

@@ -3,11 +3,14 @@ flows (each module reads on its own):
 
   load      run directories -> tidy DataFrames (Run, Dataset), every file read strictly
   tables    aggregation over seeds (curves, summary, comparisons, across tasks, pursued goals) and
-            the same tables as text
-  figures   the matplotlib figures and their PNG and SVG bytes
-  render    Markdown and self-contained HTML from a list of Blocks
-  assemble  a Dataset -> the report's tables, its Blocks in reading order (prose from
-            prose.md) and its files
+            the same tables as text (with the task's unit), the run's budget, wall time,
+            config, versions and commands
+  figures   the matplotlib figures (the paper's curves, rliable-style interval and
+            probability-of-improvement plots) and their PNG, SVG and PDF bytes
+  render    Markdown and self-contained HTML (figures in a CSS grid) from a list of Blocks
+  assemble  a Dataset -> the report's tables, its Blocks in reading order (the figure and
+            results, the statistics, how to read them, the seeds, how to reproduce; prose from
+            prose.md, filled in with this report's numbers) and its files
   write     write_report: the files into their folder, atomically, under a manifest
 
 Nothing here imports the training code. A series is one method of one run: with several runs
@@ -15,7 +18,14 @@ side by side (before and after a change) the same method appears once per run.
 """
 
 from pggbench.report.assemble import Report, build_report, report_blocks, report_files
-from pggbench.report.figures import figure_distance, figure_pursued, figure_success, series_styles
+from pggbench.report.figures import (
+    figure_distance,
+    figure_improvement,
+    figure_intervals,
+    figure_pursued,
+    figure_success,
+    series_styles,
+)
 from pggbench.report.load import (
     CorruptFile,
     Dataset,
@@ -59,9 +69,9 @@ __all__ = [
     "DEFAULT_REPS", "MANIFEST", "OTHER_PGGBENCH_FILES", "Block", "CorruptFile", "Dataset",
     "Report", "ReportError", "Run", "Written", "aggregate_across_tasks", "aggregate_curves",
     "build_report", "compare_series", "distance_auc", "earlier_report_files", "figure_distance",
-    "figure_pursued", "figure_success", "first_learned", "iqm", "latest_run", "load_run",
-    "load_runs", "numeric_column", "pursued_goal_curves", "probability_of_improvement",
-    "read_csv_strict", "read_json", "render_html", "render_markdown", "report_blocks", "report_files",
-    "report_name", "resolve_run", "series_styles", "stratified_bootstrap_ci", "summarise",
-    "summary_display", "summary_table", "write_report",
+    "figure_improvement", "figure_intervals", "figure_pursued", "figure_success", "first_learned",
+    "iqm", "latest_run", "load_run", "load_runs", "numeric_column", "pursued_goal_curves",
+    "probability_of_improvement", "read_csv_strict", "read_json", "render_html", "render_markdown",
+    "report_blocks", "report_files", "report_name", "resolve_run", "series_styles",
+    "stratified_bootstrap_ci", "summarise", "summary_display", "summary_table", "write_report",
 ]

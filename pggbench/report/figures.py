@@ -1,8 +1,11 @@
-"""The report's matplotlib figures, and their PNG and SVG bytes.
+"""The report's matplotlib figures, and their PNG, SVG and PDF bytes.
 
 Each figure is drawn on its own Agg canvas (matplotlib.figure.Figure, no pyplot state), one
-panel per task; a series keeps its colour (its method's) and line style (its run's) in every
-figure. matplotlib is imported only here, and only when a figure is drawn.
+panel (or row of panels) per task; a series keeps its colour (its method's) and line style (its
+run's) in every figure. The statistics figures are drawn the way rliable draws them
+(plot_interval_estimates, plot_probability_of_improvement): one horizontal interval per method
+or pair, a tick at the point estimate. matplotlib is imported only here, and only when a figure
+is drawn.
 """
 
 from __future__ import annotations
@@ -21,7 +24,9 @@ METHOD_COLOURS = {"ddpg": "#D55E00", "her": "#0072B2", "pgg": "#009E73", "pgg-no
                   "hgg": "#E69F00", "mega": "#56B4E9"}
 SPARE_COLOURS = ("#E69F00", "#56B4E9", "#000000", "#F0E442")
 RUN_LINESTYLES = ("-", "--", ":", "-.")  # the runs of a side-by-side report
-FIGURES = ("distance_steps", "distance_epochs", "success", "pursued_goals")  # figures/<name>.png|svg
+# figures/<name>.png|svg|pdf, in the order the report shows them
+FIGURES = ("distance_steps", "success", "intervals", "improvement", "pursued_goals")
+FORMATS = ("png", "svg", "pdf")
 
 
 def series_styles(data: Dataset) -> dict[str, tuple[str, str]]:
@@ -51,7 +56,7 @@ def _steps_formatter(value: float, _pos: object) -> str:
     return f"{value:g}"
 
 
-def _panels(n: int, width: float = 5.2, height: float = 3.7, cols: int | None = None):
+def _panels(n: int, width: float = 6.0, height: float = 3.9, cols: int | None = None):
     from matplotlib.figure import Figure
 
     cols = cols or min(n, 3)
@@ -93,10 +98,15 @@ def _curve(ax, x, mean, std, n, colour: str, style: str, label: str, band: bool 
                 markersize=4, linestyle="none")
 
 
-def _threshold_lines(ax, thresholds: list[float]) -> None:
+def _with_unit(label: str, unit: str) -> str:
+    return f"{label} ({unit})" if unit else label
+
+
+def _threshold_lines(ax, thresholds: list[float], unit: str = "") -> None:
     for t in thresholds:
         ax.axhline(t, color="0.3", linestyle=(0, (4, 3)), linewidth=1.0, zorder=1)
-        ax.annotate(f"threshold {t:g}", (0.01, t), xycoords=("axes fraction", "data"),
+        ax.annotate(f"threshold {t:g}" + (f" {unit}" if unit else ""), (0.01, t),
+                    xycoords=("axes fraction", "data"),
                     xytext=(0, 2), textcoords="offset points", fontsize=8, color="0.3")
 
 
@@ -112,32 +122,37 @@ def _series_curves(ax, data: Dataset, task: str, in_task: pd.DataFrame, styles: 
 
 # -- the figures ----------------------------------------------------------------------------------
 
-def figure_distance(data: Dataset, curves: pd.DataFrame, x: str = "env_steps"):
+def figure_distance(data: Dataset, curves: pd.DataFrame, alone: bool = False):
     """Paper Fig. 3 style: per task, each series' mean final distance over seeds with a +-std
-    band, the threshold line; x in env steps (with epochs on top) or in epochs."""
+    band and the threshold line, against env steps (epochs on the top axis). alone: the one
+    figure of its row (no success figure beside it), so one task's panel is drawn twice as wide
+    to fill the row at the same type size."""
     from matplotlib.ticker import FuncFormatter
 
     styles = series_styles(data)
-    figure, axes = _panels(len(data.tasks))
+    wide = alone and len(data.tasks) == 1
+    figure, axes = _panels(len(data.tasks), width=12.0 if wide else 6.0,
+                           height=3.8 if wide else 3.9)
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
-        _series_curves(ax, data, task, in_task, styles, x, "final_distance")
-        _threshold_lines(ax, data.thresholds(task))
+        unit = data.unit(task)
+        _series_curves(ax, data, task, in_task, styles, "env_steps", "final_distance")
+        _threshold_lines(ax, data.thresholds(task), unit)
         ax.set_title(task)
-        ax.set_ylabel(data.distance_label(task) + ", mean +- std")
+        ax.set_ylabel(_with_unit("final distance to target", unit) + ", mean ± std")
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-        if x == "env_steps":
-            ax.set_xlabel("env steps")
-            ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-            _epoch_axis(ax, in_task)
-        else:
-            from matplotlib.ticker import MaxNLocator
-
-            ax.set_xlabel("epoch")
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
+        _epoch_axis(ax, in_task)
     return figure
+
+
+def success_is_informative(curves: pd.DataFrame) -> bool:
+    """Whether a success-rate figure shows anything: some series had an evaluation episode end
+    below the threshold (otherwise every curve is flat at 0)."""
+    return bool(len(curves)) and bool((curves["success_rate_mean"] > 0).any())
 
 
 def figure_success(data: Dataset, curves: pd.DataFrame):
@@ -161,10 +176,144 @@ def figure_success(data: Dataset, curves: pd.DataFrame):
     return figure
 
 
+def _decorate(ax) -> None:
+    """rliable's _decorate_axis: no top or right spine, the others set off from the data."""
+    for side in ("top", "right", "left"):
+        ax.spines[side].set_visible(False)
+    ax.spines["bottom"].set_position(("outward", 5))
+    ax.tick_params(axis="y", length=0)
+    ax.grid(True, axis="x", alpha=0.25)
+
+
+def _interval(ax, y: float, low: float, high: float, point: float, colour: str,
+              few: bool) -> None:
+    """One of rliable's intervals: a bar from low to high, a tick at the point estimate; hatched
+    and paler where too few seeds stand behind it to mean much."""
+    height = 0.6
+    if np.isfinite(low) and np.isfinite(high):
+        ax.barh(y, width=max(high - low, 0.0), left=low, height=height, color=colour,
+                alpha=0.35 if few else 0.75, hatch="///" if few else None,
+                edgecolor=colour if few else "none", linewidth=0)
+    if np.isfinite(point):
+        ax.vlines(point, y - 7.5 * height / 16, y + 6 * height / 16, color="k", alpha=0.7,
+                  linewidth=1.6)
+
+
+def _log_if_spread(ax, values: list[float]) -> bool:
+    """A log x axis where the estimates span more than a factor of 10 (a method far from the
+    target beside methods near it), so every interval stays visible; True if so."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    finite = [v for v in values if np.isfinite(v)]
+    if finite and min(finite) > 0 and max(finite) / min(finite) > 10:
+        ax.set_xscale("log")
+        ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 3.0)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        return True
+    return False
+
+
+def figure_intervals(data: Dataset, summary: pd.DataFrame):
+    """Per task, rliable's interval estimates of the final distance at each series' final epoch:
+    the mean and the IQM with their 95% bootstrap CIs, one row per series."""
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
+
+    styles = series_styles(data)
+    tasks = [t for t in data.tasks if (summary.loc[summary["task"] == t, "n"] > 0).any()]
+    counts = [int((summary.loc[summary["task"] == t, "n"] > 0).sum()) for t in tasks]
+    heights = [0.42 * c + 1.1 for c in counts]
+    figure = Figure(figsize=(6.4, sum(heights)), layout="constrained")
+    axes = figure.subplots(len(tasks), 2, squeeze=False,
+                           gridspec_kw={"height_ratios": heights})
+    for row, task in enumerate(tasks):
+        rows = summary[(summary["task"] == task) & (summary["n"] > 0)].reset_index(drop=True)
+        unit = data.unit(task)
+        for col, (name, key) in enumerate((("Mean", "final_distance"),
+                                           ("IQM", "final_distance_iqm"))):
+            ax = axes[row, col]
+            point = "final_distance_mean" if key == "final_distance" else key
+            for i, r in rows.iterrows():
+                y = len(rows) - 1 - i  # the first series on top, as in the tables
+                _interval(ax, y, r[f"{key}_ci_low"], r[f"{key}_ci_high"], r[point],
+                          styles[r["series"]][0], few=r["n"] < 3)
+                if not np.isfinite(r[f"{key}_ci_low"]):
+                    ax.annotate("no CI", (r[point], y), xytext=(-5, -3), ha="right",
+                                textcoords="offset points", fontsize=7, color="0.35")
+            ax.set_yticks(range(len(rows)))
+            ax.set_yticklabels([f"{s} (n={n})" for s, n in zip(rows["series"][::-1],
+                                                                rows["n"][::-1])]
+                               if col == 0 else [])
+            ax.set_ylim(-0.6, len(rows) - 0.4)
+            values = [*rows[point], *rows[f"{key}_ci_low"], *rows[f"{key}_ci_high"]]
+            log = _log_if_spread(ax, values)
+            if not log:
+                ax.xaxis.set_major_locator(MaxNLocator(4))
+            for t in data.thresholds(task):
+                ax.axvline(t, color="0.3", linestyle=(0, (4, 3)), linewidth=0.9, zorder=0)
+            _decorate(ax)
+            ax.set_title(name if len(tasks) == 1 else f"{task}: {name}", fontsize=10)
+            ax.set_xlabel(_with_unit("final distance", unit) + (", log scale" if log else ""),
+                          fontsize=9)
+    return figure
+
+
+def figure_improvement(data: Dataset, comparisons: pd.DataFrame):
+    """Per task, rliable's probability of improvement: per pair of series (a row: X on the
+    left, Y on the right), P(X better than Y) with its 95% bootstrap CI on the final distance
+    (left panel) and on the AUC (right panel), 0.5 (no difference) dashed."""
+    from matplotlib.figure import Figure
+
+    styles = series_styles(data)
+    tasks = [t for t in data.tasks if (comparisons["task"] == t).any()]
+    pairs = {t: comparisons[(comparisons["task"] == t)
+                            & (comparisons["metric"] == "final_distance")].reset_index(drop=True)
+             for t in tasks}
+    heights = [0.42 * len(pairs[t]) + 1.1 for t in tasks]
+    figure = Figure(figsize=(6.4, sum(heights)), layout="constrained")
+    figure.get_layout_engine().set(wspace=0.1)  # the panels' 1 and 0 ticks apart
+    axes = figure.subplots(len(tasks), 2, squeeze=False, gridspec_kw={"height_ratios": heights})
+    for row, task in enumerate(tasks):
+        rows = pairs[task]
+        for col, metric in enumerate(("final_distance", "auc")):
+            ax = axes[row, col]
+            in_metric = comparisons[(comparisons["task"] == task)
+                                    & (comparisons["metric"] == metric)]
+            for i, r in rows.iterrows():
+                match = in_metric[(in_metric["a"] == r["a"]) & (in_metric["b"] == r["b"])]
+                if not len(match):
+                    continue
+                m = match.iloc[0]
+                _interval(ax, len(rows) - 1 - i, m["p_a_better_ci_low"], m["p_a_better_ci_high"],
+                          m["p_a_better"], styles[r["a"]][0], few=min(m["n_a"], m["n_b"]) < 3)
+            ax.axvline(0.5, color="k", linestyle="--", linewidth=0.9, alpha=0.4, zorder=0)
+            ax.set_xlim(0, 1)
+            ax.set_xticks([0, 0.25, 0.5, 0.75, 1])
+            ax.set_xticklabels(["0", "", "0.5", "", "1"])
+            ax.set_ylim(-0.6, len(rows) - 0.4)
+            ax.set_yticks(range(len(rows)))
+            ax.set_yticklabels([f"{a} (n={n})" for a, n in zip(rows["a"][::-1], rows["n_a"][::-1])]
+                               if col == 0 else [])
+            if col == 1:  # Y on the right, as rliable labels a pair
+                right = ax.twinx()
+                right.set_ylim(ax.get_ylim())
+                right.set_yticks(range(len(rows)))
+                right.set_yticklabels([f"{b} (n={n})" for b, n in zip(rows["b"][::-1],
+                                                                     rows["n_b"][::-1])])
+                right.tick_params(axis="y", length=0)
+                for side in ("top", "right", "left", "bottom"):
+                    right.spines[side].set_visible(False)
+            _decorate(ax)
+            what = "final distance" if metric == "final_distance" else "AUC"
+            ax.set_title(what if len(tasks) == 1 else f"{task}: {what}", fontsize=10)
+            ax.set_xlabel("P(X better than Y)", fontsize=9)
+    return figure
+
+
 def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     """Per task with goal-choosing series: left, the pursued goal's distance to the target (per
-    cycle, or
-    per epoch where only metrics.csv has it); right, the evaluation final distance."""
+    cycle, or per epoch where only metrics.csv has it); right, the evaluation final distance."""
     from matplotlib.ticker import FuncFormatter
 
     tasks = [t for t in data.tasks if (goals["task"] == t).any()]
@@ -172,6 +321,7 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     figure, axes = _panels(2 * len(tasks), cols=2)
     for row, task in enumerate(tasks):
         left, right = axes[row]
+        unit = data.unit(task)
         in_task = goals[goals["task"] == task]
         series = [s for s in data.series_of(task) if (in_task["series"] == s).any()]
         for s in series:
@@ -186,11 +336,11 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
                    c["n"], *styles[s], _n_label(s, c["n"]))
         left.set_title(f"{task}: the goal pursued", fontsize=10)
         right.set_title(f"{task}: evaluation (original target)", fontsize=10)
-        left.set_ylabel("pursued goal's distance to target")
-        right.set_ylabel(data.distance_label(task))
+        left.set_ylabel(_with_unit("pursued goal's distance to target", unit))
+        right.set_ylabel(_with_unit("final distance to target", unit))
         right.sharey(left)
         for ax in (left, right):
-            _threshold_lines(ax, data.thresholds(task))
+            _threshold_lines(ax, data.thresholds(task), unit)
             ax.set_ylim(bottom=0)
             ax.set_xlabel("env steps")
             ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
@@ -202,27 +352,38 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
 # -- bytes ----------------------------------------------------------------------------------------
 
 def figure_bytes(figure) -> dict[str, bytes]:
-    """The PNG and SVG bytes of figure."""
+    """The PNG, SVG and PDF bytes of figure (no dates inside: the same runs give the same
+    bytes; PDF fonts embedded as TrueType, so LaTeX and text selection read them)."""
     import matplotlib
 
+    metadata = {"png": {"Software": None}, "svg": {"Date": None},
+                "pdf": {"CreationDate": None, "ModDate": None}}
     out = {}
-    with matplotlib.rc_context({"svg.hashsalt": "pggbench", "svg.fonttype": "path"}):
-        for kind in ("png", "svg"):
+    with matplotlib.rc_context({"svg.hashsalt": "pggbench", "svg.fonttype": "path",
+                                "pdf.fonttype": 42}):
+        for kind in FORMATS:
             buffer = io.BytesIO()
-            # no dates in the files: a report of the same runs is the same bytes
-            metadata = {"Date": None} if kind == "svg" else {"Software": None}
-            figure.savefig(buffer, format=kind, dpi=130, metadata=metadata)
+            figure.savefig(buffer, format=kind, dpi=130, metadata=metadata[kind])
             out[kind] = buffer.getvalue()
+            # the layout is in inches, the same for every format: solve it once
+            figure.set_layout_engine("none")
     return out
 
 
-def report_figures(data: Dataset, curves: pd.DataFrame, goals: pd.DataFrame
+def report_figures(data: Dataset, curves: pd.DataFrame, goals: pd.DataFrame,
+                   summary: pd.DataFrame, comparisons: pd.DataFrame
                    ) -> dict[str, dict[str, bytes]]:
-    """The PNG and SVG bytes of each figure of FIGURES, in that order; pursued_goals only where a
-    series recorded goals of its own choice. Each figure is drawn and turned into bytes before the next."""
-    makers = {"distance_steps": lambda: figure_distance(data, curves),
-              "distance_epochs": lambda: figure_distance(data, curves, x="epoch"),
+    """The bytes of each figure of FIGURES that has something to show, in that order: success
+    where some evaluation episode succeeded, intervals where a series has a finished epoch,
+    improvement where a task has two series to compare, pursued_goals where a series recorded
+    goals of its own choice. Each figure is drawn and turned into bytes before the next."""
+    succeeded = success_is_informative(curves)
+    makers = {"distance_steps": lambda: figure_distance(data, curves, alone=not succeeded),
               "success": lambda: figure_success(data, curves),
+              "intervals": lambda: figure_intervals(data, summary),
+              "improvement": lambda: figure_improvement(data, comparisons),
               "pursued_goals": lambda: figure_pursued(data, goals, curves)}
-    return {name: figure_bytes(makers[name]()) for name in FIGURES
-            if name != "pursued_goals" or len(goals)}
+    shown = {"distance_steps": True, "success": succeeded,
+             "intervals": bool((summary["n"] > 0).any()) if len(summary) else False,
+             "improvement": bool(len(comparisons)), "pursued_goals": bool(len(goals))}
+    return {name: figure_bytes(makers[name]()) for name in FIGURES if shown[name]}

@@ -23,8 +23,9 @@ import pandas as pd
 from pggbench.rundir import RunFileError, one_line, read_run
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
-# absent in cells of methods without a goal strategy in runs of format 1
-OPTIONAL_METRICS = ("pursued_goal_distance",)
+# may be absent: pursued_goal_distance in cells of methods without a goal strategy in runs of
+# format 1; wall_time_s (the report's wall time per cell) in files written by hand
+OPTIONAL_METRICS = ("pursued_goal_distance", "wall_time_s")
 FORMAT_1_NAMES = {"pgg_goal_distance": "pursued_goal_distance"}  # runs before 2026-12-16
 CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
 STATUS_ORDER = ("done", "running", "pending", "interrupted", "failed")
@@ -79,6 +80,11 @@ class Dataset:
         """The task's thresholds, ascending: one, unless cells disagree."""
         known = self.cells.loc[self.cells["task"] == task, "threshold"].dropna()
         return sorted(known.unique())
+
+    def unit(self, task: str) -> str:
+        """The task's distance unit ('m', 'rad'), as its cells recorded it; '' when none did."""
+        units = [u for u in self.cells.loc[self.cells["task"] == task, "unit"] if u]
+        return units[0] if units else ""
 
     def distance_label(self, task: str) -> str:
         """'final distance (euclidean)': the task's distance, as its cells name it."""
@@ -229,6 +235,20 @@ def _distance_name(cell_config: dict | None, spec: object) -> str:
     return ""
 
 
+def _unit(cell_config: dict | None, spec: object) -> str:
+    """task_spec.goal.unit ('m', 'rad'); for a run recorded before task files had a unit, 'rad'
+    where the distance is the rotation distance (an angle in radians by its definition), else ''
+    (the report then shows bare numbers)."""
+    for source in (cell_config.get("task_spec") if cell_config else None, spec):
+        try:
+            goal = source["goal"]  # type: ignore[index]
+        except (TypeError, KeyError):
+            continue
+        if isinstance(goal, dict) and isinstance(goal.get("unit"), str) and goal["unit"]:
+            return goal["unit"]
+    return "rad" if _distance_name(cell_config, spec) == "rotation" else ""
+
+
 def status_counts(statuses: pd.Series) -> str:
     """'2 done, 1 failed': how many cells have each status, in STATUS_ORDER, others after."""
     counts = statuses.value_counts()
@@ -267,6 +287,7 @@ def load_run(run_dir: Path) -> Run:
         epochs = 0 if metrics is None else len(metrics)
         cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
                       "distance": _distance_name(cell_config, specs.get(task)),
+                      "unit": _unit(cell_config, specs.get(task)),
                       "folder": str(cell["folder"]), "error": str(cell.get("error") or "")})
         if epochs:
             metric_frames.append(metrics.assign(**keys, threshold=threshold))

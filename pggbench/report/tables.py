@@ -9,14 +9,17 @@ In the order the data flows:
   aggregate_across_tasks
   pursued_goal_curves     the goal a strategy pursued, per cycle (or per epoch), over seeds
   coverage_notes          where fewer seeds stand behind a number than the series has
-  *_display, summary_table  the same tables as text: for report.md and report.html, and a rich
-                          table for the terminal
+  summary_display,        the summary as text for the terminal (a rich table per task)
+  summary_table
+  results_display, ...    the report's tables as text, values with the task's unit: results,
+                          intervals, pairs, seeds, wall time, budget, config, versions, commands
 
 Statistics library: scipy (the Mann-Whitney U test) and a stratified percentile bootstrap, both
-in pggbench/stats.py, which `pggbench check` shares. rliable implements both, but it pins arch<8;
-arch 7.2 fails at import with pandas 3 (pandas changed deprecate_kwarg's signature) and arch 8
-rejects the random_state=None that rliable passes, so rliable cannot work beside this project's
-pandas.
+in pggbench/stats.py, which `pggbench check` shares; figures.py draws them as rliable does.
+rliable implements both, but it pins arch<8; arch 7.2 fails at import with pandas 3 (pandas
+changed deprecate_kwarg's signature) and arch 8 rejects the random_state=None that rliable
+passes, so rliable cannot work beside this project's pandas. (A note for maintainers: the report
+itself does not say so.)
 """
 
 from __future__ import annotations
@@ -118,6 +121,7 @@ def summarise(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
             "threshold": threshold,
             "learned": bool(mean < threshold) if n else False,
             "n_learned": int(learned_epochs.notna().sum()),
+            "n_below_final": int(final["learned"].astype(bool).sum()),
             "epochs_to_learned": ", ".join(_never(v) for v in learned_epochs),
             "epochs_to_learned_median": _median_with_never(learned_epochs) if n else math.nan,
             "env_steps_to_learned_median":
@@ -301,25 +305,6 @@ def _per_seed(row) -> str:
     return "never" if row.n and not row.n_learned else row.epochs_to_learned
 
 
-def runs_display(data: Dataset) -> pd.DataFrame:
-    """One row per run: id, when, preset, tasks, methods, seeds, cells, commit, path."""
-    rows = []
-    for run in data.runs:
-        config = run.record.get("config") if isinstance(run.record.get("config"), dict) else {}
-        git = run.record.get("git") if isinstance(run.record.get("git"), dict) else {}
-        commit = str(git.get("commit") or "unknown")[:10] + (" (dirty)" if git.get("dirty") else "")
-        rows.append({
-            "run": run.id, "created": str(run.record.get("created", "")),
-            "preset": str(config.get("preset", "")),
-            "tasks": ", ".join(dict.fromkeys(run.cells["task"])),
-            "methods": ", ".join(dict.fromkeys(run.cells["label"])),
-            "seeds": ", ".join(str(s) for s in sorted(set(run.cells["seed"]))),
-            "cells": status_counts(run.cells["status"]), "commit": commit,
-            "path": str(run.path),
-        })
-    return pd.DataFrame(rows)
-
-
 def unfinished_display(seeds: pd.DataFrame) -> pd.DataFrame:
     """The cells that are not done: task, method, seed, status, epochs so far, error."""
     unfinished = seeds[seeds["status"] != "done"]
@@ -386,35 +371,6 @@ def summary_table(summary: pd.DataFrame):
     return Group(*tables)
 
 
-def seeds_display(seeds: pd.DataFrame) -> pd.DataFrame:
-    """One row per seed: status, epochs, final distance, success, when it learned, AUC."""
-    return pd.DataFrame({
-        "method": seeds["series"], "seed": seeds["seed"], "status": seeds["status"],
-        "epochs": seeds["epochs"], "env steps": seeds["env_steps"].map(_fmt),
-        "final distance": seeds["final_distance"].map(_fmt),
-        "success": seeds["success_rate"].map(lambda v: _fmt(v, 2)),
-        "first epoch learned": seeds["epochs_to_learned"].map(_never),
-        "env steps to learned": seeds["env_steps_to_learned"].map(_never),
-        "AUC": seeds["auc"].map(_fmt),
-    })
-
-
-def comparisons_display(comparisons: pd.DataFrame) -> pd.DataFrame:
-    """One row per pair of series and metric: epochs, n, medians, P(A better), the U test."""
-    return pd.DataFrame({
-        "A": comparisons["a"], "B": comparisons["b"], "metric": comparisons["metric"],
-        "epochs A/B": [f"{a}/{b}" for a, b in zip(comparisons["epoch_a"], comparisons["epoch_b"])],
-        "n A/B": [f"{a}/{b}" for a, b in zip(comparisons["n_a"], comparisons["n_b"])],
-        "median A / B": [f"{_fmt(a)} / {_fmt(b)}" for a, b in
-                         zip(comparisons["median_a"], comparisons["median_b"])],
-        "P(A better) [95% CI]": [f"{_fmt(p, 2)} {_ci(lo, hi, 2)}" for p, lo, hi in zip(
-            comparisons["p_a_better"], comparisons["p_a_better_ci_low"],
-            comparisons["p_a_better_ci_high"])],
-        "Mann-Whitney p (two-sided)": comparisons["p_value"].map(_fmt),
-        "smallest possible p": comparisons["smallest_possible_p"].map(_fmt),
-    })
-
-
 def across_tasks_display(across: pd.DataFrame) -> pd.DataFrame:
     """One row per series: tasks, seeds per task, the normalised distance's mean and IQM."""
     return pd.DataFrame({
@@ -425,3 +381,316 @@ def across_tasks_display(across: pd.DataFrame) -> pd.DataFrame:
         "IQM [95% CI]": [f"{_fmt(m)} {_ci(lo, hi)}" for m, lo, hi in zip(
             across["normalised_distance_iqm"], across["normalised_distance_iqm_ci_low"],
             across["normalised_distance_iqm_ci_high"])]})
+
+
+# -- the paper report's tables (report.md, report.html) -------------------------------------------
+
+def _u(text: str, unit: str) -> str:
+    """text with the unit after it, where the task has one."""
+    return f"{text} {unit}" if unit else text
+
+
+def _pm_unit(mean: float, std: float, unit: str) -> str:
+    """'0.070 ± 0.020 m': mean ± std (ddof=1) with the unit."""
+    if math.isnan(mean):
+        return "n/a (no seed yet)"
+    if math.isnan(std):
+        return _u(_fmt(mean), unit) + " (one seed)"
+    return _u(f"{_fmt(mean)} ± {_fmt(std)}", unit)
+
+
+def _estimate(point: float, low: float, high: float, unit: str) -> str:
+    """'0.070 m [0.050, 0.090]': a point estimate with its unit and 95% CI."""
+    if math.isnan(point):
+        return "n/a"
+    return _u(_fmt(point), unit) + ("" if math.isnan(low) else f" {_ci(low, high)}")
+
+
+def seed_count_note(n: int) -> str:
+    """What a final-epoch statistic over n seeds can say, where little: '' from 4 seeds on."""
+    if n == 0:
+        return "no seed yet"
+    if n == 1:
+        return "one seed: no interval"
+    if n == 2:
+        return "fewer than 3 seeds: the interval is the two seeds' range, the IQM is the mean"
+    if n == 3:
+        return "IQM = mean (3 seeds: nothing to trim)"
+    return ""
+
+
+def results_display(summary: pd.DataFrame, unit: str) -> pd.DataFrame:
+    """The compact results table of one task: per series the final epoch and its seeds, the final
+    distance (mean ± std, unit), how many seeds end below the threshold, when they first got
+    below it, and the AUC."""
+    rows = []
+    for r in summary.itertuples(index=False):
+        below = "n/a" if not r.n else \
+            f"{r.n_below_final} of {r.n} below {_u(f'{r.threshold:g}', unit)}"
+        first = "n/a" if not r.n else (
+            "never" if not r.n_learned else
+            f"{_count(r.epochs_to_learned_median)} ({r.epochs_to_learned})")
+        rows.append({
+            "method": r.series,
+            "epoch": str(r.final_epoch) if r.n else "n/a",
+            "seeds": f"{r.n}" if r.n == r.seeds else f"{r.n} of {r.seeds}",
+            "final distance, mean ± std": _pm_unit(r.final_distance_mean,
+                                                   r.final_distance_std, unit),
+            "seeds at final epoch": below,
+            "first epoch below: median (per seed)": first,
+            "AUC, mean ± std": _pm_unit(r.auc_mean, r.auc_std, unit),
+        })
+    return pd.DataFrame(rows)
+
+
+def intervals_display(summary: pd.DataFrame, unit: str) -> pd.DataFrame:
+    """The numbers of the interval figure for one task: n, mean and IQM with their 95% CIs, and
+    what the seed count allows them to say."""
+    return pd.DataFrame({
+        "method": summary["series"], "n": summary["n"],
+        "mean [95% CI]": [_estimate(m, lo, hi, unit) for m, lo, hi in zip(
+            summary["final_distance_mean"], summary["final_distance_ci_low"],
+            summary["final_distance_ci_high"])],
+        "IQM [95% CI]": [_estimate(m, lo, hi, unit) for m, lo, hi in zip(
+            summary["final_distance_iqm"], summary["final_distance_iqm_ci_low"],
+            summary["final_distance_iqm_ci_high"])],
+        "note": [seed_count_note(int(n)) for n in summary["n"]],
+    })
+
+
+def comparison_note(row) -> str:
+    """What a P(X better than Y) can say, where little: too few seeds, no spread, other epochs."""
+    notes = []
+    if min(row.n_a, row.n_b) < 3:
+        notes.append("fewer than 3 seeds on a side: P can take only a few values and its "
+                     "interval says little")
+    elif row.p_a_better_ci_low == row.p_a_better_ci_high:
+        notes.append("zero-width interval: no resample mixed the seeds, which is not certainty")
+    if row.epoch_a != row.epoch_b:
+        notes.append(f"not the same training: epoch {row.epoch_a} against {row.epoch_b}")
+    return "; ".join(notes)
+
+
+def pairs_display(comparisons: pd.DataFrame) -> pd.DataFrame:
+    """The numbers of the probability-of-improvement figure for one task: per pair and metric,
+    P(X better than Y) with its CI, the Mann-Whitney test's p and the least p it can give."""
+    return pd.DataFrame({
+        "X": comparisons["a"], "Y": comparisons["b"],
+        "metric": comparisons["metric"].map({"final_distance": "final distance",
+                                             "auc": "AUC"}),
+        "n X / Y": [f"{a} / {b}" for a, b in zip(comparisons["n_a"], comparisons["n_b"])],
+        "P(X better than Y) [95% CI]": [f"{_fmt(p, 2)} {_ci(lo, hi, 2)}" for p, lo, hi in zip(
+            comparisons["p_a_better"], comparisons["p_a_better_ci_low"],
+            comparisons["p_a_better_ci_high"])],
+        "Mann-Whitney p": comparisons["p_value"].map(_fmt),
+        "smallest possible p": comparisons["smallest_possible_p"].map(_fmt),
+        "note": [comparison_note(r) for r in comparisons.itertuples(index=False)],
+    })
+
+
+def duration(seconds: float) -> str:
+    """'56 s', '31.2 min', '3.4 h'."""
+    if seconds is None or math.isnan(seconds):
+        return "n/a"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def cell_wall_times(metrics: pd.DataFrame) -> pd.DataFrame:
+    """Per (task, series, seed): wall_time_s of the cell's last epoch (seconds since it started,
+    training and evaluation), NaN where metrics.csv has none."""
+    keys = ["task", "series", "seed"]
+    if "wall_time_s" not in metrics.columns:
+        return pd.DataFrame(columns=keys + ["wall_time_s"])
+    last = metrics.sort_values("epoch").groupby(keys, sort=False).tail(1)
+    return last[keys + ["wall_time_s"]].reset_index(drop=True)
+
+
+def seeds_display(seeds: pd.DataFrame, unit: str = "", wall: pd.DataFrame | None = None
+                  ) -> pd.DataFrame:
+    """One row per seed: status, epochs, final distance, success, when it first got below the
+    threshold, AUC, and the cell's wall time."""
+    if wall is not None and len(wall):
+        times = dict(zip(zip(wall["task"], wall["series"], wall["seed"]), wall["wall_time_s"]))
+        walls = [duration(times.get(k, math.nan))
+                 for k in zip(seeds["task"], seeds["series"], seeds["seed"])]
+    else:
+        walls = ["n/a"] * len(seeds)
+    return pd.DataFrame({
+        "method": seeds["series"], "seed": seeds["seed"], "status": seeds["status"],
+        "epochs": seeds["epochs"], "env steps": seeds["env_steps"].map(_thousands),
+        _u_header("final distance", unit): seeds["final_distance"].map(_fmt),
+        "success": seeds["success_rate"].map(lambda v: _fmt(v, 2)),
+        "first epoch below": seeds["epochs_to_learned"].map(_never),
+        "env steps to below": seeds["env_steps_to_learned"].map(
+            lambda v: "never" if pd.isna(v) else _thousands(v)),
+        _u_header("AUC", unit): seeds["auc"].map(_fmt),
+        "wall time": walls,
+    })
+
+
+def _thousands(value: object) -> str:
+    return "n/a" if pd.isna(value) else f"{int(value):,}"
+
+
+def _u_header(name: str, unit: str) -> str:
+    return f"{name} ({unit})" if unit else name
+
+
+def wall_time_display(seeds: pd.DataFrame, wall: pd.DataFrame) -> pd.DataFrame:
+    """Per task x series: the cells' wall time (median and range per cell, and the sum), and how
+    many cells are not done (their time is so far)."""
+    times = seeds.merge(wall, on=["task", "series", "seed"], how="left")
+    rows = []
+    for (task, series), group in times.groupby(["task", "series"], sort=False):
+        t = group["wall_time_s"].dropna().to_numpy(float)
+        open_cells = int((group["status"] != "done").sum())
+        rows.append({
+            "task": task, "method": series, "cells": len(group),
+            "per cell: median (range)": "n/a" if not t.size else
+            f"{duration(float(np.median(t)))} ({duration(float(t.min()))} to "
+            f"{duration(float(t.max()))})",
+            "total": duration(float(t.sum())) if t.size else "n/a",
+            "note": f"{open_cells} not done: their time so far" if open_cells else "",
+        })
+    return pd.DataFrame(rows)
+
+
+def _config_value(value: object) -> str:
+    if isinstance(value, list | tuple):
+        return ", ".join(str(v) for v in value)
+    if isinstance(value, dict):
+        return ", ".join(f"{k}={v}" for k, v in value.items()) or "-"
+    return str(value)
+
+
+def _record_config(run) -> dict:
+    return run.record.get("config") if isinstance(run.record.get("config"), dict) else {}
+
+
+def budget_display(data: Dataset) -> pd.DataFrame:
+    """Per run x task, the planned budget from run.json: epochs, what an epoch is, env steps per
+    epoch and per cell, learner updates per cell, evaluation episodes."""
+    rows = []
+    for run in data.runs:
+        config = _record_config(run)
+        tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
+        specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
+        for task in dict.fromkeys(run.cells["task"]):
+            c = tasks.get(task) if isinstance(tasks.get(task), dict) else {}
+            try:
+                epochs, cycles, rollouts, batches, tests = (
+                    int(c[k]) for k in ("epochs", "cycles", "rollouts", "batches",
+                                        "test_rollouts"))
+            except (KeyError, TypeError, ValueError):
+                continue  # a run.json without the resolved config: nothing to show
+            try:
+                length = int(specs[task]["env"]["episode_length"])
+            except (KeyError, TypeError, ValueError):
+                length = None
+            per_epoch = cycles * rollouts * length if length else None
+            row = {"run": run.id} if len(data.runs) > 1 else {}
+            row.update({
+                "task": task, "epochs": epochs,
+                "an epoch": f"{cycles} cycles × {rollouts} episodes"
+                            + (f" × {length} steps" if length else "")
+                            + f", {batches} updates a cycle",
+                "env steps per epoch": f"{per_epoch:,}" if per_epoch else "n/a",
+                "env steps per cell": f"{per_epoch * epochs:,}" if per_epoch else "n/a",
+                "updates per cell": f"{cycles * batches * epochs:,}",
+                "evaluation": f"{tests} episodes an epoch",
+                "cells": status_counts(run.cells.loc[run.cells["task"] == task, "status"]),
+            })
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def config_display(data: Dataset) -> pd.DataFrame:
+    """The resolved training config (every hyperparameter) per run x task, from run.json: one
+    row per setting, one column per run x task."""
+    columns: dict[str, dict] = {}
+    for run in data.runs:
+        config = _record_config(run)
+        tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
+        for task in dict.fromkeys(run.cells["task"]):
+            if isinstance(tasks.get(task), dict):
+                name = task if len(data.runs) == 1 else f"{run.id}: {task}"
+                columns[name] = {"preset": config.get("preset", ""), **tasks[task]}
+    if not columns:
+        return pd.DataFrame()
+    settings = list(dict.fromkeys(k for c in columns.values() for k in c))
+    return pd.DataFrame({"setting": settings, **{
+        name: [_config_value(c[k]) if k in c else "" for k in settings]
+        for name, c in columns.items()}})
+
+
+VERSION_ORDER = ("python", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy",
+                 "pggbench", "rerun-sdk")
+
+
+def versions_display(data: Dataset) -> pd.DataFrame:
+    """Per run, from run.json: when, which code (git commit), the library versions and the host."""
+    fields: dict[str, dict[str, str]] = {}
+
+    def put(field: str, run_id: str, value: str) -> None:
+        fields.setdefault(field, {})[run_id] = value
+
+    for run in data.runs:
+        r = run.record
+        git = r.get("git") if isinstance(r.get("git"), dict) else {}
+        put("created", run.id, str(r.get("created", "")))
+        put("git commit", run.id, str(git.get("commit") or "not recorded")
+            + (" (dirty: uncommitted changes)" if git.get("dirty") else ""))
+        versions = r.get("versions") if isinstance(r.get("versions"), dict) else {}
+        for name in [v for v in VERSION_ORDER if v in versions] + \
+                [v for v in versions if v not in VERSION_ORDER]:
+            put(name, run.id, str(versions[name]))
+        host = r.get("host") if isinstance(r.get("host"), dict) else {}
+        if host:
+            put("host", run.id, ", ".join(f"{k} {v}" for k, v in host.items()))
+        put("methods", run.id, ", ".join(dict.fromkeys(run.cells["label"])))
+        put("seeds", run.id, ", ".join(str(s) for s in sorted(set(run.cells["seed"]))))
+        put("cells", run.id, status_counts(run.cells["status"]))
+        put("path", run.id, str(run.path))
+    for name in ("python", "torch", "mujoco", "gymnasium-robotics", "pggbench"):
+        if name not in fields:
+            fields[name] = {}
+    ids = [r.id for r in data.runs]
+    return pd.DataFrame({"recorded": list(fields), **{
+        run_id: [fields[f].get(run_id, "not recorded") for f in fields] for run_id in ids}})
+
+
+def run_commands(data: Dataset) -> list[tuple[str, str]]:
+    """(caption, command) per training session of each run: run.json's segments (the first
+    `pggbench run` and each `--resume`, with the commit that trained it), or its command."""
+    import shlex
+
+    def text(command: object) -> str:
+        if isinstance(command, list):
+            return shlex.join(str(c) for c in command)
+        return str(command) if command else ""
+
+    out = []
+    for run in data.runs:
+        segments = run.record.get("segments")
+        segments = [s for s in segments if isinstance(s, dict)] if isinstance(segments, list) \
+            else []
+        if segments:
+            for i, s in enumerate(segments):
+                git = s.get("git") if isinstance(s.get("git"), dict) else {}
+                commit = str(git.get("commit") or "unknown")[:10] + \
+                    (" (dirty)" if git.get("dirty") else "")
+                what = "trained" if i == 0 else "resumed"
+                cells = s.get("cells") if isinstance(s.get("cells"), list) else []
+                out.append((f"Run {run.id}, {what} {s.get('started', '')} on commit {commit}"
+                            + (f" ({len(cells)} cells)" if cells else "") + ":",
+                            text(s.get("command"))))
+        elif run.record.get("command"):
+            git = run.record.get("git") if isinstance(run.record.get("git"), dict) else {}
+            commit = str(git.get("commit") or "unknown")[:10]
+            out.append((f"Run {run.id}, created {run.record.get('created', '')} on commit "
+                        f"{commit}:", text(run.record.get("command"))))
+    return out

@@ -18,16 +18,20 @@ from pathlib import Path
 import pandas as pd
 
 from pggbench.report.assemble import TITLE, build_report, report_files
-from pggbench.report.figures import FIGURES
+from pggbench.report.figures import FIGURES, FORMATS
 from pggbench.report.load import CorruptFile, Dataset, ReportError
 from pggbench.rundir import one_line, replacing, write_atomic
 from pggbench.stats import DEFAULT_REPS
 
 MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench report wrote
-# what a report folder held before the manifest: such a folder is known by its report.md title
+# what a report folder without its manifest (from before the manifest, or that lost it) may hold:
+# such a folder is known by its report.md title; distance_epochs, the curves against epochs,
+# is a figure of earlier reports
+LEGACY_FIGURES = tuple(dict.fromkeys(("distance_steps", "distance_epochs", "success",
+                                      "pursued_goals", *FIGURES)))
 LEGACY_FILES = ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
                 "curves.csv", "pursued_goals.csv", "pgg_goals.csv", "across_tasks.csv",
-                *(f"figures/{name}.{kind}" for name in FIGURES for kind in ("png", "svg")))
+                *(f"figures/{name}.{kind}" for name in LEGACY_FIGURES for kind in FORMATS))
 # pggbench view's default output (reports/<run-id>/view.rrd) may share the folder
 OTHER_PGGBENCH_FILES = ("view.rrd",)
 
