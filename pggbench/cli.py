@@ -102,13 +102,24 @@ def run(
         "terminal asks; a script or CI never does).")] = False,
     quiet: Annotated[bool, typer.Option(
         "--quiet", help="Plain log lines instead of progress bars (CI).")] = False,
+    track: Annotated[str | None, typer.Option(
+        help="Log each epoch live into an experiment tracker as the cells write it: mlflow "
+        "(pip install 'pggbench[mlflow]'), as `pggbench export --to mlflow` maps a run "
+        "(docs/trackers.md). The driver logs, never the cells: training is the same with it or "
+        "without, and a tracker that fails warns once while the run goes on.",
+        show_default=False)] = None,
+    tracking_uri: Annotated[str | None, typer.Option(
+        help="--track mlflow: the MLflow tracking URI.",
+        show_default="$MLFLOW_TRACKING_URI, else sqlite:///mlflow.db here")] = None,
+    experiment: Annotated[str | None, typer.Option(
+        help="--track mlflow: the MLflow experiment.", show_default="pggbench")] = None,
 ) -> None:
     """Train every (task, method, seed) cell into a new run directory, or resume one."""
     stage: dict = {"run": None, "training": False}
     try:
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
-             run_id, resume, yes, quiet, stage)
+             run_id, resume, yes, quiet, (track, tracking_uri, experiment), stage)
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
@@ -132,15 +143,17 @@ def _interrupted_run(stage: dict) -> NoReturn:
 
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
          precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
-         run_id, resume, yes, quiet, stage: dict) -> None:
+         run_id, resume, yes, quiet, tracking: tuple, stage: dict) -> None:
     """`run` in its steps: check the flags, open the run to resume or plan a new one, show the
-    plan (and ask, on a terminal, if it is long), write the run, train it, summarise."""
-    from contextlib import ExitStack
+    plan (and ask, on a terminal, if it is long), write the run, train it (with --track, the
+    driver logs each epoch into the tracker), summarise."""
+    from contextlib import ExitStack, nullcontext
 
     from pggbench import grid
     from pggbench.rundir import read_run, run_lock, write_json
 
     _check_run_flags(workers, backend, device, seeds, epochs)
+    _check_track_flags(*tracking)
     with ExitStack() as held:
         initial: dict[str, float | None] = {}
         if resume is not None:
@@ -174,14 +187,65 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
             fail(f"cannot write the run in {runs_dir if resume is None else run_dir}: "
                  f"{err.strerror or err}; nothing was written")
         stage["training"] = True
+        tracker = _live_tracker(run_dir, *tracking)
         try:
-            with _Reporter(read_run(run_dir), quiet) as reporter:
-                final = grid.run_cells(run_dir, chosen, reporter.on_event)
+            with _Reporter(read_run(run_dir), quiet) as reporter, tracker or nullcontext():
+                on_event = reporter.on_event if tracker is None else _both(reporter.on_event,
+                                                                           tracker.on_event)
+                final = grid.run_cells(run_dir, chosen, on_event)
         except OSError as err:  # the driver's own run.json (a full disk)
             fail(f"run {run_dir} stopped: cannot write {err.filename or 'run.json'}: "
                  f"{err.strerror or err}; free space, then resume with "
                  f"{_resume_command(run_dir)}", 1)
+    for line in tracker.lines if tracker is not None else []:
+        console.print(line, highlight=False, markup=False)
     _summarise(final, run_dir)
+
+
+def _check_track_flags(track, tracking_uri, experiment) -> None:
+    """--track's extra is checked before anything is written; whether the tracker answers is
+    not (a tracker that fails is a warning, never a reason not to train)."""
+    if track is None:
+        if tracking_uri is not None or experiment is not None:
+            fail(f"{'--tracking-uri' if tracking_uri is not None else '--experiment'} is for "
+                 "--track mlflow")
+        return
+    from pggbench import export as exporting
+
+    try:
+        exporting.check_tracker(track)
+    except exporting.ExportError as err:
+        fail(str(err))
+
+
+def _live_tracker(run_dir: Path, track, tracking_uri, experiment):
+    """The driver's tracker for --track (None without it); its one warning goes to stderr."""
+    if track is None:
+        return None
+    from pggbench import export as exporting
+
+    uri = exporting.resolved_tracking_uri(tracking_uri)
+    experiment = experiment or exporting.DEFAULT_EXPERIMENT
+    later = (f"{_invoked_as()} export {shlex.quote(str(run_dir))} --to mlflow --tracking-uri "
+             f"{shlex.quote(uri)}" + ("" if experiment == exporting.DEFAULT_EXPERIMENT
+                                      else f" --experiment {shlex.quote(experiment)}"))
+
+    def warn(reason: str) -> None:
+        err = Console(stderr=True, soft_wrap=True, highlight=False)
+        err.print("[bold yellow]warning:[/] ", end="")
+        err.print(f"--track {track} stopped: {reason}; training goes on untracked (`{later}` "
+                  "copies the run into MLflow later)", markup=False)
+
+    return exporting.LiveTracker(run_dir, uri, experiment, warn,
+                                 Path("reports") / run_dir.resolve().name)
+
+
+def _both(first, second):
+    def on_event(kind: str, cell: dict) -> None:
+        first(kind, cell)
+        second(kind, cell)
+
+    return on_event
 
 
 def _check_run_flags(workers, backend, device, seeds, epochs) -> None:

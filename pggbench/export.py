@@ -8,7 +8,8 @@ MLflow (`pip install 'pggbench[mlflow]'`): one parent MLflow run per pggbench ru
 `pggbench_run_id`, with one nested MLflow run per cell, tagged `pggbench_cell` (its folder). An
 export first looks these up by their tags, so exporting again adds only the epochs not logged
 yet (per metric, by step = env_steps): never a second run, never a second point. A run still in
-training exports what it has; a later export adds the rest.
+training exports what it has; a later export adds the rest. `pggbench run --track mlflow`
+(LiveTracker) logs the same content from the run's driver as each epoch is written.
 
 TensorBoard (`pip install 'pggbench[tensorboard]'`): event files written with tensorboardX into
 DIR/<run-id>/<task>/<method>/seed_<k>/, the run's subfolder rewritten whole each time (built
@@ -21,9 +22,11 @@ import json
 import logging
 import math
 import os
+import queue
 import shutil
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,44 +125,49 @@ def read_metrics(path: Path) -> pd.DataFrame:
     return frame
 
 
-def read_export_run(run_dir: Path) -> RunData:
-    """The run's files as exports need them; ExportError (one line) when one is bad."""
+def read_export_run(run_dir: Path, active: bool | None = None) -> RunData:
+    """The run's files as exports need them; ExportError (one line) when one is bad. active:
+    whether a live process trains the run (default: whether one holds its lock)."""
     try:
         record = read_run(run_dir)
     except RunFileError as err:
         raise ExportError(str(err)) from None
     run_id = run_dir.resolve().name  # the folder's name, as report, check and view use
+    created_ms = _ms(record.get("created")) or 0
+    active = run_is_active(run_dir) if active is None else active
+    cells = [read_export_cell(run_dir, record, cell, created_ms, active)
+             for cell in record["cells"]]
+    return RunData(run_id, run_dir, record, created_ms, cells)
+
+
+def read_export_cell(run_dir: Path, record: dict, cell: dict, created_ms: int,
+                     active: bool) -> CellData:
+    """One cell of run.json (`cell`, its entry there) with its config.json and metrics.csv."""
     config = record.get("config") if isinstance(record.get("config"), dict) else {}
     labels = config.get("method_labels") if isinstance(config.get("method_labels"), dict) else {}
     tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
-    created_ms = _ms(record.get("created")) or 0
-    active = run_is_active(run_dir)
-    cells = []
-    for cell in record["cells"]:
-        folder = run_dir / cell["folder"]
-        try:
-            cell_config = read_json(folder / "config.json")
-            metrics = read_metrics(folder / "metrics.csv")
-        except RunFileError as err:
-            raise ExportError(str(err)) from None
-        status = str(cell["status"])
-        if status == "done" and not (folder / "metrics.csv").is_file():
-            raise ExportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "
-                              "is done")
-        if status in ("running", "pending") and not active:
-            status = "interrupted"
-        settings = (cell_config or {}).get("config")
-        if not isinstance(settings, dict):
-            settings = tasks.get(cell["task"]) if isinstance(tasks.get(cell["task"]), dict) \
-                else {}
-        method = str(cell["method"])
-        label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
-        cells.append(CellData(
-            folder=str(cell["folder"]), path=folder, task=str(cell["task"]), method=method,
-            label=label, seed=int(cell["seed"]), status=status, config=settings,
-            metrics=metrics, started_ms=_ms(cell.get("started")) or created_ms,
-            finished_ms=_ms(cell.get("finished"))))
-    return RunData(run_id, run_dir, record, created_ms, cells)
+    folder = run_dir / cell["folder"]
+    try:
+        cell_config = read_json(folder / "config.json")
+        metrics = read_metrics(folder / "metrics.csv")
+    except RunFileError as err:
+        raise ExportError(str(err)) from None
+    status = str(cell["status"])
+    if status == "done" and not (folder / "metrics.csv").is_file():
+        raise ExportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "
+                          "is done")
+    if status in ("running", "pending") and not active:
+        status = "interrupted"
+    settings = (cell_config or {}).get("config")
+    if not isinstance(settings, dict):
+        settings = tasks.get(cell["task"]) if isinstance(tasks.get(cell["task"]), dict) \
+            else {}
+    method = str(cell["method"])
+    label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
+    return CellData(
+        folder=str(cell["folder"]), path=folder, task=str(cell["task"]), method=method,
+        label=label, seed=int(cell["seed"]), status=status, config=settings, metrics=metrics,
+        started_ms=_ms(cell.get("started")) or created_ms, finished_ms=_ms(cell.get("finished")))
 
 
 def _flat(config: dict) -> dict[str, str]:
@@ -221,9 +229,9 @@ def export(run_name: str, runs_dir: Path, to: str | None, dest: Path | None = No
     return export_tensorboard(data, dest)
 
 
-def _missing_extra(extra: str, err: ImportError) -> ExportError:
+def _missing_extra(extra: str, err: ImportError, flag: str = "--to") -> ExportError:
     module = getattr(err, "name", None) or extra
-    return ExportError(f"--to {extra} needs the {extra} extra ({module} cannot be imported): "
+    return ExportError(f"{flag} {extra} needs the {extra} extra ({module} cannot be imported): "
                        f"pip install 'pggbench[{extra}]'")
 
 
@@ -396,8 +404,32 @@ def _chunks(items: list, size: int) -> Iterator[list]:
 def _export_mlflow(client, data: RunData, uri: str, experiment: str, report_dir: Path | None,
                    Metric, Param, RunTag) -> Exported:
     experiment_id = _experiment_id(client, experiment)
-    tracked = _tracked_runs(client, experiment_id, data.id)
     notes: list[str] = []
+    parent_id, children = _parent_run(client, data, experiment_id, notes, RunTag)
+    new = before = 0
+    for cell in data.cells:
+        child_id = _cell_run(client, data, cell, experiment_id, parent_id, children, notes,
+                             Param, RunTag)
+        added, logged = _cell_metrics(client, child_id, cell, Metric)
+        new += added
+        before += logged
+        _cell_end(client, child_id, cell)
+    _parent_end(client, data, parent_id, report_dir, notes)
+    return Exported("mlflow", uri, data.id, len(data.cells), new, before,
+                    _open_command(uri, experiment_id, parent_id), experiment, parent_id, notes)
+
+
+def _open_command(uri: str, experiment_id: str, parent_id: str) -> str:
+    if uri.startswith(("http://", "https://")):
+        return f"{uri.rstrip('/')}/#/experiments/{experiment_id}/runs/{parent_id}"
+    return f"mlflow ui --backend-store-uri {uri}"
+
+
+def _parent_run(client, data: RunData, experiment_id: str, notes: list[str], RunTag
+                ) -> tuple[str, dict]:
+    """The pggbench run's parent MLflow run (found by its tag, else made), its tags written;
+    returns its id and the nested runs it already has, by cell folder."""
+    tracked = _tracked_runs(client, experiment_id, data.id)
     parents = [r for r in tracked if r.data.tags.get(KIND_TAG) == "run"]
     if parents:
         parent = parents[0]
@@ -410,38 +442,55 @@ def _export_mlflow(client, data: RunData, uri: str, experiment: str, report_dir:
     parent_id = parent.info.run_id
     for chunk in _chunks([RunTag(k, v) for k, v in _run_tags(data).items()], 100):
         client.log_batch(parent_id, tags=chunk)
-    children = {}
+    children: dict = {}
     for run in tracked:  # oldest first: a cell exported twice at once keeps the first
         if run.data.tags.get(KIND_TAG) == "cell" and \
                 run.data.tags.get("mlflow.parentRunId") == parent_id:
             children.setdefault(run.data.tags.get(CELL_TAG), run)
-    new = before = 0
-    for cell in data.cells:
-        child = children.get(cell.folder)
-        if child is None:
-            child = client.create_run(experiment_id, start_time=cell.started_ms,
-                                      run_name=cell.name,
-                                      tags={RUN_TAG: data.id, CELL_TAG: cell.folder,
-                                            KIND_TAG: "cell", "mlflow.parentRunId": parent_id})
-        child_id = child.info.run_id
-        tags = [RunTag(k, v) for k, v in _cell_tags(data, cell, parent_id).items()]
-        for chunk in _chunks(tags, 100):
-            client.log_batch(child_id, tags=chunk)
-        params = _flat(cell.config)
-        have = child.data.params
-        changed = sorted(k for k in params if k in have and have[k] != params[k])
-        if changed:  # MLflow params are write-once; `--resume --epochs N` raises epochs
-            notes.append(f"note: {cell.folder}: MLflow keeps the first value of param(s) "
-                         + ", ".join(f"{k} ({have[k]}, now {params[k]})" for k in changed))
-        for chunk in _chunks([Param(k, v) for k, v in params.items() if k not in have], 100):
-            client.log_batch(child_id, params=chunk)
-        added, logged = _cell_metrics(client, child_id, cell, Metric)
-        new += added
-        before += logged
-        for name in ("config.json", "goals.rrd"):
-            if (cell.path / name).is_file():
-                client.log_artifact(child_id, str(cell.path / name))
-        _set_status(client, client.get_run(child_id), cell.status, cell.finished_ms)
+    return parent_id, children
+
+
+def _cell_run(client, data: RunData, cell: CellData, experiment_id: str, parent_id: str,
+              children: dict, notes: list[str], Param, RunTag, params: bool = True) -> str:
+    """The cell's nested MLflow run (made when children lacks it, and added to children), its
+    tags and, when `params`, its params written (the new ones: MLflow keeps a param's first
+    value, and a note names any that changed); returns its MLflow run id."""
+    child = children.get(cell.folder)
+    if child is None:
+        child = client.create_run(experiment_id, start_time=cell.started_ms, run_name=cell.name,
+                                  tags={RUN_TAG: data.id, CELL_TAG: cell.folder,
+                                        KIND_TAG: "cell", "mlflow.parentRunId": parent_id})
+        children[cell.folder] = child
+    child_id = child.info.run_id
+    tags = [RunTag(k, v) for k, v in _cell_tags(data, cell, parent_id).items()]
+    for chunk in _chunks(tags, 100):
+        client.log_batch(child_id, tags=chunk)
+    if not params:
+        return child_id
+    wanted = _flat(cell.config)
+    have = child.data.params
+    changed = sorted(k for k in wanted if k in have and have[k] != wanted[k])
+    if changed:  # MLflow params are write-once; `--resume --epochs N` raises epochs
+        notes.append(f"note: {cell.folder}: MLflow keeps the first value of param(s) "
+                     + ", ".join(f"{k} ({have[k]}, now {wanted[k]})" for k in changed))
+    fresh = [Param(k, v) for k, v in wanted.items() if k not in have]
+    for chunk in _chunks(fresh, 100):
+        client.log_batch(child_id, params=chunk)
+    have.update({p.key: p.value for p in fresh})  # what MLflow holds now, for the next call
+    return child_id
+
+
+def _cell_end(client, child_id: str, cell: CellData) -> None:
+    """The cell's artifacts (uploaded over earlier copies) and its status."""
+    for name in ("config.json", "goals.rrd"):
+        if (cell.path / name).is_file():
+            client.log_artifact(child_id, str(cell.path / name))
+    _set_status(client, client.get_run(child_id), cell.status, cell.finished_ms)
+
+
+def _parent_end(client, data: RunData, parent_id: str, report_dir: Path | None,
+                notes: list[str]) -> None:
+    """The parent's artifacts (run.json, the report folder when there is one) and status."""
     client.log_artifact(parent_id, str(data.path / "run.json"))
     if report_dir is not None and report_dir.is_dir():
         client.log_artifacts(parent_id, str(report_dir), "report")
@@ -449,31 +498,173 @@ def _export_mlflow(client, data: RunData, uri: str, experiment: str, report_dir:
     finished = [c.finished_ms for c in data.cells if c.finished_ms]
     _set_status(client, client.get_run(parent_id), data.status,
                 max(finished) if finished else None)
-    if uri.startswith(("http://", "https://")):
-        opener = f"{uri.rstrip('/')}/#/experiments/{experiment_id}/runs/{parent_id}"
-    else:
-        opener = f"mlflow ui --backend-store-uri {uri}"
-    return Exported("mlflow", uri, data.id, len(data.cells), new, before, opener, experiment,
-                    parent_id, notes)
 
 
-def _cell_metrics(client, child_id: str, cell: CellData, Metric) -> tuple[int, int]:
+def _cell_metrics(client, child_id: str, cell: CellData, Metric,
+                  logged: dict[str, set[int]] | None = None) -> tuple[int, int]:
     """Log the epochs of metrics.csv this MLflow run lacks, per metric by step (env_steps);
-    returns (epochs with something new, epochs that were all there already)."""
+    returns (epochs with something new, epochs that were all there already). logged: the
+    steps MLflow holds per metric, read from MLflow for a metric it lacks and kept up to date
+    (the live tracker's cache); without it every metric's history is read."""
     frame = cell.metrics
     steps = frame["env_steps"].tolist()
     stamps = cell.timestamps_ms()
+    logged = {} if logged is None else logged
     metrics, new_rows = [], set()
-    for column in frame.columns:
-        logged = {m.step for m in client.get_metric_history(child_id, str(column))}
+    for column in map(str, frame.columns):
+        if column not in logged:
+            logged[column] = {m.step for m in client.get_metric_history(child_id, column)}
+        have = logged[column]
         for row, (step, value, stamp) in enumerate(zip(steps, frame[column].tolist(), stamps)):
-            if step in logged or value is None or math.isnan(value):
+            if step in have or value is None or math.isnan(value):
                 continue
-            metrics.append(Metric(str(column), float(value), stamp, int(step)))
+            metrics.append(Metric(column, float(value), stamp, int(step)))
             new_rows.add(row)
     for chunk in _chunks(metrics, MLFLOW_BATCH):
         client.log_batch(child_id, metrics=chunk)
+    for metric in metrics:
+        logged[metric.key].add(metric.step)
     return len(new_rows), len(frame) - len(new_rows)
+
+
+# -- live tracking: `pggbench run --track mlflow` -------------------------------------------------
+
+TRACKERS = ("mlflow",)
+CLOSE_WAIT_S = 60.0        # at the run's end, how long the driver waits for MLflow to catch up
+INTERRUPTED_WAIT_S = 10.0  # the same after Ctrl-C or a driver error
+
+
+def check_tracker(track: str) -> None:
+    """`run --track`'s check before anything is written: ExportError (one line) for an unknown
+    tracker or a missing extra. Whether the tracker answers is not checked here: one that does
+    not is a warning once the run has started, never a reason not to train."""
+    if track not in TRACKERS:
+        raise ExportError(f"unknown --track '{track}'; valid choices: {', '.join(TRACKERS)}")
+    try:
+        import mlflow  # noqa: F401
+        from mlflow.tracking import MlflowClient  # noqa: F401
+    except ImportError as err:
+        raise _missing_extra("mlflow", err, "--track") from None
+
+
+class LiveTracker:
+    """`pggbench run --track mlflow`: each epoch into MLflow as soon as the driver sees it.
+
+    The driver (grid.run_cells) already reads every cell's metrics.csv twice a second for its
+    progress, whichever backend runs the cells; its events ("start", "epoch", "end") come here.
+    A thread of the driver does the MLflow work, with export's mapping: the parent run, a
+    nested run per cell made when the cell starts, its tags and params, and for each event the
+    rows of metrics.csv whose step MLflow lacks (the steps logged are kept, so an epoch costs one
+    log_batch). When the run ends (or is interrupted) the thread exports the run as
+    `pggbench export` does, so the MLflow content is what an export of the finished run gives,
+    and a later export adds nothing. Neither the cells (other processes, which know nothing of
+    this) nor the driver's loop ever wait on MLflow. The first failure is passed to `warn` once
+    and ends the tracking; the run goes on.
+    """
+
+    def __init__(self, run_dir: Path, tracking_uri: str | None, experiment: str,
+                 warn: Callable[[str], None], report_dir: Path | None = None):
+        self.run_dir = Path(run_dir)
+        self.uri = resolved_tracking_uri(tracking_uri)
+        self.experiment = experiment
+        self.report_dir = report_dir
+        self.lines: list[str] = []  # what the command prints when the run ends
+        self.failed = False
+        self._warn = warn
+        self._warned = threading.Lock()
+        self._notes: list[str] = []
+        self._logged: dict[str, dict[str, set[int]]] = {}  # per cell folder and metric: steps
+        self._status: dict[str, str] = {}
+        self._epochs = 0
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name="pggbench-track", daemon=True)
+
+    def __enter__(self) -> LiveTracker:
+        self._events.put(("open", None))
+        self._thread.start()
+        return self
+
+    def on_event(self, kind: str, cell: dict) -> None:
+        """grid.run_cells's on_event: queued, never waits, never raises."""
+        if not self.failed:
+            self._events.put((kind, dict(cell)))
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._events.put(("close", None))
+        self._events.put(None)
+        wait_s = CLOSE_WAIT_S if exc_type is None else INTERRUPTED_WAIT_S
+        self._thread.join(wait_s)
+        if self._thread.is_alive():
+            self._fail_once(f"MLflow at {self.uri} had not caught up {wait_s:.0f} s after the "
+                            "run ended")
+
+    def _fail_once(self, reason: str) -> None:
+        self.failed = True
+        if self._warned.acquire(blocking=False):
+            self._warn(reason)
+
+    def _work(self) -> None:
+        from mlflow.entities import Metric, Param, RunTag
+        from mlflow.exceptions import MlflowException
+
+        self._types = (Metric, Param, RunTag)
+        with _quiet_mlflow():
+            while (item := self._events.get()) is not None:
+                if self.failed:
+                    continue
+                try:
+                    self._handle(*item)
+                except ExportError as err:
+                    self._fail_once(str(err))
+                except MlflowException as err:
+                    self._fail_once(f"MLflow at {self.uri}: {_one_line(err.message)}")
+                except Exception as err:  # noqa: BLE001 - a tracker never stops the run
+                    self._fail_once(f"MLflow at {self.uri}: {type(err).__name__}: "
+                                    f"{_one_line(err)}")
+
+    def _handle(self, kind: str, cell: dict | None) -> None:
+        from mlflow.tracking import MlflowClient
+
+        Metric, Param, RunTag = self._types
+        if kind == "open":
+            _check_server(self.uri)
+            self.data = read_export_run(self.run_dir, active=True)
+            _refuse_inside_run(self.uri, self.data)
+            self.client = MlflowClient(tracking_uri=self.uri)
+            self.experiment_id = _experiment_id(self.client, self.experiment)
+            self.parent_id, self.children = _parent_run(
+                self.client, self.data, self.experiment_id, self._notes, RunTag)
+            _set_status(self.client, self.client.get_run(self.parent_id), "running", None)
+            for known in self.data.cells:  # finished ones, and those tracked before (--resume)
+                if known.status == "done" or known.folder in self.children:
+                    self._sync(known, end=known.status == "done")
+        elif kind == "close":
+            data = read_export_run(self.run_dir, active=False)  # nobody trains it any more
+            done = _export_mlflow(self.client, data, self.uri, self.experiment, self.report_dir,
+                                  Metric, Param, RunTag)
+            head = (f"tracked run {data.id} live in MLflow experiment '{self.experiment}' at "
+                    f"{self.uri} (parent run {done.parent_run}): {done.cells} cell(s), "
+                    f"{self._epochs + done.epochs_new} epoch(s) logged")
+            self.lines = [head, *dict.fromkeys(self._notes + done.notes),
+                          f"open it with: {done.open_command}"]
+        else:  # start, epoch, end: the cell as the driver's record has it now
+            self._sync(read_export_cell(self.run_dir, self.data.record, cell,
+                                        self.data.created_ms, active=True), end=kind == "end")
+
+    def _sync(self, cell: CellData, end: bool) -> None:
+        Metric, Param, RunTag = self._types
+        # config.json appears a moment after the cell has started: params wait for it
+        child_id = _cell_run(self.client, self.data, cell, self.experiment_id, self.parent_id,
+                             self.children, self._notes, Param, RunTag,
+                             params=(cell.path / "config.json").is_file())
+        added, _ = _cell_metrics(self.client, child_id, cell, Metric,
+                                 self._logged.setdefault(cell.folder, {}))
+        self._epochs += added
+        if end:
+            _cell_end(self.client, child_id, cell)
+        elif self._status.get(cell.folder) != cell.status:
+            _set_status(self.client, self.client.get_run(child_id), cell.status, None)
+        self._status[cell.folder] = cell.status
 
 
 # -- TensorBoard ----------------------------------------------------------------------------------
