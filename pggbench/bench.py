@@ -1,4 +1,5 @@
-"""Throughput against the machine's limits: physics, collection, learner, end to end, two cells.
+"""Throughput against the machine's limits: physics, collection, learner, end to end, two cells,
+and from those what the paper's Figure 3 would take on this machine (figure3_estimate()).
 
 Every figure is the median of `repeats` timed runs in this one process (two processes for the
 two-cell figure), the single-process figures taken round-robin (see interleaved()), and every
@@ -29,6 +30,14 @@ from pggbench.task import Task, load_task
 from pggbench.train import Cell, Config, make_agent, resolve_config
 
 UPDATE_TARGET_MS = 6.0
+
+# The paper's Figure 3 (Kuang, Vogiatzis, Faria): both hand tasks x DDPG, DDPG+HER, DDPG+HER+PGG
+# x 5 seeds, each cell at its task file's paper preset (200 epochs of 50 cycles x 2 episodes of
+# 100 steps, 40 updates a cycle, 10 test episodes).
+FIGURE3_TASKS = ("hand-egg-rotate-easy", "hand-egg-rotate-hard")
+FIGURE3_METHODS = ("ddpg", "her", "pgg")
+FIGURE3_SEEDS = 5
+FIGURE3_PRESET = "paper"
 
 
 def _median_of(repeats: int, measure) -> float:
@@ -163,6 +172,20 @@ def training_meter(task: Task, config: Config, stack: ExitStack,
     return measure
 
 
+def evaluation_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[], float]:
+    """Seconds of one epoch's evaluation (test_rollouts deterministic episodes, as
+    Cell.evaluate runs them: once per batch size where the start is fixed)."""
+    cell = Cell(task, "her", 0, config)
+    stack.callback(cell.close)
+
+    def measure() -> float:
+        start = time.perf_counter()
+        cell.evaluate()
+        return time.perf_counter() - start
+
+    return measure
+
+
 def interleaved(meters: dict[str, Callable[[], float]], repeats: int) -> dict[str, float]:
     """Median of `repeats` runs of each meter, taken round-robin: on a shared, noisy machine a
     slow spell then touches every figure, not only the one measured during it, so the ratios
@@ -228,9 +251,53 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
         cell.close()
 
 
+def figure3_estimate(result: dict, cells_at_once: int) -> dict:
+    """Wall time of the whole Figure 3 on this machine, from result's measured figures.
+
+    A cell's epoch takes its training steps at the measured end-to-end rate plus the measured
+    evaluation; every cell (DDPG, HER and PGG alike) at the PGG cell's rate, the Hard task at
+    the measured task's. `cells_at_once` cells run side by side, each slowed by the measured
+    two-cells-in-two-processes scaling (two_cells_vs_one / 2, also for more than two cells),
+    or by nothing where that was not measured (an optimistic assumption, said so) or one cell
+    runs at a time. Checkpoints are not counted. A cell is never
+    split, so the cells are laid out on the slots as a run's workers take them
+    (grid.makespan). The physics-only floor: the training steps alone, each cell's at one
+    core's physics bound and `cells_at_once` cells at once without slowing each other: no
+    learner, no evaluation, no Python."""
+    from pggbench.grid import makespan
+
+    measured = "two_cells_vs_one" in result and cells_at_once > 1
+    efficiency = result["two_cells_vs_one"] / 2 if measured else 1.0
+    cell_s, floor_s, budgets = [], [], {}
+    for name in FIGURE3_TASKS:
+        task = load_task(name)
+        budget = task.presets[FIGURE3_PRESET]
+        steps = budget.epochs * budget.cycles * budget.rollouts * task.env.episode_length
+        budgets[name] = {**budget.model_dump(), "episode_length": task.env.episode_length,
+                         "env_steps_per_cell": steps}
+        epoch_s = (budget.cycles * budget.rollouts * task.env.episode_length
+                   / result["training_steps_per_s"] + result["evaluation_s"])
+        for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS):
+            cell_s.append(budget.epochs * epoch_s / efficiency)
+            floor_s.append(steps / result["physics_bound_steps_per_s"])
+    return {
+        "tasks": list(FIGURE3_TASKS), "methods": list(FIGURE3_METHODS),
+        "seeds": FIGURE3_SEEDS, "preset": FIGURE3_PRESET, "budgets": budgets,
+        "cells": len(cell_s), "cells_at_once": cells_at_once,
+        "rate_of": {"task": result["task"], "preset": result["preset"]},
+        "rate_is_figure3s": result["task"] in FIGURE3_TASKS and result["preset"] == FIGURE3_PRESET,
+        "per_cell_scaling": efficiency,
+        "per_cell_scaling_measured": measured,
+        "estimate_s": makespan(cell_s, cells_at_once),
+        "physics_floor_s": makespan(floor_s, cells_at_once),
+    }
+
+
 def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = None,
-              repeats: int = 5, parallel: bool = True, memory: bool = True) -> dict:
-    """All figures for one task; see the module docstring."""
+              repeats: int = 5, parallel: bool = True, memory: bool = True,
+              cells_at_once: int | None = None) -> dict:
+    """All figures for one task; see the module docstring. cells_at_once: how many cells the
+    Figure 3 estimate runs side by side (default: the machine's cores)."""
     task = load_task(task_name)
     config = resolve_config(task, preset, overrides or {})
     actions = recorded_actions(task, config)
@@ -241,18 +308,20 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
             "collection": collection_meter(task, config, stack),
             "update": update_meter(task, config, stack),
             "training": training_meter(task, config, stack),
+            "evaluation": evaluation_meter(task, config, stack),
         }, repeats)
     T = task.env.episode_length
-    physics, env_path, collection, update, training = (
-        figures[k] for k in ("physics", "env_path", "collection", "update", "training"))
+    physics, env_path, collection, update, training, evaluation = (
+        figures[k] for k in ("physics", "env_path", "collection", "update", "training",
+                             "evaluation"))
     steps_per_update = config.rollouts * T / max(config.batches, 1)
     # what the end-to-end rate would be if each part ran at its measured speed, back to back
     bound = 1.0 / (1.0 / collection + update / steps_per_update) if config.batches else collection
     result = {
         "task": task.name, "preset": preset, "repeats": repeats,
         "config": {k: v for k, v in dataclasses.asdict(config).items()
-                   if k in ("hidden", "batch_size", "rollouts", "batches", "precision",
-                            "env_threads", "torch_threads", "device")},
+                   if k in ("hidden", "batch_size", "rollouts", "batches", "test_rollouts",
+                            "precision", "env_threads", "torch_threads", "device")},
         "cpus": os.cpu_count(),
         "physics_bound_steps_per_s": 1.0 / physics,
         "env_path_steps_per_s": 1.0 / env_path,
@@ -265,6 +334,7 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         "updates_per_env_step": 1.0 / steps_per_update,
         "training_steps_per_s": training,
         "training_vs_parts": training / bound,
+        "evaluation_s": evaluation,
     }
     if parallel:
         two = two_cells_steps_per_s(task, config, repeats=repeats)
@@ -275,6 +345,7 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
     if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
         with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
             result.update(pool.submit(full_buffer_figures, task, config).result())
+    result["figure3"] = figure3_estimate(result, cells_at_once or os.cpu_count() or 1)
     return result
 
 
@@ -301,6 +372,8 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
          f"{result['training_steps_per_s']:,.0f} steps/s",
          f"{result['training_vs_parts']:.0%} of its parts back to back"),
     ]
+    rows.append((f"evaluation ({result['config']['test_rollouts']} test episodes)",
+                 f"{result['evaluation_s']:.3f} s an epoch", ""))
     if "two_cells_vs_one" in result:
         rows.append(("two cells in two processes", f"{result['two_cells_steps_per_s']:,.0f} steps/s",
                      f"{result['two_cells_vs_one']:.2f}x one cell's "
@@ -312,7 +385,34 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
         rows.append(("checkpoint with a full buffer: first / each epoch after",
                      f"{result['checkpoint_whole_buffer_s']:.2f} s / "
                      f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
+    rows += figure3_rows(result["figure3"])
     return rows
+
+
+def _duration(seconds: float) -> str:
+    hours = seconds / 3600
+    return f"{hours:,.1f} h" + (f" ({hours / 24:,.1f} days)" if hours >= 48 else "")
+
+
+def figure3_rows(estimate: dict) -> list[tuple[str, str, str]]:
+    budget = estimate["budgets"][estimate["tasks"][0]]
+    rate = estimate["rate_of"]
+    source = f"{rate['task']} {rate['preset']}'s measured rate"
+    if not estimate["rate_is_figure3s"]:
+        source += (f", NOT the hand task's: bench --task {estimate['tasks'][0]} --preset "
+                   f"{estimate['preset']} measures that")
+    scaling = (f"a cell side by side at {estimate['per_cell_scaling']:.2f}x its lone rate "
+               "(two cells measured)" if estimate["per_cell_scaling_measured"] else
+               "side by side assumed to cost nothing (not measured; --parallel measures it)")
+    what = (f"{estimate['cells']} cells x {budget['epochs']} epochs x {budget['cycles']} cycles x "
+            f"{budget['rollouts']} x {budget['episode_length']} steps, "
+            f"{estimate['cells_at_once']} cells at once")
+    return [
+        (f"Figure 3 at the paper's budget ({what})", _duration(estimate["estimate_s"]),
+         f"at {source}; {scaling}"),
+        ("Figure 3, physics-only floor (training steps at the physics bound)",
+         _duration(estimate["physics_floor_s"]), "no learner, no evaluation, perfect scaling"),
+    ]
 
 
 def to_json(result: dict) -> str:

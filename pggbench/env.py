@@ -62,6 +62,22 @@ class TaskEnv:
         meters that time the physics alone (pggbench bench)."""
         return self._env
 
+    @property
+    def fixed_start(self) -> bool:
+        """Every reset puts the simulation in one and the same state, whatever came before, and
+        a step is a function of that state and the action alone: episodes given the same
+        actions are the same to the last bit. True only for the envs whose reset and step have
+        been read for it: the hand with both randomisations off on pggbench's own stepper (a
+        reset after the first copies MuJoCo's whole integration state of the first), and a
+        Fetch env without an object (its reset is mj_resetData and the initial qpos, qvel;
+        the object envs draw the object's position). The env's random stream still draws
+        the env's own goal at a reset, which single-goal tasks ignore."""
+        if self._fast is not None:
+            return self.task.single_goal and self._fast.fixed_start
+        from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
+
+        return isinstance(self._env, MujocoFetchEnv) and not self._env.has_object
+
     def _goal_of(self, raw: np.ndarray) -> np.ndarray:
         if self.task.goal.kind == "orientation":
             return np.asarray(raw[3:7], dtype=np.float64)
@@ -121,7 +137,7 @@ def original_target(task: Task, initial: Step) -> np.ndarray | None:
     if spec.goal is not None:
         return np.asarray(spec.goal, dtype=np.float64)
     # world-frame rotation of the initial orientation: q_target = q(axis, angle) * q_initial
-    target = quat_mul(quat_about_axis(spec.axis, spec.angle), initial.achieved_goal)
+    target = multiply(about_axis(spec.axis, spec.angle), initial.achieved_goal)
     return target / np.linalg.norm(target)
 
 

@@ -29,6 +29,10 @@ from pggbench.replay import Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError
 
+# Evaluation simulates one episode where all of them are the same (Cell.evaluate); False runs
+# every episode, the numbers unchanged (tests/test_train.py compares the two).
+EVAL_SHORTCUT = True
+
 
 def make_agent(env: TaskEnv, config: Config) -> DDPG:
     """A DDPG learner sized for env, with config's hyperparameters."""
@@ -152,12 +156,34 @@ class Cell:
         return row
 
     def evaluate(self) -> list[Episode]:
-        """test_rollouts deterministic episodes pursuing the original target."""
+        """test_rollouts deterministic episodes pursuing the original target, in batches of
+        the test envs (the last batch smaller when rollouts does not divide test_rollouts).
+
+        With one target and a fixed start (TaskEnv.fixed_start) every batch of a size is the
+        same batch, and within a batch every env's episode is the first env's: so one episode
+        is simulated per batch size (one, or two with a smaller last batch) and counted as many
+        times as it occurs (runs/README.md, under eval_episodes.csv). The envs are still reset
+        as often as before, so their random streams end where they did, and the actor still
+        sees whole batches.
+        """
+        replicas = (EVAL_SHORTCUT and self.target is not None
+                    and all(env.fixed_start for env in self.test_envs))
         episodes: list[Episode] = []
+        simulated: dict[int, list[Episode]] = {}  # batch size -> that batch's episodes
         while len(episodes) < self.config.test_rollouts:
             envs = self.test_envs[: self.config.test_rollouts - len(episodes)]
-            episodes += collect(envs, self.agent, [self.target] * len(envs), self.T, self.rng,
-                                exploration=None, threads=self.threads)
+            if len(envs) in simulated:
+                batch = simulated[len(envs)]
+                for env in envs:
+                    if not np.array_equal(env.reset().observation, batch[0].observations[0]):
+                        raise RuntimeError(f"task {self.task.name}: a test env's reset left its "
+                                           "fixed start; TaskEnv.fixed_start is wrong for it")
+            else:
+                batch = collect(envs, self.agent, [self.target] * len(envs), self.T, self.rng,
+                                exploration=None, threads=self.threads, replicas=replicas)
+                if replicas:
+                    simulated[len(envs)] = batch
+            episodes += batch
         return episodes
 
     # -- files and state ------------------------------------------------------------------------
@@ -247,8 +273,8 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
         if checkpoint.exists(cell_dir):
             checkpoint.load(cell, cell_dir)
             cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
-        else:
-            write_json(cell_dir / "config.json", cell.describe())
+        # rewritten on a resume too: --epochs N extends the cell, and config.json says so
+        write_json(cell_dir / "config.json", cell.describe())
         while cell.epoch < config.epochs:
             row = cell.run_epoch()
             checkpoint.save(cell, cell_dir)

@@ -1,10 +1,15 @@
 """`pggbench bench` on the cheap task: the figures it writes and how they relate."""
 
 import json
+import re
+import tomllib
+from pathlib import Path
 
 from pytest import approx
 
 from helpers import error_line, invoke
+
+TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
 def test_bench_writes_consistent_figures(tmp_path):
@@ -14,17 +19,42 @@ def test_bench_writes_consistent_figures(tmp_path):
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
     assert (figures["task"], figures["preset"], figures["repeats"]) == ("fetch-reach-far", "quick", 2)
-    assert figures["config"]["hidden"] == [64, 64]  # the task file's networks
-    # quick preset: 40 updates per 2 episodes of 50 steps
-    assert figures["updates_per_env_step"] == 40 / (2 * 50)
-    physics = figures["physics_bound_steps_per_s"]
-    assert figures["env_path_vs_physics"] == approx(figures["env_path_steps_per_s"] / physics)
-    assert figures["collection_vs_physics"] == approx(figures["collection_steps_per_s"] / physics)
-    assert figures["updates_per_s"] * figures["update_ms"] == approx(1e3)
-    assert figures["update_vs_target_6ms"] == approx(6.0 / figures["update_ms"])
-    parts = 1 / (1 / figures["collection_steps_per_s"]
-                 + figures["update_ms"] / 1e3 * figures["updates_per_env_step"])
-    assert figures["training_vs_parts"] == approx(figures["training_steps_per_s"] / parts)
+    # the budget as the task file writes it, read here without pggbench
+    spec = tomllib.loads((TASKS / "fetch-reach-far.toml").read_text())
+    quick = spec["presets"]["quick"]
+    assert figures["config"]["hidden"] == spec["learner"]["hidden"]
+    assert figures["updates_per_env_step"] == \
+        quick["batches"] / (quick["rollouts"] * spec["env"]["episode_length"])
+    # the terminal table shows the file's figures
+    printed = re.search(r"learner update .*?([0-9.]+) ms \(([0-9,]+)/s\)", result.output)
+    assert printed, result.output
+    assert float(printed.group(1)) == approx(figures["update_ms"], abs=0.005)
+    assert float(printed.group(2).replace(",", "")) == approx(figures["updates_per_s"], abs=0.5)
+    training = re.search(r"training, end to end .*?([0-9,]+) steps/s", result.output)
+    assert float(training.group(1).replace(",", "")) == \
+        approx(figures["training_steps_per_s"], abs=0.5)
+    # Figure 3: 2 hand tasks x 3 methods x 5 seeds at the hand task file's paper budget, from
+    # this run's own rates: 2,000,000 training steps a cell at the end-to-end rate, plus the
+    # measured evaluation each epoch; the cells one per core, whole, with no measured scaling
+    # (--no-parallel) nothing taken off; the floor: the training steps at the physics bound
+    hand = tomllib.loads((TASKS / "hand-egg-rotate-easy.toml").read_text())
+    paper, T = hand["presets"]["paper"], hand["env"]["episode_length"]
+    cells, at_once = 2 * 3 * 5, figures["cpus"]
+    rounds = -(-cells // at_once)
+    steps_per_epoch = paper["cycles"] * paper["rollouts"] * T
+    epoch_s = steps_per_epoch / figures["training_steps_per_s"] + figures["evaluation_s"]
+    estimate = figures["figure3"]
+    assert (estimate["cells"], estimate["cells_at_once"]) == (cells, at_once)
+    assert estimate["estimate_s"] == approx(rounds * paper["epochs"] * epoch_s)
+    assert estimate["physics_floor_s"] == approx(
+        rounds * paper["epochs"] * steps_per_epoch / figures["physics_bound_steps_per_s"])
+    # measured on the cheap task, and the table says so beside the figure it prints
+    assert not estimate["rate_is_figure3s"]
+    printed = re.search(r"Figure 3 at the paper's[^\n]*?([0-9,.]+) h ", result.output)
+    assert printed, result.output
+    assert float(printed.group(1).replace(",", "")) == approx(estimate["estimate_s"] / 3600,
+                                                              abs=0.05)
+    assert "NOT" in result.output
     # figures only, never compared with each other by speed: timings are not for tests
     assert figures["training_steps_per_s"] > 0 and figures["collection_steps_per_s"] > 0
     assert "two_cells_vs_one" not in figures and "full_buffer_rss_mb" not in figures
@@ -36,3 +66,19 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
     assert result.exit_code == 2
     assert error_line(result) == "error: unknown precision 'fp16'; valid: fp32, bf16"
     assert not (tmp_path / "x.json").exists()
+
+
+def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
+    from pggbench.bench import figure3_estimate, figure3_rows
+
+    measured = {"task": "hand-egg-rotate-easy", "preset": "paper", "training_steps_per_s": 250.0,
+                "evaluation_s": 0.5, "physics_bound_steps_per_s": 1500.0,
+                "two_cells_vs_one": 1.6}
+    estimate = figure3_estimate(measured, cells_at_once=4)
+    # 30 cells on 4 slots: 8 rounds; a cell 200 x (10,000 / 250 + 0.5) s, each at 1.6 / 2 speed
+    assert estimate["estimate_s"] == approx(8 * 200 * (10_000 / 250 + 0.5) / 0.8)
+    assert estimate["physics_floor_s"] == approx(8 * 2_000_000 / 1500)
+    assert estimate["rate_is_figure3s"] and estimate["per_cell_scaling_measured"]
+    assert estimate["budgets"]["hand-egg-rotate-hard"]["env_steps_per_cell"] == 2_000_000
+    (_, value, against), _ = figure3_rows(estimate)
+    assert value == "22.5 h" and "NOT" not in against and "0.80x" in against

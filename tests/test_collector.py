@@ -53,3 +53,39 @@ def test_threads_change_nothing_and_evaluation_is_deterministic():
     first = collect(envs[:1], agent, [target], 10, np.random.default_rng(0), None)[0]
     again = collect(envs[:1], agent, [target], 10, np.random.default_rng(99), None)[0]
     assert np.array_equal(first.actions, again.actions)
+
+
+def test_replicas_that_diverge_catch_up_to_the_same_episodes(monkeypatch):
+    """With replicas, an env given the first env's action is not stepped; one whose action
+    differs (here forced at step 3) replays the first env's actions and steps on its own."""
+    _, envs, agent, target = setup(3)
+    stepped = []
+    step = TaskEnv.step
+    monkeypatch.setattr(TaskEnv, "step", lambda env, u: stepped.append(env) or step(env, u))
+    policy = agent.policy
+
+    def diverging(goals):
+        act, t = policy(goals), [0]
+
+        def forced(observations):
+            u = act(observations)
+            if t[0] == 3:
+                u[2] = -u[2]
+            t[0] += 1
+            return u
+
+        return forced
+
+    agent.policy = diverging
+    plain = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None)
+    stepped.clear()
+    replicated = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None,
+                         replicas=True)
+    # the first env 8 steps; the second none, a replica throughout; the third 3 + 5
+    assert [sum(e is env for e in stepped) for env in envs] == [8, 0, 8]
+    for a, b in zip(plain, replicated):
+        assert np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.observations, b.observations)
+        assert np.array_equal(a.achieved_goals, b.achieved_goals)
+    assert np.array_equal(plain[0].observations, plain[1].observations)  # a replica throughout
+    assert not np.array_equal(plain[0].observations, plain[2].observations)

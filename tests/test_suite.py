@@ -40,6 +40,8 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
     extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
     assert extended.exit_code == 0, extended.output
     assert list(pd.read_csv(metrics)["epoch"]) == [1, 2, 3]
+    config = json.loads((metrics.parent / "config.json").read_text())
+    assert config["config"]["epochs"] == 3  # the cell's own record of its budget, extended
     record = json.loads((runs / "a" / "run.json").read_text())
     assert record["config"]["tasks"]["tiny"]["epochs"] == 3 and len(record["segments"]) == 2
 

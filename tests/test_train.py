@@ -102,3 +102,95 @@ def test_an_old_checkpoint_format_is_refused_clearly(tmp_path):
     torch.save(state, tmp_path / "checkpoint.pt")
     with pytest.raises(ValueError, match="format 1, this pggbench reads format 2"):
         train_cell(task, "her", seed=0, config=tiny(task, epochs=2), cell_dir=tmp_path)
+
+
+def count_env_steps(monkeypatch) -> list[int]:
+    """Every TaskEnv.step from now on adds one to the returned counter's single item."""
+    from pggbench.env import TaskEnv
+
+    counter, step = [0], TaskEnv.step
+
+    def counted(env, action):
+        counter[0] += 1
+        return step(env, action)
+
+    monkeypatch.setattr(TaskEnv, "step", counted)
+    return counter
+
+
+@pytest.mark.parametrize("task_name", ["fetch-reach-far", "hand-egg-rotate-easy"])
+def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path, monkeypatch,
+                                                                       task_name):
+    """Both tasks start every episode in one state: with the shortcut, evaluation simulates
+    one episode per batch size, and every file is the same as when it simulates them all."""
+    from pggbench import train
+
+    task = load_task(task_name)
+    # 2 test envs, 5 episodes: batches of 2, 2 and 1, and a batch of one rounds differently
+    config = tiny(task, epochs=1, test_rollouts=5)
+    steps = count_env_steps(monkeypatch)
+    counted = {}
+    for shortcut in (False, True):
+        monkeypatch.setattr(train, "EVAL_SHORTCUT", shortcut)
+        steps[0] = 0
+        train_cell(task, "pgg", seed=0, config=config, cell_dir=tmp_path / str(shortcut))
+        counted[shortcut] = steps[0]
+    slow, fast = tmp_path / "False", tmp_path / "True"
+    for name in ("eval_episodes.csv", "eval_paths.csv", "cycles.csv", "config.json"):
+        assert (slow / name).read_bytes() == (fast / name).read_bytes(), name
+    a, b = (pd.read_csv(d / "metrics.csv").drop(columns=CLOCK_COLUMNS) for d in (slow, fast))
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    episodes = pd.read_csv(fast / "eval_episodes.csv")
+    assert list(episodes["episode"]) == [0, 1, 2, 3, 4]
+    T = task.env.episode_length
+    training = config.cycles * config.rollouts * T
+    assert counted == {False: training + 5 * T, True: training + 2 * T}
+
+
+def test_a_task_without_a_fixed_start_simulates_every_evaluation_episode(tmp_path,
+                                                                         monkeypatch):
+    """FetchPush draws the object's position at each reset: no shortcut, every episode runs."""
+    from pggbench.train import Cell
+
+    path = tmp_path / "push.toml"
+    path.write_text('''name = "push"
+description = "FetchPush with one fixed target for the object"
+[env]
+id = "FetchPush-v4"
+episode_length = 4
+[goal]
+kind = "position"
+distance = "euclidean"
+threshold = 0.05
+[target]
+goal = [1.3, 0.75, 0.42]
+[presets.quick]
+epochs = 1
+cycles = 1
+rollouts = 2
+batches = 1
+test_rollouts = 3
+[presets.paper]
+epochs = 1
+cycles = 1
+rollouts = 2
+batches = 1
+test_rollouts = 3
+''')
+    task = load_task(path)
+    cell = Cell(task, "ddpg", 0, resolve_config(task, "quick"))
+    try:
+        assert not any(env.fixed_start for env in cell.test_envs)
+        steps = count_env_steps(monkeypatch)
+        episodes = cell.evaluate()
+        assert steps[0] == 3 * 4
+        starts = {tuple(e.achieved_goals[0]) for e in episodes}
+        assert len(starts) == 3  # three object positions: three different episodes
+    finally:
+        cell.close()
+    reach = load_task("fetch-reach-far")
+    cell = Cell(reach, "ddpg", 0, resolve_config(reach, "quick"))
+    try:
+        assert all(env.fixed_start for env in cell.test_envs)
+    finally:
+        cell.close()
