@@ -253,34 +253,46 @@ def _report_command(data: Dataset, reps: int) -> str:
 def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
     """The report's content, in reading order: the paper's figure and the results table, the
     statistics, how to read them, the goal progression, the seeds, and how to reproduce it all."""
-    data, summary = report.data, report.summary
-    several = len(data.tasks) > 1
-
-    def one_task(frame: pd.DataFrame) -> pd.DataFrame:
-        """frame without its task column where the report holds one task (it is the heading)."""
-        return frame if several or "task" not in frame.columns else frame.drop(columns="task")
-
+    data = report.data
     blocks = [Block("h1", TITLE + " + ".join(r.id for r in data.runs)),
               Block("p", _intro(report))]
     if (data.cells["status"] != "done").any():
         blocks.append(Block("note", prose("intro not done",
                                           counts=status_counts(data.cells["status"]))))
+    return (blocks + _results_blocks(report, reps, figure_names)
+            + _statistics_blocks(report, reps, figure_names)
+            + _progression_blocks(figure_names) + _seeds_blocks(report)
+            + _reproduce_blocks(report, reps))
 
+
+def _one_task(report: Report, frame: pd.DataFrame) -> pd.DataFrame:
+    """frame without its task column where the report holds one task (it is the heading)."""
+    if len(report.data.tasks) > 1 or "task" not in frame.columns:
+        return frame
+    return frame.drop(columns="task")
+
+
+def _figure(report: Report, name: str, reps: int, figure_names: list[str]) -> Block:
+    """A figure with its caption; hatched bars explained where fewer than 3 seeds stand
+    behind an interval or a pair."""
+    summary, comparisons = report.summary, report.comparisons
     few = {"intervals": bool(((summary["n"] > 0) & (summary["n"] < 3)).any()),
-           "improvement": bool(len(report.comparisons)) and bool(
-               (report.comparisons[["n_a", "n_b"]].min(axis=1) < 3).any())}
+           "improvement": bool(len(comparisons)) and bool(
+               (comparisons[["n_a", "n_b"]].min(axis=1) < 3).any())}
+    hatched = prose(f"hatched {'pairs' if name == 'improvement' else 'intervals'}") + " " \
+        if few.get(name) else ""
+    return Block("figure", prose(f"figure {name}", reps=f"{reps:,}", hatched=hatched),
+                 figure=name, wide=name in ("distance_steps", "success") and (
+                     len(report.data.tasks) > 1 or "success" not in figure_names))
 
-    def figure(name: str) -> Block:
-        hatched = prose(f"hatched {'pairs' if name == 'improvement' else 'intervals'}") + " " \
-            if few.get(name) else ""
-        return Block("figure", prose(f"figure {name}", reps=f"{reps:,}", hatched=hatched),
-                     figure=name, wide=name in ("distance_steps", "success") and (
-                         several or "success" not in figure_names))
 
-    # the paper's figure and its numbers
-    blocks.append(Block("h2", "Results"))
-    blocks.append(Block("grid", children=[figure(n) for n in ("distance_steps", "success")
-                                          if n in figure_names]))
+def _results_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
+    """The paper's figure and its numbers, then the notes on fewer seeds or less training."""
+    data, summary = report.data, report.summary
+    blocks = [Block("h2", "Results"),
+              Block("grid", children=[_figure(report, n, reps, figure_names)
+                                      for n in ("distance_steps", "success")
+                                      if n in figure_names])]
     if "success" not in figure_names:
         blocks.append(Block("p", prose("no success figure")))
     blocks.append(Block("p", prose("results")))
@@ -290,15 +302,19 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
                    Block("table", table=results_display(summary[summary["task"] == task],
                                                         data.unit(task)))]
     # where fewer seeds or less training stand behind a number: read before the numbers
-    blocks += [Block("note", note) for note in report.notes]
+    return blocks + [Block("note", note) for note in report.notes]
 
-    # the statistics
-    blocks += [Block("h2", "Statistics"), Block("p", prose("statistics", reps=f"{reps:,}")),
-               Block("grid", children=[figure(n) for n in ("intervals", "improvement")
-                                       if n in figure_names])]
+
+def _statistics_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
+    """Intervals and probabilities of improvement, their tables, and how to read them."""
+    data, summary = report.data, report.summary
+    blocks = [Block("h2", "Statistics"), Block("p", prose("statistics", reps=f"{reps:,}")),
+              Block("grid", children=[_figure(report, n, reps, figure_names)
+                                      for n in ("intervals", "improvement")
+                                      if n in figure_names])]
     blocks += _statistics_notes(report)
     for task in data.tasks:
-        if several:
+        if len(data.tasks) > 1:
             blocks.append(Block("h3", task))
         blocks.append(Block("table", table=intervals_display(summary[summary["task"] == task],
                                                              data.unit(task)), wrap=("note",)))
@@ -308,40 +324,50 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
     if len(report.across_tasks):
         blocks += [Block("h3", "Across tasks"), Block("p", prose("across tasks")),
                    Block("table", table=across_tasks_display(report.across_tasks))]
-    blocks += [Block("h2", "How to read it"), Block("list", items=_how_to_read(report, reps))]
+    return blocks + [Block("h2", "How to read it"),
+                     Block("list", items=_how_to_read(report, reps))]
 
-    # what the goal strategies pursued
-    blocks.append(Block("h2", "Goal progression"))
-    if "pursued_goals" in figure_names:
-        blocks.append(Block("grid", children=[Block("figure", prose("figure pursued_goals"),
-                                                    figure="pursued_goals", wide=True)]))
-    else:
-        blocks.append(Block("p", prose("no pursued figure")))
 
-    # per seed
+def _progression_blocks(figure_names: list[str]) -> list[Block]:
+    """What the goal strategies pursued."""
+    if "pursued_goals" not in figure_names:
+        return [Block("h2", "Goal progression"), Block("p", prose("no pursued figure"))]
+    return [Block("h2", "Goal progression"),
+            Block("grid", children=[Block("figure", prose("figure pursued_goals"),
+                                          figure="pursued_goals", wide=True)])]
+
+
+def _seeds_blocks(report: Report) -> list[Block]:
+    """Each seed's figures, and the cells not done."""
+    data = report.data
     wall = cell_wall_times(data.metrics)
-    blocks += [Block("h2", "Seeds"), Block("p", prose("seeds"))]
+    blocks = [Block("h2", "Seeds"), Block("p", prose("seeds"))]
     for task in data.tasks:
-        if several:
+        if len(data.tasks) > 1:
             blocks.append(Block("h3", task))
         blocks.append(Block("table", table=seeds_display(
             report.seeds[report.seeds["task"] == task], data.unit(task), wall)))
     unfinished = unfinished_display(report.seeds)
     if len(unfinished):
         blocks += [Block("h3", "Cells not done"), Block("p", prose("cells not done")),
-                   Block("table", table=one_task(unfinished), wrap=("error",))]
+                   Block("table", table=_one_task(report, unfinished), wrap=("error",))]
+    return blocks
 
-    # how to make it again
-    blocks += [Block("h2", "Reproduce"), Block("p", prose("reproduce")),
-               Block("code", _report_command(data, reps))]
+
+def _reproduce_blocks(report: Report, reps: int) -> list[Block]:
+    """How to make it again: the commands, the budget, the wall time, config and versions."""
+    data = report.data
+    blocks = [Block("h2", "Reproduce"), Block("p", prose("reproduce")),
+              Block("code", _report_command(data, reps))]
     for caption, command in run_commands(data):
         blocks.append(Block("code", command, items=[caption, command]))
     budget = budget_display(data)
     if len(budget):
         blocks += [Block("h3", "Budget"), Block("p", prose("budget")),
-                   Block("table", table=one_task(budget))]
+                   Block("table", table=_one_task(report, budget))]
+    wall = cell_wall_times(data.metrics)
     blocks += [Block("h3", "Wall time"), Block("p", prose("wall time")),
-               Block("table", table=one_task(wall_time_display(report.seeds, wall)),
+               Block("table", table=_one_task(report, wall_time_display(report.seeds, wall)),
                      wrap=("note",))]
     config = config_display(data)
     side = [Block("group", children=[Block("h3", "Versions"),
@@ -349,9 +375,8 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
     if len(config):
         side.insert(0, Block("group", children=[Block("h3", "Config"),
                                                 Block("table", table=config)]))
-    blocks.append(Block("grid", children=side))
-    blocks += [Block("h2", "Files"), Block("p", prose("files"))]
-    return blocks
+    return blocks + [Block("grid", children=side), Block("h2", "Files"),
+                     Block("p", prose("files"))]
 
 
 def report_files(report: Report, reps: int) -> dict[str, str | bytes]:
