@@ -181,7 +181,10 @@ def test_resume_with_track_goes_on_in_the_same_mlflow_runs(made, tmp_path, monke
             assert [(m.step, m.value) for m in history] == expected_series(metrics, column)
         assert child.info.status == "FINISHED"
         config = json.loads((runs / "live" / folder / "config.json").read_text())
-        assert child.data.params == {k: str(v) for k, v in config["config"].items()}
+        # config.json follows --epochs; MLflow params are write-once and keep the first value
+        assert config["config"]["epochs"] == 3 and child.data.params["epochs"] == "2"
+        assert {k: v for k, v in child.data.params.items() if k != "epochs"} == \
+            {k: str(v) for k, v in config["config"].items() if k != "epochs"}
 
 
 def closed_port() -> int:
