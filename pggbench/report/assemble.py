@@ -254,6 +254,7 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
     """The report's content, in reading order: the paper's figure and the results table, the
     statistics, how to read them, the goal progression, the seeds, and how to reproduce it all."""
     data = report.data
+    wall = cell_wall_times(data.metrics)  # per cell, for the seeds and the wall time tables
     blocks = [Block("h1", TITLE + " + ".join(r.id for r in data.runs)),
               Block("p", _intro(report))]
     if (data.cells["status"] != "done").any():
@@ -261,8 +262,8 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
                                           counts=status_counts(data.cells["status"]))))
     return (blocks + _results_blocks(report, reps, figure_names)
             + _statistics_blocks(report, reps, figure_names)
-            + _progression_blocks(figure_names) + _seeds_blocks(report)
-            + _reproduce_blocks(report, reps))
+            + _progression_blocks(figure_names) + _seeds_blocks(report, wall)
+            + _reproduce_blocks(report, reps, wall))
 
 
 def _one_task(report: Report, frame: pd.DataFrame) -> pd.DataFrame:
@@ -337,10 +338,9 @@ def _progression_blocks(figure_names: list[str]) -> list[Block]:
                                           figure="pursued_goals", wide=True)])]
 
 
-def _seeds_blocks(report: Report) -> list[Block]:
+def _seeds_blocks(report: Report, wall: pd.DataFrame) -> list[Block]:
     """Each seed's figures, and the cells not done."""
     data = report.data
-    wall = cell_wall_times(data.metrics)
     blocks = [Block("h2", "Seeds"), Block("p", prose("seeds"))]
     for task in data.tasks:
         if len(data.tasks) > 1:
@@ -354,7 +354,7 @@ def _seeds_blocks(report: Report) -> list[Block]:
     return blocks
 
 
-def _reproduce_blocks(report: Report, reps: int) -> list[Block]:
+def _reproduce_blocks(report: Report, reps: int, wall: pd.DataFrame) -> list[Block]:
     """How to make it again: the commands, the budget, the wall time, config and versions."""
     data = report.data
     blocks = [Block("h2", "Reproduce"), Block("p", prose("reproduce")),
@@ -365,7 +365,6 @@ def _reproduce_blocks(report: Report, reps: int) -> list[Block]:
     if len(budget):
         blocks += [Block("h3", "Budget"), Block("p", prose("budget")),
                    Block("table", table=_one_task(report, budget))]
-    wall = cell_wall_times(data.metrics)
     blocks += [Block("h3", "Wall time"), Block("p", prose("wall time")),
                Block("table", table=_one_task(report, wall_time_display(report.seeds, wall)),
                      wrap=("note",))]
