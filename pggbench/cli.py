@@ -395,7 +395,8 @@ def _print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float
             continue
         try:
             start = initial[name] if name in initial else probe(task)
-            start_text = "" if start is None else f"; initial distance {start:.3f}"
+            unit = f" {task.goal.unit}" if task.goal.unit else ""
+            start_text = "" if start is None else f"; initial distance {start:.3f}{unit}"
         except TaskError as err:
             start_text = f"; the env fails: {err}"
         try:
@@ -665,7 +666,8 @@ def tasks(
     from pggbench.env import probe
     from pggbench.task import TaskError, load_task, task_names
 
-    table = Table("task", "env", "distance", "target", "threshold", "T", "initial distance")
+    table = Table("task", "env", "distance", "reward", "target", "threshold", "T", "start",
+                  "initial distance")
     table.columns[0].no_wrap = True
     for name in names or task_names():
         try:
@@ -674,7 +676,7 @@ def tasks(
         except TaskError as err:
             if names:  # asked for by name: a bad one is bad input
                 fail(str(err))
-            table.add_row(name, f"[red]{err}[/]", "", "", "", "", "")
+            table.add_row(name, f"[red]{err}[/]", *[""] * 7)
             continue
         if t.target.from_env:
             target = "sampled by the env"
@@ -682,8 +684,11 @@ def tasks(
             target = str(list(t.target.goal))
         else:
             target = f"initial turned {t.target.angle:.4f} rad about {list(t.target.axis)}"
-        table.add_row(t.name, t.env.id, t.goal.distance, target, f"{t.goal.threshold:g}",
-                      str(t.env.episode_length), "" if initial is None else f"{initial:.3f}")
+        unit = f" {t.goal.unit}" if t.goal.unit else ""
+        table.add_row(t.name, t.env.id, t.goal.distance, t.goal.reward, target,
+                      f"{t.goal.threshold:g}{unit}", str(t.env.episode_length),
+                      "set: " + ", ".join(t.start.joints) if t.start else "the env's",
+                      "" if initial is None else f"{initial:.3f}{unit}")
     console.print(table)
 
 

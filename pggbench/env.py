@@ -12,6 +12,7 @@ import io
 from dataclasses import dataclass
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 # gymnasium-robotics prints a notice about Adroit reward functions to stderr at import; pggbench
@@ -43,13 +44,13 @@ class TaskEnv:
         self._seed: int | None = seed
         self._drop_site = None
         if task.drop is not None:
-            import mujoco
-
             site_id = mujoco.mj_name2id(self._env.model, mujoco.mjtObj.mjOBJ_SITE, task.drop.site)
             if site_id < 0:
                 raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
             self._drop_site = site_id
         self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
+        self._start = _fixed_joints(self._env, task)  # [(qpos slice, dof slice, values)]
+        self._start_state: np.ndarray | None = None  # the first reset's state, to restore
         space = self._env.observation_space
         self.observation_dim = int(space["observation"].shape[0])
         self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
@@ -70,13 +71,18 @@ class TaskEnv:
         been read for it: the hand with both randomisations off on pggbench's own stepper (a
         reset after the first copies MuJoCo's whole integration state of the first), and a
         Fetch env without an object (its reset is mj_resetData and the initial qpos, qvel;
-        the object envs draw the object's position). The env's random stream still draws
-        the env's own goal at a reset, which single-goal tasks ignore."""
+        the object envs draw the object's position, unless the task's [start] sets it). The env's
+        random stream still draws the env's own goal at a reset, which single-goal tasks
+        ignore."""
         if self._fast is not None:
             return self.task.single_goal and self._fast.fixed_start
         from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
 
-        return isinstance(self._env, MujocoFetchEnv) and not self._env.has_object
+        if not isinstance(self._env, MujocoFetchEnv):
+            return False
+        # an object env's reset draws only the object's x, y; a [start] of the object fixes it
+        start = self.task.start
+        return not self._env.has_object or (start is not None and "object0:joint" in start.joints)
 
     def _goal_of(self, raw: np.ndarray) -> np.ndarray:
         if self.task.goal.kind == "orientation":
@@ -97,17 +103,35 @@ class TaskEnv:
         )
 
     def reset(self) -> Step:
-        if self._fast is not None and self._fast.start is not None:
-            observation, achieved = self._fast.restart()
-            return Step(observation, self._goal_of(achieved), self._on_palm(), self._env_goal)
+        """The env's reset, then the task's [start]. Where every reset ends in the same state
+        (fixed_start, single goal), resets after the first restore the first one's MuJoCo
+        integration state instead: the same state to the bit, without the settling physics."""
+        model, data = self._env.model, self._env.data
+        if self._start_state is not None:
+            mujoco.mj_setState(model, data, self._start_state, _STATE)
+            mujoco.mj_forward(model, data)
+            return self._observe()
         options = self.task.env.reset_options or None
         obs, _ = self._env.reset(seed=self._seed, options=options)
         self._seed = None  # seed once; later resets continue the env's own stream
+        if self._start:
+            for qpos, qvel, values in self._start:
+                data.qpos[qpos], data.qvel[qvel] = values, 0.0
+            mujoco.mj_forward(model, data)
+            obs = self._env._get_obs()
         first = self._step_of(obs)
         self._env_goal = first.env_goal  # the env samples its goal at reset only
-        if self._fast is not None and self.task.single_goal and self._fast.fixed_start:
-            self._fast.remember_start()
+        if self.task.single_goal and self.fixed_start:
+            self._start_state = np.empty(mujoco.mj_stateSize(model, _STATE))
+            mujoco.mj_getState(model, data, self._start_state, _STATE)
         return first
+
+    def _observe(self) -> Step:
+        if self._fast is not None:
+            observation, achieved = self._fast.observe()
+            return Step(observation, self._goal_of(achieved), self._on_palm(), self._env_goal)
+        first = self._step_of(self._env._get_obs())
+        return Step(first.observation, first.achieved_goal, first.on_palm, self._env_goal)
 
     def step(self, action: np.ndarray) -> Step:
         if self._fast is not None:
@@ -127,6 +151,34 @@ class TaskEnv:
 
     def close(self) -> None:
         self._env.close()
+
+
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # all that a step depends on
+
+
+def _fixed_joints(env, task: Task) -> list[tuple[slice, slice, np.ndarray]]:
+    """The task's [start] as (qpos slice, qvel slice, values) of the env's model; a joint name
+    not in the model, or values of the wrong size for the joint, is a ValueError of one line."""
+    if task.start is None:
+        return []
+    model = env.model
+    sizes = {mujoco.mjtJoint.mjJNT_FREE: (7, 6), mujoco.mjtJoint.mjJNT_BALL: (4, 3),
+             mujoco.mjtJoint.mjJNT_SLIDE: (1, 1), mujoco.mjtJoint.mjJNT_HINGE: (1, 1)}
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
+    fixed = []
+    for name, values in task.start.joints.items():
+        if name not in names:
+            raise ValueError(f"task {task.name}: start.joints '{name}' is not a joint of "
+                             f"{task.env.id}; its joints: {', '.join(n for n in names if n)}")
+        joint = names.index(name)
+        n_qpos, n_dof = sizes[mujoco.mjtJoint(model.jnt_type[joint])]
+        if len(values) != n_qpos:
+            raise ValueError(f"task {task.name}: start.joints '{name}' takes {n_qpos} values "
+                             f"(its qpos), not {len(values)}")
+        qpos, dof = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
+        fixed.append((slice(qpos, qpos + n_qpos), slice(dof, dof + n_dof),
+                      np.asarray(values, dtype=np.float64)))
+    return fixed
 
 
 def original_target(task: Task, initial: Step) -> np.ndarray | None:
@@ -159,8 +211,6 @@ class _HandStepper:
         return isinstance(env, MujocoManipulateEnv) and not env.relative_control
 
     def __init__(self, env):
-        import mujoco
-
         self._mujoco, self.model, self.data, self.n_substeps = mujoco, env.model, env.data, env.n_substeps
         model = env.model
         ctrlrange = model.actuator_ctrlrange
@@ -181,21 +231,8 @@ class _HandStepper:
         ends = np.cumsum(sizes)
         self.observation_parts = [slice(end - size, end) for size, end in zip(sizes, ends)]
         self.observation_dim = int(ends[-1])
-        # with both randomisations off every reset settles into the same state, so after the
-        # first one a reset is a copy of that state instead of 10 settling steps of physics
+        # with both randomisations off every reset settles into the same state
         self.fixed_start = not (env.randomize_initial_position or env.randomize_initial_rotation)
-        self.start: np.ndarray | None = None
-        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
-
-    def remember_start(self) -> None:
-        spec = self._state_spec
-        self.start = np.empty(self._mujoco.mj_stateSize(self.model, spec))
-        self._mujoco.mj_getState(self.model, self.data, self.start, spec)
-
-    def restart(self) -> tuple[np.ndarray, np.ndarray]:
-        self._mujoco.mj_setState(self.model, self.data, self.start, self._state_spec)
-        self._mujoco.mj_forward(self.model, self.data)
-        return self.observe()
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         qpos, qvel = self.data.qpos, self.data.qvel

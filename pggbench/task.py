@@ -48,13 +48,27 @@ class GoalSpec(_Strict):
         None, pattern=r"^\S{1,12}$",
         description="unit of the distance and the threshold as reports show it (m, rad); "
         "none: reports show bare numbers")
+    reward: Literal["sparse", "dense"] = Field(
+        "sparse", description="sparse: 0 within the threshold, -1 elsewhere (the paper's); "
+        "dense: minus the distance, as a share of max_distance")
+    max_distance: float | None = Field(
+        None, gt=0, description="dense rewards: the distance that earns -1 (and any farther); "
+        "pi for rotations unless given, required for positions")
 
     @model_validator(mode="after")
     def _distance_fits_kind(self) -> GoalSpec:
         wanted = {"orientation": "rotation", "position": "euclidean"}[self.kind]
         if self.distance != wanted:
             raise ValueError(f"a goal of kind '{self.kind}' needs distance '{wanted}'")
+        if self.reward == "dense" and self.max_distance is None and self.kind == "position":
+            raise ValueError("a dense reward on positions needs max_distance (in the goal's unit)")
         return self
+
+    @property
+    def reward_scale(self) -> float:
+        """What a dense reward divides the distance by: rewards stay in [-1, 0], so returns stay
+        in [-1/(1-gamma), 0] as the learner's clip and HGG's and MEGA's value terms assume."""
+        return self.max_distance if self.max_distance is not None else float(np.pi)
 
 
 class TargetSpec(_Strict):
@@ -88,6 +102,18 @@ class DropSpec(_Strict):
     min_height: float
 
 
+class StartSpec(_Strict):
+    """A fixed initial state, set after every reset of the env (for envs that draw their
+    object's start at random and take no option to fix it, e.g. FetchPush). Each entry sets one
+    joint's qpos by the model's joint name, with its velocity zeroed: 7 values (x, y, z, then the
+    quaternion w, x, y, z) for a free joint, 4 for a ball joint, 1 for a hinge or slide. Names
+    and sizes are checked against the env's model before a run writes anything."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    joints: dict[str, tuple[float, ...]] = Field(
+        description='joint name -> qpos, e.g. "object0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0]')
+
+
 class Preset(_Strict):
     epochs: int = Field(gt=0)
     cycles: int = Field(gt=0, description="cycles per epoch")
@@ -103,6 +129,7 @@ class Task(_Strict):
     goal: GoalSpec
     target: TargetSpec
     drop: DropSpec | None = None
+    start: StartSpec | None = None
     learner: dict[str, Any] = Field(
         default_factory=dict, description="overrides of the DDPG defaults for this task"
     )
@@ -131,19 +158,23 @@ class Task(_Strict):
         return np.linalg.norm(np.asarray(goal_a) - np.asarray(goal_b), axis=-1)
 
     def reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
-        """Sparse reward: 0 where the goal is reached, -1 elsewhere (float32)."""
-        reached = self.distance(achieved_goal, desired_goal) < self.goal.threshold
-        return reached.astype(np.float32) - 1.0
+        """The reward for reaching `achieved_goal` when pursuing `desired_goal` (float32).
+        Sparse: 0 where the goal is reached, -1 elsewhere. Dense: -distance / max_distance,
+        at least -1. Either way in [-1, 0]; success is the threshold's in both."""
+        distance = self.distance(achieved_goal, desired_goal)
+        if self.goal.reward == "dense":
+            return -np.minimum(distance / self.goal.reward_scale, 1.0).astype(np.float32)
+        return (distance < self.goal.threshold).astype(np.float32) - 1.0
 
 
 def task_names() -> list[str]:
     return sorted(p.stem for p in TASKS_DIR.glob("*.toml"))
 
 
-def load_task(name_or_path: str | Path) -> Task:
-    """A task by name (tasks/<name>.toml) or by path to a TOML file."""
-    text = str(name_or_path)
+def _task_path(text: str, relative_to: Path | None = None) -> Path:
     path = Path(text)
+    if relative_to is not None and text.endswith(".toml") and not path.is_absolute():
+        path = relative_to / path
     if not (text.endswith(".toml") or path.exists()):
         path = TASKS_DIR / f"{text}.toml"
         if not path.exists():
@@ -153,10 +184,46 @@ def load_task(name_or_path: str | Path) -> Task:
             )
     if not path.is_file():
         raise TaskError(f"task file {path} does not exist")
+    return path
+
+
+def _merged(base: dict, changes: dict) -> dict:
+    """base with changes laid over it: tables merge key by key, anything else is replaced."""
+    out = dict(base)
+    for key, value in changes.items():
+        both_tables = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _merged(out[key], value) if both_tables else value
+    return out
+
+
+def _task_data(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """The file's TOML, laid over the task it `extends` (a task name or a .toml path relative
+    to the file), if any."""
+    if path.resolve() in seen:
+        chain = " -> ".join(str(p) for p in (*seen, path.resolve()))
+        raise TaskError(f"task file {seen[0]}: 'extends' goes round in a circle: {chain}")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise TaskError(f"task file {path}: not valid TOML: {err}") from None
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise TaskError(f"task file {path}: field 'extends': a task name or a .toml path")
+    try:
+        base_path = _task_path(base, relative_to=path.parent)
+    except TaskError as err:
+        raise TaskError(f"task file {path}: field 'extends': {err}") from None
+    return _merged(_task_data(base_path, (*seen, path.resolve())), data)
+
+
+def load_task(name_or_path: str | Path) -> Task:
+    """A task by name (tasks/<name>.toml) or by path to a TOML file. A file may start from
+    another task (`extends = "hand-egg-rotate-easy"`) and give only what differs: its tables
+    are laid over that task's key by key."""
+    path = _task_path(str(name_or_path))
+    data = _task_data(path)
     try:
         return Task.model_validate({**data, "source": str(path)})
     except ValidationError as err:

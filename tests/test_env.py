@@ -1,5 +1,6 @@
 import math
 
+import gymnasium
 import mujoco
 import numpy as np
 import pytest
@@ -73,7 +74,8 @@ def test_fast_hand_step_equals_gymnasium_robotics_step():
     rng = np.random.default_rng(0)
     for episode in range(3):  # the first reset is the env's; later ones restore its state
         a, b = fast.reset(), reference.reset()
-        assert fast._fast.start is not None
+        reference._start_state = None  # the reference resets through the env every time
+        assert fast._start_state is not None
         np.testing.assert_array_equal(a.observation, b.observation)
         for _ in range(60):
             action = rng.uniform(-1.2, 1.2, 20)  # also out of range: both clip
@@ -91,3 +93,74 @@ def test_fast_hand_step_equals_gymnasium_robotics_step():
         goal = np.concatenate([pose[:3], turned])
         assert raw.compute_reward(pose, goal, {}) == expected
         assert task.reward(a.achieved_goal, turned) == expected
+
+
+FIXED_FETCH = ["fetch-push-fixed", "fetch-pick-and-place-fixed", "fetch-slide-fixed"]
+
+
+@pytest.mark.parametrize("name", FIXED_FETCH)
+def test_a_fetch_start_table_starts_every_episode_in_the_same_state(name):
+    task = load_task(name)
+    start = np.asarray(task.start.joints["object0:joint"])
+    env, other = TaskEnv(task, seed=0), TaskEnv(task, seed=7)
+    assert env.fixed_start
+    first = env.reset()
+    np.testing.assert_array_equal(first.achieved_goal, start[:3])  # the object is where it is set
+    # what gymnasium-robotics itself observes after its own reset and the same qpos set by its
+    # own utilities: the observation pggbench hands out
+    raw = gymnasium.make(task.env.id).unwrapped
+    raw.reset(seed=0)
+    raw._utils.set_joint_qpos(raw.model, raw.data, "object0:joint", start)
+    raw._utils.set_joint_qvel(raw.model, raw.data, "object0:joint", np.zeros(6))
+    mujoco.mj_forward(raw.model, raw.data)
+    own = raw._get_obs()
+    np.testing.assert_array_equal(first.observation, own["observation"].astype(np.float32))
+    np.testing.assert_array_equal(first.achieved_goal, own["achieved_goal"])
+    rng = np.random.default_rng(0)
+    for _ in range(3):  # after moving the world, every reset (a restored state) is the first
+        for _ in range(20):
+            env.step(rng.uniform(-1, 1, env.action_dim))
+        again = env.reset()
+        np.testing.assert_array_equal(again.observation, first.observation)
+        np.testing.assert_array_equal(again.achieved_goal, first.achieved_goal)
+    np.testing.assert_array_equal(other.reset().observation, first.observation)  # any seed
+    # and the episodes that follow a restored start are those that follow the env's own reset
+    fresh = TaskEnv(task, seed=3)
+    fresh.reset()
+    actions = rng.uniform(-1, 1, (30, env.action_dim))
+    env.reset()
+    for action in actions:
+        a, b = env.step(action), fresh.step(action)
+        np.testing.assert_array_equal(a.observation, b.observation)
+    for e in (env, other, fresh):
+        e.close()
+    raw.close()
+
+
+def test_without_a_start_table_the_fetch_object_start_is_random():
+    """What [start] is for: FetchPush draws the block's start at every reset."""
+    task = load_task("fetch-push-fixed").model_copy(update={"start": None})
+    env = TaskEnv(task, seed=0)
+    assert not env.fixed_start
+    starts = {tuple(env.reset().achieved_goal[:2]) for _ in range(5)}
+    assert len(starts) == 5
+    env.close()
+
+
+@pytest.mark.parametrize("name, angle", [("hand-block-rotate-easy", math.pi / 2),
+                                         ("hand-block-rotate-hard", math.pi)])
+def test_block_tasks_turn_the_cube_about_world_z_from_one_start(name, angle):
+    task = load_task(name)
+    env = TaskEnv(task, seed=0)
+    assert env.fixed_start and env.reset().on_palm
+    first = env.reset()
+    target = original_target(task, first)
+    # the angle between the two orientations, from mujoco's own quaternion arithmetic
+    difference, velocity = np.zeros(4), np.zeros(3)
+    mujoco.mju_negQuat(difference, first.achieved_goal)
+    mujoco.mju_mulQuat(difference, target, difference)
+    mujoco.mju_quat2Vel(velocity, difference, 1.0)
+    np.testing.assert_allclose(velocity / np.linalg.norm(velocity), [0, 0, 1], atol=1e-6)
+    assert np.linalg.norm(velocity) == pytest.approx(angle, abs=1e-6)
+    assert TaskEnv(task, seed=5).reset().observation.tolist() == first.observation.tolist()
+    env.close()
