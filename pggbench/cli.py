@@ -755,6 +755,10 @@ def report(
         = None,
     reps: Annotated[int, typer.Option(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
+    epochs: Annotated[int | None, typer.Option(
+        help="Report every cell as of this epoch, leaving later ones out: runs of different "
+        "budgets compared at one (a cell that reached it counts as done).",
+        show_default="every epoch there is")] = None,
 ) -> None:
     """Tables, statistics and figures (report.md, report.html, CSVs) of runs, from their files."""
     from pggbench import (
@@ -763,12 +767,15 @@ def report(
 
     if reps < 100:
         fail(f"--reps must be at least 100 (got {reps})")
+    if epochs is not None and epochs < 1:
+        fail(f"--epochs must be at least 1 (got {epochs})")
     try:
         paths = ([reporting.resolve_run(name, runs_dir) for name in runs] if runs
                  else [reporting.latest_run(runs_dir)])
-        data = reporting.load_runs(paths)
-        written = reporting.write_report(
-            data, out if out is not None else Path("reports") / reporting.report_name(data), reps)
+        data = reporting.load_runs(paths, epochs)
+        name = reporting.report_name(data) + (f"@epoch{epochs}" if epochs is not None else "")
+        written = reporting.write_report(data, out if out is not None else Path("reports") / name,
+                                         reps)
     except reporting.ReportError as err:
         fail(str(err))
     console.print(reporting.summary_table(written.summary))

@@ -711,3 +711,30 @@ def test_how_to_read_it_speaks_of_this_report(full):
     page = (out / "report.html").read_text()
     for internal in ("pandas", "arch<8", "rliable was not used"):
         assert internal not in page and internal not in md
+
+
+def test_epochs_reports_every_cell_as_of_that_epoch(tmp_path):
+    """--epochs 2 of the 4-epoch run and of a run of 2 epochs of the same cells read the same:
+    the numbers are those of the first two epochs, by hand."""
+    run_dir = full_run(tmp_path / "runs", unit="m")
+    short = write_run(tmp_path / "runs", "short", [
+        {"method": "her", "seed": s, "status": "done", "distances": d[:2]} for s, d in HER.items()])
+    result = invoke(run_dir, "--epochs", "2", "--out", tmp_path / "at2")
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(tmp_path / "at2" / "summary.csv").set_index("method")
+    her = summary.loc["her"]
+    assert her["final_epoch"] == 2 and her["n"] == 3 and her["status"] == "3 done"
+    assert her["final_distance_mean"] == pytest.approx(np.mean([d[1] for d in HER.values()]))
+    assert her["auc_mean"] == pytest.approx(np.mean([np.mean(d[:2]) for d in HER.values()]))
+    assert her["epochs_to_learned"] == "never, never, 2"  # only seed 2 was below 0.1 by epoch 2
+    curves = pd.read_csv(tmp_path / "at2" / "curves.csv")
+    assert curves["epoch"].max() == 2
+    report = (tmp_path / "at2" / "report.md").read_text()
+    assert "every cell as of epoch 2" in report and "--epochs 2" in report
+    assert invoke(short, "--out", tmp_path / "short").exit_code == 0
+    alone = pd.read_csv(tmp_path / "short" / "summary.csv").set_index("method").loc["her"]
+    for column in ("final_distance_mean", "final_distance_std", "auc_mean", "epochs_to_learned"):
+        assert alone[column] == her[column]
+    bad = invoke(run_dir, "--epochs", "0", "--out", tmp_path / "bad")
+    assert bad.exit_code == 2 and "--epochs must be at least 1" in bad.output
+    assert not (tmp_path / "bad").exists()

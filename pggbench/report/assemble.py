@@ -159,15 +159,20 @@ def _intro(report: Report) -> str:
     labels = list(dict.fromkeys(data.series))
     seeds = summary["seeds"].unique()
     what = f"{', '.join(data.tasks)}: {_and(labels)}, " + (
-        f"{int(seeds[0])} seeds each" if len(seeds) == 1 else
+        f"{_seeds(int(seeds[0]))} each" if len(seeds) == 1 else
         f"{int(seeds.min())} to {int(seeds.max())} seeds")
     epochs = {t: _task_config(data, t, "epochs") for t in data.tasks}
+    if data.epochs is not None:  # report --epochs: every cell as of that epoch
+        epochs = {t: data.epochs if e is None else min(data.epochs, e) for t, e in epochs.items()}
     if len(set(epochs.values())) == 1 and None not in epochs.values():
         e = next(iter(epochs.values()))
         steps = {_steps_per_epoch(data, t) for t in data.tasks}
-        what += f", {e} epochs" + (
+        what += f", {e} epoch{'' if e == 1 else 's'}" + (
             f" ({int(steps.pop().replace(',', '')) * int(e):,} env steps) per seed"
             if len(steps) == 1 and "n/a" not in steps else " per seed")
+    if data.epochs is not None:
+        what += (f" (every cell as of epoch {data.epochs}: `pggbench report --epochs "
+                 f"{data.epochs}` leaves later epochs out)")
     return prose("intro", what=what)
 
 
@@ -243,6 +248,8 @@ def _statistics_notes(report: Report) -> list[Block]:
 
 def _report_command(data: Dataset, reps: int) -> str:
     args = ["pggbench", "report", *(str(r.path) for r in data.runs)]
+    if data.epochs is not None:
+        args += ["--epochs", str(data.epochs)]
     if reps != DEFAULT_REPS:
         args += ["--reps", str(reps)]
     return shlex.join(args)

@@ -70,6 +70,7 @@ class Dataset:
     series_method: dict[str, str]
     series_run: dict[str, str]
     notes: list[str]
+    epochs: int | None = None  # every cell as of this epoch (report --epochs), or as it is
 
     def series_of(self, task: str) -> list[str]:
         """The series that have cells in task, in order."""
@@ -338,13 +339,29 @@ def _series_names(runs: list[Run]) -> tuple[list[str], dict, dict, dict[tuple[st
     return series, series_method, series_run, lookup
 
 
-def load_runs(paths: Sequence[Path]) -> Dataset:
-    """Read one or more run directories into a Dataset (ReportError on any bad one)."""
+def as_of_epoch(run: Run, epochs: int) -> Run:
+    """The run as it stood at the end of epoch `epochs`: later rows left out, and a cell that
+    had trained that far counted done. Runs of different budgets are so compared at one."""
+    metrics = run.metrics[run.metrics["epoch"] <= epochs]
+    cycles = run.cycles[run.cycles["epoch"] <= epochs]
+    cells = run.cells.copy()
+    reached = cells["epochs"] >= epochs
+    cells.loc[reached, "status"] = "done"
+    cells["epochs"] = cells["epochs"].clip(upper=epochs)
+    return Run(run.id, run.path, run.record, cells, metrics.reset_index(drop=True),
+               cycles.reset_index(drop=True), run.notes)
+
+
+def load_runs(paths: Sequence[Path], epochs: int | None = None) -> Dataset:
+    """Read one or more run directories into a Dataset (ReportError on any bad one); with
+    `epochs`, every cell as of that epoch (as_of_epoch)."""
     resolved = [p.resolve() for p in paths]
     for i, p in enumerate(resolved):
         if p in resolved[:i]:
             raise ReportError(f"run {paths[i]} is given twice")
     runs = [load_run(p) for p in paths]
+    if epochs is not None:
+        runs = [as_of_epoch(r, epochs) for r in runs]
     ids = [r.id for r in runs]
     for i, run_id in enumerate(ids):
         if run_id in ids[:i]:
@@ -373,7 +390,8 @@ def load_runs(paths: Sequence[Path]) -> Dataset:
         if len(known):  # cells that never started have no config.json: the task's threshold
             missing = (cells["task"] == task) & cells["threshold"].isna()
             cells.loc[missing, "threshold"] = known.iloc[0]
-    return Dataset(runs, cells, metrics, cycles, tasks, series, series_method, series_run, notes)
+    return Dataset(runs, cells, metrics, cycles, tasks, series, series_method, series_run, notes,
+                   epochs)
 
 
 def report_name(data: Dataset) -> str:
