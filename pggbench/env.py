@@ -51,6 +51,7 @@ class TaskEnv:
         self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
         self._start = _fixed_joints(self._env, task)  # [(qpos slice, dof slice, values)]
         self._start_state: np.ndarray | None = None  # the first reset's state, to restore
+        self._stream_after_reset: dict | None = None  # load_state_dict's
         space = self._env.observation_space
         self.observation_dim = int(space["observation"].shape[0])
         self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
@@ -114,6 +115,9 @@ class TaskEnv:
         options = self.task.env.reset_options or None
         obs, _ = self._env.reset(seed=self._seed, options=options)
         self._seed = None  # seed once; later resets continue the env's own stream
+        if self._stream_after_reset is not None:  # see load_state_dict
+            self._env.np_random.bit_generator.state = self._stream_after_reset
+            self._stream_after_reset = None
         if self._start:
             for qpos, qvel, values in self._start:
                 data.qpos[qpos], data.qvel[qvel] = values, 0.0
@@ -146,8 +150,14 @@ class TaskEnv:
         return {"seed": self._seed, "np_random": self._env.np_random.bit_generator.state}
 
     def load_state_dict(self, state: dict) -> None:
+        """The env as state_dict() saw it. Where resets restore the first one's state, they
+        draw nothing from the env's stream; a resumed env has no such state yet, so its first
+        reset is the env's own and then gives back what it drew: the stream goes on as in an
+        env that never stopped, and so do its later checkpoints."""
         self._seed = state["seed"]
         self._env.np_random.bit_generator.state = state["np_random"]
+        restores = self._seed is None and self.task.single_goal and self.fixed_start
+        self._stream_after_reset = state["np_random"] if restores else None
 
     def close(self) -> None:
         self._env.close()

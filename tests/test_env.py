@@ -164,3 +164,30 @@ def test_block_tasks_turn_the_cube_about_world_z_from_one_start(name, angle):
     assert np.linalg.norm(velocity) == pytest.approx(angle, abs=1e-6)
     assert TaskEnv(task, seed=5).reset().observation.tolist() == first.observation.tolist()
     env.close()
+
+
+@pytest.mark.parametrize("name", ["hand-egg-rotate-easy", "fetch-reach-far", "fetch-push-fixed"])
+def test_a_resumed_env_goes_on_with_the_random_stream_of_one_that_never_stopped(name):
+    """Resets after the first restore its state and draw nothing from the env's stream, while a
+    resumed env's first reset is the env's own: it gives its draws back, so the streams, and
+    the checkpoints that hold them, stay equal."""
+    task = load_task(name)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (3, 5, TaskEnv(task, seed=0).action_dim))
+    never, stopped = TaskEnv(task, seed=0), TaskEnv(task, seed=0)
+    for env in (never, stopped):
+        for episode in actions[:2]:
+            env.reset()
+            for action in episode:
+                env.step(action)
+    resumed = TaskEnv(task, seed=0)
+    resumed.load_state_dict(stopped.state_dict())
+    seen = []
+    for env in (never, resumed):
+        first = env.reset()
+        seen.append([first.observation.tolist()] + [env.step(a).observation.tolist()
+                                                    for a in actions[2]])
+    assert seen[0] == seen[1]
+    assert resumed.state_dict() == never.state_dict()
+    for env in (never, stopped, resumed):
+        env.close()
