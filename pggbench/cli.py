@@ -90,6 +90,13 @@ def run(
     ray_gpus: Annotated[float | None, typer.Option(
         help="GPUs each Ray task reserves.", show_default="1 with --device cuda, else 0")]
         = None,
+    ray_files: Annotated[str | None, typer.Option(
+        help="copy (a cell writes on its node, the driver copies each epoch's files into the "
+        "run directory through Ray) or shared (cells write the run directory itself: every node "
+        "must see --runs-dir at the same path); docs/ray.md.", show_default="copy")] = None,
+    ray_scratch: Annotated[str | None, typer.Option(
+        help="--ray-files copy: the folder (an absolute path on every node) cells train in.",
+        show_default="the node's Ray temp dir")] = None,
     runs_dir: Annotated[Path, typer.Option(help="Where run directories go.")] = Path("runs"),
     run_id: Annotated[str | None, typer.Option(
         help="Name of the new run directory.", show_default="time stamp and random suffix")]
@@ -119,7 +126,8 @@ def run(
     try:
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
-             run_id, resume, yes, quiet, (track, tracking_uri, experiment), stage)
+             run_id, resume, yes, quiet, (track, tracking_uri, experiment), stage,
+             (ray_files, ray_scratch))
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
@@ -143,7 +151,8 @@ def _interrupted_run(stage: dict) -> NoReturn:
 
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
          precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
-         run_id, resume, yes, quiet, tracking: tuple, stage: dict) -> None:
+         run_id, resume, yes, quiet, tracking: tuple, stage: dict,
+         ray_storage: tuple = (None, None)) -> None:
     """`run` in its steps: check the flags, open the run to resume or plan a new one, show the
     plan (and ask, on a terminal, if it is long), write the run, train it (with --track, the
     driver logs each epoch into the tracker), summarise."""
@@ -175,7 +184,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                          "precision": precision, "env_threads": env_threads}
             plan, initial = _plan_new(task, methods, seeds, preset, overrides, runs_dir, run_id)
             config, todo = plan.record_config(), plan.cells()
-        chosen = _backend(backend, address, workers, ray_cpus, ray_gpus, device)
+        chosen = _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:
@@ -311,9 +320,21 @@ def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
         fail(str(err))
 
 
-def _backend(backend, address, workers, ray_cpus, ray_gpus, device):
-    from pggbench import grid
+def _backend(backend, address, workers, ray_cpus, ray_gpus, device, ray_files=None,
+             ray_scratch=None):
+    from pggbench import grid, ray_backend
 
+    gpus = ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0)
+    if backend != "ray" and (ray_files or ray_scratch) is not None:
+        fail(f"{'--ray-files' if ray_files is not None else '--ray-scratch'} is for "
+             "--backend ray")
+    if ray_files not in (None, *ray_backend.FILE_MODES):
+        fail(f"unknown --ray-files '{ray_files}'; valid: {', '.join(ray_backend.FILE_MODES)}")
+    if ray_scratch is not None and ray_files == ray_backend.SHARED:
+        fail("--ray-scratch is for --ray-files copy (shared cells write the run directory)")
+    if ray_scratch is not None and not os.path.isabs(ray_scratch):
+        fail(f"--ray-scratch {ray_scratch} is not an absolute path (each Ray node resolves it "
+             "on its own)")
     if backend == "ray":
         try:
             grid.connect_ray(address)
@@ -321,9 +342,13 @@ def _backend(backend, address, workers, ray_cpus, ray_gpus, device):
             fail("--backend ray needs Ray: pip install 'pggbench[ray]'")
         except (ConnectionError, ValueError, RuntimeError) as err:
             fail(f"cannot reach the Ray cluster at {address}: {err}")
-    return grid.Backend(
-        backend, workers or os.cpu_count() or 1, address, ray_cpus,
-        ray_gpus if ray_gpus is not None else (1.0 if device.startswith("cuda") else 0.0))
+        if ray_scratch is not None:
+            try:
+                ray_backend.check_scratch(ray_scratch, ray_cpus, gpus)
+            except ray_backend.ScratchError as err:
+                fail(str(err))
+    return grid.Backend(backend, workers or os.cpu_count() or 1, address, ray_cpus, gpus,
+                        ray_files or ray_backend.COPY, ray_scratch)
 
 
 def _confirm(seconds: float, yes: bool, resuming: bool) -> None:
@@ -415,7 +440,9 @@ def _print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float
         where = f"{backend.workers} worker process{'es' if backend.workers != 1 else ''}"
         slots = backend.workers
     else:
-        where, slots = f"Ray ({backend.address or 'local'})", len(todo)
+        files = ("files through Ray" if backend.ray_files == "copy"
+                 else "a shared run directory")
+        where, slots = f"Ray ({backend.address or 'local'}, {files})", len(todo)
     total = makespan(cell_seconds, slots)
     console.print(f"{len(todo)} cells on {where}: about {_duration(total)} in all (from a short "
                   "calibration here; cells sharing the machine's cores run slower)",

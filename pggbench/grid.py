@@ -5,8 +5,9 @@ backend). Only this driver writes run.json; each cell writes its own folder and 
 every epoch end, so a run that was killed, interrupted or had failing cells can be resumed:
 finished cells are left alone and the others continue from their last checkpoint.
 
-The Ray backend assumes that every node sees the run directory at the same path (one machine,
-or a shared file system), as the cells write their folders themselves.
+With the Ray backend a cell trains in its node's scratch and streams each epoch's files to
+this driver, which writes them into the run directory (pggbench/ray_backend.py: no shared file
+system needed), or, with files="shared", writes its folder itself at the driver's path.
 """
 
 from __future__ import annotations
@@ -84,15 +85,18 @@ class Backend:
     address: str | None = None  # ray: None starts a local Ray instance
     cpus_per_cell: float = 1.0
     gpus_per_cell: float = 0.0
+    ray_files: str = "copy"  # ray: "copy" (through Ray, node scratch) or "shared" (docs/ray.md)
+    ray_scratch: str | None = None  # ray copy: the nodes' scratch root (None: Ray's temp dir)
 
 
 # -- one cell, in whatever process runs it -------------------------------------------------------
 
-def run_cell_job(job: dict) -> dict:
+def run_cell_job(job: dict, on_change: Callable[[], None] | None = None) -> dict:
     """Train one cell; never raises for a failing cell: returns its status, error and traceback.
 
     Runs in a worker process (or Ray worker). It stops by itself if its driver dies, so a killed
-    run never leaves cells training in the background.
+    run never leaves cells training in the background. on_change() is called whenever the
+    cell's folder is complete: after the "started" line and after each epoch's files.
     """
     from pggbench.recording import write_cell_recording
 
@@ -111,6 +115,8 @@ def run_cell_job(job: dict) -> dict:
         with log_path.open("a") as log:
             log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
                       f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
+        if on_change is not None:
+            on_change()
         if parent is not None and os.getppid() != parent:
             raise SystemExit("the driver process is gone")
 
@@ -119,6 +125,8 @@ def run_cell_job(job: dict) -> dict:
         cell_dir.mkdir(parents=True, exist_ok=True)
         with log_path.open("a") as log:  # the driver reads this line as "the cell has started"
             log.write(f"{now()} started {job['attempt']}\n")
+        if on_change is not None:
+            on_change()
         train_cell(task, job["method"], job["seed"], Config(**job["config"]), cell_dir, on_epoch)
         return {"status": FINISHED}
     except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
@@ -190,6 +198,7 @@ def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
             "seed": cell["seed"], "config": config["tasks"][cell["task"]],
             # absolute: a Ray worker's working folder is its node's, not the driver's
             "cell_dir": str((run_dir / cell["folder"]).absolute()), "driver_pid": os.getpid(),
+            "run_id": run_dir.absolute().name, "folder": cell["folder"],
             "attempt": f"{os.getpid()}-{time.time_ns()}"}
 
 
@@ -327,25 +336,10 @@ def _start_backend(backend: Backend):
 
         return (lambda job: pool.submit(run_cell_job, job)), cancel
     if backend.name == "ray":
-        import ray
+        from pggbench import ray_backend
 
-        remote = ray.remote(num_cpus=backend.cpus_per_cell, num_gpus=backend.gpus_per_cell,
-                            max_retries=0)(run_cell_job)
-        refs: dict[Future, object] = {}
-
-        def submit(job: dict) -> Future:
-            job = {**job, "driver_pid": None}  # a Ray worker's parent is Ray, not this driver
-            ref = remote.remote(job)
-            future = ref.future()
-            refs[future] = ref
-            return future
-
-        def cancel(futures: list[Future]) -> None:
-            for f in futures:
-                if f in refs:
-                    ray.cancel(refs[f], force=True)
-
-        return submit, cancel
+        return ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
+                                 backend.ray_files, backend.ray_scratch)
     raise ValueError(f"unknown backend '{backend.name}'; valid backends: local, ray")
 
 

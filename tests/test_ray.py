@@ -1,4 +1,6 @@
-"""The Ray backend against a real Ray head on this machine: same run directory as the local backend.
+"""The Ray backend against a real Ray head on this machine: same run directory as the local backend,
+with the cells' files copied through Ray (the default) and with --ray-files shared.
+tests/test_ray_scratch.py reuses these helpers for a two-node cluster without a shared folder.
 
 Since Ray 2.61 every cluster requires an auth token unless RAY_AUTH_MODE=disabled. The head
 here gets a token of its own in a temporary HOME's .ray/auth_token, never the user's ~/.ray; the
@@ -75,7 +77,8 @@ def stop_head(head: subprocess.Popen) -> None:
     head.wait(timeout=30)
 
 
-def start_head(root: Path) -> tuple[subprocess.Popen, Head]:
+def start_head(root: Path, num_cpus: int = 2, extra_env: dict | None = None
+               ) -> tuple[subprocess.Popen, Head]:
     """`ray start --head --block` in a session of its own, with a fresh token, a temporary HOME
     and temp dir; Ray picks the port (--port 0) and publishes the address in the temp dir."""
     home = root / "home"
@@ -86,11 +89,13 @@ def start_head(root: Path) -> tuple[subprocess.Popen, Head]:
     env = {k: v for k, v in os.environ.items() if k not in AUTH_VARS}
     env.update(HOME=str(home), RAY_AUTH_MODE="token",
                RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0")  # SIGTERM: stop now, no 30 s drain
+    env.update(extra_env or {})
     log = root / "head.log"
     with open(log, "wb") as out:
         head = subprocess.Popen(
             [RAY, "start", "--head", "--block", "--port", "0", "--temp-dir", str(root / "ray"),
-             "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
+             "--num-cpus", str(num_cpus), "--include-dashboard", "false",
+             "--disable-usage-stats"],
             env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
             start_new_session=True)
     published = root / "ray" / "ray_current_cluster"  # written once the head is up
@@ -149,6 +154,15 @@ def test_ray_backend_matches_the_local_backend(tmp_path, tiny_task, ray_head):
     statuses = [c["status"] for c in pd.read_json(tmp_path / "ray" / "run.json",
                                                    typ="series")["cells"]]
     assert statuses == ["done"] * 4
+    # --ray-files shared: the cells write the run directory themselves (one machine here)
+    common[common.index("--seeds") + 1] = 1
+    shared = invoke("run", *common, "--run-id", "shared", "--backend", "ray", "--address",
+                    ray_head.address, "--ray-files", "shared")
+    assert shared.exit_code == 0, shared.output
+    for cell in (c for c in cells if c.name == "seed_0"):
+        for name in ("cycles.csv", "eval_episodes.csv", "config.json"):
+            assert (tmp_path / "local" / cell / name).read_bytes() == \
+                (tmp_path / "shared" / cell / name).read_bytes()
 
 
 @pytest.mark.parametrize("token", ["wrong", "missing"])

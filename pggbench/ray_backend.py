@@ -1,0 +1,303 @@
+"""The Ray backend: cells as Ray tasks, with or without a file system the nodes share.
+
+`copy` (the default): a cell trains in a scratch folder on its own node (under the node's Ray
+temp dir, or --ray-scratch) and is a Ray generator task. After it starts, after each epoch and
+when it ends, it yields the files of its folder that changed (whole files, as bytes) and the
+ones it removed; the driver writes each into its run directory, atomically, in the order that
+keeps the folder resumable (replay chunks, then checkpoint.pt, then the rest, then removals:
+the checkpoint never names a chunk the driver lacks). The run directory is only ever written
+by the driver, so a node that dies costs its unfinished epoch, and `--resume` sends the
+driver's copy of the cell folder (checkpoint and replay chunks included) to whichever node runs
+it next. Ray carries everything: object refs, nothing of pggbench's own on the network.
+
+`shared`: the cells write straight into the run directory at the driver's absolute path, which
+every node must then see at the same path (one machine, or NFS and the like).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from pathlib import Path, PurePosixPath
+
+from pggbench.rundir import replacing
+
+COPY, SHARED = "copy", "shared"
+FILE_MODES = (COPY, SHARED)
+SCRATCH_NAME = "pggbench-scratch"  # under the node's Ray temp dir, unless --ray-scratch
+PROBE_TIMEOUT_S = 60.0
+JOIN_TIMEOUT_S = 30.0
+
+
+class ScratchError(ValueError):
+    """A --ray-scratch that no cell could write to (one line)."""
+
+
+# -- on the node --------------------------------------------------------------------------------
+
+def _temporary(name: str) -> bool:
+    return name.startswith(".") and name.endswith(".tmp")  # rundir.replacing's names
+
+
+def folder_files(root: Path) -> dict[str, Path]:
+    """Every finished file under root (not rundir.replacing's temporaries), by relative path."""
+    return {path.relative_to(root).as_posix(): path for path in sorted(root.rglob("*"))
+            if path.is_file() and not _temporary(path.name)}
+
+
+class FolderChanges:
+    """What changed in a folder since the last call: {"files": {relative path: bytes},
+    "removed": [relative path, ...]}. A file counts as changed when its size, mtime or inode
+    did (every run file but log.txt is renamed into place, so a rewrite is a new inode)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.sent: dict[str, tuple[int, int, int]] = {}
+        self.bytes_sent = 0
+
+    @staticmethod
+    def _key(path: Path) -> tuple[int, int, int]:
+        stat = path.stat()
+        return stat.st_size, stat.st_mtime_ns, stat.st_ino
+
+    def mark_sent(self) -> None:
+        self.sent = {rel: self._key(path) for rel, path in folder_files(self.root).items()}
+
+    def take(self) -> dict:
+        now = {rel: self._key(path) for rel, path in folder_files(self.root).items()}
+        files = {rel: (self.root / rel).read_bytes() for rel, key in now.items()
+                 if self.sent.get(rel) != key}
+        removed = sorted(set(self.sent) - set(now))
+        self.sent = now
+        self.bytes_sent += sum(len(data) for data in files.values())
+        return {"files": files, "removed": removed}
+
+
+def scratch_root(scratch: str | None) -> Path:
+    """This node's scratch root: --ray-scratch, else <the node's Ray temp dir>/pggbench-scratch."""
+    if scratch is not None:
+        return Path(scratch)
+    import ray
+
+    return Path(ray.get_runtime_context().get_temp_dir()) / SCRATCH_NAME
+
+
+def cell_stream(job: dict, shipped: dict[str, bytes] | None):
+    """The Ray generator task of one cell in copy mode: trains in this node's scratch and yields
+    its folder's changes (FolderChanges.take) after it starts and after each epoch; the last item
+    also has "result" (grid.run_cell_job's) and "bytes_sent". `shipped` is the driver's copy of
+    the cell folder (a resumed cell), written into scratch first. The scratch folder is removed
+    at the end: the driver has everything by then."""
+    from pggbench.grid import run_cell_job
+
+    attempt_dir = scratch_root(job["scratch"]) / job["run_id"] / job["attempt"]
+    cell_dir = attempt_dir / job["folder"]
+    items: queue.Queue = queue.Queue()
+    try:
+        cell_dir.mkdir(parents=True, exist_ok=True)
+        for rel, data in (shipped or {}).items():
+            path = cell_dir / _inside(rel)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+    except OSError as err:
+        shutil.rmtree(attempt_dir, ignore_errors=True)
+        yield {"files": {}, "removed": [], "bytes_sent": 0, "result": {
+            "status": "failed", "traceback": "",
+            "error": f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
+                     f"({err.strerror or err})"}}
+        return
+    changes = FolderChanges(cell_dir)
+    changes.mark_sent()  # what the driver sent is what it has
+
+    def train() -> None:  # the training thread; pushes are taken while it waits in on_change
+        result: dict = {"status": "failed", "error": "the cell's thread stopped", "traceback": ""}
+        try:
+            result = run_cell_job({**job, "cell_dir": str(cell_dir), "driver_pid": None},
+                                  on_change=lambda: items.put(changes.take()))
+        finally:
+            last = changes.take()
+            last.update(result=result, bytes_sent=changes.bytes_sent)
+            items.put(last)
+
+    thread = threading.Thread(target=train, name="pggbench-cell", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = items.get()
+            yield item
+            if "result" in item:
+                break
+        thread.join()
+    finally:
+        shutil.rmtree(attempt_dir, ignore_errors=True)
+        try:
+            attempt_dir.parent.rmdir()  # the run's folder, once its last cell here is gone
+        except OSError:
+            pass
+
+
+def probe_scratch(scratch: str) -> str:
+    """On a node: make scratch and write a file in it; '' if that works, else why not."""
+    try:
+        Path(scratch).mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=scratch, prefix=".pggbench-probe.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(name)
+        return ""
+    except OSError as err:
+        return err.strerror or str(err)
+
+
+# -- on the driver ------------------------------------------------------------------------------
+
+def _inside(rel: str) -> str:
+    """A relative path from a cell's stream, refused if it could leave the cell folder."""
+    parts = PurePosixPath(rel).parts
+    if not parts or PurePosixPath(rel).is_absolute() or ".." in parts:
+        raise ValueError(f"a Ray cell sent the file name {rel!r}, which leaves its folder")
+    return rel
+
+
+def _order(rel: str) -> tuple[int, str]:
+    # replay chunks before the checkpoint that names them, the checkpoint before the CSVs
+    return (0 if rel.startswith("replay/") else 1 if rel == "checkpoint.pt" else 2), rel
+
+
+def apply_changes(cell_dir: Path, item: dict) -> None:
+    """Write one item of a cell's stream into the driver's cell folder: each file renamed into
+    place after an fsync (a reader sees the old or the new file), removals last."""
+    for rel in sorted(item["files"], key=_order):
+        with replacing(cell_dir / _inside(rel)) as tmp, open(tmp, "wb") as file:
+            file.write(item["files"][rel])
+            file.flush()
+            os.fsync(file.fileno())
+    for rel in item["removed"]:
+        (cell_dir / _inside(rel)).unlink(missing_ok=True)
+
+
+def read_cell_folder(cell_dir: Path) -> dict[str, bytes] | None:
+    """The driver's copy of a cell folder, to send to the node that resumes it (None: empty)."""
+    if not cell_dir.is_dir():
+        return None
+    files = {rel: path.read_bytes() for rel, path in folder_files(cell_dir).items()}
+    return files or None
+
+
+def check_scratch(scratch: str, cpus: float, gpus: float) -> None:
+    """Write a file in --ray-scratch on a node where a cell could run (a task reserving what a
+    cell does); ScratchError (one line) if that fails. A cluster too busy to run the probe in
+    PROBE_TIMEOUT_S is not held up: each cell reports its own scratch errors."""
+    import ray
+
+    if not os.path.isabs(scratch):
+        raise ScratchError(f"--ray-scratch {scratch} is not an absolute path (each Ray node "
+                           "resolves it on its own)")
+    probe = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(_probe_on_node)
+    ref = probe.remote(scratch)
+    try:
+        node, why = ray.get(ref, timeout=PROBE_TIMEOUT_S)
+    except ray.exceptions.GetTimeoutError:
+        ray.cancel(ref, force=True)
+        return
+    if why:
+        raise ScratchError(f"--ray-scratch {scratch} cannot be written on Ray node {node}: "
+                           f"{why}; give a folder every node can write, or leave it out (the "
+                           "node's Ray temp dir)")
+
+
+def _probe_on_node(scratch: str) -> tuple[str, str]:
+    import ray
+
+    return ray.util.get_node_ip_address(), probe_scratch(scratch)
+
+
+class CopyBackend:
+    """submit(job) -> Future and cancel(futures) of the copy mode: one Ray generator task per
+    cell, and a driver thread per cell that writes what the task yields into the run directory
+    (the Future ends with grid.run_cell_job's result, or the Ray error that ended the task)."""
+
+    def __init__(self, cpus: float, gpus: float, scratch: str | None):
+        import ray
+
+        self.ray = ray
+        self.remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(cell_stream)
+        self.scratch = scratch
+        self.streams: dict[Future, object] = {}
+        self.threads: list[threading.Thread] = []
+        self.bytes_received = 0  # what went through Ray, for measuring
+        self.lock = threading.Lock()
+
+    def submit(self, job: dict) -> Future:
+        cell_dir = Path(job["cell_dir"])
+        shipped = read_cell_folder(cell_dir)
+        job = {key: value for key, value in job.items() if key != "cell_dir"}
+        job.update(scratch=self.scratch, driver_pid=None)  # the node knows nothing of the driver
+        stream = self.remote.remote(job, self.ray.put(shipped) if shipped else None)
+        future: Future = Future()
+        future.set_running_or_notify_cancel()
+        self.streams[future] = stream
+        thread = threading.Thread(target=self._collect, args=(stream, cell_dir, future),
+                                  name=f"pggbench-collect-{job['folder']}", daemon=True)
+        self.threads.append(thread)
+        thread.start()
+        return future
+
+    def _collect(self, stream, cell_dir: Path, future: Future) -> None:
+        result = None
+        try:
+            for ref in stream:
+                item = self.ray.get(ref)
+                apply_changes(cell_dir, item)
+                with self.lock:
+                    self.bytes_received += sum(len(d) for d in item["files"].values())
+                result = item.get("result", result)
+            if result is None:
+                raise RuntimeError("the cell's Ray task ended without its result")
+            future.set_result(result)
+        except BaseException as err:  # noqa: BLE001 - the cell's end, whatever ended it
+            if isinstance(err, OSError):  # the driver cannot write: stop the cell too
+                self.ray.cancel(stream, force=True)
+            future.set_exception(err)
+
+    def cancel(self, futures: list[Future]) -> None:
+        for future in futures:
+            if future in self.streams and not future.done():
+                self.ray.cancel(self.streams[future], force=True)
+        if not futures:  # the run is over: let the collectors finish their last writes
+            deadline = time.monotonic() + JOIN_TIMEOUT_S
+            for thread in self.threads:
+                thread.join(max(0.0, deadline - time.monotonic()))
+
+
+def start(cpus: float, gpus: float, files: str, scratch: str | None
+          ) -> tuple[Callable[[dict], Future], Callable[[list[Future]], None]]:
+    """(submit, cancel) of the Ray backend in the given file mode (grid._start_backend)."""
+    import ray
+
+    if files == COPY:
+        backend = CopyBackend(cpus, gpus, scratch)
+        return backend.submit, backend.cancel
+    from pggbench.grid import run_cell_job
+
+    remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_cell_job)
+    refs: dict[Future, object] = {}
+
+    def submit(job: dict) -> Future:
+        job = {**job, "driver_pid": None}  # a Ray worker's parent is Ray, not this driver
+        ref = remote.remote(job)
+        future = ref.future()
+        refs[future] = ref
+        return future
+
+    def cancel(futures: list[Future]) -> None:
+        for f in futures:
+            if f in refs:
+                ray.cancel(refs[f], force=True)
+
+    return submit, cancel
