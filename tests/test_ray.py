@@ -111,6 +111,16 @@ def start_head(root: Path, num_cpus: int = 2, extra_env: dict | None = None
     return head, Head(published.read_text().strip(), token)
 
 
+def use_token(env: pytest.MonkeyPatch, head: Head) -> None:
+    """This process (and what it starts) talks to `head` with its token, and only with it."""
+    for var in AUTH_VARS:
+        env.delenv(var, raising=False)
+    env.setenv("RAY_AUTH_MODE", "token")
+    env.setenv("RAY_AUTH_TOKEN", head.token)
+    ray.shutdown()
+    reread_ray_auth()
+
+
 @pytest.fixture(scope="module")
 def ray_head():
     root = Path(tempfile.mkdtemp(prefix="pggray-"))  # short: Ray's unix sockets live under it
@@ -118,12 +128,7 @@ def ray_head():
         with pytest.MonkeyPatch.context() as env:
             process, head = start_head(root)
             try:
-                for var in AUTH_VARS:
-                    env.delenv(var, raising=False)
-                env.setenv("RAY_AUTH_MODE", "token")
-                env.setenv("RAY_AUTH_TOKEN", head.token)
-                ray.shutdown()
-                reread_ray_auth()
+                use_token(env, head)
                 yield head
             finally:
                 ray.shutdown()

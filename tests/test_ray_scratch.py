@@ -32,6 +32,7 @@ from test_ray import (
     session_members,
     start_head,
     stop_head,
+    use_token,
 )
 
 ray = pytest.importorskip("ray")
@@ -112,12 +113,7 @@ def cluster():
             process, head = start_head(root, num_cpus=0, extra_env=FAST_HEALTH_CHECKS)
             made = Cluster(head, root, runs, can_unshare())
             try:
-                for var in AUTH_VARS:
-                    env.delenv(var, raising=False)
-                env.setenv("RAY_AUTH_MODE", "token")
-                env.setenv("RAY_AUTH_TOKEN", head.token)
-                ray.shutdown()
-                reread_ray_auth()
+                use_token(env, head)
                 made.start_node("node-a")
                 yield made
             finally:
