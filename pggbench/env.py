@@ -134,8 +134,9 @@ class TaskEnv:
         if self._fast is not None:
             observation, achieved = self._fast.observe()
             return Step(observation, self._goal_of(achieved), self._on_palm(), self._env_goal)
-        first = self._step_of(self._env._get_obs())
-        return Step(first.observation, first.achieved_goal, first.on_palm, self._env_goal)
+        step = self._step_of(self._env._get_obs())
+        step.env_goal = self._env_goal  # the goal the env drew at its last real reset
+        return step
 
     def step(self, action: np.ndarray) -> Step:
         if self._fast is not None:
