@@ -19,6 +19,22 @@ import torch.nn.functional as F
 COMPUTE_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
+def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
+    """ReLU's backward: the gradient where the ReLU's output is > 0 (or NaN), 0 elsewhere.
+
+    In bf16 this is done on the bits, because aten's threshold_backward has no vectorised bf16
+    path on CPU (in the update it cost about 60 us a call, against 15 us in fp32). A ReLU
+    output is +0 (-0 from a -0 input), a positive number or NaN of either sign. Its int16 view
+    without the sign bit, clamped to at most 1, is 0 for +-0 and 1 otherwise; multiplying the
+    gradient's bits by it keeps or zeroes them. For every value a ReLU can output this gives
+    threshold_backward's bits, which tests/test_networks.py checks.
+    """
+    if output.dtype != torch.bfloat16:
+        return torch.ops.aten.threshold_backward(grad, output, 0)
+    keep = output.view(torch.int16).bitwise_and(0x7FFF).clamp_max_(1)
+    return grad.view(torch.int16).mul_(keep).view(torch.bfloat16)
+
+
 class MLP:
     """Linear layers with ReLU between them and an optional tanh on the output.
 
@@ -123,8 +139,7 @@ class MLP:
                 torch.mm(g.t(), h, out=self._gw[layer])
                 torch.sum(g, 0, out=self._gb[layer])
             if layer > 0:
-                # ReLU's backward: pass the gradient where the layer's input (a ReLU output) > 0
-                g = torch.ops.aten.threshold_backward(g @ self._w[layer], h, 0)
+                g = _relu_backward(g @ self._w[layer], h)
             elif input_columns is not None:
                 result = g @ self._w[0][:, input_columns]
         if weights and self._low.stop > self._low.start:

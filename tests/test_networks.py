@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from pggbench.networks import MLP
+from pggbench.networks import MLP, _relu_backward
 
 SIZES = [9, 16, 16, 3]
 
@@ -116,3 +116,21 @@ def test_soft_update_and_state_dict():
     assert torch.equal(copy._compute[hidden], net.params[hidden].to(torch.bfloat16))
     with pytest.raises(ValueError, match="sizes"):
         MLP([9, 8, 3], False, torch.device("cpu")).load_state_dict(net.state_dict())
+
+
+def test_bf16_relu_backward_on_the_bits_equals_the_mask():
+    """The int16 trick against a mask computed in fp64 on the same values: the gradient kept
+    where the ReLU output is > 0, +0 where it is +0 or -0, kept where it is NaN of either sign
+    (NaN <= 0 is false, as in aten's threshold_backward)."""
+    torch.manual_seed(0)
+    output = torch.randn(64, 48).relu().to(torch.bfloat16)
+    output[0, :5] = torch.tensor([0.0, -0.0, float("nan"), -float("nan"), 1e-38])
+    grad = torch.randn(64, 48).to(torch.bfloat16)
+    grad[1, :2] = torch.tensor([-0.0, float("inf")])
+    values = output.double()
+    expected = torch.where(values.isnan() | (values > 0), grad.double(), 0.0).to(torch.bfloat16)
+    got = _relu_backward(grad.clone(), output)
+    assert got.dtype == torch.bfloat16
+    assert torch.equal(got.view(torch.int16), expected.view(torch.int16))
+    assert torch.equal(got.view(torch.int16),
+                       torch.ops.aten.threshold_backward(grad, output, 0).view(torch.int16))
