@@ -7,6 +7,12 @@ other in this process. Prints env steps/s of each (medians of --repeats) and the
 
     pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5] \\
         [--precisions fp32,bf16] [--out reports/measurements/sb3-compare.json]
+
+Whole processes, imports and set-up included: `python benchmarks/sb3_compare.py --sb3-train
+10000` trains SB3 for one paper epoch's 10,000 env steps from scratch; time it against
+`pggbench run --task hand-egg-rotate-easy --methods her --seeds 1 --epochs 1 --quiet -y
+--runs-dir DIR` (the same steps and updates, plus its evaluation and checkpoint) with any
+whole-command timer, e.g. hyperfine.
 """
 
 from __future__ import annotations
@@ -42,6 +48,9 @@ def sb3_steps_per_s(steps: int, repeats: int) -> float:
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
         policy_kwargs={"net_arch": [256, 256, 256]}, verbose=0, seed=0, device="cpu")
+    if repeats == 0:  # --sb3-train: one training from scratch, untimed
+        model.learn(total_timesteps=steps)
+        return 0.0
     model.learn(total_timesteps=4 * T)  # warm-up: past learning_starts, buffers allocated
     rates = []
     for _ in range(repeats):
@@ -58,8 +67,14 @@ def main() -> None:
     parser.add_argument("--precisions", default="fp32,bf16",
                         help="pggbench learner precisions to measure (SB3 is fp32)")
     parser.add_argument("--out", type=Path, help="also write the figures to this JSON file")
+    parser.add_argument("--sb3-train", type=int, metavar="STEPS",
+                        help="only train SB3 for STEPS env steps from scratch and exit, for timing "
+                             "whole processes against `pggbench run ... --epochs 1`")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.sb3_train:
+        sb3_steps_per_s(args.sb3_train, repeats=0)
+        return
     task = load_task("hand-egg-rotate-easy")
     figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats}
     for precision in args.precisions.split(","):
@@ -73,7 +88,7 @@ def main() -> None:
         ours = figures[f"pggbench_{precision}_steps_per_s"]
         figures[f"ratio_{precision}"] = ours / sb3
         print(f"pggbench DDPG+HER+PGG ({precision}): {ours:,.0f} env steps/s, "
-              f"{ours / sb3:.2f}x SB3 (target 2x)")
+              f"{ours / sb3:.2f}x SB3 (target 3x)")
     if args.out:
         write_json(args.out, figures)
 

@@ -29,7 +29,11 @@ from pggbench.replay import Batch, Episode
 from pggbench.task import Task, load_task
 from pggbench.train import Cell, Config, make_agent, resolve_config
 
-UPDATE_TARGET_MS = 6.0
+# Issue 18's targets, for the hand task's paper preset on one core: the update (bf16 is the fast
+# arithmetic; fp32 keeps the earlier 6 ms line), the end-to-end rate, and the learner's share.
+UPDATE_TARGET_MS = {"bf16": 3.5, "fp32": 6.0}
+TRAINING_TARGET_STEPS_PER_S = 600.0
+LEARNER_SHARE_TARGET = 0.40
 
 # The paper's Figure 3 (Kuang, Vogiatzis, Faria): both hand tasks x DDPG, DDPG+HER, DDPG+HER+PGG
 # x 5 seeds, each cell at its task file's paper preset (200 epochs of 50 cycles x 2 episodes of
@@ -330,10 +334,12 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         "collection_vs_physics": collection * physics,
         "update_ms": update * 1e3,
         "updates_per_s": 1.0 / update,
-        "update_vs_target_6ms": UPDATE_TARGET_MS / (update * 1e3),
+        "update_target_ms": UPDATE_TARGET_MS.get(config.precision),
         "updates_per_env_step": 1.0 / steps_per_update,
         "training_steps_per_s": training,
         "training_vs_parts": training / bound,
+        # of a cell's wall time, the part its updates take at the measured update time
+        "learner_share": training * update / steps_per_update if config.batches else 0.0,
         "evaluation_s": evaluation,
     }
     if parallel:
@@ -356,7 +362,9 @@ def write_bench(result: dict, out: Path) -> None:
 
 
 def describe(result: dict) -> list[tuple[str, str, str]]:
-    """(figure, value, against its bound or target) rows for the terminal."""
+    """(figure, value, against its bound or target) rows for the terminal. The targets are
+    issue 18's, set for the hand task's paper preset."""
+    target = result.get("update_target_ms")
     rows = [
         ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
         ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
@@ -367,10 +375,15 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
         (f"learner update ({'x'.join(map(str, result['config']['hidden']))}, batch "
          f"{result['config']['batch_size']}, {result['config']['precision']})",
          f"{result['update_ms']:.2f} ms ({result['updates_per_s']:,.0f}/s)",
-         f"target 6 ms: {'met' if result['update_ms'] <= UPDATE_TARGET_MS else 'not met'}"),
+         _against(f"target {target:g} ms", result["update_ms"] <= target) if target else ""),
         (f"training, end to end ({result['updates_per_env_step']:.2f} updates a step)",
          f"{result['training_steps_per_s']:,.0f} steps/s",
-         f"{result['training_vs_parts']:.0%} of its parts back to back"),
+         f"{result['training_vs_parts']:.0%} of its parts back to back; "
+         + _against(f"target {TRAINING_TARGET_STEPS_PER_S:,.0f}",
+                    result["training_steps_per_s"] >= TRAINING_TARGET_STEPS_PER_S)),
+        ("learner's share of the training time", f"{result['learner_share']:.0%}",
+         _against(f"target at most {LEARNER_SHARE_TARGET:.0%}",
+                  result["learner_share"] <= LEARNER_SHARE_TARGET)),
     ]
     rows.append((f"evaluation ({result['config']['test_rollouts']} test episodes)",
                  f"{result['evaluation_s']:.3f} s an epoch", ""))
@@ -387,6 +400,10 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
                      f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
     rows += figure3_rows(result["figure3"])
     return rows
+
+
+def _against(target: str, met: bool) -> str:
+    return f"{target}: {'met' if met else 'not met'}"
 
 
 def _duration(seconds: float) -> str:
