@@ -26,8 +26,9 @@ def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     path on CPU (in the update it cost about 60 us a call, against 15 us in fp32). A ReLU
     output is +0 (-0 from a -0 input), a positive number or NaN of either sign. Its int16 view
     without the sign bit, clamped to at most 1, is 0 for +-0 and 1 otherwise; multiplying the
-    gradient's bits by it keeps or zeroes them. For every value a ReLU can output this gives
-    threshold_backward's bits, which tests/test_networks.py checks.
+    gradient's bits by it keeps or zeroes them (in place: grad is a fresh product). For every
+    value a ReLU can output this gives threshold_backward's bits, which tests/test_networks.py
+    checks.
     """
     if output.dtype != torch.bfloat16:
         return torch.ops.aten.threshold_backward(grad, output, 0)
