@@ -6,7 +6,10 @@ update ratio (40 updates per 2 episodes of 100 steps), one torch thread each, on
 other in this process. Prints env steps/s of each (medians of --repeats) and the ratio.
 
     pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5] \\
-        [--precisions fp32,bf16] [--out reports/measurements/sb3-compare.json]
+        [--precisions fp32,bf16] [--seed-batch 5] [--out reports/measurements/sb3-compare.json]
+
+--seed-batch N also times N pggbench cells trained in one process with their updates batched
+(`pggbench run --seed-batch N`), as env steps/s of the process: what one core makes.
 
 Whole processes, imports and set-up included: `python benchmarks/sb3_compare.py --sb3-train
 10000` trains SB3 for one paper epoch's 10,000 env steps from scratch; time it against
@@ -25,7 +28,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from pggbench.bench import training_steps_per_s
+from pggbench.bench import seed_batch_steps_per_s, training_steps_per_s
 from pggbench.rundir import write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
@@ -66,6 +69,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--precisions", default="fp32,bf16",
                         help="pggbench learner precisions to measure (SB3 is fp32)")
+    parser.add_argument("--seed-batch", type=int, metavar="N",
+                        help="also time N seeds trained in one process, updates batched")
     parser.add_argument("--out", type=Path, help="also write the figures to this JSON file")
     parser.add_argument("--sb3-train", type=int, metavar="STEPS",
                         help="only train SB3 for STEPS env steps from scratch and exit, for timing "
@@ -76,12 +81,16 @@ def main() -> None:
         sb3_steps_per_s(args.sb3_train, repeats=0)
         return
     task = load_task("hand-egg-rotate-easy")
-    figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats}
+    figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
+                     "seed_batch": args.seed_batch}
     for precision in args.precisions.split(","):
         config = resolve_config(task, "paper", {"precision": precision})
         cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
         figures[f"pggbench_{precision}_steps_per_s"] = training_steps_per_s(
             task, config, cycles=cycles, repeats=args.repeats)
+        if args.seed_batch:
+            figures[f"pggbench_{precision}_seed_batch_steps_per_s"] = seed_batch_steps_per_s(
+                task, config, args.seed_batch, cycles=cycles, repeats=args.repeats)
     sb3 = figures["sb3_steps_per_s"] = sb3_steps_per_s(args.steps, args.repeats)
     print(f"Stable-Baselines3 DDPG + HerReplayBuffer (fp32): {sb3:,.0f} env steps/s")
     for precision in args.precisions.split(","):
@@ -89,6 +98,11 @@ def main() -> None:
         figures[f"ratio_{precision}"] = ours / sb3
         print(f"pggbench DDPG+HER+PGG ({precision}): {ours:,.0f} env steps/s, "
               f"{ours / sb3:.2f}x SB3 (target 3x)")
+        if args.seed_batch:
+            batched = figures[f"pggbench_{precision}_seed_batch_steps_per_s"]
+            figures[f"ratio_{precision}_seed_batch"] = batched / sb3
+            print(f"pggbench, {args.seed_batch} seeds in one process ({precision}): "
+                  f"{batched:,.0f} env steps/s, {batched / sb3:.2f}x SB3 (target 3x)")
     if args.out:
         write_json(args.out, figures)
 

@@ -27,11 +27,13 @@ from pggbench.collector import collect
 from pggbench.env import TaskEnv
 from pggbench.replay import Batch, Episode
 from pggbench.task import Task, load_task
-from pggbench.train import Cell, Config, make_agent, resolve_config
+from pggbench.ddpg import SeedBatch
+from pggbench.train import Cell, Config, make_agent, resolve_config, run_cycle_together
 
 # Issue 18's targets, for the hand task's paper preset on one core: the update (bf16 is the fast
 # arithmetic; fp32 keeps the earlier 6 ms line), the end-to-end rate, and the learner's share.
 UPDATE_TARGET_MS = {"bf16": 3.5, "fp32": 6.0}
+SEED_BATCH_UPDATE_TARGET_MS = {"bf16": 2.5}  # a seed's share of a seed-batched update
 TRAINING_TARGET_STEPS_PER_S = 600.0
 LEARNER_SHARE_TARGET = 0.40
 
@@ -133,12 +135,13 @@ def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[
     return measure
 
 
-def update_meter(task: Task, config: Config, stack: ExitStack,
-                 updates: int = 50) -> Callable[[], float]:
-    """Seconds of one learner update (config's networks and batch size) on a random batch."""
+def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50,
+                 seeds: int | None = None) -> Callable[[], float]:
+    """Seconds of one learner update (config's networks and batch size) on a random batch;
+    with `seeds`, of one seed's share of a seed-batched update of that many seeds."""
     torch.set_num_threads(config.torch_threads)
     env = TaskEnv(task, seed=0)
-    agent = make_agent(env, config)
+    agents = [make_agent(env, config) for _ in range(seeds or 1)]
     rng, n = np.random.default_rng(0), config.batch_size
     batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
                   rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
@@ -146,14 +149,18 @@ def update_meter(task: Task, config: Config, stack: ExitStack,
                   rng.normal(size=(n, env.observation_dim)).astype(np.float32),
                   rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
     env.close()
+    if seeds is None:
+        learner, batches = agents[0], batch
+    else:
+        learner, batches = SeedBatch(agents), [batch] * seeds
     for _ in range(10):
-        agent.update(batch)
+        learner.update(batches)
 
     def measure() -> float:
         start = time.perf_counter()
         for _ in range(updates):
-            agent.update(batch)
-        return (time.perf_counter() - start) / updates
+            learner.update(batches)
+        return (time.perf_counter() - start) / updates / len(agents)
 
     return measure
 
@@ -172,6 +179,27 @@ def training_meter(task: Task, config: Config, stack: ExitStack,
         for c in range(cycles):
             cell.run_cycle(c)
         return cycles * config.rollouts * cell.T / (time.perf_counter() - start)
+
+    return measure
+
+
+def seed_batch_training_meter(task: Task, config: Config, stack: ExitStack, seeds: int,
+                              cycles: int = 3) -> Callable[[], float]:
+    """training_meter for a seed batch (train.train_cells): env steps/s of one of `seeds`
+    cells training in one process, their updates batched."""
+    method = "pgg" if task.single_goal else "her"
+    cells = [Cell(task, method, seed, config) for seed in range(seeds)]
+    for cell in cells:
+        stack.callback(cell.close)
+    learner = SeedBatch([cell.agent for cell in cells])
+    for c in range(3):
+        run_cycle_together(cells, learner, c)
+
+    def measure() -> float:
+        start = time.perf_counter()
+        for c in range(cycles):
+            run_cycle_together(cells, learner, c)
+        return cycles * config.rollouts * cells[0].T / (time.perf_counter() - start)
 
     return measure
 
@@ -204,6 +232,14 @@ def interleaved(meters: dict[str, Callable[[], float]], repeats: int) -> dict[st
 def training_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: int = 5) -> float:
     with ExitStack() as stack:
         return _median_of(repeats, training_meter(task, config, stack, cycles))
+
+
+def seed_batch_steps_per_s(task: Task, config: Config, seeds: int, cycles: int = 3,
+                           repeats: int = 5) -> float:
+    """Env steps/s of one process training a seed batch of `seeds` cells (all its cells')."""
+    with ExitStack() as stack:
+        return seeds * _median_of(repeats, seed_batch_training_meter(task, config, stack, seeds,
+                                                                     cycles))
 
 
 def _training_job(args: tuple) -> float:
@@ -255,8 +291,12 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
         cell.close()
 
 
-def figure3_estimate(result: dict, cells_at_once: int) -> dict:
+def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = False) -> dict:
     """Wall time of the whole Figure 3 on this machine, from result's measured figures.
+
+    seed_batched: each (task, method)'s 5 seeds train as one seed batch in one process
+    (`run --seed-batch 5`), at the measured seed-batched rate of one of its cells, and
+    `cells_at_once` such processes run side by side.
 
     A cell's epoch takes its training steps at the measured end-to-end rate plus the measured
     evaluation; every cell (DDPG, HER and PGG alike) at the PGG cell's rate, the Hard task at
@@ -279,10 +319,15 @@ def figure3_estimate(result: dict, cells_at_once: int) -> dict:
         steps = budget.epochs * budget.cycles * budget.rollouts * task.env.episode_length
         budgets[name] = {**budget.model_dump(), "episode_length": task.env.episode_length,
                          "env_steps_per_cell": steps}
-        epoch_s = (budget.cycles * budget.rollouts * task.env.episode_length
-                   / result["training_steps_per_s"] + result["evaluation_s"])
-        for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS):
+        per_job = FIGURE3_SEEDS if seed_batched else 1
+        rate = result["seed_batch_training_steps_per_s" if seed_batched
+                      else "training_steps_per_s"]
+        # a seed batch's cells train side by side at `rate` each, then evaluate one by one
+        epoch_s = (budget.cycles * budget.rollouts * task.env.episode_length / rate
+                   + per_job * result["evaluation_s"])
+        for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS // per_job):
             cell_s.append(budget.epochs * epoch_s / efficiency)
+        for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS):
             floor_s.append(steps / result["physics_bound_steps_per_s"])
     return {
         "tasks": list(FIGURE3_TASKS), "methods": list(FIGURE3_METHODS),
@@ -292,6 +337,7 @@ def figure3_estimate(result: dict, cells_at_once: int) -> dict:
         "rate_is_figure3s": result["task"] in FIGURE3_TASKS and result["preset"] == FIGURE3_PRESET,
         "per_cell_scaling": efficiency,
         "per_cell_scaling_measured": measured,
+        "seed_batched": seed_batched,
         "estimate_s": makespan(cell_s, cells_at_once),
         "physics_floor_s": makespan(floor_s, cells_at_once),
     }
@@ -299,21 +345,27 @@ def figure3_estimate(result: dict, cells_at_once: int) -> dict:
 
 def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = None,
               repeats: int = 5, parallel: bool = True, memory: bool = True,
-              cells_at_once: int | None = None) -> dict:
+              cells_at_once: int | None = None, seed_batch: int | None = None) -> dict:
     """All figures for one task; see the module docstring. cells_at_once: how many cells the
-    Figure 3 estimate runs side by side (default: the machine's cores)."""
+    Figure 3 estimate runs side by side (default: the machine's cores). seed_batch: also
+    measure the update and the training of that many seeds batched in one process."""
     task = load_task(task_name)
     config = resolve_config(task, preset, overrides or {})
     actions = recorded_actions(task, config)
     with ExitStack() as stack:
-        figures = interleaved({
+        meters = {
             "physics": physics_meter(task, actions, stack),
             "env_path": env_step_meter(task, actions, stack),
             "collection": collection_meter(task, config, stack),
             "update": update_meter(task, config, stack),
             "training": training_meter(task, config, stack),
             "evaluation": evaluation_meter(task, config, stack),
-        }, repeats)
+        }
+        if seed_batch:
+            meters["seed_batch_update"] = update_meter(task, config, stack, seeds=seed_batch)
+            meters["seed_batch_training"] = seed_batch_training_meter(task, config, stack,
+                                                                      seed_batch)
+        figures = interleaved(meters, repeats)
     T = task.env.episode_length
     physics, env_path, collection, update, training, evaluation = (
         figures[k] for k in ("physics", "env_path", "collection", "update", "training",
@@ -351,7 +403,23 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
     if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
         with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
             result.update(pool.submit(full_buffer_figures, task, config).result())
-    result["figure3"] = figure3_estimate(result, cells_at_once or os.cpu_count() or 1)
+    if seed_batch:
+        per_seed_update = figures["seed_batch_update"]
+        result.update({
+            "seed_batch": seed_batch,
+            "seed_batch_update_ms": per_seed_update * 1e3,
+            "seed_batch_update_target_ms": SEED_BATCH_UPDATE_TARGET_MS.get(config.precision),
+            # each cell's rate; the process makes seed_batch times as many steps a second
+            "seed_batch_training_steps_per_s": figures["seed_batch_training"],
+            "seed_batch_process_steps_per_s": seed_batch * figures["seed_batch_training"],
+            "seed_batch_learner_share": (seed_batch * figures["seed_batch_training"]
+                                         * per_seed_update / steps_per_update
+                                         if config.batches else 0.0),
+        })
+    slots = cells_at_once or os.cpu_count() or 1
+    result["figure3"] = figure3_estimate(result, slots)
+    if seed_batch == FIGURE3_SEEDS:
+        result["figure3_seed_batched"] = figure3_estimate(result, slots, seed_batched=True)
     return result
 
 
@@ -385,6 +453,23 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
          _against(f"target at most {LEARNER_SHARE_TARGET:.0%}",
                   result["learner_share"] <= LEARNER_SHARE_TARGET)),
     ]
+    if "seed_batch" in result:
+        n, target = result["seed_batch"], result.get("seed_batch_update_target_ms")
+        rows += [
+            (f"seed-batched update, a seed's share ({n} seeds in one update)",
+             f"{result['seed_batch_update_ms']:.2f} ms",
+             _against(f"target {target:g} ms", result["seed_batch_update_ms"] <= target)
+             if target else ""),
+            (f"seed-batched training, {n} cells in one process on one core",
+             f"{result['seed_batch_process_steps_per_s']:,.0f} steps/s",
+             f"{result['seed_batch_training_steps_per_s']:,.0f} a cell; "
+             + _against(f"target {TRAINING_TARGET_STEPS_PER_S:,.0f} a core",
+                        result["seed_batch_process_steps_per_s"]
+                        >= TRAINING_TARGET_STEPS_PER_S)),
+            ("learner's share, seed-batched", f"{result['seed_batch_learner_share']:.0%}",
+             _against(f"target at most {LEARNER_SHARE_TARGET:.0%}",
+                      result["seed_batch_learner_share"] <= LEARNER_SHARE_TARGET)),
+        ]
     rows.append((f"evaluation ({result['config']['test_rollouts']} test episodes)",
                  f"{result['evaluation_s']:.3f} s an epoch", ""))
     if "two_cells_vs_one" in result:
@@ -399,6 +484,11 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
                      f"{result['checkpoint_whole_buffer_s']:.2f} s / "
                      f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
     rows += figure3_rows(result["figure3"])
+    if "figure3_seed_batched" in result:
+        estimate = result["figure3_seed_batched"]
+        rows.append((f"Figure 3, each (task, method)'s {estimate['seeds']} seeds as one seed "
+                     "batch", _duration(estimate["estimate_s"]),
+                     f"{estimate['cells_at_once']} processes at once, at the seed-batched rate"))
     return rows
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shlex
@@ -80,6 +81,10 @@ def run(
     workers: Annotated[int | None, typer.Option(
         help="Cells at once, each in its own process with one torch thread (local backend).",
         show_default="the number of cores")] = None,
+    seed_batch: Annotated[int, typer.Option(
+        help="Train up to N seeds of a (task, method) in one worker process, their updates "
+        "batched: the same numbers and files as one cell a process, faster per core "
+        "(local backend; README, Performance).")] = 1,
     backend: Annotated[str, typer.Option(
         help="local (worker processes on this machine) or ray (Ray tasks; needs "
         "pip install 'pggbench[ray]'; see docs/ray.md).")] = "local",
@@ -127,7 +132,7 @@ def run(
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
              run_id, resume, yes, quiet, (track, tracking_uri, experiment), stage,
-             (ray_files, ray_scratch))
+             (ray_files, ray_scratch), seed_batch)
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
@@ -152,7 +157,7 @@ def _interrupted_run(stage: dict) -> NoReturn:
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
          precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
          run_id, resume, yes, quiet, tracking: tuple, stage: dict,
-         ray_storage: tuple = (None, None)) -> None:
+         ray_storage: tuple = (None, None), seed_batch: int = 1) -> None:
     """`run` in its steps: check the flags, open the run to resume or plan a new one, show the
     plan (and ask, on a terminal, if it is long), write the run, train it (with --track, the
     driver logs each epoch into the tracker), summarise."""
@@ -162,6 +167,10 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     from pggbench.rundir import read_run, run_lock, write_json
 
     _check_run_flags(workers, backend, device, seeds, epochs)
+    if seed_batch < 1:
+        fail(f"--seed-batch must be at least 1 (got {seed_batch})")
+    if seed_batch > 1 and backend != "local":
+        fail("--seed-batch runs on the local backend only (each Ray task trains one cell)")
     _check_track_flags(*tracking)
     with ExitStack() as held:
         initial: dict[str, float | None] = {}
@@ -184,7 +193,9 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                          "precision": precision, "env_threads": env_threads}
             plan, initial = _plan_new(task, methods, seeds, preset, overrides, runs_dir, run_id)
             config, todo = plan.record_config(), plan.cells()
-        chosen = _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage)
+        chosen = dataclasses.replace(
+            _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage),
+            seed_batch=seed_batch)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:
@@ -409,10 +420,10 @@ def _print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float
     """The plan and an estimate of its duration from a short calibration of each task; returns
     the estimate in seconds."""
     from pggbench.env import probe
-    from pggbench.grid import estimate_cell_seconds, makespan
+    from pggbench.grid import estimate_cell_seconds, makespan, seed_batches
     from pggbench.task import Task, TaskError
 
-    cell_seconds: list[float] = []
+    task_seconds: dict[str, float] = {}
     for name, spec in config["task_specs"].items():
         task, c = Task.model_validate(spec), settings.Config(**config["tasks"][name])
         n = sum(1 for cell in todo if cell["task"] == name)
@@ -429,21 +440,27 @@ def _print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float
             cost = f"about {_duration(seconds)} a cell"
         except Exception as err:  # noqa: BLE001 - the cells will meet it again and report it
             seconds, cost = 0.0, f"no estimate (the calibration failed: {type(err).__name__})"
-        cell_seconds += [seconds] * n
+        task_seconds[name] = seconds
         console.print(
             f"[bold]{name}[/]: {n} cells ({', '.join(config['methods'])} x seeds "
             f"{_seed_text(sorted({cell['seed'] for cell in todo if cell['task'] == name}))}), "
             f"preset {config['preset']}: {c.epochs} epochs x {c.cycles} cycles x {c.rollouts} "
             f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle"
             f"{start_text}; {cost}", highlight=False, soft_wrap=False)
+    # a job's time: its cells one after another (a seed batch's gain is not counted)
+    jobs = seed_batches(todo, backend.seed_batch)
+    job_seconds = [sum(task_seconds.get(cell["task"], 0.0) for cell in job) for job in jobs]
     if backend.name == "local":
         where = f"{backend.workers} worker process{'es' if backend.workers != 1 else ''}"
+        if backend.seed_batch > 1:
+            where += (f", {len(jobs)} seed batch{'es' if len(jobs) != 1 else ''} of up to "
+                      f"{backend.seed_batch} (estimated as their cells one after another)")
         slots = backend.workers
     else:
         files = ("files through Ray" if backend.ray_files == "copy"
                  else "a shared run directory")
         where, slots = f"Ray ({backend.address or 'local'}, {files})", len(todo)
-    total = makespan(cell_seconds, slots)
+    total = makespan(job_seconds, slots)
     console.print(f"{len(todo)} cells on {where}: about {_duration(total)} in all (from a short "
                   "calibration here; cells sharing the machine's cores run slower)",
                   highlight=False, soft_wrap=False)
@@ -635,6 +652,9 @@ def bench(
         help="Also measure two cells in two processes against one.")] = True,
     memory: Annotated[bool, typer.Option(
         help="Also measure resident memory with a full replay buffer.")] = True,
+    seed_batch: Annotated[int | None, typer.Option(
+        help="Also measure N seeds batched in one process (run --seed-batch N): a seed's "
+        "share of the update and one cell's training rate.")] = None,
     out: Annotated[Path | None, typer.Option(
         help="JSON file for the figures. [default: reports/bench-<task>.json]")] = None,
 ) -> None:
@@ -648,10 +668,12 @@ def bench(
         fail(f"unknown precision '{precision}'; valid: fp32, bf16")
     if env_threads < 1:
         fail(f"--env-threads must be at least 1 (got {env_threads})")
+    if seed_batch is not None and seed_batch < 2:
+        fail(f"--seed-batch must be at least 2 (got {seed_batch})")
     try:
         name = load_task(task).name
         result = run_bench(task, preset, {"precision": precision, "env_threads": env_threads},
-                           repeats, parallel, memory)
+                           repeats, parallel, memory, seed_batch=seed_batch)
     except TaskError as err:
         fail(str(err))
     table = Table("figure", "measured", "against")

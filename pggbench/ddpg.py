@@ -19,6 +19,8 @@ from pggbench.replay import Batch
 
 
 PRECISIONS = ("fp32", "bf16")  # the learner's compute dtype; weights and Adam stay fp32
+NETWORKS = ("actor", "critic", "actor_target", "critic_target")
+OPTIMIZERS = ("actor_optimizer", "critic_optimizer")
 
 
 @dataclass
@@ -37,7 +39,7 @@ class DDPG:
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
         self.action_max, self.gamma, self.polyak, self.action_l2 = action_max, gamma, polyak, action_l2
-        self.clip_obs = clip_obs
+        self.clip_obs, self.precision = clip_obs, precision
         self.clip_return = 1.0 / (1.0 - gamma)
         self.obs_normalizer = Normalizer(obs_dim, norm_eps, norm_clip)
         self.goal_normalizer = Normalizer(goal_dim, norm_eps, norm_clip)
@@ -98,34 +100,7 @@ class DDPG:
         x_next = self._inputs(batch.next_observations, batch.goals)
         actions = torch.from_numpy(batch.actions / self.action_max).to(self.device)
         rewards = torch.from_numpy(batch.rewards).to(self.device).unsqueeze(-1)
-        n = x.shape[0]
-
-        next_actions, _ = self.actor_target.forward(x_next)
-        q_next, _ = self.critic_target.forward(torch.cat([x_next, next_actions], dim=-1))
-        y = (rewards + self.gamma * q_next).clamp_(-self.clip_return, 0.0)
-
-        # critic: mean (Q(o, g, a) - y)^2
-        q, critic_inputs = self.critic.forward(torch.cat([x, actions], dim=-1))
-        td = q - y
-        self.critic.backward(td * (2.0 / n), critic_inputs)
-        self.critic_optimizer.step()
-        self.critic.sync()
-
-        # actor: -mean Q(o, g, pi(o, g)) + action_l2 * mean pi^2; the gradient flows through the
-        # critic's activations to the action, never into the critic's weights
-        pi, actor_inputs = self.actor.forward(x)
-        q_pi, pi_inputs = self.critic.forward(torch.cat([x, pi], dim=-1))
-        dq = torch.full_like(q_pi, -1.0 / n)
-        d_pi = self.critic.backward(dq, pi_inputs, weights=False, input_columns=self.action_columns)
-        d_pi += pi * (2.0 * self.action_l2 / pi.numel())
-        self.actor.backward(d_pi, actor_inputs)
-        self.actor_optimizer.step()
-        self.actor.sync()
-
-        actor_loss = -q_pi.mean() + self.action_l2 * pi.pow(2).mean()
-        critic_loss, actor_loss, mean_q = torch.stack(
-            [td.pow(2).mean(), actor_loss, q.mean()]).tolist()
-        return UpdateStats(critic_loss, actor_loss, mean_q)
+        return UpdateStats(*_update(self, x, x_next, actions, rewards))
 
     @torch.no_grad()
     def update_targets(self) -> None:
@@ -133,9 +108,7 @@ class DDPG:
         self.critic_target.soft_update(self.critic, self.polyak)
 
     def state_dict(self) -> dict:
-        nets = ("actor", "critic", "actor_target", "critic_target", "actor_optimizer",
-                "critic_optimizer")
-        state = {name: getattr(self, name).state_dict() for name in nets}
+        state = {name: getattr(self, name).state_dict() for name in NETWORKS + OPTIMIZERS}
         state["obs_normalizer"] = self.obs_normalizer.state_dict()
         state["goal_normalizer"] = self.goal_normalizer.state_dict()
         return state
@@ -143,3 +116,143 @@ class DDPG:
     def load_state_dict(self, state: dict) -> None:
         for name, value in state.items():
             getattr(self, name).load_state_dict(value)
+
+
+def _update(learner: DDPG | SeedBatch, x: torch.Tensor, x_next: torch.Tensor,
+            actions: torch.Tensor, rewards: torch.Tensor) -> list:
+    """The update's arithmetic, for one learner (x is (batch, inputs)) or a SeedBatch (x is
+    (seeds, batch, inputs)): one critic step, then one actor step against the updated critic.
+    Returns [critic loss, actor loss, mean Q], floats, or lists of one per seed."""
+    n = x.shape[-2]
+    next_actions, _ = learner.actor_target.forward(x_next)
+    q_next, _ = learner.critic_target.forward(torch.cat([x_next, next_actions], dim=-1))
+    y = (rewards + learner.gamma * q_next).clamp_(-learner.clip_return, 0.0)
+
+    # critic: mean (Q(o, g, a) - y)^2
+    q, critic_inputs = learner.critic.forward(torch.cat([x, actions], dim=-1))
+    td = q - y
+    learner.critic.backward(td * (2.0 / n), critic_inputs)
+    learner.critic_optimizer.step()
+    learner.critic.sync()
+
+    # actor: -mean Q(o, g, pi(o, g)) + action_l2 * mean pi^2; the gradient flows through the
+    # critic's activations to the action, never into the critic's weights
+    pi, actor_inputs = learner.actor.forward(x)
+    q_pi, pi_inputs = learner.critic.forward(torch.cat([x, pi], dim=-1))
+    dq = torch.full_like(q_pi, -1.0 / n)
+    d_pi = learner.critic.backward(dq, pi_inputs, weights=False,
+                                   input_columns=learner.action_columns)
+    d_pi += pi * (2.0 * learner.action_l2 / (n * pi.shape[-1]))
+    learner.actor.backward(d_pi, actor_inputs)
+    learner.actor_optimizer.step()
+    learner.actor.sync()
+
+    per_seed = (-2, -1)  # the mean over one seed's batch
+    actor_loss = -q_pi.mean(per_seed) + learner.action_l2 * pi.pow(2).mean(per_seed)
+    return torch.stack([td.pow(2).mean(per_seed), actor_loss, q.mean(per_seed)]).tolist()
+
+
+class SeedBatch:
+    """N seeds' DDPG learners of one config, updated together (issue 18's seed batching).
+
+    Each of the four networks is stacked over the seeds (MLP's `seeds`), so each layer of an
+    update is one batched matmul, and each optimiser is one fused Adam step over all seeds'
+    parameters. The seeds' own DDPGs keep their normalisers, act, evaluate and checkpoint as
+    before: update_targets() (the end of a cycle, before the next collection) writes the stacks'
+    weights and Adam moments back into them, so a seed's checkpoint is an unbatched cell's and
+    either kind resumes the other. All seeds must be at the same update count (one Adam step
+    count).
+
+    A seed's numbers never depend on which seeds share its batch, or where it sits in it
+    (tests/test_seed_batch.py); they are not the unbatched path's bits, because a batched
+    matmul rounds differently.
+    """
+
+    def __init__(self, agents: list[DDPG]):
+        first = agents[0]
+        self.agents = agents
+        self.device, self.action_max = first.device, first.action_max
+        self.gamma, self.clip_return, self.polyak = first.gamma, first.clip_return, first.polyak
+        self.action_l2, self.action_columns = first.action_l2, first.action_columns
+        steps = {_adam_step(agent.actor_optimizer) for agent in agents}
+        if len(steps) > 1:
+            raise ValueError(f"a seed batch needs its seeds at one update count, not {steps}")
+        for name in NETWORKS:
+            net = getattr(first, name)
+            setattr(self, name, MLP(net.sizes, net.tanh_out, self.device, first.precision,
+                                    seeds=len(agents)))
+        # one fused step over every seed's every layer, each piece its own tensor (as the
+        # unbatched Adam's one tensor, an elementwise kernel's rounding never depends on where
+        # a seed sits in the stack)
+        for name, net in zip(OPTIMIZERS, ("actor", "critic")):
+            stack = getattr(self, net)
+            group = {k: v for k, v in getattr(first, name).param_groups[0].items()
+                     if k != "params"}
+            pieces = []
+            for seed in range(len(agents)):
+                for piece, grad in zip(stack.pieces(stack.params, seed),
+                                       stack.pieces(stack.grad, seed)):
+                    piece.grad = grad
+                    pieces.append(piece)
+            setattr(self, name, torch.optim.Adam(pieces, **group))
+        self._copy(into_stack=True)
+
+    def _copy(self, into_stack: bool) -> None:
+        """Every seed's networks and Adam moments into the stacks, or back out of them."""
+        for name in NETWORKS:
+            stack = getattr(self, name)
+            for seed, agent in enumerate(self.agents):
+                own = getattr(agent, name)
+                if into_stack:
+                    stack.set_row(stack.params, seed, own.params)
+                else:
+                    own.params.copy_(stack.row(stack.params, seed))
+                    own.sync()
+            if into_stack:
+                stack.sync()
+        for name in OPTIMIZERS:
+            stacked = getattr(self, name)
+            pieces = stacked.param_groups[0]["params"]
+            per_seed = len(pieces) // len(self.agents)
+            for seed, agent in enumerate(self.agents):
+                optimizer = getattr(agent, name)
+                own = optimizer.state[optimizer.param_groups[0]["params"][0]]
+                mine = pieces[seed * per_seed:(seed + 1) * per_seed]
+                if into_stack and own:
+                    offset = 0
+                    for piece in mine:
+                        size = piece.numel()
+                        stacked.state[piece] = {
+                            "step": own["step"].clone(),
+                            **{key: own[key][offset:offset + size].view_as(piece).clone()
+                               for key in ("exp_avg", "exp_avg_sq")}}
+                        offset += size
+                elif not into_stack and stacked.state[mine[0]]:
+                    own.update(step=stacked.state[mine[0]]["step"].clone(),
+                               **{key: torch.cat([stacked.state[p][key].flatten() for p in mine])
+                                  for key in ("exp_avg", "exp_avg_sq")})
+
+    def _stack(self, tensors: list[np.ndarray]) -> torch.Tensor:
+        return torch.from_numpy(np.stack(tensors)).to(self.device)
+
+    @torch.no_grad()
+    def update(self, batches: list[Batch]) -> list[UpdateStats]:
+        """One update of every seed, seed s on batches[s] (drawn from its own replay)."""
+        agents = self.agents
+        x = torch.stack([a._inputs(b.observations, b.goals) for a, b in zip(agents, batches)])
+        x_next = torch.stack([a._inputs(b.next_observations, b.goals)
+                              for a, b in zip(agents, batches)])
+        actions = self._stack([b.actions / self.action_max for b in batches])
+        rewards = self._stack([b.rewards for b in batches]).unsqueeze(-1)
+        return [UpdateStats(*row) for row in zip(*_update(self, x, x_next, actions, rewards))]
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """The target networks' step, then every seed's state back into its own DDPG."""
+        DDPG.update_targets(self)
+        self._copy(into_stack=False)
+
+
+def _adam_step(optimizer: torch.optim.Optimizer) -> int:
+    state = optimizer.state.get(optimizer.param_groups[0]["params"][0], {})
+    return int(state["step"]) if state else 0

@@ -39,7 +39,7 @@ from pggbench.rundir import (
 )
 from pggbench.task import Task
 from pggbench.methods import methods as known_methods
-from pggbench.train import Cell, Config, train_cell
+from pggbench.train import Cell, Config, train_cell, train_cells
 
 FINISHED = "done"
 RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
@@ -87,6 +87,7 @@ class Backend:
     gpus_per_cell: float = 0.0
     ray_files: str = "copy"  # ray: "copy" (through Ray, node scratch) or "shared" (docs/ray.md)
     ray_scratch: str | None = None  # ray copy: the nodes' scratch root (None: Ray's temp dir)
+    seed_batch: int = 1  # local: up to this many seeds of a (task, method) in one process
 
 
 # -- one cell, in whatever process runs it -------------------------------------------------------
@@ -98,11 +99,49 @@ def run_cell_job(job: dict, on_change: Callable[[], None] | None = None) -> dict
     run never leaves cells training in the background. on_change() is called whenever the
     cell's folder is complete: after the "started" line and after each epoch's files.
     """
+    try:
+        task = Task.model_validate(job["task_spec"])
+        _log_started(job, on_change)
+        train_cell(task, job["method"], job["seed"], Config(**job["config"]),
+                   Path(job["cell_dir"]), _progress(job, on_change))
+        return {"status": FINISHED}
+    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
+        return _failed([job], err)
+
+
+def run_seed_batch_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> dict:
+    """run_cell_job for the cells of one seed batch (seeds of one task and method, trained in
+    this process with their updates batched: train.train_cells). A cell that fails stops the
+    batch: every cell of it is failed, with that error, and resumes from its checkpoint."""
+    try:
+        task = Task.model_validate(jobs[0]["task_spec"])
+        for job in jobs:
+            _log_started(job, on_change)
+        progress = [_progress(job, on_change) for job in jobs]
+        train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs],
+                    Config(**jobs[0]["config"]), [Path(job["cell_dir"]) for job in jobs],
+                    lambda i, row: progress[i](row))
+        return {"status": FINISHED}
+    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
+        return _failed(jobs, err)
+
+
+def _log_started(job: dict, on_change: Callable[[], None] | None) -> None:
+    cell_dir = Path(job["cell_dir"])
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    with (cell_dir / "log.txt").open("a") as log:  # the driver reads it as "it has started"
+        log.write(f"{now()} started {job['attempt']}\n")
+    if on_change is not None:
+        on_change()
+
+
+def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict], None]:
+    """What a cell does after each epoch's files: its log line, its recording now and then,
+    on_change(), and stopping if its driver is gone."""
     from pggbench.recording import write_cell_recording
 
     cell_dir = Path(job["cell_dir"])
     parent = job.get("driver_pid")
-    log_path = cell_dir / "log.txt"
     epochs = job["config"]["epochs"]
     recorded = [time.monotonic()]
 
@@ -112,7 +151,7 @@ def run_cell_job(job: dict, on_change: Callable[[], None] | None = None) -> dict
         if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
             write_cell_recording(cell_dir)
             recorded[0] = time.monotonic()
-        with log_path.open("a") as log:
+        with (cell_dir / "log.txt").open("a") as log:
             log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
                       f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
         if on_change is not None:
@@ -120,20 +159,19 @@ def run_cell_job(job: dict, on_change: Callable[[], None] | None = None) -> dict
         if parent is not None and os.getppid() != parent:
             raise SystemExit("the driver process is gone")
 
-    try:
-        task = Task.model_validate(job["task_spec"])
-        cell_dir.mkdir(parents=True, exist_ok=True)
-        with log_path.open("a") as log:  # the driver reads this line as "the cell has started"
-            log.write(f"{now()} started {job['attempt']}\n")
-        if on_change is not None:
-            on_change()
-        train_cell(task, job["method"], job["seed"], Config(**job["config"]), cell_dir, on_epoch)
-        return {"status": FINISHED}
-    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
-        trace = traceback.format_exc()
-        with log_path.open("a") as log:
+    return on_epoch
+
+
+def _failed(jobs: list[dict], err: Exception) -> dict:
+    trace = traceback.format_exc()
+    error = f"{type(err).__name__}: {err}"
+    if len(jobs) > 1:
+        error += f" (in the seed batch of seeds {', '.join(str(j['seed']) for j in jobs)})"
+    for job in jobs:
+        Path(job["cell_dir"]).mkdir(parents=True, exist_ok=True)
+        with (Path(job["cell_dir"]) / "log.txt").open("a") as log:
             log.write(f"{now()} failed\n{trace}")
-        return {"status": "failed", "error": f"{type(err).__name__}: {err}", "traceback": trace}
+    return {"status": "failed", "error": error, "traceback": trace}
 
 
 # -- the driver ---------------------------------------------------------------------------------
@@ -230,17 +268,18 @@ def run_cells(run_dir: Path, backend: Backend,
          "cells": [c["folder"] for c in todo]})
     save()
     submit, cancel = _start_backend(backend)
-    running: dict[Future, dict] = {}
+    running: dict[Future, list[dict]] = {}  # each job's cells: one, or a seed batch's
     attempts: dict[int, str] = {}
     try:
-        for cell in todo:
-            job = job_for(run_dir, record, cell)
-            attempts[id(cell)] = job["attempt"]
-            running[submit(job)] = cell
+        for group in seed_batches(todo, backend.seed_batch):
+            jobs = [job_for(run_dir, record, cell) for cell in group]
+            for cell, job in zip(group, jobs):
+                attempts[id(cell)] = job["attempt"]
+            running[submit(jobs)] = group
         seen_epochs: dict[int, int] = {}
         while running:
             done, _ = wait(list(running), timeout=poll_s, return_when=FIRST_COMPLETED)
-            for cell in running.values():
+            for cell in (cell for group in running.values() for cell in group):
                 folder = run_dir / cell["folder"]
                 if cell["status"] == "pending" and _started(folder, attempts[id(cell)]):
                     cell.update(status="running", started=now())
@@ -253,27 +292,28 @@ def run_cells(run_dir: Path, backend: Backend,
                         cell["latest"] = latest
                         emit("epoch", cell)
             for future in done:
-                cell = running.pop(future)
-                if cell["status"] == "pending":
-                    emit("start", cell)
+                group = running.pop(future)
                 try:
                     result = future.result()
                 except Exception as err:  # noqa: BLE001 - e.g. a worker process killed by the OS
                     result = {"status": "failed", "error": f"{type(err).__name__}: {err}",
                               "traceback": traceback.format_exc()}
-                cell.update(status=result["status"], finished=now())
-                if result["status"] != FINISHED:
-                    cell.update(error=result["error"], traceback=result["traceback"])
-                cell["latest"] = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
-                ended = dict(cell)
-                cell.pop("latest", None)  # progress only: not part of run.json
-                save()
-                emit("end", ended)
+                for cell in group:
+                    if cell["status"] == "pending":
+                        emit("start", cell)
+                    cell.update(status=result["status"], finished=now())
+                    if result["status"] != FINISHED:
+                        cell.update(error=result["error"], traceback=result["traceback"])
+                    cell["latest"] = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
+                    ended = dict(cell)
+                    cell.pop("latest", None)  # progress only: not part of run.json
+                    save()
+                    emit("end", ended)
     except BaseException:
         for child in multiprocessing.active_children():  # the workers: they ignore SIGINT
             child.terminate()
         cancel(list(running))
-        for cell in running.values():
+        for cell in (cell for group in running.values() for cell in group):
             if cell["status"] == "running":
                 cell["status"] = "interrupted"
             cell.pop("latest", None)
@@ -282,6 +322,17 @@ def run_cells(run_dir: Path, backend: Backend,
     finally:
         cancel([])
     return record
+
+
+def seed_batches(cells: list[dict], size: int) -> list[list[dict]]:
+    """The cells as jobs: one each, or with size > 1 up to `size` seeds of one (task, method)
+    together (a seed batch), in the cells' order."""
+    if size <= 1:
+        return [[cell] for cell in cells]
+    by_pair: dict[tuple[str, str], list[dict]] = {}
+    for cell in cells:
+        by_pair.setdefault((cell["task"], cell["method"]), []).append(cell)
+    return [group[i:i + size] for group in by_pair.values() for i in range(0, len(group), size)]
 
 
 def _started(folder: Path, attempt: str) -> bool:
@@ -321,7 +372,8 @@ def latest_metrics(path: Path) -> dict | None:
 
 
 def _start_backend(backend: Backend):
-    """(submit(job) -> Future, cancel(futures)) for the chosen backend."""
+    """(submit(jobs) -> Future, cancel(futures)) for the chosen backend; a job is one cell's,
+    or a seed batch's cells'."""
     if backend.name == "local":
         # Workers ignore SIGINT from their first moment (before they import torch): Ctrl-C
         # reaches the driver, which stops them, and no worker prints a KeyboardInterrupt trace.
@@ -334,12 +386,20 @@ def _start_backend(backend: Backend):
                 f.cancel()
             pool.shutdown(wait=True, cancel_futures=True)
 
-        return (lambda job: pool.submit(run_cell_job, job)), cancel
+        def submit(jobs: list[dict]) -> Future:
+            if len(jobs) == 1:
+                return pool.submit(run_cell_job, jobs[0])
+            return pool.submit(run_seed_batch_job, jobs)
+
+        return submit, cancel
     if backend.name == "ray":
         from pggbench import ray_backend
 
-        return ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
-                                 backend.ray_files, backend.ray_scratch)
+        if backend.seed_batch > 1:
+            raise ValueError("seed batches run on the local backend only")
+        submit_one, cancel = ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
+                                               backend.ray_files, backend.ray_scratch)
+        return (lambda jobs: submit_one(jobs[0])), cancel
     raise ValueError(f"unknown backend '{backend.name}'; valid backends: local, ray")
 
 

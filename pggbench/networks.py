@@ -36,8 +36,39 @@ def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     return grad.view(torch.int16).mul_(keep).view(torch.bfloat16)
 
 
+def _linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """h @ w.T + b for one network, or for stacked ones (a leading seeds dimension).
+
+    A stacked layer is one batched matmul, which gives each seed an unbatched F.linear's bits,
+    except for a single output (the critic's Q), which torch runs as a matrix-vector product,
+    rounded differently: that layer goes seed by seed.
+    """
+    if w.dim() == 2:
+        return F.linear(h, w, b)
+    if w.shape[1] == 1:
+        return torch.stack([F.linear(hs, ws, bs) for hs, ws, bs in zip(h, w, b)])
+    return torch.baddbmm(b.unsqueeze(-2), h, w.mT)
+
+
+def _weight_grad(g: torch.Tensor, h: torch.Tensor, out: torch.Tensor) -> None:
+    """out <- g.T @ h, the weight gradient, for one network or stacked ones (see _linear)."""
+    if g.dim() == 2:
+        torch.mm(g.t(), h, out=out)
+    elif g.shape[-1] == 1:
+        for gs, hs, outs in zip(g, h, out):
+            torch.mm(gs.t(), hs, out=outs)
+    else:
+        torch.bmm(g.mT, h, out=out)
+
+
 class MLP:
     """Linear layers with ReLU between them and an optional tanh on the output.
+
+    With `seeds=N` it is N networks of the same sizes stacked, one per seed (SeedBatch in
+    ddpg.py): each layer's weights are one (N, out, in) block of the flat tensor, its biases one
+    (N, out) block after it, and each layer of forward() and backward() is one batched matmul
+    over the seeds. `row` and `set_row` read and write one seed's network in an unbatched
+    MLP's layout.
 
     `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. With bf16, the
     hidden-to-hidden layers (85% of the multiply-adds of a 3x256 actor or critic) run in bf16 on
@@ -48,10 +79,12 @@ class MLP:
     """
 
     def __init__(self, sizes: list[int], tanh_out: bool, device: torch.device,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", seeds: int | None = None):
         self.sizes, self.tanh_out = list(sizes), tanh_out
         shapes = list(zip(sizes[1:], sizes[:-1]))  # (out, in), as nn.Linear's weight
         total = sum(o * i + o for o, i in shapes)
+        self.seeds = seeds
+        total *= seeds or 1
         self.params = torch.empty(total, device=device)
         self.grad = torch.zeros(total, device=device)
         self.params.grad = self.grad  # what torch.optim steps
@@ -59,19 +92,19 @@ class MLP:
         last = len(shapes) - 1
         self.layer_dtypes = [torch.float32 if layer in (0, last) else low
                              for layer in range(len(shapes))]
-        self.weights, self.biases = self._views(self.params, shapes)
+        self.weights, self.biases = self._views(self.params)
         self._w, self._b = list(self.weights), list(self.biases)
-        self._gw, self._gb = self._views(self.grad, shapes)
+        self._gw, self._gb = self._views(self.grad)
         # the hidden-to-hidden layers sit together in the flat tensor: one slice to cast
         offsets = [0]
         for o, i in shapes:
-            offsets.append(offsets[-1] + o * i + o)
+            offsets.append(offsets[-1] + (o * i + o) * (seeds or 1))
         self._low = slice(offsets[1], offsets[last]) if low != torch.float32 else slice(0, 0)
         if self._low.stop > self._low.start:
             self._compute = torch.empty(total, device=device, dtype=low)
             self._compute_grad = torch.empty_like(self._compute)
-            w, b = self._views(self._compute, shapes)
-            gw, gb = self._views(self._compute_grad, shapes)
+            w, b = self._views(self._compute)
+            gw, gb = self._views(self._compute_grad)
             for layer in range(1, last):
                 self._w[layer], self._b[layer] = w[layer], b[layer]
                 self._gw[layer], self._gb[layer] = gw[layer], gb[layer]
@@ -81,15 +114,34 @@ class MLP:
             b.uniform_(-bound, bound)
         self.sync()
 
-    @staticmethod
-    def _views(flat: torch.Tensor, shapes: list[tuple[int, int]]):
+    def _views(self, flat: torch.Tensor):
+        """Each layer's weight (out, in) and bias (out,) in flat, (seeds, ...) when stacked."""
         weights, biases, offset = [], [], 0
-        for o, i in shapes:
-            weights.append(flat[offset:offset + o * i].view(o, i))
-            offset += o * i
-            biases.append(flat[offset:offset + o])
-            offset += o
+        lead = () if self.seeds is None else (self.seeds,)
+        n = self.seeds or 1
+        for o, i in zip(self.sizes[1:], self.sizes[:-1]):
+            weights.append(flat[offset:offset + n * o * i].view(*lead, o, i))
+            offset += n * o * i
+            biases.append(flat[offset:offset + n * o].view(*lead, o))
+            offset += n * o
         return weights, biases
+
+    def pieces(self, flat: torch.Tensor, seed: int) -> list[torch.Tensor]:
+        """Seed `seed`'s weights and biases in a stacked tensor laid out as params (the
+        parameters, their gradient, an Adam moment), in an unbatched network's flat order."""
+        weights, biases = self._views(flat)
+        return [t[seed] for pair in zip(weights, biases) for t in pair]
+
+    def row(self, flat: torch.Tensor, seed: int) -> torch.Tensor:
+        """Seed `seed`'s part of a stacked tensor as one unbatched network's flat tensor."""
+        return torch.cat([t.flatten() for t in self.pieces(flat, seed)])
+
+    def set_row(self, flat: torch.Tensor, seed: int, values: torch.Tensor) -> None:
+        """Write one unbatched network's flat tensor into seed `seed`'s part of flat."""
+        offset = 0
+        for t in self.pieces(flat, seed):
+            t.copy_(values[offset:offset + t.numel()].view_as(t))
+            offset += t.numel()
 
     def sync(self) -> None:
         """Refresh the low-precision copy after `params` changed (an optimiser step, a load)."""
@@ -113,7 +165,7 @@ class MLP:
         for layer, (w, b, dtype) in enumerate(zip(self._w, self._b, self.layer_dtypes)):
             h = h.to(dtype)
             inputs.append(h)
-            h = F.linear(h, w, b)
+            h = _linear(h, w, b)
             if layer < last:
                 h = h.relu_()
         if self.tanh_out:
@@ -137,12 +189,12 @@ class MLP:
             h = inputs[layer]
             g = g.to(h.dtype)
             if weights:
-                torch.mm(g.t(), h, out=self._gw[layer])
-                torch.sum(g, 0, out=self._gb[layer])
+                _weight_grad(g, h, self._gw[layer])
+                torch.sum(g, -2, out=self._gb[layer])
             if layer > 0:
                 g = _relu_backward(g @ self._w[layer], h)
             elif input_columns is not None:
-                result = g @ self._w[0][:, input_columns]
+                result = g @ self._w[0][..., input_columns]
         if weights and self._low.stop > self._low.start:
             self.grad[self._low].copy_(self._compute_grad[self._low])
         return result

@@ -21,11 +21,11 @@ import torch
 from pggbench import checkpoint, metrics
 from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.collector import Exploration, collect
-from pggbench.ddpg import DDPG
+from pggbench.ddpg import DDPG, SeedBatch, UpdateStats
 from pggbench.env import TaskEnv, original_target
 from pggbench.goals import GoalContext, Pursued
 from pggbench.methods import resolve
-from pggbench.replay import Episode, ReplayBuffer
+from pggbench.replay import Batch, Episode, ReplayBuffer
 from pggbench.rundir import write_csv, write_json
 from pggbench.task import Task, TaskError
 
@@ -46,7 +46,9 @@ class Cell:
     """Everything one (task, method, seed) cell trains with; run_epoch() advances it one epoch.
 
     Making one seeds the process (Python's, numpy's and torch's global generators, deterministic
-    torch): the networks are drawn from torch's generator, so a cell is one per process."""
+    torch) and draws its networks from torch's generator; after that a cell draws only from its
+    own generators, so several cells made one after another can share a process (train_cells).
+    """
 
     def __init__(self, task: Task, method_name: str, seed: int, config: Config):
         self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
@@ -79,6 +81,12 @@ class Cell:
         self.cycle_rows: list[dict] = []
         # (file in replay/, first and end stored-episode index) of the checkpointed episodes
         self.replay_chunks: list[tuple[str, int, int]] = []
+        self.losses: list[tuple] = []
+        self.her_distance: float | None = None
+        # Python's and torch's generators drew the networks above and draw nothing after, so
+        # their state now is the cell's for good: kept here, it stays the cell's when other
+        # cells share the process (a seed batch)
+        self.process_rng = (random.getstate(), torch.get_rng_state())
 
     @property
     def T(self) -> int:
@@ -87,6 +95,13 @@ class Cell:
     # -- one cycle, top to bottom: choose the goal, collect, store, update ----------------------
 
     def run_cycle(self, cycle: int) -> dict:
+        pursued, episodes = self.gather()
+        self.learn(cycle)
+        return self.cycle_row(cycle, pursued, episodes)
+
+    def gather(self) -> tuple[Pursued | None, list[Episode]]:
+        """The cycle's data: its goals chosen, its episodes collected and stored."""
+        self.losses, self.her_distance = [], None  # the cycle's updates fill them
         pursued = self.choose_goals()
         goals = list(pursued.goals) if pursued is not None else [self.target] * len(self.train_envs)
         episodes = collect(self.train_envs, self.agent, goals, self.T, self.rng,
@@ -94,9 +109,12 @@ class Cell:
         if self.strategy is not None:
             self.strategy.observe(episodes, pursued)
         self.store(episodes)
-        losses, her_distance = self.learn(cycle)
+        return pursued, episodes
+
+    def cycle_row(self, cycle: int, pursued: Pursued | None, episodes: list[Episode]) -> dict:
+        goal = pursued.goals[0] if pursued is not None else self.target
         return metrics.cycle_row(self.task, self.target, self.epoch + 1, cycle, self.env_steps,
-                                 goals[0], episodes, losses, her_distance)
+                                 goal, episodes, self.losses, self.her_distance)
 
     def choose_goals(self) -> Pursued | None:
         """The goals this cycle's episodes pursue: the method's strategy's (PGG, HGG, MEGA, a
@@ -119,36 +137,48 @@ class Cell:
         sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
         self.agent.goal_normalizer.update(sample.goals)
 
-    def learn(self, cycle: int) -> tuple[list[tuple], float | None]:
-        """The cycle's updates, then the target networks'. Returns each update's losses and the
-        mean distance to the target of the first batch's relabelled goals (HER)."""
-        losses, her_distance = [], None
+    def learn(self, cycle: int) -> None:
+        """The cycle's updates, then the target networks'."""
         for b in range(self.config.batches):
-            batch = self.buffer.sample(self.config.batch_size, self.rng, self.future_p)
-            stats = self.agent.update(batch)
-            if not np.isfinite(stats.critic_loss):
-                raise FloatingPointError(f"critic loss is {stats.critic_loss} at epoch "
-                                         f"{self.epoch + 1}, cycle {cycle}: training stopped")
-            losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
-            if b == 0 and self.target is not None and batch.relabelled.any():
-                her_distance = float(self.task.distance(batch.goals[batch.relabelled],
-                                                        self.target).mean())
-            self.updates += 1
+            batch = self.sample_batch()
+            self.record_update(cycle, b, batch, self.agent.update(batch))
         self.agent.update_targets()
-        return losses, her_distance
+
+    def sample_batch(self) -> Batch:
+        return self.buffer.sample(self.config.batch_size, self.rng, self.future_p)
+
+    def record_update(self, cycle: int, b: int, batch: Batch, stats: UpdateStats) -> None:
+        """Keep update b's losses for the cycle's row, and for the first one the mean distance
+        to the target of its relabelled goals (HER)."""
+        if not np.isfinite(stats.critic_loss):
+            raise FloatingPointError(f"critic loss is {stats.critic_loss} at epoch "
+                                     f"{self.epoch + 1}, cycle {cycle}: training stopped")
+        self.losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
+        if b == 0 and self.target is not None and batch.relabelled.any():
+            self.her_distance = float(self.task.distance(batch.goals[batch.relabelled],
+                                                         self.target).mean())
+        self.updates += 1
 
     # -- one epoch: its cycles, then the evaluation ---------------------------------------------
 
     def run_epoch(self) -> dict:
         started = time.perf_counter()
         cycles = [self.run_cycle(c) for c in range(self.config.cycles)]
+        episodes = self.end_cycles(cycles)
+        return self.end_epoch(cycles, episodes, time.perf_counter() - started)
+
+    def end_cycles(self, cycles: list[dict]) -> list[Episode]:
+        """The epoch's cycle rows kept, then its evaluation episodes."""
         self.cycle_rows += cycles
         self.epoch += 1
-        episodes = self.evaluate()
+        return self.evaluate()
+
+    def end_epoch(self, cycles: list[dict], episodes: list[Episode], seconds: float) -> dict:
+        """The epoch's evaluation rows and metrics row, with `seconds` of training wall time."""
         evaluation = metrics.eval_rows(self.task, self.epoch, episodes)
         self.eval_rows += evaluation
         self.eval_paths += metrics.path_rows(self.epoch, episodes[0])  # one path an epoch
-        self.wall_time_s += time.perf_counter() - started
+        self.wall_time_s += seconds
         row = metrics.epoch_row(self.task, self.epoch, self.env_steps, self.updates,
                                 self.wall_time_s, evaluation, episodes, cycles,
                                 self.strategy is not None)
@@ -212,7 +242,7 @@ class Cell:
             "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
             "agent": self.agent.state_dict(),
             "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks)},
-            "rng": (self.rng.bit_generator.state, random.getstate(), torch.get_rng_state()),
+            "rng": (self.rng.bit_generator.state, *self.process_rng),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
             "strategy": self.strategy.state_dict() if self.strategy is not None else {},
         }
@@ -234,6 +264,7 @@ class Cell:
         self.rng.bit_generator.state, python_state, torch_state = state["rng"]
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
+        self.process_rng = (python_state, torch_state)
         for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
             env.load_state_dict(env_state)
         if self.strategy is not None:
@@ -259,6 +290,24 @@ def seed_process(seed: int, config: Config) -> None:
     torch.manual_seed(seed)
 
 
+def _open(cell: Cell, cell_dir: Path) -> None:
+    """cell_dir made, and the cell resumed from its checkpoint there if it has one."""
+    cell_dir.mkdir(parents=True, exist_ok=True)
+    if checkpoint.exists(cell_dir):
+        checkpoint.load(cell, cell_dir)
+        cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
+    # rewritten on a resume too: --epochs N extends the cell, and config.json says so
+    write_json(cell_dir / "config.json", cell.describe())
+
+
+def _close_epoch(cell: Cell, cell_dir: Path, row: dict,
+                 on_epoch: Callable[[dict], None] | None) -> None:
+    checkpoint.save(cell, cell_dir)
+    cell.write_files(cell_dir)
+    if on_epoch is not None:
+        on_epoch(row)
+
+
 def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir: Path,
                on_epoch: Callable[[dict], None] | None = None, keep_checkpoint: bool = True
                ) -> list[dict]:
@@ -269,20 +318,72 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
     """
     cell = Cell(task, method_name, seed, config)
     try:
-        cell_dir.mkdir(parents=True, exist_ok=True)
-        if checkpoint.exists(cell_dir):
-            checkpoint.load(cell, cell_dir)
-            cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
-        # rewritten on a resume too: --epochs N extends the cell, and config.json says so
-        write_json(cell_dir / "config.json", cell.describe())
+        _open(cell, cell_dir)
         while cell.epoch < config.epochs:
-            row = cell.run_epoch()
-            checkpoint.save(cell, cell_dir)
-            cell.write_files(cell_dir)
-            if on_epoch is not None:
-                on_epoch(row)
+            _close_epoch(cell, cell_dir, cell.run_epoch(), on_epoch)
         if not keep_checkpoint:
             checkpoint.remove(cell_dir)
         return cell.metrics
     finally:
         cell.close()
+
+
+def run_cycle_together(cells: list[Cell], learner: SeedBatch, cycle: int) -> list[dict]:
+    """Cell.run_cycle for a seed batch: each cell gathers its data, then update b of every cell
+    is one learner.update over the cells' own batches. Returns each cell's cycle row."""
+    gathered = [cell.gather() for cell in cells]
+    for b in range(cells[0].config.batches):
+        batches = [cell.sample_batch() for cell in cells]
+        for cell, batch, stats in zip(cells, batches, learner.update(batches)):
+            cell.record_update(cycle, b, batch, stats)
+    learner.update_targets()
+    return [cell.cycle_row(cycle, pursued, episodes)
+            for cell, (pursued, episodes) in zip(cells, gathered)]
+
+
+def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
+                cell_dirs: list[Path], on_epoch: Callable[[int, dict], None] | None = None,
+                keep_checkpoint: bool = True) -> list[list[dict]]:
+    """Train several seeds of one (task, method) in this process, their updates batched (a
+    seed batch, issue 18): in each cycle every cell collects and stores on its own, then
+    update b of every cell is one SeedBatch.update over the cells' own batches.
+
+    Each cell keeps its own envs, replay, normalisers and generators, and its folder and
+    checkpoint are an unbatched cell's, with the same numbers (tests/test_seed_batch.py).
+    Cells resumed at different epochs first bring the ones behind up alone. Each cell's
+    wall_time_s counts the whole batch's time. on_epoch(i, row) follows cell i's every epoch.
+    """
+    cells: list[Cell] = []
+    try:
+        for seed, cell_dir in zip(seeds, cell_dirs):
+            cell = Cell(task, method_name, seed, config)
+            cells.append(cell)
+            _open(cell, cell_dir)
+        # cells resumed at different epochs: the ones behind catch up alone (the same
+        # numbers as batched), so that the batch starts from one update count
+        caught_up = min(max(cell.epoch for cell in cells), config.epochs)
+        for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
+            while cell.epoch < caught_up:
+                _close_epoch(cell, cell_dir, cell.run_epoch(), _of(on_epoch, i))
+        learner = SeedBatch([cell.agent for cell in cells])
+        while cells[0].epoch < config.epochs:
+            started = time.perf_counter()
+            # cycles[i]: cell i's cycle rows
+            cycles = list(zip(*(run_cycle_together(cells, learner, c)
+                                for c in range(config.cycles))))
+            episodes = [cell.end_cycles(list(rows)) for cell, rows in zip(cells, cycles)]
+            seconds = time.perf_counter() - started
+            for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
+                row = cell.end_epoch(list(cycles[i]), episodes[i], seconds)
+                _close_epoch(cell, cell_dir, row, _of(on_epoch, i))
+        if not keep_checkpoint:
+            for cell_dir in cell_dirs:
+                checkpoint.remove(cell_dir)
+        return [cell.metrics for cell in cells]
+    finally:
+        for cell in cells:
+            cell.close()
+
+
+def _of(on_epoch: Callable[[int, dict], None] | None, i: int) -> Callable[[dict], None] | None:
+    return None if on_epoch is None else lambda row: on_epoch(i, row)

@@ -15,7 +15,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
 def test_bench_writes_consistent_figures(tmp_path):
     out = tmp_path / "bench.json"
     result = invoke("bench", "--task", "fetch-reach-far", "--preset", "quick", "--repeats", "2",
-                    "--no-parallel", "--no-memory", "--out", out)
+                    "--no-parallel", "--no-memory", "--seed-batch", "2", "--out", out)
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
     assert (figures["task"], figures["preset"], figures["repeats"]) == ("fetch-reach-far", "quick", 2)
@@ -55,6 +55,18 @@ def test_bench_writes_consistent_figures(tmp_path):
     assert float(printed.group(1).replace(",", "")) == approx(estimate["estimate_s"] / 3600,
                                                               abs=0.05)
     assert "NOT" in result.output
+    # seed batching: two cells in one process make twice one cell's steps; the share is the
+    # process's steps times a seed's update
+    assert figures["seed_batch"] == 2
+    assert figures["seed_batch_process_steps_per_s"] == \
+        approx(2 * figures["seed_batch_training_steps_per_s"])
+    assert figures["seed_batch_learner_share"] == approx(
+        figures["seed_batch_process_steps_per_s"] * figures["seed_batch_update_ms"] / 1e3
+        * figures["updates_per_env_step"])
+    printed = re.search(r"seed-batched training, 2 cells.*?([0-9,]+) steps/s", result.output)
+    assert float(printed.group(1).replace(",", "")) == \
+        approx(figures["seed_batch_process_steps_per_s"], abs=0.5)
+    assert "figure3_seed_batched" not in figures  # only for a batch of Figure 3's 5 seeds
     # figures only, never compared with each other by speed: timings are not for tests
     assert figures["training_steps_per_s"] > 0 and figures["collection_steps_per_s"] > 0
     assert "two_cells_vs_one" not in figures and "full_buffer_rss_mb" not in figures
@@ -65,6 +77,10 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
     result = invoke("bench", "--precision", "fp16", "--out", tmp_path / "x.json")
     assert result.exit_code == 2
     assert error_line(result) == "error: unknown precision 'fp16'; valid: fp32, bf16"
+    assert not (tmp_path / "x.json").exists()
+    result = invoke("bench", "--seed-batch", "1", "--out", tmp_path / "x.json")
+    assert result.exit_code == 2
+    assert error_line(result) == "error: --seed-batch must be at least 2 (got 1)"
     assert not (tmp_path / "x.json").exists()
 
 
@@ -82,3 +98,9 @@ def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
     assert estimate["budgets"]["hand-egg-rotate-hard"]["env_steps_per_cell"] == 2_000_000
     (_, value, against), _ = figure3_rows(estimate)
     assert value == "22.5 h" and "NOT" not in against and "0.80x" in against
+    # seed-batched: the 6 (task, method) pairs' 5 seeds, one process each, on 4 slots: 2
+    # rounds; an epoch is 10,000 steps at each cell's batched rate, then 5 evaluations
+    batched = figure3_estimate({**measured, "seed_batch_training_steps_per_s": 100.0},
+                               cells_at_once=4, seed_batched=True)
+    assert batched["estimate_s"] == approx(2 * 200 * (10_000 / 100 + 5 * 0.5) / 0.8)
+    assert batched["physics_floor_s"] == estimate["physics_floor_s"]
