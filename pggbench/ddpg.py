@@ -163,9 +163,9 @@ class SeedBatch:
     either kind resumes the other. All seeds must be at the same update count (one Adam step
     count).
 
-    A seed's numbers never depend on which seeds share its batch, or where it sits in it
-    (tests/test_seed_batch.py); they are not the unbatched path's bits, because a batched
-    matmul rounds differently.
+    A seed's numbers are its unbatched DDPG's, bit for bit, whichever seeds share its batch and
+    wherever it sits in it (tests/test_seed_batch.py; the two kernel facts this rests on are in
+    networks._linear and below).
     """
 
     def __init__(self, agents: list[DDPG]):
@@ -181,9 +181,9 @@ class SeedBatch:
             net = getattr(first, name)
             setattr(self, name, MLP(net.sizes, net.tanh_out, self.device, first.precision,
                                     seeds=len(agents)))
-        # one fused step over every seed's every layer, each piece its own tensor (as the
-        # unbatched Adam's one tensor, an elementwise kernel's rounding never depends on where
-        # a seed sits in the stack)
+        # one fused step over every seed's every layer, each (seed, layer) piece its own
+        # tensor: over the stack as one tensor, a seed's rounding depended on where it sat in
+        # the stack; piece by piece it is the unbatched Adam's
         for name, net in zip(OPTIMIZERS, ("actor", "critic")):
             stack = getattr(self, net)
             group = {k: v for k, v in getattr(first, name).param_groups[0].items()
