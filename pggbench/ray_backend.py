@@ -2,8 +2,8 @@
 
 `copy` (the default): a cell trains in a scratch folder on its own node (under the node's Ray
 temp dir, or --ray-scratch) and is a Ray generator task. After it starts, after each epoch and
-when it ends, it yields the files of its folder that changed (whole files, as bytes) and the
-ones it removed; the driver writes each into its run directory, atomically, in the order that
+when it ends, it yields the files of its folder that changed (whole files, as bytes, or for a
+CSV or log only the bytes appended since: FolderChanges) and the ones it removed; the driver writes each into its run directory, atomically, in the order that
 keeps the folder resumable (replay chunks, then checkpoint.pt, then the rest, then removals:
 the checkpoint never names a chunk the driver lacks). The run directory is only ever written
 by the driver, so a node that dies costs its unfinished epoch, and `--resume` sends the
@@ -16,6 +16,7 @@ every node must then see at the same path (one machine, or NFS and the like).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import queue
 import shutil
@@ -51,14 +52,25 @@ def folder_files(root: Path) -> dict[str, Path]:
             if path.is_file() and not _temporary(path.name)}
 
 
+GROWING = (".csv", ".txt")  # files an epoch only appends to: their new bytes travel alone
+
+
+def _digest(data: bytes) -> bytes:
+    return hashlib.blake2b(data, digest_size=16).digest()
+
+
 class FolderChanges:
     """What changed in a folder since the last call: {"files": {relative path: bytes},
-    "removed": [relative path, ...]}. A file counts as changed when its size, mtime or inode
-    did (every run file but log.txt is renamed into place, so a rewrite is a new inode)."""
+    "appended": {relative path: [offset, bytes]}, "removed": [relative path, ...]}. A file
+    counts as changed when its size, mtime or inode did (every run file but log.txt is renamed
+    into place, so a rewrite is a new inode). A CSV or log whose new content begins with what
+    was sent of it before (the rows of earlier epochs) sends only its new bytes, so an epoch
+    costs its own rows, not every epoch's again."""
 
     def __init__(self, root: Path):
         self.root = root
         self.sent: dict[str, tuple[int, int, int]] = {}
+        self.known: dict[str, tuple[int, bytes]] = {}  # a growing file's sent length, digest
         self.bytes_sent = 0
 
     @staticmethod
@@ -67,16 +79,37 @@ class FolderChanges:
         return stat.st_size, stat.st_mtime_ns, stat.st_ino
 
     def mark_sent(self) -> None:
-        self.sent = {rel: self._key(path) for rel, path in folder_files(self.root).items()}
+        files = folder_files(self.root)
+        self.sent = {rel: self._key(path) for rel, path in files.items()}
+        for rel, path in files.items():
+            if rel.endswith(GROWING):
+                data = path.read_bytes()
+                self.known[rel] = (len(data), _digest(data))
 
     def take(self) -> dict:
         now = {rel: self._key(path) for rel, path in folder_files(self.root).items()}
-        files = {rel: (self.root / rel).read_bytes() for rel, key in now.items()
-                 if self.sent.get(rel) != key}
+        files: dict[str, bytes] = {}
+        appended: dict[str, list] = {}
+        for rel, key in now.items():
+            if self.sent.get(rel) == key:
+                continue
+            data = (self.root / rel).read_bytes()
+            if rel.endswith(GROWING):
+                length, digest = self.known.get(rel, (-1, b""))
+                if 0 < length <= len(data) and _digest(data[:length]) == digest:
+                    appended[rel] = [length, data[length:]]
+                else:
+                    files[rel] = data
+                self.known[rel] = (len(data), _digest(data))
+            else:
+                files[rel] = data
         removed = sorted(set(self.sent) - set(now))
+        for rel in removed:
+            self.known.pop(rel, None)
         self.sent = now
-        self.bytes_sent += sum(len(data) for data in files.values())
-        return {"files": files, "removed": removed}
+        self.bytes_sent += (sum(len(data) for data in files.values())
+                            + sum(len(tail) for _, tail in appended.values()))
+        return {"files": files, "appended": appended, "removed": removed}
 
 
 def scratch_root(scratch: str | None) -> Path:
@@ -171,10 +204,23 @@ def _order(rel: str) -> tuple[int, str]:
 
 def apply_changes(cell_dir: Path, item: dict) -> None:
     """Write one item of a cell's stream into the driver's cell folder: each file renamed into
-    place after an fsync (a reader sees the old or the new file), removals last."""
-    for rel in sorted(item["files"], key=_order):
-        with replacing(cell_dir / _inside(rel)) as tmp, open(tmp, "wb") as file:
-            file.write(item["files"][rel])
+    place after an fsync (a reader sees the old or the new file), removals last. An appended
+    file is the driver's copy plus the new bytes, which must follow exactly what the driver
+    has (else ValueError: the copies went apart)."""
+    appended = item.get("appended", {})
+    for rel in sorted([*item["files"], *appended], key=_order):
+        path = cell_dir / _inside(rel)
+        if rel in appended:
+            offset, tail = appended[rel]
+            head = path.read_bytes() if path.exists() else b""
+            if len(head) != offset:
+                raise ValueError(f"{path}: the driver has {len(head)} bytes of it, the cell "
+                                 f"sent the bytes after {offset}")
+            data = head + tail
+        else:
+            data = item["files"][rel]
+        with replacing(path) as tmp, open(tmp, "wb") as file:
+            file.write(data)
             file.flush()
             os.fsync(file.fileno())
     for rel in item["removed"]:
@@ -255,7 +301,9 @@ class CopyBackend:
                 item = self.ray.get(ref)
                 apply_changes(cell_dir, item)
                 with self.lock:
-                    self.bytes_received += sum(len(d) for d in item["files"].values())
+                    self.bytes_received += (
+                        sum(len(d) for d in item["files"].values())
+                        + sum(len(tail) for _, tail in item.get("appended", {}).values()))
                 result = item.get("result", result)
             if result is None:
                 raise RuntimeError("the cell's Ray task ended without its result")

@@ -289,3 +289,47 @@ def test_bad_ray_file_flags_are_one_line_and_write_nothing(tmp_path, flags, mess
     assert message in error_line(result)
     assert not runs.exists()
 
+
+
+def test_a_growing_csv_travels_as_its_new_bytes_and_lands_whole(tmp_path):
+    """FolderChanges and apply_changes, without Ray: the node's folder, the driver's copy."""
+    from pggbench.ray_backend import FolderChanges, apply_changes
+    from pggbench.rundir import write_csv
+
+    node, driver = tmp_path / "node", tmp_path / "driver"
+    node.mkdir()
+    driver.mkdir()
+    changes = FolderChanges(node)
+    rows = [{"epoch": 1, "final_distance": 0.5}]
+    write_csv(node / "metrics.csv", rows)
+    (node / "checkpoint.pt").write_bytes(b"one")
+    first = changes.take()
+    assert set(first["files"]) == {"metrics.csv", "checkpoint.pt"} and not first["appended"]
+    apply_changes(driver, first)
+    head = (node / "metrics.csv").read_bytes()
+
+    rows.append({"epoch": 2, "final_distance": 0.25})
+    write_csv(node / "metrics.csv", rows)  # rewritten whole, renamed into place, as cells do
+    (node / "checkpoint.pt").write_bytes(b"two")
+    second = changes.take()
+    assert set(second["files"]) == {"checkpoint.pt"}
+    offset, tail = second["appended"]["metrics.csv"]
+    assert offset == len(head) and tail == b"2,0.25\n"
+    assert changes.bytes_sent == len(head) + 3 + 3 + len(tail)
+    apply_changes(driver, second)
+    for name in ("metrics.csv", "checkpoint.pt"):
+        assert (driver / name).read_bytes() == (node / name).read_bytes()
+
+    # a CSV whose earlier rows changed (a new column) goes whole again
+    write_csv(node / "metrics.csv", [{**row, "success_rate": 0.0} for row in rows])
+    third = changes.take()
+    assert "metrics.csv" in third["files"] and not third["appended"]
+    apply_changes(driver, third)
+    assert (driver / "metrics.csv").read_bytes() == (node / "metrics.csv").read_bytes()
+
+    # bytes that do not follow what the driver has are refused, and its copy is left as it was
+    before = (driver / "metrics.csv").read_bytes()
+    with pytest.raises(ValueError, match="the driver has"):
+        apply_changes(driver, {"files": {}, "appended": {"metrics.csv": [3, b"x"]},
+                               "removed": []})
+    assert (driver / "metrics.csv").read_bytes() == before
