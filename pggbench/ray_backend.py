@@ -8,7 +8,7 @@ keeps the folder resumable (replay chunks, then checkpoint.pt, then the rest, th
 the checkpoint never names a chunk the driver lacks). The run directory is only ever written
 by the driver, so a node that dies costs its unfinished epoch, and `--resume` sends the
 driver's copy of the cell folder (checkpoint and replay chunks included) to whichever node runs
-it next. Ray carries everything: object refs, nothing of pggbench's own on the network.
+it next, read when the cell starts there (DriverFolders). Ray carries everything: object refs, nothing of pggbench's own on the network.
 
 `shared`: the cells write straight into the run directory at the driver's absolute path, which
 every node must then see at the same path (one machine, or NFS and the like).
@@ -121,18 +121,22 @@ def scratch_root(scratch: str | None) -> Path:
     return Path(ray.get_runtime_context().get_temp_dir()) / SCRATCH_NAME
 
 
-def cell_stream(job: dict, shipped: dict[str, bytes] | None):
+def cell_stream(job: dict, folders):
     """The Ray generator task of one cell in copy mode: trains in this node's scratch and yields
     its folder's changes (FolderChanges.take) after it starts and after each epoch; the last item
-    also has "result" (grid.run_cell_job's) and "bytes_sent". `shipped` is the driver's copy of
-    the cell folder (a resumed cell), written into scratch first. The scratch folder is removed
-    at the end: the driver has everything by then."""
+    also has "result" (grid.run_cell_job's) and "bytes_sent". `folders` (a DriverFolders actor)
+    gives the driver's copy of the cell folder (a resumed cell's), fetched when the task starts
+    and written into scratch first. The scratch folder is removed at the end: the driver has
+    everything by then."""
+    import ray
+
     from pggbench.grid import run_cell_job
 
     attempt_dir = scratch_root(job["scratch"]) / job["run_id"] / job["attempt"]
     cell_dir = attempt_dir / job["folder"]
     items: queue.Queue = queue.Queue()
     try:
+        shipped = ray.get(folders.read.remote(job["driver_cell_dir"]))
         cell_dir.mkdir(parents=True, exist_ok=True)
         for rel, data in (shipped or {}).items():
             path = cell_dir / _inside(rel)
@@ -235,6 +239,16 @@ def read_cell_folder(cell_dir: Path) -> dict[str, bytes] | None:
     return files or None
 
 
+class DriverFolders:
+    """A Ray actor on the driver's node that reads a cell folder of the run directory when the
+    cell's task asks, as it starts. So a resumed run puts into Ray's object store the folders
+    (checkpoints and replay chunks, up to hundreds of MB a cell) of the cells starting, not of
+    every cell from the moment it is submitted."""
+
+    def read(self, cell_dir: str) -> dict[str, bytes] | None:
+        return read_cell_folder(Path(cell_dir))
+
+
 def check_scratch(scratch: str, cpus: float, gpus: float) -> None:
     """Write a file in --ray-scratch on a node where a cell could run (a task reserving what a
     cell does); ScratchError (one line) if that fails. A cluster too busy to run the probe in
@@ -271,8 +285,13 @@ class CopyBackend:
     def __init__(self, cpus: float, gpus: float, scratch: str | None):
         import ray
 
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
         self.ray = ray
         self.remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(cell_stream)
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        self.folders = ray.remote(num_cpus=0)(DriverFolders).options(
+            scheduling_strategy=here).remote()
         self.scratch = scratch
         self.streams: dict[Future, object] = {}
         self.threads: list[threading.Thread] = []
@@ -281,10 +300,10 @@ class CopyBackend:
 
     def submit(self, job: dict) -> Future:
         cell_dir = Path(job["cell_dir"])
-        shipped = read_cell_folder(cell_dir)
         job = {key: value for key, value in job.items() if key != "cell_dir"}
-        job.update(scratch=self.scratch, driver_pid=None)  # the node knows nothing of the driver
-        stream = self.remote.remote(job, self.ray.put(shipped) if shipped else None)
+        # the node knows nothing of the driver but where DriverFolders finds the cell's folder
+        job.update(scratch=self.scratch, driver_pid=None, driver_cell_dir=str(cell_dir))
+        stream = self.remote.remote(job, self.folders)
         future: Future = Future()
         future.set_running_or_notify_cancel()
         self.streams[future] = stream
