@@ -898,6 +898,8 @@ def suite(
     runs_dir: Annotated[Path, typer.Option(help="Where the suite's runs are.")] = Path("runs"),
     workers: Annotated[int | None, typer.Option(
         help="Cells at once, as for run.", show_default="the number of cores")] = None,
+    seed_batch: Annotated[int, typer.Option(
+        help="Seeds of a (task, method) in one process, updates batched, as for run.")] = 1,
     check_only: Annotated[bool, typer.Option(
         "--check-only", help="Train nothing: check and report the runs as they are.")] = False,
     out: Annotated[Path | None, typer.Option(
@@ -934,6 +936,7 @@ def suite(
                     entry.preset, "--runs-dir", str(runs_dir), "--run-id", entry.id, "--yes",
                     *budget]
         args += (["--workers", str(workers)] if workers else []) + (["--quiet"] if quiet else [])
+        args += ["--seed-batch", str(seed_batch)] if seed_batch != 1 else []
         console.print(f"suite {file.stem}, run {entry.id}: {_invoked_as()} {shlex.join(args)}",
                       highlight=False, soft_wrap=False)
         code = subprocess.call([sys.executable, "-m", "pggbench", *args])

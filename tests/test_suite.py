@@ -37,8 +37,10 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
     again = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
     assert again.exit_code == 0 and list(pd.read_csv(metrics)["epoch"]) == [1, 2]
     write_suite(suite, tiny_task(), 3)  # raise the budget: the run trains on
-    extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100,
+                      "--seed-batch", 2)
     assert extended.exit_code == 0, extended.output
+    assert "--seed-batch 2" in extended.output  # passed on to the run it resumes
     assert list(pd.read_csv(metrics)["epoch"]) == [1, 2, 3]
     config = json.loads((metrics.parent / "config.json").read_text())
     assert config["config"]["epochs"] == 3  # the cell's own record of its budget, extended
