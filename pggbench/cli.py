@@ -83,8 +83,8 @@ def run(
         show_default="the number of cores")] = None,
     seed_batch: Annotated[int, typer.Option(
         help="Train up to N seeds of a (task, method) in one worker process, their updates "
-        "batched: the same numbers and files as one cell a process, faster per core "
-        "(local backend; README, Performance).")] = 1,
+        "batched: the same numbers and files as one cell a process, faster per core with "
+        "--precision bf16 (README, Performance). With --backend ray: one Ray task a batch.")] = 1,
     backend: Annotated[str, typer.Option(
         help="local (worker processes on this machine) or ray (Ray tasks; needs "
         "pip install 'pggbench[ray]'; see docs/ray.md).")] = "local",
@@ -169,8 +169,6 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     _check_run_flags(workers, backend, device, seeds, epochs)
     if seed_batch < 1:
         fail(f"--seed-batch must be at least 1 (got {seed_batch})")
-    if seed_batch > 1 and backend != "local":
-        fail("--seed-batch runs on the local backend only (each Ray task trains one cell)")
     _check_track_flags(*tracking)
     with ExitStack() as held:
         initial: dict[str, float | None] = {}

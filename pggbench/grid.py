@@ -87,7 +87,7 @@ class Backend:
     gpus_per_cell: float = 0.0
     ray_files: str = "copy"  # ray: "copy" (through Ray, node scratch) or "shared" (docs/ray.md)
     ray_scratch: str | None = None  # ray copy: the nodes' scratch root (None: Ray's temp dir)
-    seed_batch: int = 1  # local: up to this many seeds of a (task, method) in one process
+    seed_batch: int = 1  # up to this many seeds of a (task, method) in one process or Ray task
 
 
 # -- one cell, in whatever process runs it -------------------------------------------------------
@@ -395,11 +395,8 @@ def _start_backend(backend: Backend):
     if backend.name == "ray":
         from pggbench import ray_backend
 
-        if backend.seed_batch > 1:
-            raise ValueError("seed batches run on the local backend only")
-        submit_one, cancel = ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
-                                               backend.ray_files, backend.ray_scratch)
-        return (lambda jobs: submit_one(jobs[0])), cancel
+        return ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
+                                 backend.ray_files, backend.ray_scratch)
     raise ValueError(f"unknown backend '{backend.name}'; valid backends: local, ray")
 
 

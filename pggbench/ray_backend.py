@@ -1,7 +1,7 @@
 """The Ray backend: cells as Ray tasks, with or without a file system the nodes share.
 
 `copy` (the default): a cell trains in a scratch folder on its own node (under the node's Ray
-temp dir, or --ray-scratch) and is a Ray generator task. After it starts, after each epoch and
+temp dir, or --ray-scratch) and is a Ray generator task (a seed batch's cells are one task). After it starts, after each epoch and
 when it ends, it yields the files of its folder that changed (whole files, as bytes, or for a
 CSV or log only the bytes appended since: FolderChanges) and the ones it removed; the driver writes each into its run directory, atomically, in the order that
 keeps the folder resumable (replay chunks, then checkpoint.pt, then the rest, then removals:
@@ -121,46 +121,58 @@ def scratch_root(scratch: str | None) -> Path:
     return Path(ray.get_runtime_context().get_temp_dir()) / SCRATCH_NAME
 
 
-def cell_stream(job: dict, folders):
-    """The Ray generator task of one cell in copy mode: trains in this node's scratch and yields
-    its folder's changes (FolderChanges.take) after it starts and after each epoch; the last item
-    also has "result" (grid.run_cell_job's) and "bytes_sent". `folders` (a DriverFolders actor)
-    gives the driver's copy of the cell folder (a resumed cell's), fetched when the task starts
-    and written into scratch first. The scratch folder is removed at the end: the driver has
-    everything by then."""
+def cell_stream(jobs: list[dict], folders):
+    """The Ray generator task of a cell in copy mode, or of a seed batch's cells (grid's jobs):
+    trains in this node's scratch and yields each cell's folder changes (FolderChanges.take,
+    with "cell": its index in jobs) after it starts and after each epoch; the last item also
+    has "result" (grid.run_cell_job's or run_seed_batch_job's) and "bytes_sent". `folders` (a
+    DriverFolders actor) gives the driver's copy of each cell folder (a resumed cell's),
+    fetched when the task starts and written into scratch first. The scratch folders are
+    removed at the end: the driver has everything by then."""
     import ray
 
-    from pggbench.grid import run_cell_job
+    from pggbench.grid import run_cell_job, run_seed_batch_job
 
-    attempt_dir = scratch_root(job["scratch"]) / job["run_id"] / job["attempt"]
-    cell_dir = attempt_dir / job["folder"]
+    attempt_dirs = [scratch_root(job["scratch"]) / job["run_id"] / job["attempt"] for job in jobs]
+    cell_dirs = [attempt / job["folder"] for attempt, job in zip(attempt_dirs, jobs)]
     items: queue.Queue = queue.Queue()
     try:
-        shipped = ray.get(folders.read.remote(job["driver_cell_dir"]))
-        cell_dir.mkdir(parents=True, exist_ok=True)
-        for rel, data in (shipped or {}).items():
-            path = cell_dir / _inside(rel)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
+        for job, cell_dir in zip(jobs, cell_dirs):
+            shipped = ray.get(folders.read.remote(job["driver_cell_dir"]))
+            cell_dir.mkdir(parents=True, exist_ok=True)
+            for rel, data in (shipped or {}).items():
+                path = cell_dir / _inside(rel)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(data)
     except OSError as err:
-        shutil.rmtree(attempt_dir, ignore_errors=True)
-        yield {"files": {}, "removed": [], "bytes_sent": 0, "result": {
+        for attempt_dir in attempt_dirs:
+            shutil.rmtree(attempt_dir, ignore_errors=True)
+        yield {"cell": 0, "files": {}, "removed": [], "bytes_sent": 0, "result": {
             "status": "failed", "traceback": "",
             "error": f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
                      f"({err.strerror or err})"}}
         return
-    changes = FolderChanges(cell_dir)
-    changes.mark_sent()  # what the driver sent is what it has
+    changes = [FolderChanges(cell_dir) for cell_dir in cell_dirs]
+    for folder in changes:
+        folder.mark_sent()  # what the driver sent is what it has
+
+    def push(last: bool = False) -> None:
+        for i, folder in enumerate(changes):
+            item = folder.take()
+            if item["files"] or item["appended"] or item["removed"] or last:
+                items.put({**item, "cell": i})
 
     def train() -> None:  # the training thread; pushes are taken while it waits in on_change
         result: dict = {"status": "failed", "error": "the cell's thread stopped", "traceback": ""}
         try:
-            result = run_cell_job({**job, "cell_dir": str(cell_dir), "driver_pid": None},
-                                  on_change=lambda: items.put(changes.take()))
+            local = [{**job, "cell_dir": str(cell_dir), "driver_pid": None}
+                     for job, cell_dir in zip(jobs, cell_dirs)]
+            result = (run_cell_job(local[0], on_change=push) if len(local) == 1
+                      else run_seed_batch_job(local, on_change=push))
         finally:
-            last = changes.take()
-            last.update(result=result, bytes_sent=changes.bytes_sent)
-            items.put(last)
+            push(last=True)
+            items.put({"cell": 0, "files": {}, "removed": [], "result": result,
+                       "bytes_sent": sum(folder.bytes_sent for folder in changes)})
 
     thread = threading.Thread(target=train, name="pggbench-cell", daemon=True)
     thread.start()
@@ -172,11 +184,12 @@ def cell_stream(job: dict, folders):
                 break
         thread.join()
     finally:
-        shutil.rmtree(attempt_dir, ignore_errors=True)
-        try:
-            attempt_dir.parent.rmdir()  # the run's folder, once its last cell here is gone
-        except OSError:
-            pass
+        for attempt_dir in attempt_dirs:
+            shutil.rmtree(attempt_dir, ignore_errors=True)
+            try:
+                attempt_dir.parent.rmdir()  # the run's folder, once its last cell here is gone
+            except OSError:
+                pass
 
 
 def probe_scratch(scratch: str) -> str:
@@ -298,27 +311,29 @@ class CopyBackend:
         self.bytes_received = 0  # what went through Ray, for measuring
         self.lock = threading.Lock()
 
-    def submit(self, job: dict) -> Future:
-        cell_dir = Path(job["cell_dir"])
-        job = {key: value for key, value in job.items() if key != "cell_dir"}
-        # the node knows nothing of the driver but where DriverFolders finds the cell's folder
-        job.update(scratch=self.scratch, driver_pid=None, driver_cell_dir=str(cell_dir))
-        stream = self.remote.remote(job, self.folders)
+    def submit(self, jobs: list[dict]) -> Future:
+        """One Ray task for a cell, or for a seed batch's cells."""
+        cell_dirs = [Path(job["cell_dir"]) for job in jobs]
+        # the node knows nothing of the driver but where DriverFolders finds a cell's folder
+        jobs = [{**{key: value for key, value in job.items() if key != "cell_dir"},
+                 "scratch": self.scratch, "driver_pid": None, "driver_cell_dir": str(cell_dir)}
+                for job, cell_dir in zip(jobs, cell_dirs)]
+        stream = self.remote.remote(jobs, self.folders)
         future: Future = Future()
         future.set_running_or_notify_cancel()
         self.streams[future] = stream
-        thread = threading.Thread(target=self._collect, args=(stream, cell_dir, future),
-                                  name=f"pggbench-collect-{job['folder']}", daemon=True)
+        thread = threading.Thread(target=self._collect, args=(stream, cell_dirs, future),
+                                  name=f"pggbench-collect-{jobs[0]['folder']}", daemon=True)
         self.threads.append(thread)
         thread.start()
         return future
 
-    def _collect(self, stream, cell_dir: Path, future: Future) -> None:
+    def _collect(self, stream, cell_dirs: list[Path], future: Future) -> None:
         result = None
         try:
             for ref in stream:
                 item = self.ray.get(ref)
-                apply_changes(cell_dir, item)
+                apply_changes(cell_dirs[item["cell"]], item)
                 with self.lock:
                     self.bytes_received += (
                         sum(len(d) for d in item["files"].values())
@@ -343,21 +358,23 @@ class CopyBackend:
 
 
 def start(cpus: float, gpus: float, files: str, scratch: str | None
-          ) -> tuple[Callable[[dict], Future], Callable[[list[Future]], None]]:
-    """(submit, cancel) of the Ray backend in the given file mode (grid._start_backend)."""
+          ) -> tuple[Callable[[list[dict]], Future], Callable[[list[Future]], None]]:
+    """(submit, cancel) of the Ray backend in the given file mode (grid._start_backend); a
+    submitted job is one cell's, or a seed batch's cells', in one Ray task."""
     import ray
 
     if files == COPY:
         backend = CopyBackend(cpus, gpus, scratch)
         return backend.submit, backend.cancel
-    from pggbench.grid import run_cell_job
+    from pggbench.grid import run_cell_job, run_seed_batch_job
 
-    remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_cell_job)
+    one = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_cell_job)
+    batch = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_seed_batch_job)
     refs: dict[Future, object] = {}
 
-    def submit(job: dict) -> Future:
-        job = {**job, "driver_pid": None}  # a Ray worker's parent is Ray, not this driver
-        ref = remote.remote(job)
+    def submit(jobs: list[dict]) -> Future:
+        jobs = [{**job, "driver_pid": None} for job in jobs]  # a Ray worker's parent is Ray
+        ref = one.remote(jobs[0]) if len(jobs) == 1 else batch.remote(jobs)
         future = ref.future()
         refs[future] = ref
         return future

@@ -18,7 +18,6 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
     (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
     (["--device", "tpu"], "unknown device 'tpu'"),
     (["--seed-batch", "0"], "--seed-batch must be at least 1 (got 0)"),
-    (["--seed-batch", "2", "--backend", "ray"], "--seed-batch runs on the local backend only"),
     (["--task", "benchmarks/fetch-reach.toml"], "so pgg (which need one fixed target) do not apply"),
 ])
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, expected):

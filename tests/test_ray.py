@@ -159,12 +159,23 @@ def test_ray_backend_matches_the_local_backend(tmp_path, tiny_task, ray_head):
     statuses = [c["status"] for c in pd.read_json(tmp_path / "ray" / "run.json",
                                                    typ="series")["cells"]]
     assert statuses == ["done"] * 4
-    # --ray-files shared: the cells write the run directory themselves (one machine here)
-    common[common.index("--seeds") + 1] = 1
+    # seed batches: each method's two seeds in one Ray task, the same files
+    batched = invoke("run", *common, "--run-id", "ray-batched", "--backend", "ray",
+                     "--address", ray_head.address, "--seed-batch", 2)
+    assert batched.exit_code == 0, batched.output
+    for cell in cells:
+        for name in ("metrics.csv", "cycles.csv", "eval_episodes.csv"):
+            a = pd.read_csv(tmp_path / "local" / cell / name).drop(columns=["wall_time_s"],
+                                                                   errors="ignore")
+            b = pd.read_csv(tmp_path / "ray-batched" / cell / name).drop(
+                columns=["wall_time_s"], errors="ignore")
+            pd.testing.assert_frame_equal(a, b, check_exact=True)
+    # --ray-files shared: the cells write the run directory themselves (one machine here),
+    # here a seed batch of each method's two seeds a task
     shared = invoke("run", *common, "--run-id", "shared", "--backend", "ray", "--address",
-                    ray_head.address, "--ray-files", "shared")
+                    ray_head.address, "--ray-files", "shared", "--seed-batch", 2)
     assert shared.exit_code == 0, shared.output
-    for cell in (c for c in cells if c.name == "seed_0"):
+    for cell in cells:
         for name in ("cycles.csv", "eval_episodes.csv", "config.json"):
             assert (tmp_path / "local" / cell / name).read_bytes() == \
                 (tmp_path / "shared" / cell / name).read_bytes()
