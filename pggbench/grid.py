@@ -237,6 +237,10 @@ def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
             # absolute: a Ray worker's working folder is its node's, not the driver's
             "cell_dir": str((run_dir / cell["folder"]).absolute()), "driver_pid": os.getpid(),
             "run_id": run_dir.absolute().name, "folder": cell["folder"],
+            # this run, whatever its folder is called, and this driver's session of it
+            "run_key": f"{record.get('id')}@{record.get('created')}",
+            "session": f"{os.getpid()}@{record['segments'][-1]['started']}"
+            if record.get("segments") else str(os.getpid()),
             "attempt": f"{os.getpid()}-{time.time_ns()}"}
 
 

@@ -17,6 +17,7 @@ every node must then see at the same path (one machine, or NFS and the like).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import queue
 import shutil
@@ -121,6 +122,27 @@ def scratch_root(scratch: str | None) -> Path:
     return Path(ray.get_runtime_context().get_temp_dir()) / SCRATCH_NAME
 
 
+ATTEMPT_MARK = ".pggbench-attempt.json"  # in an attempt folder: its run and driver session
+
+
+def remove_stale_attempts(run_scratch: Path, run_key: str, session: str) -> list[Path]:
+    """The attempt folders in this node's scratch of one run (run_scratch: <scratch>/<run id>)
+    that cells of this run left when they died with an earlier driver session (their node or
+    their driver lost): removed, and returned. Only folders marked with this run (run_key: its
+    id and creation time, so another run of the same id is never touched) and another session:
+    one driver at a time holds a run's lock, so another session's cells are gone."""
+    removed = []
+    for attempt in sorted(run_scratch.iterdir()) if run_scratch.is_dir() else []:
+        try:
+            mark = json.loads((attempt / ATTEMPT_MARK).read_text())
+        except (OSError, ValueError):
+            continue
+        if mark.get("run") == run_key and mark.get("session") != session:
+            shutil.rmtree(attempt, ignore_errors=True)
+            removed.append(attempt)
+    return removed
+
+
 def cell_stream(jobs: list[dict], folders):
     """The Ray generator task of a cell in copy mode, or of a seed batch's cells (grid's jobs):
     trains in this node's scratch and yields each cell's folder changes (FolderChanges.take,
@@ -137,9 +159,11 @@ def cell_stream(jobs: list[dict], folders):
     cell_dirs = [attempt / job["folder"] for attempt, job in zip(attempt_dirs, jobs)]
     items: queue.Queue = queue.Queue()
     try:
-        for job, cell_dir in zip(jobs, cell_dirs):
+        for job, attempt_dir, cell_dir in zip(jobs, attempt_dirs, cell_dirs):
             shipped = ray.get(folders.read.remote(job["driver_cell_dir"]))
             cell_dir.mkdir(parents=True, exist_ok=True)
+            (attempt_dir / ATTEMPT_MARK).write_text(
+                json.dumps({"run": job["run_key"], "session": job["session"]}))
             for rel, data in (shipped or {}).items():
                 path = cell_dir / _inside(rel)
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -152,6 +176,7 @@ def cell_stream(jobs: list[dict], folders):
             "error": f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
                      f"({err.strerror or err})"}}
         return
+    remove_stale_attempts(attempt_dirs[0].parent, jobs[0]["run_key"], jobs[0]["session"])
     changes = [FolderChanges(cell_dir) for cell_dir in cell_dirs]
     for folder in changes:
         folder.mark_sent()  # what the driver sent is what it has

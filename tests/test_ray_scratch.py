@@ -333,3 +333,27 @@ def test_a_growing_csv_travels_as_its_new_bytes_and_lands_whole(tmp_path):
         apply_changes(driver, {"files": {}, "appended": {"metrics.csv": [3, b"x"]},
                                "removed": []})
     assert (driver / "metrics.csv").read_bytes() == before
+
+
+def test_a_new_session_removes_what_its_runs_dead_cells_left_in_scratch(tmp_path):
+    """remove_stale_attempts, on folders as a node's scratch holds them (no Ray needed)."""
+    from pggbench.ray_backend import ATTEMPT_MARK, remove_stale_attempts
+
+    run = tmp_path / "scratch" / "fig3"
+
+    def attempt(name: str, mark: dict | None) -> Path:
+        folder = run / name
+        (folder / "tiny" / "her" / "seed_0").mkdir(parents=True)
+        (folder / "tiny" / "her" / "seed_0" / "checkpoint.pt").write_bytes(b"x")
+        if mark is not None:
+            (folder / ATTEMPT_MARK).write_text(json.dumps(mark))
+        return folder
+
+    dead = attempt("101-1", {"run": "fig3@2026-12-16", "session": "101@a"})
+    mine = attempt("202-1", {"run": "fig3@2026-12-16", "session": "202@b"})
+    other_run = attempt("303-1", {"run": "fig3@2026-12-17", "session": "303@c"})
+    unmarked = attempt("404-1", None)
+    assert remove_stale_attempts(run, "fig3@2026-12-16", "202@b") == [dead]
+    assert not dead.exists()
+    assert mine.exists() and other_run.exists() and unmarked.exists()
+    assert remove_stale_attempts(tmp_path / "nothing", "fig3@2026-12-16", "202@b") == []
