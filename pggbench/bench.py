@@ -254,6 +254,41 @@ def two_cells_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: 
     return sum(rates)
 
 
+def _fill(cell: Cell) -> Episode:
+    """The cell's replay buffer filled to capacity with one made-up episode (returned), touched."""
+    spec, T = cell.train_envs[0], cell.T
+    rng = np.random.default_rng(0)
+    episode = Episode(rng.normal(size=(T + 1, spec.observation_dim)).astype(np.float32),
+                      rng.normal(size=(T + 1, spec.goal_dim)),
+                      rng.normal(size=(T, spec.action_dim)).astype(np.float32),
+                      rng.normal(size=spec.goal_dim), np.ones(T + 1, bool))
+    for _ in range(cell.buffer.capacity):
+        cell.buffer.add(episode)
+    return episode
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) / 1024 for line in status if line.startswith("VmRSS:"))
+
+
+def seed_batch_rss_figures(task: Task, config: Config, seeds: int) -> dict[str, float]:
+    """Resident memory of a process training a seed batch of `seeds` cells, every replay buffer
+    full, after one batched update."""
+    cells = [Cell(task, "pgg", seed, config) for seed in range(seeds)]
+    try:
+        for cell in cells:
+            _fill(cell)
+        learner = SeedBatch([cell.agent for cell in cells])
+        learner.update([cell.sample_batch() for cell in cells])
+        rss = _rss_mb()
+        return {"seed_batch_full_buffer_rss_mb": rss,
+                "seed_batch_full_buffer_rss_mb_per_cell": rss / seeds}
+    finally:
+        for cell in cells:
+            cell.close()
+
+
 def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
     """Resident memory of a cell (envs, agent) with its replay buffer full and touched, and the
     seconds of a checkpoint then: the first one writes every stored episode, a later one (after
@@ -263,17 +298,8 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
     cell = Cell(task, "pgg", 0, config)
     try:
         buffer, T = cell.buffer, cell.T
-        spec = cell.train_envs[0]
-        rng = np.random.default_rng(0)
-        episode = Episode(rng.normal(size=(T + 1, spec.observation_dim)).astype(np.float32),
-                          rng.normal(size=(T + 1, spec.goal_dim)),
-                          rng.normal(size=(T, spec.action_dim)).astype(np.float32),
-                          rng.normal(size=spec.goal_dim), np.ones(T + 1, bool))
-        for _ in range(buffer.capacity):
-            buffer.add(episode)
-        with open("/proc/self/status") as status:
-            rss = next(int(line.split()[1]) / 1024 for line in status
-                       if line.startswith("VmRSS:"))
+        episode = _fill(cell)
+        rss = _rss_mb()
         with tempfile.TemporaryDirectory() as folder:
             start = time.perf_counter()
             checkpoint.save(cell, Path(folder))
@@ -403,6 +429,10 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
     if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
         with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
             result.update(pool.submit(full_buffer_figures, task, config).result())
+        if seed_batch:
+            with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+                result.update(pool.submit(seed_batch_rss_figures, task, config,
+                                          seed_batch).result())
     if seed_batch:
         per_seed_update = figures["seed_batch_update"]
         result.update({
@@ -480,6 +510,11 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
         rows.append((f"resident memory, full buffer ({result['full_buffer_transitions']:,} "
                      "transitions)", f"{result['full_buffer_rss_mb']:,.0f} MB",
                      "target under 1,536 MB"))
+        if "seed_batch_full_buffer_rss_mb" in result:
+            rows.append((f"resident memory, a seed batch of {result['seed_batch']} full buffers",
+                         f"{result['seed_batch_full_buffer_rss_mb']:,.0f} MB",
+                         f"{result['seed_batch_full_buffer_rss_mb_per_cell']:,.0f} MB a cell "
+                         "(target under 1,536 MB a cell)"))
         rows.append(("checkpoint with a full buffer: first / each epoch after",
                      f"{result['checkpoint_whole_buffer_s']:.2f} s / "
                      f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
