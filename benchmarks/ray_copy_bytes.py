@@ -14,7 +14,7 @@ import dataclasses
 import tempfile
 from pathlib import Path
 
-from pggbench.ray_backend import FolderChanges
+from pggbench.ray_backend import FolderChanges, item_bytes
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
 
@@ -37,7 +37,7 @@ def main() -> None:
             nonlocal total, as_whole
             item = changes.take()
             whole = sum(len(data) for data in item["files"].values())
-            appended = sum(len(tail) for _, tail in item["appended"].values())
+            appended = item_bytes(item) - whole
             total += whole + appended
             # what sending the grown files whole would have cost
             as_whole += whole + sum(offset + len(tail) for offset, tail in item["appended"].values())

@@ -165,40 +165,30 @@ def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50
     return measure
 
 
-def training_meter(task: Task, config: Config, stack: ExitStack,
-                   cycles: int = 5) -> Callable[[], float]:
+def training_meter(task: Task, config: Config, stack: ExitStack, cycles: int = 5,
+                   seeds: int | None = None) -> Callable[[], float]:
     """End-to-end training env steps/s of one cell (PGG goal choice, collection, normaliser,
-    replay sampling, the task's updates per cycle), after a warm-up that fills the buffer."""
-    cell = Cell(task, "pgg" if task.single_goal else "her", 0, config)
-    stack.callback(cell.close)
-    for c in range(3):
-        cell.run_cycle(c)
-
-    def measure() -> float:
-        start = time.perf_counter()
-        for c in range(cycles):
-            cell.run_cycle(c)
-        return cycles * config.rollouts * cell.T / (time.perf_counter() - start)
-
-    return measure
-
-
-def seed_batch_training_meter(task: Task, config: Config, stack: ExitStack, seeds: int,
-                              cycles: int = 3) -> Callable[[], float]:
-    """training_meter for a seed batch (train.train_cells): env steps/s of one of `seeds`
-    cells training in one process, their updates batched."""
+    replay sampling, the task's updates per cycle), after a warm-up that fills the buffer.
+    With `seeds`: of one of that many cells training as a seed batch in one process
+    (train.train_cells), their updates batched."""
     method = "pgg" if task.single_goal else "her"
-    cells = [Cell(task, method, seed, config) for seed in range(seeds)]
+    cells = [Cell(task, method, seed, config) for seed in range(seeds or 1)]
     for cell in cells:
         stack.callback(cell.close)
-    learner = SeedBatch([cell.agent for cell in cells])
+    if seeds is None:
+        run_cycle = cells[0].run_cycle
+    else:
+        learner = SeedBatch([cell.agent for cell in cells])
+
+        def run_cycle(c: int) -> None:
+            run_cycle_together(cells, learner, c)
     for c in range(3):
-        run_cycle_together(cells, learner, c)
+        run_cycle(c)
 
     def measure() -> float:
         start = time.perf_counter()
         for c in range(cycles):
-            run_cycle_together(cells, learner, c)
+            run_cycle(c)
         return cycles * config.rollouts * cells[0].T / (time.perf_counter() - start)
 
     return measure
@@ -238,8 +228,7 @@ def seed_batch_steps_per_s(task: Task, config: Config, seeds: int, cycles: int =
                            repeats: int = 5) -> float:
     """Env steps/s of one process training a seed batch of `seeds` cells (all its cells')."""
     with ExitStack() as stack:
-        return seeds * _median_of(repeats, seed_batch_training_meter(task, config, stack, seeds,
-                                                                     cycles))
+        return seeds * _median_of(repeats, training_meter(task, config, stack, cycles, seeds))
 
 
 def _training_job(args: tuple) -> float:
@@ -389,8 +378,8 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         }
         if seed_batch:
             meters["seed_batch_update"] = update_meter(task, config, stack, seeds=seed_batch)
-            meters["seed_batch_training"] = seed_batch_training_meter(task, config, stack,
-                                                                      seed_batch)
+            meters["seed_batch_training"] = training_meter(task, config, stack, cycles=3,
+                                                           seeds=seed_batch)
         figures = interleaved(meters, repeats)
     T = task.env.episode_length
     physics, env_path, collection, update, training, evaluation = (

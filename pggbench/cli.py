@@ -83,7 +83,8 @@ def run(
         show_default="the number of cores")] = None,
     seed_batch: Annotated[int, typer.Option(
         help="Train up to N seeds of a (task, method) in one worker process, their updates "
-        "batched: the same numbers and files as one cell a process, faster per core with "
+        "batched: the same numbers and files as one cell a process (checked on the CPU), "
+        "faster per core with "
         "--precision bf16 (README, Performance). With --backend ray: one Ray task a batch.")] = 1,
     backend: Annotated[str, typer.Option(
         help="local (worker processes on this machine) or ray (Ray tasks; needs "

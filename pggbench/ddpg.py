@@ -164,8 +164,9 @@ class SeedBatch:
     count).
 
     A seed's numbers are its unbatched DDPG's, bit for bit, whichever seeds share its batch and
-    wherever it sits in it (tests/test_seed_batch.py; the two kernel facts this rests on are in
-    networks._linear and below).
+    wherever it sits in it, on the CPU (tests/test_seed_batch.py; the two kernel facts this
+    rests on are in networks._linear and below). On CUDA, where cuBLAS may pick other kernels
+    for batched matmuls, that is not checked.
     """
 
     def __init__(self, agents: list[DDPG]):

@@ -43,6 +43,7 @@ from pggbench.train import Cell, Config, train_cell, train_cells
 
 FINISHED = "done"
 RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
+DRIVER_GONE_EXIT = 3  # a local worker's exit status when it finds its driver gone
 UNFINISHED = ("pending", "running", "failed", "interrupted")
 
 
@@ -92,38 +93,36 @@ class Backend:
 
 # -- one cell, in whatever process runs it -------------------------------------------------------
 
-def run_cell_job(job: dict, on_change: Callable[[], None] | None = None) -> dict:
-    """Train one cell; never raises for a failing cell: returns its status, error and traceback.
+def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> dict:
+    """Train one cell, or the cells of one seed batch (seeds of one task and method, trained in
+    this process with their updates batched: train.train_cells). Never raises for a failing
+    cell: returns {"status": "done" or "failed", "cells": [each cell's status, and a failed
+    one's error and traceback]}.
 
     Runs in a worker process (or Ray worker). It stops by itself if its driver dies, so a killed
-    run never leaves cells training in the background. on_change() is called whenever the
-    cell's folder is complete: after the "started" line and after each epoch's files.
+    run never leaves cells training in the background. on_change() is called whenever a
+    cell's folder is complete: after its "started" line and after each epoch's files.
     """
     try:
-        task = Task.model_validate(job["task_spec"])
-        _log_started(job, on_change)
-        train_cell(task, job["method"], job["seed"], Config(**job["config"]),
-                   Path(job["cell_dir"]), _progress(job, on_change))
-        return {"status": FINISHED}
-    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
-        return _failed([job], err)
-
-
-def run_seed_batch_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> dict:
-    """run_cell_job for the cells of one seed batch (seeds of one task and method, trained in
-    this process with their updates batched: train.train_cells). A cell that fails stops the
-    batch: every cell of it is failed, with that error, and resumes from its checkpoint."""
-    try:
         task = Task.model_validate(jobs[0]["task_spec"])
+        config = Config(**jobs[0]["config"])
         for job in jobs:
             _log_started(job, on_change)
         progress = [_progress(job, on_change) for job in jobs]
-        train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs],
-                    Config(**jobs[0]["config"]), [Path(job["cell_dir"]) for job in jobs],
-                    lambda i, row: progress[i](row))
-        return {"status": FINISHED}
+        if len(jobs) == 1:
+            train_cell(task, jobs[0]["method"], jobs[0]["seed"], config,
+                       Path(jobs[0]["cell_dir"]), progress[0])
+            failed = {}
+        else:
+            failed = train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs], config,
+                                 [Path(job["cell_dir"]) for job in jobs],
+                                 lambda i, row: progress[i](row))
+        cells = [_failed([job], failed[i]) if i in failed else {"status": FINISHED}
+                 for i, job in enumerate(jobs)]
     except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
-        return _failed(jobs, err)
+        cells = [_failed(jobs, err)] * len(jobs)
+    status = FINISHED if all(cell["status"] == FINISHED for cell in cells) else "failed"
+    return {"status": status, "cells": cells}
 
 
 def _log_started(job: dict, on_change: Callable[[], None] | None) -> None:
@@ -157,13 +156,17 @@ def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict
         if on_change is not None:
             on_change()
         if parent is not None and os.getppid() != parent:
-            raise SystemExit("the driver process is gone")
+            # the driver is gone, and this epoch's files and checkpoint are written: leave at
+            # once (a SystemExit goes back to the worker pool, whose process then waits for
+            # the dead driver's next job for ever)
+            os._exit(DRIVER_GONE_EXIT)
 
     return on_epoch
 
 
-def _failed(jobs: list[dict], err: Exception) -> dict:
-    trace = traceback.format_exc()
+def _failed(jobs: list[dict], err: BaseException) -> dict:
+    """The failure of these cells (one, or a whole seed batch), written into each one's log."""
+    trace = "".join(traceback.format_exception(err))
     error = f"{type(err).__name__}: {err}"
     if len(jobs) > 1:
         error += f" (in the seed batch of seeds {', '.join(str(j['seed']) for j in jobs)})"
@@ -238,7 +241,7 @@ def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
             "cell_dir": str((run_dir / cell["folder"]).absolute()), "driver_pid": os.getpid(),
             "run_id": run_dir.absolute().name, "folder": cell["folder"],
             # this run, whatever its folder is called, and this driver's session of it
-            "run_key": f"{record.get('id')}@{record.get('created')}",
+            "run_key": f"{record.get('id')}@{record.get('created')}@{run_dir.absolute()}",
             "session": f"{os.getpid()}@{record['segments'][-1]['started']}"
             if record.get("segments") else str(os.getpid()),
             "attempt": f"{os.getpid()}-{time.time_ns()}"}
@@ -302,12 +305,13 @@ def run_cells(run_dir: Path, backend: Backend,
                 except Exception as err:  # noqa: BLE001 - e.g. a worker process killed by the OS
                     result = {"status": "failed", "error": f"{type(err).__name__}: {err}",
                               "traceback": traceback.format_exc()}
-                for cell in group:
+                for k, cell in enumerate(group):
                     if cell["status"] == "pending":
                         emit("start", cell)
-                    cell.update(status=result["status"], finished=now())
-                    if result["status"] != FINISHED:
-                        cell.update(error=result["error"], traceback=result["traceback"])
+                    own = result["cells"][k] if "cells" in result else result
+                    cell.update(status=own["status"], finished=now())
+                    if own["status"] != FINISHED:
+                        cell.update(error=own["error"], traceback=own["traceback"])
                     cell["latest"] = latest_metrics(run_dir / cell["folder"] / "metrics.csv")
                     ended = dict(cell)
                     cell.pop("latest", None)  # progress only: not part of run.json
@@ -329,8 +333,8 @@ def run_cells(run_dir: Path, backend: Backend,
 
 
 def seed_batches(cells: list[dict], size: int) -> list[list[dict]]:
-    """The cells as jobs: one each, or with size > 1 up to `size` seeds of one (task, method)
-    together (a seed batch), in the cells' order."""
+    """The cells as jobs: one each, in the cells' order, or with size > 1 up to `size` seeds of
+    one (task, method) together (a seed batch), the pairs in the order they first appear."""
     if size <= 1:
         return [[cell] for cell in cells]
     by_pair: dict[tuple[str, str], list[dict]] = {}
@@ -390,12 +394,7 @@ def _start_backend(backend: Backend):
                 f.cancel()
             pool.shutdown(wait=True, cancel_futures=True)
 
-        def submit(jobs: list[dict]) -> Future:
-            if len(jobs) == 1:
-                return pool.submit(run_cell_job, jobs[0])
-            return pool.submit(run_seed_batch_job, jobs)
-
-        return submit, cancel
+        return (lambda jobs: pool.submit(run_job, jobs)), cancel
     if backend.name == "ray":
         from pggbench import ray_backend
 

@@ -68,7 +68,7 @@ class MLP:
     ddpg.py): each layer's weights are one (N, out, in) block of the flat tensor, its biases one
     (N, out) block after it, and each layer of forward() and backward() is one batched matmul
     over the seeds. `row` and `set_row` read and write one seed's network in an unbatched
-    MLP's layout.
+    MLP's layout. A stack starts at zero, drawing nothing from torch's generator.
 
     `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. With bf16, the
     hidden-to-hidden layers (85% of the multiply-adds of a 3x256 actor or critic) run in bf16 on
@@ -108,6 +108,9 @@ class MLP:
             for layer in range(1, last):
                 self._w[layer], self._b[layer] = w[layer], b[layer]
                 self._gw[layer], self._gb[layer] = gw[layer], gb[layer]
+        if seeds is not None:  # a stack: its seeds' own networks are copied in (SeedBatch)
+            self.params.zero_()
+            return
         for (_, fan_in), w, b in zip(shapes, self.weights, self.biases):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default initialisation
             w.uniform_(-bound, bound)

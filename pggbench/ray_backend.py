@@ -60,6 +60,12 @@ def _digest(data: bytes) -> bytes:
     return hashlib.blake2b(data, digest_size=16).digest()
 
 
+def item_bytes(item: dict) -> int:
+    """The bytes one FolderChanges item carries: whole files and appended tails."""
+    return (sum(len(data) for data in item["files"].values())
+            + sum(len(tail) for _, tail in item.get("appended", {}).values()))
+
+
 class FolderChanges:
     """What changed in a folder since the last call: {"files": {relative path: bytes},
     "appended": {relative path: [offset, bytes]}, "removed": [relative path, ...]}. A file
@@ -108,9 +114,9 @@ class FolderChanges:
         for rel in removed:
             self.known.pop(rel, None)
         self.sent = now
-        self.bytes_sent += (sum(len(data) for data in files.values())
-                            + sum(len(tail) for _, tail in appended.values()))
-        return {"files": files, "appended": appended, "removed": removed}
+        item = {"files": files, "appended": appended, "removed": removed}
+        self.bytes_sent += item_bytes(item)
+        return item
 
 
 def scratch_root(scratch: str | None) -> Path:
@@ -147,13 +153,13 @@ def cell_stream(jobs: list[dict], folders):
     """The Ray generator task of a cell in copy mode, or of a seed batch's cells (grid's jobs):
     trains in this node's scratch and yields each cell's folder changes (FolderChanges.take,
     with "cell": its index in jobs) after it starts and after each epoch; the last item also
-    has "result" (grid.run_cell_job's or run_seed_batch_job's) and "bytes_sent". `folders` (a
+    has "result" (grid.run_job's) and "bytes_sent". `folders` (a
     DriverFolders actor) gives the driver's copy of each cell folder (a resumed cell's),
     fetched when the task starts and written into scratch first. The scratch folders are
     removed at the end: the driver has everything by then."""
     import ray
 
-    from pggbench.grid import run_cell_job, run_seed_batch_job
+    from pggbench.grid import run_job
 
     attempt_dirs = [scratch_root(job["scratch"]) / job["run_id"] / job["attempt"] for job in jobs]
     cell_dirs = [attempt / job["folder"] for attempt, job in zip(attempt_dirs, jobs)]
@@ -168,13 +174,14 @@ def cell_stream(jobs: list[dict], folders):
                 path = cell_dir / _inside(rel)
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_bytes(data)
-    except OSError as err:
+    except Exception as err:  # noqa: BLE001 - the cells never started: say why, leave nothing
         for attempt_dir in attempt_dirs:
             shutil.rmtree(attempt_dir, ignore_errors=True)
-        yield {"cell": 0, "files": {}, "removed": [], "bytes_sent": 0, "result": {
-            "status": "failed", "traceback": "",
-            "error": f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
-                     f"({err.strerror or err})"}}
+        error = (f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
+                 f"({err.strerror or err})" if isinstance(err, OSError)
+                 else f"{type(err).__name__}: the cell's folder did not reach its node ({err})")
+        yield {"cell": 0, "files": {}, "removed": [], "bytes_sent": 0,
+               "result": {"status": "failed", "traceback": "", "error": error}}
         return
     remove_stale_attempts(attempt_dirs[0].parent, jobs[0]["run_key"], jobs[0]["session"])
     changes = [FolderChanges(cell_dir) for cell_dir in cell_dirs]
@@ -190,12 +197,14 @@ def cell_stream(jobs: list[dict], folders):
     def train() -> None:  # the training thread; pushes are taken while it waits in on_change
         result: dict = {"status": "failed", "error": "the cell's thread stopped", "traceback": ""}
         try:
-            local = [{**job, "cell_dir": str(cell_dir), "driver_pid": None}
-                     for job, cell_dir in zip(jobs, cell_dirs)]
-            result = (run_cell_job(local[0], on_change=push) if len(local) == 1
-                      else run_seed_batch_job(local, on_change=push))
+            result = run_job([{**job, "cell_dir": str(cell_dir), "driver_pid": None}
+                              for job, cell_dir in zip(jobs, cell_dirs)], on_change=push)
         finally:
-            push(last=True)
+            try:
+                push(last=True)
+            except OSError as err:  # the result must still reach the driver
+                result = {"status": "failed", "traceback": "",
+                          "error": f"OSError: the cell's last files could not be read ({err})"}
             items.put({"cell": 0, "files": {}, "removed": [], "result": result,
                        "bytes_sent": sum(folder.bytes_sent for folder in changes)})
 
@@ -250,17 +259,16 @@ def apply_changes(cell_dir: Path, item: dict) -> None:
     file is the driver's copy plus the new bytes, which must follow exactly what the driver
     has (else ValueError: the copies went apart)."""
     appended = item.get("appended", {})
+    heads = {}
+    for rel, (offset, _) in appended.items():  # all checked before anything is written
+        path = cell_dir / _inside(rel)
+        heads[rel] = path.read_bytes() if path.exists() else b""
+        if len(heads[rel]) != offset:
+            raise ValueError(f"{path}: the driver has {len(heads[rel])} bytes of it, the cell "
+                             f"sent the bytes after {offset}")
     for rel in sorted([*item["files"], *appended], key=_order):
         path = cell_dir / _inside(rel)
-        if rel in appended:
-            offset, tail = appended[rel]
-            head = path.read_bytes() if path.exists() else b""
-            if len(head) != offset:
-                raise ValueError(f"{path}: the driver has {len(head)} bytes of it, the cell "
-                                 f"sent the bytes after {offset}")
-            data = head + tail
-        else:
-            data = item["files"][rel]
+        data = heads[rel] + appended[rel][1] if rel in appended else item["files"][rel]
         with replacing(path) as tmp, open(tmp, "wb") as file:
             file.write(data)
             file.flush()
@@ -318,7 +326,7 @@ def _probe_on_node(scratch: str) -> tuple[str, str]:
 class CopyBackend:
     """submit(job) -> Future and cancel(futures) of the copy mode: one Ray generator task per
     cell, and a driver thread per cell that writes what the task yields into the run directory
-    (the Future ends with grid.run_cell_job's result, or the Ray error that ended the task)."""
+    (the Future ends with grid.run_job's result, or the Ray error that ended the task)."""
 
     def __init__(self, cpus: float, gpus: float, scratch: str | None):
         import ray
@@ -360,16 +368,13 @@ class CopyBackend:
                 item = self.ray.get(ref)
                 apply_changes(cell_dirs[item["cell"]], item)
                 with self.lock:
-                    self.bytes_received += (
-                        sum(len(d) for d in item["files"].values())
-                        + sum(len(tail) for _, tail in item.get("appended", {}).values()))
+                    self.bytes_received += item_bytes(item)
                 result = item.get("result", result)
             if result is None:
                 raise RuntimeError("the cell's Ray task ended without its result")
             future.set_result(result)
         except BaseException as err:  # noqa: BLE001 - the cell's end, whatever ended it
-            if isinstance(err, OSError):  # the driver cannot write: stop the cell too
-                self.ray.cancel(stream, force=True)
+            self.ray.cancel(stream, force=True)  # nobody reads it any more: stop the cell too
             future.set_exception(err)
 
     def cancel(self, futures: list[Future]) -> None:
@@ -391,15 +396,14 @@ def start(cpus: float, gpus: float, files: str, scratch: str | None
     if files == COPY:
         backend = CopyBackend(cpus, gpus, scratch)
         return backend.submit, backend.cancel
-    from pggbench.grid import run_cell_job, run_seed_batch_job
+    from pggbench.grid import run_job
 
-    one = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_cell_job)
-    batch = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_seed_batch_job)
+    remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_job)
     refs: dict[Future, object] = {}
 
     def submit(jobs: list[dict]) -> Future:
         jobs = [{**job, "driver_pid": None} for job in jobs]  # a Ray worker's parent is Ray
-        ref = one.remote(jobs[0]) if len(jobs) == 1 else batch.remote(jobs)
+        ref = remote.remote(jobs)
         future = ref.future()
         refs[future] = ref
         return future

@@ -328,14 +328,30 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
         cell.close()
 
 
+class Diverged(FloatingPointError):
+    """Cells of a seed batch whose critic loss went non-finite in one update: `errors`, each
+    one's FloatingPointError by its index in the batch."""
+
+    def __init__(self, errors: dict[int, FloatingPointError]):
+        super().__init__("; ".join(str(err) for err in errors.values()))
+        self.errors = errors
+
+
 def run_cycle_together(cells: list[Cell], learner: SeedBatch, cycle: int) -> list[dict]:
     """Cell.run_cycle for a seed batch: each cell gathers its data, then update b of every cell
-    is one learner.update over the cells' own batches. Returns each cell's cycle row."""
+    is one learner.update over the cells' own batches. Returns each cell's cycle row; raises
+    Diverged naming every cell whose update went non-finite."""
     gathered = [cell.gather() for cell in cells]
     for b in range(cells[0].config.batches):
         batches = [cell.sample_batch() for cell in cells]
-        for cell, batch, stats in zip(cells, batches, learner.update(batches)):
-            cell.record_update(cycle, b, batch, stats)
+        errors: dict[int, FloatingPointError] = {}
+        for i, (cell, batch, stats) in enumerate(zip(cells, batches, learner.update(batches))):
+            try:
+                cell.record_update(cycle, b, batch, stats)
+            except FloatingPointError as err:
+                errors[i] = err
+        if errors:
+            raise Diverged(errors)
     learner.update_targets()
     return [cell.cycle_row(cycle, pursued, episodes)
             for cell, (pursued, episodes) in zip(cells, gathered)]
@@ -343,47 +359,67 @@ def run_cycle_together(cells: list[Cell], learner: SeedBatch, cycle: int) -> lis
 
 def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
                 cell_dirs: list[Path], on_epoch: Callable[[int, dict], None] | None = None,
-                keep_checkpoint: bool = True) -> list[list[dict]]:
+                keep_checkpoint: bool = True) -> dict[int, FloatingPointError]:
     """Train several seeds of one (task, method) in this process, their updates batched (a
     seed batch, issue 18): in each cycle every cell collects and stores on its own, then
     update b of every cell is one SeedBatch.update over the cells' own batches.
 
     Each cell keeps its own envs, replay, normalisers and generators, and its folder and
     checkpoint are an unbatched cell's, with the same numbers (tests/test_seed_batch.py).
-    Cells resumed at different epochs first bring the ones behind up alone. Each cell's
-    wall_time_s counts the whole batch's time. on_epoch(i, row) follows cell i's every epoch.
+    Cells resumed at different epochs train in batches of the cells at one epoch, the ones
+    furthest behind first, until each batch has caught up with the next. Each cell's
+    wall_time_s counts its batch's time. on_epoch(i, row) follows cell i's every epoch.
+
+    A cell whose critic loss goes non-finite fails alone: the others go back to their last
+    checkpoints (the end of the epoch before) and train that epoch again without it, to the
+    same numbers. Returns the failed cells' errors by index.
     """
-    cells: list[Cell] = []
+    cells: dict[int, Cell] = {}
+    failed: dict[int, FloatingPointError] = {}
+
+    def open_cell(i: int) -> None:
+        cells[i] = Cell(task, method_name, seeds[i], config)
+        _open(cells[i], cell_dirs[i])
+
     try:
-        for seed, cell_dir in zip(seeds, cell_dirs):
-            cell = Cell(task, method_name, seed, config)
-            cells.append(cell)
-            _open(cell, cell_dir)
-        # cells resumed at different epochs: the ones behind catch up alone (the same
-        # numbers as batched), so that the batch starts from one update count
-        caught_up = min(max(cell.epoch for cell in cells), config.epochs)
-        for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
-            while cell.epoch < caught_up:
-                _close_epoch(cell, cell_dir, cell.run_epoch(), _of(on_epoch, i))
-        learner = SeedBatch([cell.agent for cell in cells])
-        while cells[0].epoch < config.epochs:
-            started = time.perf_counter()
-            # cycles[i]: cell i's cycle rows
-            cycles = list(zip(*(run_cycle_together(cells, learner, c)
-                                for c in range(config.cycles))))
-            episodes = [cell.end_cycles(list(rows)) for cell, rows in zip(cells, cycles)]
-            seconds = time.perf_counter() - started
-            for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
-                row = cell.end_epoch(list(cycles[i]), episodes[i], seconds)
-                _close_epoch(cell, cell_dir, row, _of(on_epoch, i))
+        for i in range(len(seeds)):
+            open_cell(i)
+        while behind := {i: cell.epoch for i, cell in cells.items() if cell.epoch < config.epochs}:
+            low = min(behind.values())
+            group = [i for i, epoch in behind.items() if epoch == low]
+            until = min((epoch for epoch in behind.values() if epoch > low),
+                        default=config.epochs)
+            try:
+                _train_together([cells[i] for i in group], [cell_dirs[i] for i in group],
+                                until, lambda k, row: on_epoch and on_epoch(group[k], row))
+            except Diverged as err:
+                for k, i in enumerate(group):
+                    cells.pop(i).close()
+                    if k in err.errors:
+                        failed[i] = err.errors[k]
+                    else:
+                        open_cell(i)  # back to its checkpoint
         if not keep_checkpoint:
-            for cell_dir in cell_dirs:
-                checkpoint.remove(cell_dir)
-        return [cell.metrics for cell in cells]
+            for i, cell_dir in enumerate(cell_dirs):
+                if i not in failed:
+                    checkpoint.remove(cell_dir)
+        return failed
     finally:
-        for cell in cells:
+        for cell in cells.values():
             cell.close()
 
 
-def _of(on_epoch: Callable[[int, dict], None] | None, i: int) -> Callable[[dict], None] | None:
-    return None if on_epoch is None else lambda row: on_epoch(i, row)
+def _train_together(cells: list[Cell], cell_dirs: list[Path], until: int,
+                    on_epoch: Callable[[int, dict], None]) -> None:
+    """Epochs of cells at one epoch, their updates batched, until they reach `until`."""
+    learner = SeedBatch([cell.agent for cell in cells])
+    while cells[0].epoch < until:
+        started = time.perf_counter()
+        # cycles[i]: cell i's cycle rows
+        cycles = list(zip(*(run_cycle_together(cells, learner, c)
+                            for c in range(cells[0].config.cycles))))
+        episodes = [cell.end_cycles(list(rows)) for cell, rows in zip(cells, cycles)]
+        seconds = time.perf_counter() - started
+        for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
+            row = cell.end_epoch(list(cycles[i]), episodes[i], seconds)
+            _close_epoch(cell, cell_dir, row, lambda row, i=i: on_epoch(i, row))

@@ -42,6 +42,21 @@ def start(*args, command=PGGBENCH, **kwargs) -> subprocess.Popen:
                             preexec_fn=_as_in_a_terminal, **kwargs)
 
 
+def session_members(sid: int) -> list[int]:
+    """The live processes of the session that process `sid` leads (one started with
+    start_new_session): e.g. everything `ray start` started, workers too (each Ray worker has a
+    process group of its own, so killing the group would miss them). Zombies are left out."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            pids.append(int(stat.parent.name))
+    return pids
+
+
 def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: float = 120) -> None:
     """Wait until the CSV at path has more than `rows` lines (header included)."""
     deadline = time.monotonic() + timeout

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import error_line, invoke, start, wait_for_rows
+from helpers import error_line, invoke, session_members, start, wait_for_rows
 
 REPO = Path(__file__).resolve().parent.parent
 CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
@@ -198,6 +198,30 @@ def test_a_second_resume_of_a_run_in_training_is_refused(tmp_path, tiny_task):
     listed = invoke("ls", "--runs-dir", tmp_path)
     assert "1 interrupted" in listed.output
     assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
+
+
+def test_a_killed_driver_leaves_no_worker_behind(tmp_path, tiny_task):
+    """kill -9 of the driver alone: its worker ends the cell at the end of the epoch it is in,
+    with that epoch's files and checkpoint written, and exits (it does not wait for the dead
+    driver's next job), and the run resumes to the end."""
+    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
+                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
+                    "--run-id", "r", "--quiet")
+    metrics = tmp_path / "r" / "tiny" / "her" / "seed_0" / "metrics.csv"
+    try:
+        wait_for_rows(metrics, 1, process)
+        process.kill()  # the driver only: its worker is left to find out
+        process.communicate(timeout=60)
+        deadline = time.monotonic() + 120
+        while session_members(process.pid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert session_members(process.pid) == []
+    finally:
+        for pid in session_members(process.pid):
+            os.kill(pid, signal.SIGKILL)
+    assert 1 <= len(pd.read_csv(metrics)) < 12
+    assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
+    assert list(pd.read_csv(metrics)["epoch"]) == list(range(1, 13))
 
 
 @pytest.mark.parametrize("delay_s", [0.2, 1.5, 4.0])

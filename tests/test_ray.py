@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import error_line, invoke
+from helpers import error_line, invoke, session_members
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed: pip install 'pggbench[ray]'")
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -43,19 +43,6 @@ def reread_ray_auth() -> None:
         return
     reset_auth_token_state()
 
-
-def session_members(sid: int) -> list[int]:
-    """Processes in the session `ray start` leads: everything the head started, workers too
-    (each worker has a process group of its own, so killing the group would miss them)."""
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rpartition(")")[2].split()
-        except OSError:
-            continue
-        if int(fields[3]) == sid:
-            pids.append(int(stat.parent.name))
-    return pids
 
 
 def stop_head(head: subprocess.Popen) -> None:

@@ -83,6 +83,30 @@ def test_cells_at_different_epochs_catch_up_to_their_unbatched_files(tmp_path):
         assert_same_files(tmp_path / f"c{seed}", tmp_path / f"alone{seed}")
 
 
+def test_a_seed_that_diverges_fails_alone_and_its_batch_mates_end_as_alone(tmp_path):
+    """Seed 1's checkpoint after epoch 1 gets a NaN in its critic: at its next update its
+    critic loss is NaN. Batched with seeds 0 and 2 (all at epoch 1), seed 1 fails and the
+    other two end with the files they get alone."""
+    task, config = small_config("fetch-reach-far", epochs=3)
+    one = dataclasses.replace(config, epochs=1)
+    dirs = [tmp_path / f"c{seed}" for seed in range(3)]
+    for seed, cell_dir in enumerate(dirs):
+        train_cell(task, "her", seed, one, cell_dir)
+        if seed != 1:
+            train_cell(task, "her", seed, config, tmp_path / f"alone{seed}",
+                       keep_checkpoint=False)
+    path = dirs[1] / "checkpoint.pt"
+    state = torch.load(path, weights_only=True)
+    state["agent"]["critic"]["params"][0] = float("nan")
+    torch.save(state, path)
+    failed = train_cells(task, "her", [0, 1, 2], config, dirs, keep_checkpoint=False)
+    assert list(failed) == [1] and "critic loss is nan" in str(failed[1])
+    for seed in (0, 2):
+        assert_same_files(dirs[seed], tmp_path / f"alone{seed}")
+    assert len(read(dirs[1])["metrics.csv"]) == 1  # its files as they were, its checkpoint kept
+    assert (dirs[1] / "checkpoint.pt").exists()
+
+
 def test_run_with_seed_batches_writes_the_run_of_one_cell_a_process(tmp_path, tiny_task):
     """`pggbench run --seed-batch 2` on 3 seeds: a batch of two and one of one; every file
     equals the same run's without it, and run.json records every cell done."""
