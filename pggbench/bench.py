@@ -243,6 +243,19 @@ def two_cells_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: 
     return sum(rates)
 
 
+def _seed_batch_job(args: tuple) -> float:
+    task, config, seeds, cycles, repeats = args
+    return seed_batch_steps_per_s(task, config, seeds, cycles, repeats)
+
+
+def two_seed_batches_steps_per_s(task: Task, config: Config, seeds: int, cycles: int = 3,
+                                 repeats: int = 5) -> float:
+    """Combined env steps/s of two processes at once, each training a seed batch of `seeds`."""
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
+        rates = list(pool.map(_seed_batch_job, [(task, config, seeds, cycles, repeats)] * 2))
+    return sum(rates)
+
+
 def _fill(cell: Cell) -> Episode:
     """The cell's replay buffer filled to capacity with one made-up episode (returned), touched."""
     spec, T = cell.train_envs[0], cell.T
@@ -311,7 +324,9 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
 
     seed_batched: each (task, method)'s 5 seeds train as one seed batch in one process
     (`run --seed-batch 5`), at the measured seed-batched rate of one of its cells, and
-    `cells_at_once` such processes run side by side.
+    `cells_at_once` such processes run side by side, each slowed by the measured scaling of
+    two seed-batch processes (seed_batch_two_vs_one / 2), or by the single cells' where that
+    was not measured (`per_cell_scaling_of` says which).
 
     A cell's epoch takes its training steps at the measured end-to-end rate plus the measured
     evaluation; every cell (DDPG, HER and PGG alike) at the PGG cell's rate, the Hard task at
@@ -325,8 +340,11 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
     learner, no evaluation, no Python."""
     from pggbench.grid import makespan
 
-    measured = "two_cells_vs_one" in result and cells_at_once > 1
-    efficiency = result["two_cells_vs_one"] / 2 if measured else 1.0
+    scaling = "seed_batch_two_vs_one" if seed_batched else "two_cells_vs_one"
+    if scaling not in result:
+        scaling = "two_cells_vs_one"  # a seed batch's own two-process figure not measured
+    measured = scaling in result and cells_at_once > 1
+    efficiency = result[scaling] / 2 if measured else 1.0
     cell_s, floor_s, budgets = [], [], {}
     for name in FIGURE3_TASKS:
         task = load_task(name)
@@ -352,6 +370,7 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
         "rate_is_figure3s": result["task"] in FIGURE3_TASKS and result["preset"] == FIGURE3_PRESET,
         "per_cell_scaling": efficiency,
         "per_cell_scaling_measured": measured,
+        "per_cell_scaling_of": scaling if measured else None,
         "seed_batched": seed_batched,
         "estimate_s": makespan(cell_s, cells_at_once),
         "physics_floor_s": makespan(floor_s, cells_at_once),
@@ -415,6 +434,11 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         one = training_steps_per_s(task, config, repeats=repeats)
         result.update(two_cells_steps_per_s=two, one_cell_steps_per_s=one,
                       two_cells_vs_one=two / one)
+    if parallel and seed_batch:
+        two = two_seed_batches_steps_per_s(task, config, seed_batch, repeats=repeats)
+        one = seed_batch_steps_per_s(task, config, seed_batch, repeats=repeats)
+        result.update(seed_batch_two_processes_steps_per_s=two,
+                      seed_batch_one_process_steps_per_s=one, seed_batch_two_vs_one=two / one)
     if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
         with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
             result.update(pool.submit(full_buffer_figures, task, config).result())
@@ -495,6 +519,11 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
         rows.append(("two cells in two processes", f"{result['two_cells_steps_per_s']:,.0f} steps/s",
                      f"{result['two_cells_vs_one']:.2f}x one cell's "
                      f"{result['one_cell_steps_per_s']:,.0f} (target 1.8x)"))
+    if "seed_batch_two_vs_one" in result:
+        rows.append((f"two seed batches of {result['seed_batch']} in two processes",
+                     f"{result['seed_batch_two_processes_steps_per_s']:,.0f} steps/s",
+                     f"{result['seed_batch_two_vs_one']:.2f}x one process's "
+                     f"{result['seed_batch_one_process_steps_per_s']:,.0f}"))
     if "full_buffer_rss_mb" in result:
         rows.append((f"resident memory, full buffer ({result['full_buffer_transitions']:,} "
                      "transitions)", f"{result['full_buffer_rss_mb']:,.0f} MB",
@@ -512,7 +541,9 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
         estimate = result["figure3_seed_batched"]
         rows.append((f"Figure 3, each (task, method)'s {estimate['seeds']} seeds as one seed "
                      "batch", _duration(estimate["estimate_s"]),
-                     f"{estimate['cells_at_once']} processes at once, at the seed-batched rate"))
+                     f"{estimate['cells_at_once']} processes at once, at the seed-batched rate"
+                     + (", slowed as two seed batches measured" if estimate["per_cell_scaling_of"]
+                        == "seed_batch_two_vs_one" else "")))
     return rows
 
 

@@ -52,7 +52,10 @@ Metric = Literal["final_distance", "success_rate", "epochs_to_learned", "auc"]
 Statistic = Literal["mean", "median", "max", "min", "iqm"]
 HIGHER_IS_BETTER = {"success_rate"}
 KINDS = ("absolute", "relative", "baseline")
-PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"
+PASS, FAIL, SKIP, PENDING = "PASS", "FAIL", "SKIP", "PENDING"
+STATUSES = (PASS, FAIL, SKIP, PENDING)
+# a cell that may still add epochs: run.json's statuses of cells that have not finished
+UNFINISHED = ("running", "pending", "interrupted")
 
 
 class CheckError(ValueError):
@@ -387,7 +390,7 @@ class Result:
     ci_low: float
     ci_high: float
     bound: str         # as text, e.g. '<= 0.08'
-    status: str        # PASS, FAIL or SKIP
+    status: str        # PASS, FAIL, SKIP or PENDING
     detail: str        # the numbers behind it, or why the rule was skipped
 
 
@@ -464,9 +467,29 @@ def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: repor
                   PASS if verdict.ok else FAIL, verdict.detail)
 
 
-def _skipped(rule_id: str, kind: str, rule: _Rule, why: str) -> Result:
+def _skipped(rule_id: str, kind: str, rule: _Rule, why: str, status: str = SKIP
+             ) -> Result:
     return Result(rule_id, kind, rule.describe(), rule.task, rule.method, rule.metric,
-                  rule.statistic, None, 0, math.nan, math.nan, math.nan, "", SKIP, why)
+                  rule.statistic, None, 0, math.nan, math.nan, math.nan, "", status, why)
+
+
+def _waits_on(run: report.Run, rule: _Rule, methods: list[str], label: str = "run"
+              ) -> str | None:
+    """What rule waits for in a run still training: its cells (of its task and methods) that
+    have not finished and have not reached its epoch ('last': not finished); None when the
+    run can answer it now."""
+    cells = run.cells[(run.cells["task"] == rule.task) & run.cells["method"].isin(methods)
+                      & run.cells["status"].isin(UNFINISHED)]
+    if rule.where != "last":
+        cells = cells[cells["epochs"] < int(rule.where)]
+    if not len(cells):
+        return None
+    parts = [f"{len(group)} {method} cell{'s' if len(group) > 1 else ''} "
+             f"({report.status_counts(group['status'])})"
+             for method, group in cells.groupby("method", sort=False)]
+    target = "to finish" if rule.where == "last" else f"to reach epoch {rule.where}"
+    runs = ", ".join(dict.fromkeys(cells["run"]))  # of merged runs, the ones still training
+    return f"{label} {runs} is still training: waits for {', '.join(parts)} {target}"
 
 
 def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = None,
@@ -474,7 +497,10 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
     """Every rule against run (and baseline); CheckError when a rule does not fit the runs.
 
     A rule whose task or method is absent is bad input unless it is optional, then skipped; so
-    are [[baseline]] rules without a baseline run. Nothing is written.
+    are [[baseline]] rules without a baseline run. A rule that reads cells still training
+    (running, pending or interrupted in run.json) short of its epoch is PENDING: judged once
+    they get there, so a run in progress shows the claims it can already answer. Nothing is
+    written.
     """
     if baseline is not None and not rules.model.baseline:
         raise CheckError(f"--baseline {baseline.path} given, but rules file {rules.source} has "
@@ -497,6 +523,12 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
                 continue
             raise CheckError(f"{rules.where(rule_id)} {why}; set optional = true to skip it "
                              "when absent")
+        waits = _waits_on(run, rule, rule.methods())
+        if waits is None and rule.needs_baseline:
+            waits = _waits_on(baseline, rule, rule.methods(), "baseline run")
+        if waits is not None:
+            results.append(_skipped(rule_id, kind, rule, waits, PENDING))
+            continue
         results.append(_evaluate(rules, rule_id, kind, rule, run, baseline, reps))
     return results
 
@@ -514,8 +546,12 @@ class Checked:
     def failed(self) -> list[Result]:
         return [r for r in self.results if r.status == FAIL]
 
+    @property
+    def pending(self) -> list[Result]:
+        return [r for r in self.results if r.status == PENDING]
+
     def counts(self) -> dict[str, int]:
-        return {s.lower(): sum(r.status == s for r in self.results) for s in (PASS, FAIL, SKIP)}
+        return {s.lower(): sum(r.status == s for r in self.results) for s in STATUSES}
 
 
 def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path,
@@ -559,7 +595,7 @@ def merge_runs(runs: list[report.Run]) -> report.Run:
 # -- output ---------------------------------------------------------------------------------------
 
 def observed_text(r: Result) -> str:
-    if r.status == SKIP:
+    if r.status in (SKIP, PENDING):
         return ""
     return f"{number(r.observed, r.metric)} {_interval(r.ci_low, r.ci_high, r.metric)}"
 
@@ -575,9 +611,10 @@ def results_table(checked: Checked):
     for column in ("#", "rule", "n", "observed [95% CI]", "bound", "result", "detail"):
         # Text, not str: '[0.01, 0.04]' must never be read as rich markup
         table.add_column(Text(column), no_wrap=column in ("#", "observed [95% CI]", "result"))
-    style = {PASS: "bold green", FAIL: "bold red", SKIP: "yellow"}
+    style = {PASS: "bold green", FAIL: "bold red", SKIP: "yellow", PENDING: "cyan"}
     for r in checked.results:
-        table.add_row(Text(r.id), Text(r.rule), Text(str(r.n) if r.status != SKIP else ""),
+        table.add_row(Text(r.id), Text(r.rule),
+                      Text(str(r.n) if r.status not in (SKIP, PENDING) else ""),
                       Text(observed_text(r)), Text(r.bound), Text(r.status, style=style[r.status]),
                       Text(r.detail))
     return table
@@ -591,15 +628,18 @@ def verdict(checked: Checked) -> str:
         text += f", {counts['fail']} FAIL ({', '.join(r.id for r in checked.failed)})"
     if counts["skip"]:
         text += f", {counts['skip']} skipped"
+    if counts["pending"]:
+        text += f", {counts['pending']} PENDING (the run is still training)"
     return text
 
 
 def junit_xml(checked: Checked) -> str:
     """JUnit XML: one testsuite, one testcase per rule, a failure element for each FAIL and a
-    skipped element for each SKIP (the format Jenkins, GitLab and GitHub test reporters read)."""
+    skipped element for each SKIP or PENDING rule (the format Jenkins, GitLab and GitHub test
+    reporters read)."""
     counts = checked.counts()
     totals = {"tests": str(len(checked.results)), "failures": str(counts["fail"]),
-              "errors": "0", "skipped": str(counts["skip"])}
+              "errors": "0", "skipped": str(counts["skip"] + counts["pending"])}
     suites = ET.Element("testsuites", name="pggbench check", **{k: v for k, v in totals.items()
                                                                  if k != "skipped"})
     suite = ET.SubElement(suites, "testsuite", name=f"pggbench check {checked.run.id}",
@@ -617,7 +657,7 @@ def junit_xml(checked: Checked) -> str:
                                     message=f"{r.id}: observed {number(r.observed, r.metric)}, "
                                     f"bound {r.bound}")
             failure.text = summary
-        elif r.status == SKIP:
+        elif r.status in (SKIP, PENDING):
             ET.SubElement(case, "skipped", message=r.detail)
         else:
             ET.SubElement(case, "system-out").text = summary
@@ -640,5 +680,7 @@ def results_json(checked: Checked) -> str:
     return json.dumps({
         "run": checked.run.id, "run_path": str(checked.run.path),
         "baseline": checked.baseline.id if checked.baseline else None,
-        "rules_file": checked.rules.source, "passed": not checked.failed,
+        "rules_file": checked.rules.source,
+        "passed": not checked.failed and not checked.pending,
+        "complete": not checked.pending,
         "counts": checked.counts(), "results": results}, indent=2, allow_nan=False)

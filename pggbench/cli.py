@@ -28,6 +28,7 @@ app = typer.Typer(
 )
 # wide enough for a table when the output is a file or a pipe
 console = Console(soft_wrap=True, width=None if sys.stdout.isatty() else 160)
+PENDING_EXIT = 3  # check / suite: no rule fails, some wait for cells still training
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -853,7 +854,8 @@ def check(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
 ) -> None:
     """Check a run against regression thresholds: exit 0 when every rule passes, 1 when one
-    fails, 2 on bad input (rules file, run, a rule the run cannot answer)."""
+    fails, 2 on bad input (rules file, run, a rule the run cannot answer), 3 when none fails
+    but some wait for cells still training (PENDING)."""
     from pggbench import check as checking
     from pggbench.report import ReportError
 
@@ -878,8 +880,15 @@ def check(
         typer.echo(checking.results_json(checked))
     else:
         _print_check(checked)
+    _exit_of(checked)
+
+
+def _exit_of(checked) -> None:
+    """check's and suite's exit code: 1 when a rule fails, else 3 when one is PENDING."""
     if checked.failed:
         raise typer.Exit(1)
+    if checked.pending:
+        raise typer.Exit(PENDING_EXIT)
 
 
 def _print_check(checked) -> None:
@@ -951,8 +960,7 @@ def suite(
     console.print(reporting.summary_table(written.summary))
     _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
-    if checked.failed:
-        raise typer.Exit(1)
+    _exit_of(checked)
 
 
 @app.command()

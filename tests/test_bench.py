@@ -104,3 +104,9 @@ def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
                                cells_at_once=4, seed_batched=True)
     assert batched["estimate_s"] == approx(2 * 200 * (10_000 / 100 + 5 * 0.5) / 0.8)
     assert batched["physics_floor_s"] == estimate["physics_floor_s"]
+    assert batched["per_cell_scaling_of"] == "two_cells_vs_one"
+    # with two seed-batch processes measured, their own scaling slows each process
+    both = figure3_estimate({**measured, "seed_batch_training_steps_per_s": 100.0,
+                             "seed_batch_two_vs_one": 1.5}, cells_at_once=4, seed_batched=True)
+    assert both["estimate_s"] == approx(2 * 200 * (10_000 / 100 + 5 * 0.5) / 0.75)
+    assert both["per_cell_scaling_of"] == "seed_batch_two_vs_one"

@@ -211,6 +211,65 @@ def test_epoch_n_uses_the_seeds_that_reached_it_and_says_so(tmp_path):
     assert second["observed"] == pytest.approx(np.mean([0.05, 0.07, 0.09]))
 
 
+def test_a_run_still_training_judges_what_it_can_and_leaves_the_rest_pending(tmp_path):
+    """her is done; pgg seed 3 is running at epoch 2 of 4 and seed 2 has not started. A rule on
+    her alone is judged; one on pgg's last epoch, or comparing with pgg, waits for both; one at
+    epoch 1 waits for seed 2 only."""
+    pgg = {0: PGG[0], 1: PGG[1], 2: [], 3: PGG[3][:2]}
+    run = write_run(tmp_path / "runs", "live", {"her": HER, "pgg": pgg},
+                    statuses={("pgg", 2): "pending", ("pgg", 3): "running"})
+    (run / "reach/pgg/seed_2/metrics.csv").unlink()  # a pending cell has written nothing yet
+    rules = rules_file(tmp_path / "r.toml", PASSING + """
+[[absolute]]
+task = "reach"
+method = "pgg"
+max = 0.2
+name = "pgg learns"
+
+[[relative]]
+task = "reach"
+method = "pgg"
+beats = "her"
+metric = "auc"
+
+[[absolute]]
+task = "reach"
+method = "pgg"
+max = 0.5
+where = 1
+""")
+    result = invoke(run, "--rules", rules, "--json", "--reps", 200)
+    assert result.exit_code == 3, result.output
+    out = json.loads(result.stdout)
+    assert [r["status"] for r in out["results"]] == ["PASS", "PENDING", "PENDING", "PENDING"]
+    assert out["counts"] == {"pass": 1, "fail": 0, "skip": 0, "pending": 3}
+    assert out["passed"] is False and out["complete"] is False
+    detail = {r["id"]: r["detail"] for r in out["results"]}
+    waits = "run live is still training: waits for 2 pgg cells (1 running, 1 pending) to finish"
+    assert detail["absolute #2"] == detail["relative #1"] == waits
+    # at epoch 1 only the cell that has not started holds the rule up
+    assert detail["absolute #3"] == ("run live is still training: waits for 1 pgg cell "
+                                     "(1 pending) to reach epoch 1")
+    table = invoke(run, "--rules", rules, "--reps", 200)
+    assert table.exit_code == 3
+    assert "1 of 4 rules pass, 3 PENDING (the run is still training)" in table.stdout
+    # a failing rule beside pending ones: exit 1
+    failing = rules_file(tmp_path / "f.toml", FAILING.replace('"ddpg"', '"her"').replace(
+        "0.2", "0.01") + '[[absolute]]\ntask = "reach"\nmethod = "pgg"\nmax = 0.2\n')
+    assert invoke(run, "--rules", failing, "--reps", 200).exit_code == 1
+    # once the cells have finished, the same rule is judged on the seeds that got there
+    record = json.loads((run / "run.json").read_text())
+    for cell in record["cells"]:
+        cell["status"] = "done" if cell["seed"] != 2 or cell["method"] != "pgg" else "failed"
+    (run / "run.json").write_text(json.dumps(record))
+    _, out = check_json(run, rules)
+    assert [r["status"] for r in out["results"]][:2] == ["PASS", "PASS"]
+    assert out["results"][1]["n"] == 2  # seeds 0 and 1 reached epoch 4; seed 3 stopped at 2
+    assert out["results"][1]["observed"] == pytest.approx(
+        statistic(per_seed({0: PGG[0], 1: PGG[1], 3: PGG[3][:2]}, "final_distance", 4),
+                  "mean"))
+
+
 # -- relative rules -------------------------------------------------------------------------------
 
 def test_relative_rules_are_direction_aware(tmp_path, run_dir):
@@ -341,7 +400,8 @@ def test_json_is_strict_and_complete(tmp_path, run_dir):
                     "--json", "--reps", 200)
     assert result.exit_code == 1
     out = json.loads(result.stdout, parse_constant=lambda name: pytest.fail(name))
-    assert out["passed"] is False and out["counts"] == {"pass": 1, "fail": 1, "skip": 0}
+    assert out["passed"] is False and out["complete"] is True
+    assert out["counts"] == {"pass": 1, "fail": 1, "skip": 0, "pending": 0}
     assert out["run"] == "main" and out["rules_file"].endswith("r.toml")
     assert [r["id"] for r in out["results"]] == ["absolute #1", "absolute #2"]
 

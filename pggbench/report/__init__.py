@@ -37,6 +37,7 @@ from pggbench.report.load import (
     read_csv_strict,
     read_json,
     report_name,
+    status_counts,
 )
 from pggbench.report.render import Block, render_html, render_markdown
 from pggbench.report.tables import (

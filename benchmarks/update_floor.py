@@ -1,0 +1,165 @@
+"""How far the learner update is from its matmuls: the floor under issue 18's update targets.
+
+Records every matrix product of one DDPG update (mm, bmm, baddbmm, addmm, as aten runs them,
+bias broadcasts included) for the paper preset's networks, unbatched or as a seed batch, then
+times, round-robin and with one torch thread:
+  update    the whole update (bench.update_meter's figure);
+  matmuls   the same products replayed back to back on tensors of the same shapes, strides and
+            dtypes: what the update would cost if everything else were free (also split into
+            the bf16 products, of the hidden layers, and the fp32 ones, of the first and last);
+  adam      the two fused Adam steps alone (the critic's and the actor's);
+and prints each as milliseconds a seed, with what is left (the elementwise passes, casts, the
+normalisers and Python) and the products' speed in GFLOP/s. An update cannot be faster than
+matmuls + adam in this arithmetic (bf16 hidden layers, fp32 first and last layers, fp32 Adam).
+
+    python benchmarks/update_floor.py [--precision bf16] [--seeds 5] [--repeats 5] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from contextlib import ExitStack
+from typing import Callable
+
+import numpy as np
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+from pggbench.bench import update_meter
+from pggbench.ddpg import SeedBatch
+from pggbench.env import TaskEnv
+from pggbench.replay import Batch
+from pggbench.task import load_task
+from pggbench.train import make_agent, resolve_config
+
+PRODUCTS = {torch.ops.aten.mm.default, torch.ops.aten.mm.out, torch.ops.aten.bmm.default,
+            torch.ops.aten.bmm.out, torch.ops.aten.baddbmm.default, torch.ops.aten.addmm.default}
+
+
+class _Recorder(TorchDispatchMode):
+    """Keeps (op, args, kwargs) of every matrix product aten runs under it."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls: list = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func in PRODUCTS:
+            self.calls.append((func, args, kwargs))
+        return func(*args, **kwargs)
+
+
+def _like(value):
+    """A tensor of value's shape, strides and dtype, its own storage, random contents."""
+    if not isinstance(value, torch.Tensor):
+        return value
+    fresh = torch.empty_strided(value.shape, value.stride(), dtype=value.dtype)
+    return fresh.copy_(torch.randn(value.shape).to(value.dtype))
+
+
+def _flops(func, args) -> int:
+    """2 * m * n * k of one product (times the batch for bmm / baddbmm)."""
+    a, b = (args[0], args[1]) if func in (torch.ops.aten.mm.default, torch.ops.aten.mm.out,
+                                           torch.ops.aten.bmm.default,
+                                           torch.ops.aten.bmm.out) else (args[1], args[2])
+    batch = a.shape[0] if a.dim() == 3 else 1
+    return 2 * batch * a.shape[-2] * a.shape[-1] * b.shape[-1]
+
+
+def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20):
+    """Three timers for one learner (seconds a seed): update, its matmuls replayed, its Adam."""
+    update = update_meter(task, config, stack, updates=updates, seeds=seeds)
+    env = TaskEnv(task, seed=0)
+    agents = [make_agent(env, config) for _ in range(seeds or 1)]
+    rng, n = np.random.default_rng(0), config.batch_size
+    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+                  -np.ones(n, np.float32),
+                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
+    env.close()
+    learner = agents[0] if seeds is None else SeedBatch(agents)
+    batches = batch if seeds is None else [batch] * seeds
+    learner.update(batches)
+    recorder = _Recorder()
+    with recorder:
+        learner.update(batches)
+    calls = [(func, [_like(a) for a in args], {k: _like(v) for k, v in kwargs.items()})
+             for func, args, kwargs in recorder.calls]
+    flops = sum(_flops(func, args) for func, args, _ in calls)
+    count = len(agents)
+
+    def replay(chosen) -> Callable[[], float]:
+        def measure() -> float:
+            start = time.perf_counter()
+            for _ in range(updates):
+                for func, args, kwargs in chosen:
+                    func(*args, **kwargs)
+            return (time.perf_counter() - start) / updates / count
+        return measure
+
+    in_bf16 = [call for call in calls if call[1][-1].dtype == torch.bfloat16]
+    in_fp32 = [call for call in calls if call[1][-1].dtype == torch.float32]
+
+    def adam() -> float:
+        start = time.perf_counter()
+        for _ in range(updates):
+            learner.critic_optimizer.step()
+            learner.actor_optimizer.step()
+        return (time.perf_counter() - start) / updates / count
+
+    timers = {"update": update, "matmuls": replay(calls), "matmuls_bf16": replay(in_bf16),
+              "matmuls_fp32": replay(in_fp32), "adam": adam}
+    return timers, len(calls), flops / count
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="hand-egg-rotate-easy")
+    parser.add_argument("--precision", default="bf16", choices=["fp32", "bf16"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[5],
+                        help="seed-batch sizes; 1 is the unbatched learner. Each size's "
+                        "tensors stay in the process, so sizes measured together slow each "
+                        "other down: measure one size a run for figures to quote")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", help="also write the figures to this file")
+    args = parser.parse_args()
+    task = load_task(args.task)
+    config = resolve_config(task, "paper", {"precision": args.precision})
+    torch.set_num_threads(config.torch_threads)
+    results = {}
+    with ExitStack() as stack:
+        timers, shapes = {}, {}
+        for n in args.seeds:
+            timers[n], calls, flops = meters(task, config, stack, None if n == 1 else n)
+            shapes[n] = (calls, flops)
+        samples = {n: {name: [] for name in timers[n]} for n in args.seeds}
+        for _ in range(args.repeats):  # round-robin: a slow spell touches every figure
+            for n in args.seeds:
+                for name, timer in timers[n].items():
+                    samples[n][name].append(timer())
+    for n in args.seeds:
+        med = {name: statistics.median(values) * 1e3 for name, values in samples[n].items()}
+        calls, flops = shapes[n]
+        rest = med["update"] - med["matmuls"] - med["adam"]
+        results[n] = {**{f"{k}_ms": v for k, v in med.items()}, "rest_ms": rest,
+                      "floor_ms": med["matmuls"] + med["adam"], "products": calls,
+                      "matmul_gflops": flops / (med["matmuls"] * 1e-3) / 1e9}
+        print(f"{args.precision}, {'unbatched' if n == 1 else f'{n} seeds batched'} "
+              f"(a seed's share, medians of {args.repeats}): update {med['update']:.2f} ms = "
+              f"matmuls {med['matmuls']:.2f} ({calls} products, "
+              f"{results[n]['matmul_gflops']:.0f} GFLOP/s; bf16 ones {med['matmuls_bf16']:.2f}, fp32 ones "
+              f"{med['matmuls_fp32']:.2f}) + Adam {med['adam']:.2f} + "
+              f"the rest {rest:.2f}; floor (matmuls + Adam) {results[n]['floor_ms']:.2f} ms")
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump({"task": args.task, "precision": args.precision,
+                       "repeats": args.repeats, "figures": results}, out, indent=2)
+
+
+if __name__ == "__main__":
+    main()
