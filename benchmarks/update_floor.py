@@ -5,14 +5,15 @@ bias broadcasts included) for the paper preset's networks, unbatched or as a see
 times, round-robin and with one torch thread:
   update    the whole update (bench.update_meter's figure);
   matmuls   the same products replayed back to back on tensors of the same shapes, strides and
-            dtypes: what the update would cost if everything else were free (also split into
-            the bf16 products, of the hidden layers, and the fp32 ones, of the first and last);
+            dtypes: what the update would cost if everything else were free (also each dtype's
+            products replayed apart: the bf16 ones of the hidden layers, the fp32 ones of the
+            first and last; apart, each runs with warmer caches, so the two need not add up);
   adam      the two fused Adam steps alone (the critic's and the actor's);
 and prints each as milliseconds a seed, with what is left (the elementwise passes, casts, the
 normalisers and Python) and the products' speed in GFLOP/s. An update cannot be faster than
 matmuls + adam in this arithmetic (bf16 hidden layers, fp32 first and last layers, fp32 Adam).
 
-    python benchmarks/update_floor.py [--precision bf16] [--seeds 5] [--repeats 5] [--json out.json]
+    python benchmarks/update_floor.py [--precision bf16] [--seeds 5] [--repeats 5] [--json F]
 """
 
 from __future__ import annotations
@@ -50,15 +51,19 @@ class _Recorder(TorchDispatchMode):
         kwargs = kwargs or {}
         if func in PRODUCTS:
             self.calls.append((func, args, kwargs))
+        elif "mm" in func.__name__ or "mv" in func.__name__ or "linear" in func.__name__:
+            raise RuntimeError(f"a product this script does not count: {func}")
         return func(*args, **kwargs)
 
 
 def _like(value):
-    """A tensor of value's shape, strides and dtype, its own storage, random contents."""
+    """A tensor of value's shape, strides and dtype over its own storage of random contents
+    (an expanded view stays expanded: its storage is as small as value's)."""
     if not isinstance(value, torch.Tensor):
         return value
-    fresh = torch.empty_strided(value.shape, value.stride(), dtype=value.dtype)
-    return fresh.copy_(torch.randn(value.shape).to(value.dtype))
+    span = 1 + sum((size - 1) * stride for size, stride in zip(value.shape, value.stride()))
+    storage = torch.randn(span).to(value.dtype)
+    return storage.as_strided(value.shape, value.stride())
 
 
 def _flops(func, args) -> int:
@@ -152,9 +157,10 @@ def main() -> None:
         print(f"{args.precision}, {'unbatched' if n == 1 else f'{n} seeds batched'} "
               f"(a seed's share, medians of {args.repeats}): update {med['update']:.2f} ms = "
               f"matmuls {med['matmuls']:.2f} ({calls} products, "
-              f"{results[n]['matmul_gflops']:.0f} GFLOP/s; bf16 ones {med['matmuls_bf16']:.2f}, fp32 ones "
-              f"{med['matmuls_fp32']:.2f}) + Adam {med['adam']:.2f} + "
-              f"the rest {rest:.2f}; floor (matmuls + Adam) {results[n]['floor_ms']:.2f} ms")
+              f"{results[n]['matmul_gflops']:.0f} GFLOP/s over both dtypes) + Adam "
+              f"{med['adam']:.2f} + the rest {rest:.2f}; floor (matmuls + Adam) "
+              f"{results[n]['floor_ms']:.2f} ms. Replayed apart: the bf16 products "
+              f"{med['matmuls_bf16']:.2f} ms, the fp32 ones {med['matmuls_fp32']:.2f}")
     if args.json:
         with open(args.json, "w") as out:
             json.dump({"task": args.task, "precision": args.precision,

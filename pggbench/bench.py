@@ -2,8 +2,11 @@
 and from those what the paper's Figure 3 would take on this machine (figure3_estimate()).
 
 Every figure is the median of `repeats` timed runs in this one process (two processes for the
-two-cell figure), the single-process figures taken round-robin (see interleaved()), and every
-ratio compares figures measured in the same call.
+two-cell and two-seed-batch figures), the single-process figures taken round-robin (see
+interleaved()), and every ratio compares figures measured in the same call. The meters share
+this process's caches: once its unbatched bf16 update read 7.04 ms where the same meter alone
+(benchmarks/update_floor.py) read 5.02 ms minutes later. Quote ratios from one call, not one
+figure against another script's.
 """
 
 from __future__ import annotations
@@ -330,10 +333,10 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
 
     A cell's epoch takes its training steps at the measured end-to-end rate plus the measured
     evaluation; every cell (DDPG, HER and PGG alike) at the PGG cell's rate, the Hard task at
-    the measured task's. `cells_at_once` cells run side by side, each slowed by the measured
-    two-cells-in-two-processes scaling (two_cells_vs_one / 2, also for more than two cells),
-    or by nothing where that was not measured (an optimistic assumption, said so) or one cell
-    runs at a time. Checkpoints are not counted. A cell is never
+    the measured task's. `cells_at_once` cells (or seed batches) run side by side, each slowed
+    by the measured two-in-two-processes scaling (two_cells_vs_one / 2, or for seed batches
+    as above; also for more than two), or by nothing where that was not measured (an
+    optimistic assumption, said so) or one runs at a time. Checkpoints are not counted. A cell is never
     split, so the cells are laid out on the slots as a run's workers take them
     (grid.makespan). The physics-only floor: the training steps alone, each cell's at one
     core's physics bound and `cells_at_once` cells at once without slowing each other: no

@@ -24,7 +24,7 @@ import json
 import math
 import tomllib
 import xml.etree.ElementTree as ET
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import ClassVar, Literal
 
@@ -54,7 +54,9 @@ HIGHER_IS_BETTER = {"success_rate"}
 KINDS = ("absolute", "relative", "baseline")
 PASS, FAIL, SKIP, PENDING = "PASS", "FAIL", "SKIP", "PENDING"
 STATUSES = (PASS, FAIL, SKIP, PENDING)
-# a cell that may still add epochs: run.json's statuses of cells that have not finished
+# run.json's statuses of cells that have not finished: the rules that read them wait. A failed
+# cell has ended (a resume would start it again, a new attempt): its rules are judged on the
+# other seeds, and their detail says how many cells reached the epoch.
 UNFINISHED = ("running", "pending", "interrupted")
 
 
@@ -436,27 +438,29 @@ def _lacks(run: report.Run, rule: _Rule, methods: list[str], label: str = "run")
     return None
 
 
-def _values(rules: RulesFile, rule_id: str, run: report.Run, rule: _Rule, method: str
-            ) -> SeedValues:
+def _values(rules: RulesFile, rule_id: str, run: report.Run, rule: _Rule, method: str,
+            budget: int | None = None) -> SeedValues:
     values = seed_values(run, rule.task, method, rule.metric, rule.where)
     if values is None:
         reached = run.metrics.loc[(run.metrics["task"] == rule.task)
                                   & (run.metrics["method"] == method), "epoch"]
         got = f"epoch {int(reached.max())} at most" if len(reached) else "no epoch yet"
+        if budget is not None:
+            got += f", and it trains for {budget}"
         raise CheckError(f"{rules.where(rule_id)} asks for {_where_text(rule.where)}, but "
                          f"{method} in task {rule.task} of run {run.id} reached {got}")
     return values
 
 
 def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: report.Run,
-              baseline: report.Run | None, reps: int) -> Result:
-    current = _values(rules, rule_id, run, rule, rule.method)
+              baseline: report.Run | None, reps: int, budget: int | None = None) -> Result:
+    current = _values(rules, rule_id, run, rule, rule.method, budget)
     other = None
     if rule.needs_baseline:
         assert baseline is not None
         other = _values(rules, rule_id, baseline, rule, rule.method)
     elif len(rule.methods()) > 1:
-        other = _values(rules, rule_id, run, rule, rule.methods()[1])
+        other = _values(rules, rule_id, run, rule, rule.methods()[1], budget)
     try:
         verdict = rule.judge(current, other, reps)
     except CheckError as err:
@@ -473,14 +477,16 @@ def _skipped(rule_id: str, kind: str, rule: _Rule, why: str, status: str = SKIP
                   rule.statistic, None, 0, math.nan, math.nan, math.nan, "", status, why)
 
 
-def _waits_on(run: report.Run, rule: _Rule, methods: list[str], label: str = "run"
-              ) -> str | None:
-    """What rule waits for in a run still training: its cells (of its task and methods) that
+def _waits_on(run: report.Run, rule: _Rule, budget: int | None) -> str | None:
+    """What rule waits for in a run not finished: its cells (of its task and methods) that
     have not finished and have not reached its epoch ('last': not finished); None when the
-    run can answer it now."""
-    cells = run.cells[(run.cells["task"] == rule.task) & run.cells["method"].isin(methods)
+    run can answer it now, or never will (an epoch beyond the task's budget of `budget`
+    epochs: then it is judged now, which stops with bad input)."""
+    cells = run.cells[(run.cells["task"] == rule.task) & run.cells["method"].isin(rule.methods())
                       & run.cells["status"].isin(UNFINISHED)]
     if rule.where != "last":
+        if budget is not None and int(rule.where) > budget:
+            return None
         cells = cells[cells["epochs"] < int(rule.where)]
     if not len(cells):
         return None
@@ -488,20 +494,24 @@ def _waits_on(run: report.Run, rule: _Rule, methods: list[str], label: str = "ru
              f"({report.status_counts(group['status'])})"
              for method, group in cells.groupby("method", sort=False)]
     target = "to finish" if rule.where == "last" else f"to reach epoch {rule.where}"
-    runs = ", ".join(dict.fromkeys(cells["run"]))  # of merged runs, the ones still training
-    return f"{label} {runs} is still training: waits for {', '.join(parts)} {target}"
+    runs = ", ".join(dict.fromkeys(cells["run"]))  # of merged runs, the unfinished ones
+    return f"run {runs} is not finished: waits for {', '.join(parts)} {target}"
 
 
 def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = None,
-             reps: int = DEFAULT_REPS) -> list[Result]:
+             reps: int = DEFAULT_REPS, budgets: dict[str, int] | None = None,
+             partial: bool = False) -> list[Result]:
     """Every rule against run (and baseline); CheckError when a rule does not fit the runs.
 
     A rule whose task or method is absent is bad input unless it is optional, then skipped; so
-    are [[baseline]] rules without a baseline run. A rule that reads cells still training
+    are [[baseline]] rules without a baseline run. A rule that reads cells of run not finished
     (running, pending or interrupted in run.json) short of its epoch is PENDING: judged once
-    they get there, so a run in progress shows the claims it can already answer. Nothing is
-    written.
+    they get there, so a run in progress shows the claims it can already answer. `budgets`
+    (task -> epochs the run trains it for) turns a rule asking for an epoch beyond its task's
+    budget into bad input at once. With `partial`, nothing waits: every rule is judged on the
+    epochs the cells have. A baseline run is a reference, taken as it is. Nothing is written.
     """
+    budgets = budgets or {}
     if baseline is not None and not rules.model.baseline:
         raise CheckError(f"--baseline {baseline.path} given, but rules file {rules.source} has "
                          "no [[baseline]] rule")
@@ -523,13 +533,12 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
                 continue
             raise CheckError(f"{rules.where(rule_id)} {why}; set optional = true to skip it "
                              "when absent")
-        waits = _waits_on(run, rule, rule.methods())
-        if waits is None and rule.needs_baseline:
-            waits = _waits_on(baseline, rule, rule.methods(), "baseline run")
+        budget = budgets.get(rule.task)
+        waits = None if partial else _waits_on(run, rule, budget)
         if waits is not None:
             results.append(_skipped(rule_id, kind, rule, waits, PENDING))
             continue
-        results.append(_evaluate(rules, rule_id, kind, rule, run, baseline, reps))
+        results.append(_evaluate(rules, rule_id, kind, rule, run, baseline, reps, budget))
     return results
 
 
@@ -555,15 +564,25 @@ class Checked:
 
 
 def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path,
-              baseline_name: str | None = None, reps: int = DEFAULT_REPS) -> Checked:
+              baseline_name: str | None = None, reps: int = DEFAULT_REPS,
+              partial: bool = False, plan: list[SuiteRun] | None = None) -> Checked:
     """Load the rules and the run (run_name None: the latest run in runs_dir) and evaluate.
     Several runs of different tasks (Figure 3's Easy and Hard runs) are checked as one.
-    CheckError or report.ReportError (one line) on bad input."""
+    `partial`: see evaluate. `plan`: a suite's runs, whose budgets the cells are held to
+    (with_plan). CheckError or report.ReportError (one line) on bad input."""
     rules = load_rules(rules_path)
     names = [run_name] if isinstance(run_name, str) else list(run_name or [])
     paths = [report.resolve_run(name, runs_dir) for name in names] or \
         [report.latest_run(runs_dir)]
-    run = merge_runs([report.load_run(p) for p in paths])
+    loaded = [_as_seen(report.load_run(p)) for p in paths]
+    budgets = {task: spec["epochs"] for r in loaded
+               for task, spec in _task_configs(r.record).items()
+               if type(spec.get("epochs")) is int}
+    run = merge_runs(loaded)
+    if plan:
+        run = with_plan(run, plan)
+        budgets.update({task: entry.epochs for entry in plan if entry.epochs is not None
+                        for task in _names(entry.task)})
     path = paths[0]
     baseline = None
     if baseline_name is not None:
@@ -571,7 +590,54 @@ def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path
         if base_path.resolve() == path.resolve():
             raise CheckError(f"--baseline {baseline_name} is the run being checked")
         baseline = report.load_run(base_path)
-    return Checked(rules, run, baseline, evaluate(rules, run, baseline, reps))
+    return Checked(rules, run, baseline, evaluate(rules, run, baseline, reps, budgets, partial))
+
+
+def _as_seen(run: report.Run) -> report.Run:
+    """A run no live process trains (killed, the machine rebooted) has its running and pending
+    cells interrupted, as `pggbench show` reads them: they wait for a resume."""
+    from pggbench.rundir import run_is_active
+
+    if run_is_active(run.path):
+        return run
+    cells = run.cells.copy()
+    cells.loc[cells["status"].isin(["running", "pending"]), "status"] = "interrupted"
+    return replace(run, cells=cells)
+
+
+def _task_configs(record: dict) -> dict[str, dict]:
+    """run.json's config.tasks: task -> its resolved settings (epochs among them)."""
+    config = record.get("config")
+    tasks = config.get("tasks") if isinstance(config, dict) else None
+    return {k: v for k, v in tasks.items() if isinstance(v, dict)} if isinstance(tasks, dict) \
+        else {}
+
+
+def _names(text: str) -> list[str]:
+    return [name.strip() for name in text.split(",") if name.strip()]
+
+
+def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
+    """The run's cells held to a suite's budgets: a done cell short of its entry's epochs, and
+    a (method, seed) its entry names that the run lacks, count as pending: running the suite
+    extends or starts them. So a suite whose epochs or seeds were raised is not judged on the
+    old budget."""
+    cells = run.cells.copy()
+    planned = []
+    for entry in plan:
+        for task in _names(entry.task):
+            mine = (cells["run"] == entry.id) & (cells["task"] == task)
+            if entry.epochs is not None:
+                short = mine & (cells["status"] == "done") & (cells["epochs"] < entry.epochs)
+                cells.loc[short, "status"] = "pending"
+            have = set(zip(cells.loc[mine, "method"], cells.loc[mine, "seed"]))
+            planned += [{"run": entry.id, "task": task, "method": method, "seed": seed,
+                         "status": "pending", "epochs": 0}
+                        for method in _names(entry.methods) for seed in range(entry.seeds)
+                        if (method, seed) not in have]
+    if planned:
+        cells = pd.concat([cells, pd.DataFrame(planned)], ignore_index=True)
+    return replace(run, cells=cells)
 
 
 def merge_runs(runs: list[report.Run]) -> report.Run:
@@ -621,7 +687,7 @@ def results_table(checked: Checked):
 
 
 def verdict(checked: Checked) -> str:
-    """One line: how many rules passed, failed, were skipped."""
+    """One line: how many rules passed, failed, were skipped, are pending."""
     counts = checked.counts()
     text = f"{counts['pass']} of {len(checked.results)} rules pass"
     if counts["fail"]:
@@ -629,7 +695,7 @@ def verdict(checked: Checked) -> str:
     if counts["skip"]:
         text += f", {counts['skip']} skipped"
     if counts["pending"]:
-        text += f", {counts['pending']} PENDING (the run is still training)"
+        text += f", {counts['pending']} PENDING (the run is not finished)"
     return text
 
 

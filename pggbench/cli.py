@@ -28,7 +28,7 @@ app = typer.Typer(
 )
 # wide enough for a table when the output is a file or a pipe
 console = Console(soft_wrap=True, width=None if sys.stdout.isatty() else 160)
-PENDING_EXIT = 3  # check / suite: no rule fails, some wait for cells still training
+PENDING_EXIT = 3  # check / suite: no rule fails, some wait for cells not finished
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -649,7 +649,8 @@ def bench(
     env_threads: Annotated[int, typer.Option(help="Threads stepping the cell's envs.")] = 1,
     repeats: Annotated[int, typer.Option(help="Timed runs per figure; medians are shown.")] = 5,
     parallel: Annotated[bool, typer.Option(
-        help="Also measure two cells in two processes against one.")] = True,
+        help="Also measure two cells in two processes against one (with --seed-batch, two "
+        "seed-batch processes against one as well).")] = True,
     memory: Annotated[bool, typer.Option(
         help="Also measure resident memory with a full replay buffer.")] = True,
     seed_batch: Annotated[int | None, typer.Option(
@@ -852,10 +853,14 @@ def check(
         "--json", help="Print the results as JSON on stdout instead of the table.")] = False,
     reps: Annotated[int, typer.Option(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
+    partial: Annotated[bool, typer.Option(
+        "--partial", help="Judge every rule on the epochs the run has, as if it were "
+        "finished, instead of leaving those that read unfinished cells PENDING: for a run "
+        "that will not be resumed.")] = False,
 ) -> None:
     """Check a run against regression thresholds: exit 0 when every rule passes, 1 when one
     fails, 2 on bad input (rules file, run, a rule the run cannot answer), 3 when none fails
-    but some wait for cells still training (PENDING)."""
+    but some wait for cells not finished (PENDING)."""
     from pggbench import check as checking
     from pggbench.report import ReportError
 
@@ -866,7 +871,7 @@ def check(
     if junit is not None and junit.is_dir():
         fail(f"--junit {junit} is a directory; give a file name")
     try:
-        checked = checking.run_check(rules, run_name, runs_dir, baseline, reps)
+        checked = checking.run_check(rules, run_name, runs_dir, baseline, reps, partial)
     except (checking.CheckError, ReportError) as err:
         fail(str(err))
     if junit is not None:
@@ -952,7 +957,8 @@ def suite(
             fail(f"run {entry.id} ended with exit code {code}; run `{_invoked_as()} suite {file} "
                  f"--runs-dir {runs_dir}` again to go on", code)
     try:
-        checked = checking.run_check(file, [str(p) for p in paths], runs_dir, None, reps)
+        checked = checking.run_check(file, [str(p) for p in paths], runs_dir, None, reps,
+                                     plan=rules.model.runs)
         data = reporting.load_runs(paths)
         written = reporting.write_report(data, out or Path("reports") / file.stem, reps)
     except (checking.CheckError, reporting.ReportError) as err:

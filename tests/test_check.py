@@ -4,6 +4,8 @@ Every expected value is computed in this file from the numbers it writes (plain 
 numpy, see per_seed and statistic below), never by pggbench's own functions.
 """
 
+import contextlib
+import fcntl
 import json
 import math
 import xml.etree.ElementTree as ET
@@ -33,8 +35,10 @@ LABELS = {"ddpg": "DDPG", "her": "DDPG+HER", "pgg": "DDPG+HER+PGG"}
 # -- synthetic runs and the expected numbers ------------------------------------------------------
 
 def write_run(root: Path, run_id: str, series: dict, threshold: float = THRESHOLD,
-              task: str = "reach", statuses: dict | None = None) -> Path:
-    """A run directory by the contract (runs/README.md): series maps method -> {seed: distances}."""
+              task: str = "reach", statuses: dict | None = None, epochs: int | None = None
+              ) -> Path:
+    """A run directory by the contract (runs/README.md): series maps method -> {seed: distances};
+    epochs: the task's budget in run.json's config, where given."""
     run_dir = root / run_id
     run_dir.mkdir(parents=True)
     cells = []
@@ -57,7 +61,9 @@ def write_run(root: Path, run_id: str, series: dict, threshold: float = THRESHOL
     (run_dir / "run.json").write_text(json.dumps({
         "format": 1, "id": run_id, "created": "2026-01-01T00:00:00+00:00",
         "config": {"preset": "quick", "methods": list(series),
-                   "method_labels": {m: LABELS[m] for m in series}}, "cells": cells}))
+                   "method_labels": {m: LABELS[m] for m in series},
+                   **({"tasks": {task: {"epochs": epochs}}} if epochs else {})},
+        "cells": cells}))
     return run_dir
 
 
@@ -97,9 +103,10 @@ def rules_file(path: Path, text: str) -> Path:
     return path
 
 
-def check_json(run_dir: Path, rules: Path, *args, reps: int = 2000) -> tuple[int, dict]:
+def check_json(run_dir: Path, rules: Path, *args, reps: int = 2000, allowed=(0, 1)
+               ) -> tuple[int, dict]:
     result = invoke(run_dir, "--rules", rules, "--json", "--reps", reps, *args)
-    assert result.exit_code in (0, 1), result.output
+    assert result.exit_code in allowed, result.output
     return result.exit_code, json.loads(result.stdout)
 
 
@@ -211,6 +218,14 @@ def test_epoch_n_uses_the_seeds_that_reached_it_and_says_so(tmp_path):
     assert second["observed"] == pytest.approx(np.mean([0.05, 0.07, 0.09]))
 
 
+@contextlib.contextmanager
+def trained(run_dir: Path):
+    """Hold the run's lock as a live `pggbench run` does (an flock on RUN/.lock)."""
+    with open(run_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def test_a_run_still_training_judges_what_it_can_and_leaves_the_rest_pending(tmp_path):
     """her is done; pgg seed 3 is running at epoch 2 of 4 and seed 2 has not started. A rule on
     her alone is judged; one on pgg's last epoch, or comparing with pgg, waits for both; one at
@@ -238,25 +253,30 @@ method = "pgg"
 max = 0.5
 where = 1
 """)
-    result = invoke(run, "--rules", rules, "--json", "--reps", 200)
-    assert result.exit_code == 3, result.output
-    out = json.loads(result.stdout)
-    assert [r["status"] for r in out["results"]] == ["PASS", "PENDING", "PENDING", "PENDING"]
-    assert out["counts"] == {"pass": 1, "fail": 0, "skip": 0, "pending": 3}
-    assert out["passed"] is False and out["complete"] is False
-    detail = {r["id"]: r["detail"] for r in out["results"]}
-    waits = "run live is still training: waits for 2 pgg cells (1 running, 1 pending) to finish"
-    assert detail["absolute #2"] == detail["relative #1"] == waits
-    # at epoch 1 only the cell that has not started holds the rule up
-    assert detail["absolute #3"] == ("run live is still training: waits for 1 pgg cell "
-                                     "(1 pending) to reach epoch 1")
-    table = invoke(run, "--rules", rules, "--reps", 200)
-    assert table.exit_code == 3
-    assert "1 of 4 rules pass, 3 PENDING (the run is still training)" in table.stdout
-    # a failing rule beside pending ones: exit 1
-    failing = rules_file(tmp_path / "f.toml", FAILING.replace('"ddpg"', '"her"').replace(
-        "0.2", "0.01") + '[[absolute]]\ntask = "reach"\nmethod = "pgg"\nmax = 0.2\n')
-    assert invoke(run, "--rules", failing, "--reps", 200).exit_code == 1
+    with trained(run):  # a live `pggbench run` holds the lock
+        result = invoke(run, "--rules", rules, "--json", "--reps", 200)
+        assert result.exit_code == 3, result.output
+        out = json.loads(result.stdout)
+        assert [r["status"] for r in out["results"]] == ["PASS", "PENDING", "PENDING", "PENDING"]
+        assert out["counts"] == {"pass": 1, "fail": 0, "skip": 0, "pending": 3}
+        assert out["passed"] is False and out["complete"] is False
+        detail = {r["id"]: r["detail"] for r in out["results"]}
+        waits = "run live is not finished: waits for 2 pgg cells (1 running, 1 pending) to finish"
+        assert detail["absolute #2"] == detail["relative #1"] == waits
+        # at epoch 1 only the cell that has not started holds the rule up
+        assert detail["absolute #3"] == ("run live is not finished: waits for 1 pgg cell "
+                                         "(1 pending) to reach epoch 1")
+        table = invoke(run, "--rules", rules, "--reps", 200)
+        assert table.exit_code == 3
+        assert "1 of 4 rules pass, 3 PENDING (the run is not finished)" in table.stdout
+        # a failing rule beside pending ones: exit 1
+        failing = rules_file(tmp_path / "f.toml", FAILING.replace('"ddpg"', '"her"').replace(
+            "0.2", "0.01") + '[[absolute]]\ntask = "reach"\nmethod = "pgg"\nmax = 0.2\n')
+        assert invoke(run, "--rules", failing, "--reps", 200).exit_code == 1
+    # the process gone (killed, a reboot), its running and pending cells are interrupted
+    _, out = check_json(run, rules, allowed=(3,))
+    assert out["results"][1]["detail"] == ("run live is not finished: waits for 2 pgg cells "
+                                           "(2 interrupted) to finish")
     # once the cells have finished, the same rule is judged on the seeds that got there
     record = json.loads((run / "run.json").read_text())
     for cell in record["cells"]:
@@ -268,6 +288,72 @@ where = 1
     assert out["results"][1]["observed"] == pytest.approx(
         statistic(per_seed({0: PGG[0], 1: PGG[1], 3: PGG[3][:2]}, "final_distance", 4),
                   "mean"))
+
+
+def _live_run(tmp_path, epochs=None):
+    """her done; pgg seed 3 running at epoch 2, seed 2 interrupted with nothing written."""
+    pgg = {0: PGG[0], 1: PGG[1], 2: [], 3: PGG[3][:2]}
+    run = write_run(tmp_path / "runs", "live", {"her": HER, "pgg": pgg}, epochs=epochs,
+                    statuses={("pgg", 2): "interrupted", ("pgg", 3): "running"})
+    (run / "reach/pgg/seed_2/metrics.csv").unlink()
+    return run
+
+
+PGG_LEARNS = '[[absolute]]\ntask = "reach"\nmethod = "pgg"\nmax = 0.2\nname = "pgg learns"\n'
+
+
+def test_partial_judges_an_unfinished_run_on_what_it_has(tmp_path):
+    run = _live_run(tmp_path)
+    rules = rules_file(tmp_path / "r.toml", PGG_LEARNS)
+    result = invoke(run, "--rules", rules, "--json", "--reps", 200)
+    assert result.exit_code == 3
+    assert "2 pgg cells (2 interrupted) to finish" in result.stdout  # no process trains it
+    code, out = check_json(run, rules, "--partial")
+    assert code == 0 and out["complete"] is True
+    (judged,) = out["results"]
+    assert (judged["status"], judged["epoch"], judged["n"]) == ("PASS", 4, 2)
+    assert judged["observed"] == pytest.approx(np.mean([PGG[0][-1], PGG[1][-1]]))
+    assert "only 2 of 4 pgg cells reached epoch 4" in judged["detail"]
+
+
+def test_an_epoch_beyond_the_budget_is_bad_input_at_once_and_a_baseline_is_taken_as_it_is(
+        tmp_path):
+    run = _live_run(tmp_path, epochs=4)
+    far = rules_file(tmp_path / "far.toml", PGG_LEARNS + "where = 5\n")
+    result = invoke(run, "--rules", far)
+    assert result.exit_code == 2  # not PENDING: the run trains pgg for 4 epochs, never 5
+    assert error_line(result).endswith("asks for epoch 5, but pgg in task reach of run live "
+                                       "reached epoch 4 at most, and it trains for 4")
+    # a baseline still training is compared as it stands: rules wait for the checked run only
+    current = write_run(tmp_path / "runs", "current", {"pgg": PGG})
+    rules = rules_file(tmp_path / "b.toml", '[[baseline]]\ntask = "reach"\nmethod = "pgg"\n'
+                       'tolerance = 0.05\n')
+    code, out = check_json(current, rules, "--baseline", run)
+    assert out["results"][0]["status"] == "PASS" and out["complete"] is True
+
+
+def test_a_suite_plan_holds_the_cells_to_its_budget(tmp_path):
+    """Raising a suite's epochs or seeds leaves its rules waiting for the cells it would extend
+    or start, instead of judging the run on its old budget."""
+    run = write_run(tmp_path / "runs", "grid", {"her": HER, "pgg": PGG})  # 4 seeds x 4 epochs
+    rules = rules_file(tmp_path / "r.toml", PASSING + PGG_LEARNS)
+
+    def plan(**budget):
+        return [check.SuiteRun(id="grid", task="reach", methods="her,pgg", **budget)]
+
+    same = check.run_check(rules, str(run), tmp_path / "runs", reps=200,
+                           plan=plan(seeds=4, epochs=4))
+    assert [r.status for r in same.results] == ["PASS", "PASS"]
+    longer = check.run_check(rules, str(run), tmp_path / "runs", reps=200,
+                             plan=plan(seeds=4, epochs=6))
+    assert [r.status for r in longer.results] == ["PENDING", "PENDING"]
+    assert longer.results[0].detail == ("run grid is not finished: waits for 4 her cells "
+                                        "(4 pending) to finish")
+    more = check.run_check(rules, str(run), tmp_path / "runs", reps=200, plan=plan(seeds=6))
+    assert more.results[1].detail == ("run grid is not finished: waits for 2 pgg cells "
+                                      "(2 pending) to finish")
+    xml = ET.fromstring(check.junit_xml(more))  # pending rules are skipped testcases
+    assert xml.find("testsuite").get("skipped") == "2"
 
 
 # -- relative rules -------------------------------------------------------------------------------
