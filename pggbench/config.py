@@ -50,6 +50,11 @@ class Config:
         "(Euclidean after the goal normaliser)")
     pgg_exclude_drops: bool = Field(
         True, description="PGG never picks a goal achieved with the object off the palm")
+    goal_sign: Literal["achieved", "target"] = Field(
+        "achieved", description="the sign of an orientation goal (a quaternion: q and -q are "
+        "one orientation) as the networks see it: achieved (as the simulator gives it, and the "
+        "target as the task file makes it), or target (every goal, pursued, relabelled or "
+        "evaluated, on the target's side: q or -q, whichever has <q, target> >= 0)")
     torch_threads: int = Field(1, ge=1, description="torch threads of a cell")
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$",
                         description="torch device of the learner: cpu, cuda or cuda:N")

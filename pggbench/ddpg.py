@@ -15,6 +15,7 @@ import torch
 
 from pggbench.networks import MLP
 from pggbench.normalizer import Normalizer
+from pggbench.quaternion import in_hemisphere_of
 from pggbench.replay import Batch
 
 
@@ -34,8 +35,11 @@ class DDPG:
     def __init__(self, obs_dim: int, goal_dim: int, action_dim: int, action_max: float,
                  hidden: list[int], lr_actor: float, lr_critic: float, gamma: float,
                  polyak: float, action_l2: float, clip_obs: float, norm_eps: float,
-                 norm_clip: float, device: str = "cpu", precision: str = "fp32"):
+                 norm_clip: float, device: str = "cpu", precision: str = "fp32",
+                 goal_reference: np.ndarray | None = None):
         self.device = torch.device(device)
+        # orientation goals given on this quaternion's side (config goal_sign = "target")
+        self.goal_reference = goal_reference
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
         self.action_max, self.gamma, self.polyak, self.action_l2 = action_max, gamma, polyak, action_l2
@@ -55,9 +59,16 @@ class DDPG:
         self.actor_optimizer = torch.optim.Adam([self.actor.params], lr=lr_actor, fused=True)
         self.critic_optimizer = torch.optim.Adam([self.critic.params], lr=lr_critic, fused=True)
 
+    def goal_view(self, goals: np.ndarray) -> np.ndarray:
+        """Goals as the networks and the goal normaliser see them: as given, or with
+        `goal_reference`, each quaternion on its side (q and -q are one orientation)."""
+        if self.goal_reference is None:
+            return goals
+        return in_hemisphere_of(goals, self.goal_reference)
+
     def _inputs(self, observations: np.ndarray, goals: np.ndarray) -> torch.Tensor:
         o = self.obs_normalizer.normalize(np.clip(observations, -self.clip_obs, self.clip_obs))
-        g = self.goal_normalizer.normalize(goals)
+        g = self.goal_normalizer.normalize(self.goal_view(goals))
         return torch.from_numpy(np.concatenate([o, g], axis=-1)).to(self.device)
 
     @torch.no_grad()
@@ -70,7 +81,7 @@ class DDPG:
         once and every call writes the observations into one input buffer. The same actions as
         act(), while the normalisers stay as they were (they change between collections only).
         """
-        goals = self.goal_normalizer.normalize(goals)
+        goals = self.goal_normalizer.normalize(self.goal_view(goals))
         split = self.obs_normalizer.size
         inputs = np.empty((goals.shape[0], split + goals.shape[1]), np.float32)
         inputs[:, split:] = goals

@@ -46,7 +46,11 @@ class MEGA:
         if buffer.n_episodes == 0:
             return None
         steps = buffer.T + 1
-        normalise = context.agent.goal_normalizer.normalize
+        agent = context.agent
+
+        def normalise(goals):  # as the agent sees goals (DDPG.goal_view)
+            return agent.goal_normalizer.normalize(agent.goal_view(goals))
+
         flat = rng.integers(0, buffer.n_episodes * steps, FIT)
         fitted = normalise(buffer.achieved_goals[flat // steps, flat % steps])
         drawn = rng.integers(0, buffer.n_episodes * steps, (n, CANDIDATES))

@@ -19,6 +19,7 @@ difference of the two goal vectors").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -38,8 +39,10 @@ class GoalChoice:
 
 
 def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
-                goal_normalizer: Normalizer, exclude_drops: bool) -> GoalChoice:
-    """The stored achieved goal nearest to the original target (the target itself if none)."""
+                goal_normalizer: Normalizer, exclude_drops: bool,
+                goal_view: Callable[[np.ndarray], np.ndarray] | None = None) -> GoalChoice:
+    """The stored achieved goal nearest to the original target (the target itself if none).
+    goal_view: the goals as the normaliser sees them (DDPG.goal_view), for 'normalized'."""
     filled = buffer.filled()
     if metric == "task":
         # cached at insertion: the task distance to the fixed target never changes
@@ -47,12 +50,12 @@ def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
     elif metric == "normalized":
         # the normaliser changes every cycle, so every stored goal is measured again: in float32,
         # in place, one pass per operation (about 4x faster than normalize() on 1e6 goals)
-        n = goal_normalizer
-        scaled = buffer.achieved_goals[filled].astype(np.float32)
+        n, view = goal_normalizer, goal_view or (lambda goals: goals)
+        scaled = view(buffer.achieved_goals[filled]).astype(np.float32)
         scaled -= n.mean
         scaled /= n.std
         np.clip(scaled, -n.clip, n.clip, out=scaled)
-        scaled -= n.normalize(target)
+        scaled -= n.normalize(view(target))
         distances = np.sqrt(np.einsum("...i,...i->...", scaled, scaled))
     else:
         raise ValueError(f"unknown PGG distance '{metric}'; valid: {', '.join(PGG_DISTANCES)}")
@@ -73,7 +76,8 @@ class PGG(Stateless):
 
     def choose(self, context: GoalContext) -> Pursued | None:
         choice = choose_goal(context.buffer, context.target, self.metric,
-                             context.agent.goal_normalizer, self.exclude_drops)
+                             context.agent.goal_normalizer, self.exclude_drops,
+                             context.agent.goal_view)
         if choice.episode < 0:  # nothing stored yet: the target itself
             return None
         n = context.episodes

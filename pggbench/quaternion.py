@@ -19,6 +19,18 @@ def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def in_hemisphere_of(quats: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Each quaternion as the one of q, -q (one rotation) with <q, reference> >= 0.
+
+    A network told a goal sees q and -q as two inputs. A goal the egg reached by turning one
+    way and the same orientation reached the other way differ in sign, and so do an achieved
+    goal and the target it equals: this gives every goal one sign, the target's side of it.
+    """
+    quats = np.asarray(quats)
+    flip = np.sum(quats * reference, axis=-1, keepdims=True) < 0
+    return np.where(flip, -quats, quats)
+
+
 def about_axis(axis: tuple[float, float, float], angle: float) -> np.ndarray:
     """The rotation by angle (rad) about axis."""
     axis_arr = np.asarray(axis, dtype=np.float64)

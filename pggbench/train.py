@@ -34,12 +34,21 @@ from pggbench.task import Task, TaskError
 EVAL_SHORTCUT = True
 
 
-def make_agent(env: TaskEnv, config: Config) -> DDPG:
-    """A DDPG learner sized for env, with config's hyperparameters."""
+def make_agent(env: TaskEnv, config: Config, target: np.ndarray | None = None) -> DDPG:
+    """A DDPG learner sized for env, with config's hyperparameters. With goal_sign = "target",
+    it is given the task's target, whose side of q and -q every orientation goal takes."""
+    reference = None
+    if config.goal_sign == "target":
+        if env.task.goal.kind != "orientation" or target is None:
+            raise TaskError(f"goal_sign 'target' is for a task with an orientation goal and one "
+                            f"fixed target; task {env.task.name} has "
+                            f"{'no fixed target' if target is None else 'a position goal'} "
+                            "(valid for it: goal_sign 'achieved')")
+        reference = np.asarray(target, dtype=np.float64)
     return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
                 config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
                 config.clip_obs, config.norm_eps, config.norm_clip, config.device,
-                config.precision)
+                config.precision, reference)
 
 
 class Cell:
@@ -66,7 +75,7 @@ class Cell:
         self.target = original_target(task, self.start)
         self.strategy = (self.method.strategy(task, config)
                          if self.method.strategy is not None else None)
-        self.agent = make_agent(spec, config)
+        self.agent = make_agent(spec, config, self.target)
         self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                                    config.buffer_size, self.target)
         self.exploration = Exploration(config.noise_eps, config.random_eps)
@@ -135,7 +144,7 @@ class Cell:
         observations = np.concatenate([e.observations for e in episodes])
         self.agent.obs_normalizer.update(np.clip(observations, -clip, clip))
         sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
-        self.agent.goal_normalizer.update(sample.goals)
+        self.agent.goal_normalizer.update(self.agent.goal_view(sample.goals))
 
     def learn(self, cycle: int) -> None:
         """The cycle's updates, then the target networks'."""
@@ -249,7 +258,9 @@ class Cell:
 
     def load_state_dict(self, state: dict, replay_chunks: list[dict]) -> None:
         def comparable(description: dict) -> dict:  # a resumed cell may train more epochs
-            return {**description, "config": {**description["config"], "epochs": None}}
+            # a setting added since the checkpoint was written reads as its default
+            config = {**as_dict(Config()), **description["config"], "epochs": None}
+            return {**description, "config": config}
 
         if comparable(state["describe"]) != comparable(self.describe()):
             raise checkpoint.CheckpointError("the checkpoint belongs to another cell or config")

@@ -123,3 +123,41 @@ def test_policy_acts_as_the_formula_step_after_step():
             expected = actor(torch.from_numpy(inputs)).numpy() * 2.0
         np.testing.assert_allclose(act(observations), expected, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(agent.act(observations, goals), act(observations))
+
+
+def test_goal_sign_target_gives_q_and_minus_q_one_input_and_the_default_keeps_them_apart():
+    """With a goal reference (config goal_sign = "target") a quaternion goal and its negative
+    (one orientation) get the same actions, values and update, to the bit; without, they are
+    two inputs. The reference's own side is left as it is."""
+    reference = np.array([0.0, 0.0, 0.0, 1.0])
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=(5, OBS)).astype(np.float32)
+    goals = rng.normal(size=(5, 4))
+    goals /= np.linalg.norm(goals, axis=1, keepdims=True)
+
+    def agent(reference):
+        torch.manual_seed(0)
+        return DDPG(OBS, 4, ACT, 1.0, [16, 16], LR, LR, GAMMA, POLYAK, L2, 200.0, 0.01, 5.0,
+                    goal_reference=reference)
+
+    signed, plain = agent(reference), agent(None)
+    for learner in (signed, plain):
+        learner.goal_normalizer.update(learner.goal_view(goals))
+    assert np.array_equal(signed.act(obs, goals), signed.act(obs, -goals))
+    assert np.array_equal(signed.value(obs, goals), signed.value(obs, -goals))
+    assert not np.array_equal(plain.act(obs, goals), plain.act(obs, -goals))
+    on_its_side = np.where(goals @ reference < 0, -1.0, 1.0)[:, None] * goals
+    assert np.array_equal(signed.goal_view(goals), on_its_side)
+    assert np.array_equal(plain.goal_view(goals), goals)
+    # an update on a batch and on the batch with its goals negated: the same networks after
+    batch = random_batch(rng)
+    quats = rng.normal(size=(N, 4))
+    batch = Batch(batch.observations, batch.actions, batch.rewards, batch.next_observations,
+                  quats / np.linalg.norm(quats, axis=1, keepdims=True), batch.relabelled)
+    twins = agent(reference), agent(reference)
+    for learner, sign in zip(twins, (1.0, -1.0)):
+        learner.goal_normalizer.update(learner.goal_view(sign * batch.goals))
+        learner.update(Batch(batch.observations, batch.actions, batch.rewards,
+                             batch.next_observations, sign * batch.goals, batch.relabelled))
+    assert torch.equal(twins[0].actor.params, twins[1].actor.params)
+    assert torch.equal(twins[0].critic.params, twins[1].critic.params)

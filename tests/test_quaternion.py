@@ -62,3 +62,19 @@ def test_rotation_matrices_agree_with_mujoco():
         expected = np.zeros(9)
         mujoco.mju_quat2Mat(expected, q)  # MuJoCo's own conversion of its (w, x, y, z) order
         np.testing.assert_allclose(matrix, expected.reshape(3, 3), atol=1e-12)
+
+
+def test_in_hemisphere_of_gives_each_orientation_the_references_sign():
+    from pggbench.quaternion import in_hemisphere_of
+
+    reference = np.array([0.0, 0.0, 0.0, 1.0])  # pi about z, as the Hard target nearly is
+    quats = np.array([[0.1, 0.0, 0.0, -0.995],   # the target reached turning the other way
+                      [0.1, 0.0, 0.0, 0.995],    # the same, turning this way
+                      [1.0, 0.0, 0.0, 0.0],      # a quarter of the sphere away: <q, r> = 0
+                      [0.6, 0.0, -0.8, 0.0]])
+    got = in_hemisphere_of(quats, reference)
+    expected = [[-0.1, 0.0, 0.0, 0.995], [0.1, 0.0, 0.0, 0.995], [1.0, 0.0, 0.0, 0.0],
+                [0.6, 0.0, -0.8, 0.0]]
+    assert np.array_equal(got, expected)
+    # one orientation each: the distance to every quaternion is unchanged
+    assert np.allclose(rotation_distance(got, quats), 0.0, atol=1e-6)

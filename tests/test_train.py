@@ -194,3 +194,28 @@ test_rollouts = 3
         assert all(env.fixed_start for env in cell.test_envs)
     finally:
         cell.close()
+
+
+def test_goal_sign_target_is_for_an_orientation_goal_with_a_target_and_old_checkpoints_load():
+    """goal_sign = "target" on a position task is refused in one line; a checkpoint written
+    before the setting existed (its config without goal_sign) loads as the default's."""
+    from pggbench.checkpoint import FORMAT
+    from pggbench.task import TaskError
+    from pggbench.train import Cell, Config, resolve_config
+
+    task = load_task("fetch-reach-far")
+    config = resolve_config(task, "quick", {"goal_sign": "target"})
+    with pytest.raises(TaskError, match="goal_sign 'target' is for a task with an orientation "
+                       "goal and one fixed target; task fetch-reach-far has a position goal"):
+        Cell(task, "her", 0, config)
+    cell = Cell(task, "her", 0, resolve_config(task, "quick"))
+    try:
+        state = cell.state_dict(FORMAT)
+        del state["describe"]["config"]["goal_sign"]
+        cell.load_state_dict(state, [])
+        state["describe"]["config"]["goal_sign"] = "target"  # another setting: refused
+        with pytest.raises(Exception, match="another cell or config"):
+            cell.load_state_dict(state, [])
+    finally:
+        cell.close()
+    assert Config().goal_sign == "achieved"
