@@ -654,4 +654,5 @@ def test_rule_ids_count_each_kind_in_file_order_and_carry_the_rule_name():
     expected = [(f"{kind} #{i}", name) for kind in check.KINDS
                 for i, name in enumerate(tables.get(kind, []), start=1)]
     assert [(rule_id, rule.describe()) for rule_id, rule in rules.rules()] == expected
-    assert rules.where("relative #2") == (f'rules file {path}: [[relative]] #2 "{expected[7][1]}"')
+    second = dict(expected)["relative #2"]
+    assert rules.where("relative #2") == f'rules file {path}: [[relative]] #2 "{second}"'
