@@ -738,3 +738,37 @@ def test_epochs_reports_every_cell_as_of_that_epoch(tmp_path):
     bad = invoke(run_dir, "--epochs", "0", "--out", tmp_path / "bad")
     assert bad.exit_code == 2 and "--epochs must be at least 1" in bad.output
     assert not (tmp_path / "bad").exists()
+
+
+def test_goals_pursued_on_the_other_side_of_the_target_are_noted(tmp_path):
+    """Orientation cells whose pursued quaternions have <goal, target> < 0 in most cycles get a
+    note naming them (their evaluation tells +target, a goal they did not train for); the
+    same cells trained with goal_sign 'target', or with goals on the target's side, do not."""
+    target = [0.0, 0.0, 0.0, 1.0]
+    cells = [{"method": "pgg", "seed": s, "status": "done", "distances": [3.0, 2.5]}
+             for s in range(3)]
+
+    def run(run_id, sides, goal_sign=None):
+        run_dir = write_run(tmp_path / "runs", run_id, cells, distance="rotation")
+        for seed, side in enumerate(sides):
+            folder = run_dir / "reach" / "pgg" / f"seed_{seed}"
+            config = json.loads((folder / "config.json").read_text())
+            config["target"] = target
+            if goal_sign:
+                config["config"] = {"goal_sign": goal_sign}
+            (folder / "config.json").write_text(json.dumps(config))
+            rows = ["epoch,cycle,env_steps,pursued_goal_distance," + ",".join(
+                f"pursued_goal_{i}" for i in range(4))]
+            for c, sign in enumerate(side):  # two cycles an epoch
+                rows.append(f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},0.5,"
+                            f"0.1,0.0,0.0,{sign * 0.995}")
+            (folder / "cycles.csv").write_text("\n".join(rows) + "\n")
+        return run_dir
+
+    # seed 0 on the target's side, seed 1 on the other in 3 of 4 cycles, seed 2 in all 4
+    mixed = report.load_run(run("mixed", [[1, 1, 1, 1], [1, -1, -1, -1], [-1, -1, -1, -1]]))
+    (note,) = [n for n in mixed.notes if "other side" in n]
+    assert note.startswith("reach, DDPG+HER+PGG: seeds 1, 2 pursued goals on the other side of "
+                           "the target") and "in 75%, 100% of their cycles" in note
+    assert not report.load_run(run("signed", [[-1] * 4] * 3, "target")).notes
+    assert not report.load_run(run("same", [[1] * 4] * 3)).notes

@@ -201,21 +201,57 @@ def _read_metrics(path: Path) -> pd.DataFrame | None:
     return frame
 
 
-def _read_cycles(path: Path, last_epoch: float) -> tuple[pd.DataFrame | None, str | None]:
+def _read_cycles(path: Path, last_epoch: float, target: list | None = None
+                 ) -> tuple[pd.DataFrame | None, str | None, float | None]:
     """cycles.csv (optional) up to last_epoch, or None and why it was left out: a damaged file
-    is left out with a note (the report falls back to metrics.csv), never read in part."""
+    is left out with a note (the report falls back to metrics.csv), never read in part. With
+    an orientation target: the share of cycles whose pursued goal is on the other side of it
+    (other_side), else None."""
     try:
-        frame = read_csv_strict(path)
-        if frame is None or not len(frame.columns):
-            return None, None
-        if any(c not in frame.columns for c in CYCLE_COLUMNS):
-            return None, None  # an older layout without the pursued goal: nothing to plot
-        frame = pd.DataFrame({c: numeric_column(frame, c, path, c != "pursued_goal_distance")
+        raw = read_csv_strict(path)
+        if raw is None or not len(raw.columns):
+            return None, None, None
+        if any(c not in raw.columns for c in CYCLE_COLUMNS):
+            return None, None, None  # an older layout without the pursued goal: nothing to plot
+        frame = pd.DataFrame({c: numeric_column(raw, c, path, c != "pursued_goal_distance")
                               for c in CYCLE_COLUMNS})
     except CorruptFile as err:
-        return None, f"{path} left out: {err.problem}"
+        return None, f"{path} left out: {err.problem}", None
     # the cell rewrites cycles.csv before metrics.csv, so a live cell's cycles can be an epoch ahead
-    return frame[frame["epoch"] <= last_epoch], None
+    kept = frame["epoch"] <= last_epoch
+    return frame[kept], None, other_side(raw[kept.to_numpy()], target)
+
+
+def other_side(cycles: pd.DataFrame, target: list | None) -> float | None:
+    """Of the cycles whose pursued goal (cycles.csv's pursued_goal_i) is a quaternion, the share
+    with <goal, target> < 0: q and -q are one orientation but two inputs to the networks, so a
+    strategy that walked to -target learned to reach a goal the evaluation never names (README:
+    goal_sign). None without a target or those columns."""
+    if not isinstance(target, list) or len(target) != 4:
+        return None
+    columns = [f"pursued_goal_{i}" for i in range(4)]
+    if any(c not in cycles.columns for c in columns):
+        return None
+    goals = cycles[columns].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    dots = goals @ np.asarray(target, float)
+    dots = dots[~np.isnan(dots)]
+    return float((dots < 0).mean()) if len(dots) else None
+
+
+def _unsigned_target(cell_config: dict | None) -> list | None:
+    """The cell's target where it is a quaternion its networks were told as it is (an
+    orientation goal, goal_sign 'achieved' or a run from before that setting), else None."""
+    if not isinstance(cell_config, dict):
+        return None
+    try:
+        kind = cell_config["task_spec"]["goal"]["kind"]
+    except (TypeError, KeyError):
+        return None
+    settings = cell_config.get("config") if isinstance(cell_config.get("config"), dict) else {}
+    target = cell_config.get("target")
+    if kind != "orientation" or settings.get("goal_sign", "achieved") != "achieved":
+        return None
+    return target if isinstance(target, list) else None
 
 
 def _threshold(cell_config: dict | None, spec: object) -> float | None:
@@ -270,6 +306,7 @@ def load_run(run_dir: Path) -> Run:
     labels = config.get("method_labels") if isinstance(config.get("method_labels"), dict) else {}
     specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
     cells, metric_frames, cycle_frames, notes = [], [], [], []
+    other_sides: dict[tuple[str, str], list[tuple]] = {}
     for cell in record["cells"]:
         folder = run_dir / str(cell["folder"])
         task, method, seed, status = str(cell["task"]), str(cell["method"]), cell["seed"], \
@@ -292,11 +329,22 @@ def load_run(run_dir: Path) -> Run:
                       "folder": str(cell["folder"]), "error": str(cell.get("error") or "")})
         if epochs:
             metric_frames.append(metrics.assign(**keys, threshold=threshold))
-            cycles, note = _read_cycles(folder / "cycles.csv", float(metrics["epoch"].max()))
+            cycles, note, share = _read_cycles(folder / "cycles.csv",
+                                               float(metrics["epoch"].max()),
+                                               _unsigned_target(cell_config))
             if note:
                 notes.append(note)
+            if share is not None and share > 0.5:
+                other_sides.setdefault((task, label), []).append((seed, share))
             if cycles is not None and len(cycles):
                 cycle_frames.append(cycles.assign(**keys))
+    for (task, label), seeds in other_sides.items():
+        notes.append(f"{task}, {label}: seed{'s' if len(seeds) > 1 else ''} "
+                     f"{', '.join(str(s) for s, _ in seeds)} pursued goals on the other side of "
+                     f"the target (q against -q: one orientation, two inputs to the networks) in "
+                     f"{', '.join(f'{share:.0%}' for _, share in seeds)} of their cycles, and "
+                     "the evaluation tells the target with its own sign, a goal they did not "
+                     "train for; see goal_sign in pggbench's README")
     if not metric_frames:
         counts = status_counts(pd.Series([c["status"] for c in cells], dtype=object))
         raise ReportError(f"run {run_id} ({run_dir}) has no finished epoch yet"
