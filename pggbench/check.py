@@ -582,7 +582,7 @@ def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path
     if plan:
         run = with_plan(run, plan)
         budgets.update({task: entry.epochs for entry in plan if entry.epochs is not None
-                        for task in _names(entry.task)})
+                        for task in _tasks_of(run, entry.id)})
     path = paths[0]
     baseline = None
     if baseline_name is not None:
@@ -617,6 +617,11 @@ def _names(text: str) -> list[str]:
     return [name.strip() for name in text.split(",") if name.strip()]
 
 
+def _tasks_of(run: report.Run, run_id: str) -> list[str]:
+    """The tasks of one of the (merged) runs, by name: a suite may name a task by its file."""
+    return list(dict.fromkeys(run.cells.loc[run.cells["run"] == run_id, "task"]))
+
+
 def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
     """The run's cells held to a suite's budgets: a done cell short of its entry's epochs, and
     a (method, seed) its entry names that the run lacks, count as pending: running the suite
@@ -625,7 +630,7 @@ def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
     cells = run.cells.copy()
     planned = []
     for entry in plan:
-        for task in _names(entry.task):
+        for task in _tasks_of(run, entry.id):
             mine = (cells["run"] == entry.id) & (cells["task"] == task)
             if entry.epochs is not None:
                 short = mine & (cells["status"] == "done") & (cells["epochs"] < entry.epochs)

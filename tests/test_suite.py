@@ -37,6 +37,10 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
     again = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
     assert again.exit_code == 0 and list(pd.read_csv(metrics)["epoch"]) == [1, 2]
     write_suite(suite, tiny_task(), 3)  # raise the budget: the run trains on
+    # ... but checked before it does, its rule waits for the epoch the suite now asks for
+    waiting = invoke("suite", suite, "--runs-dir", runs, "--check-only", "--reps", 100)
+    assert waiting.exit_code == 3, waiting.output
+    assert "PENDING" in waiting.output and list(pd.read_csv(metrics)["epoch"]) == [1, 2]
     extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100,
                       "--seed-batch", 2)
     assert extended.exit_code == 0, extended.output
