@@ -25,16 +25,12 @@ import time
 from contextlib import ExitStack
 from typing import Callable
 
-import numpy as np
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from pggbench.bench import update_meter
-from pggbench.ddpg import SeedBatch
-from pggbench.env import TaskEnv
-from pggbench.replay import Batch
+from pggbench.bench import learner_on_a_random_batch, update_meter
 from pggbench.task import load_task
-from pggbench.train import make_agent, resolve_config
+from pggbench.train import resolve_config
 
 PRODUCTS = {torch.ops.aten.mm.default, torch.ops.aten.mm.out, torch.ops.aten.bmm.default,
             torch.ops.aten.bmm.out, torch.ops.aten.baddbmm.default, torch.ops.aten.addmm.default}
@@ -78,17 +74,7 @@ def _flops(func, args) -> int:
 def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20):
     """Three timers for one learner (seconds a seed): update, its matmuls replayed, its Adam."""
     update = update_meter(task, config, stack, updates=updates, seeds=seeds)
-    env = TaskEnv(task, seed=0)
-    agents = [make_agent(env, config) for _ in range(seeds or 1)]
-    rng, n = np.random.default_rng(0), config.batch_size
-    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
-                  -np.ones(n, np.float32),
-                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
-    env.close()
-    learner = agents[0] if seeds is None else SeedBatch(agents)
-    batches = batch if seeds is None else [batch] * seeds
+    learner, batches, count = learner_on_a_random_batch(task, config, seeds)
     learner.update(batches)
     recorder = _Recorder()
     with recorder:
@@ -96,7 +82,6 @@ def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20)
     calls = [(func, [_like(a) for a in args], {k: _like(v) for k, v in kwargs.items()})
              for func, args, kwargs in recorder.calls]
     flops = sum(_flops(func, args) for func, args, _ in calls)
-    count = len(agents)
 
     def replay(chosen) -> Callable[[], float]:
         def measure() -> float:

@@ -30,7 +30,7 @@ from pggbench.collector import collect
 from pggbench.env import TaskEnv
 from pggbench.replay import Batch, Episode
 from pggbench.task import Task, load_task
-from pggbench.ddpg import SeedBatch
+from pggbench.ddpg import DDPG, SeedBatch
 from pggbench.train import Cell, Config, make_agent, resolve_config, run_cycle_together
 
 # Issue 18's targets, for the hand task's paper preset on one core: the update (bf16 is the fast
@@ -138,10 +138,11 @@ def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[
     return measure
 
 
-def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50,
-                 seeds: int | None = None) -> Callable[[], float]:
-    """Seconds of one learner update (config's networks and batch size) on a random batch;
-    with `seeds`, of one seed's share of a seed-batched update of that many seeds."""
+def learner_on_a_random_batch(task: Task, config: Config, seeds: int | None = None
+                              ) -> tuple[DDPG | SeedBatch, Batch | list[Batch], int]:
+    """A learner of config's networks and its update's argument: one random batch of config's
+    size (for `seeds`, a SeedBatch of that many learners, each given the batch); and how
+    many seeds it updates."""
     torch.set_num_threads(config.torch_threads)
     env = TaskEnv(task, seed=0)
     agents = [make_agent(env, config) for _ in range(seeds or 1)]
@@ -153,9 +154,15 @@ def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50
                   rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
     env.close()
     if seeds is None:
-        learner, batches = agents[0], batch
-    else:
-        learner, batches = SeedBatch(agents), [batch] * seeds
+        return agents[0], batch, 1
+    return SeedBatch(agents), [batch] * seeds, seeds
+
+
+def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50,
+                 seeds: int | None = None) -> Callable[[], float]:
+    """Seconds of one learner update (config's networks and batch size) on a random batch;
+    with `seeds`, of one seed's share of a seed-batched update of that many seeds."""
+    learner, batches, count = learner_on_a_random_batch(task, config, seeds)
     for _ in range(10):
         learner.update(batches)
 
@@ -163,7 +170,7 @@ def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50
         start = time.perf_counter()
         for _ in range(updates):
             learner.update(batches)
-        return (time.perf_counter() - start) / updates / len(agents)
+        return (time.perf_counter() - start) / updates / count
 
     return measure
 
