@@ -40,7 +40,7 @@ def main() -> None:
     envs = [TaskEnv(task, seed=args.seed * 100 + i) for i in range(2)]
     target = original_target(task, envs[0].reset())
     spec = envs[0]
-    agent = make_agent(spec, config)
+    agent = make_agent(spec, config, target)
     buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
                           args.episodes * task.env.episode_length, target)
     exploration = Exploration(config.noise_eps, args.random_eps)

@@ -27,7 +27,7 @@ import torch
 
 from pggbench import checkpoint
 from pggbench.collector import collect
-from pggbench.env import TaskEnv
+from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Batch, Episode
 from pggbench.task import Task, load_task
 from pggbench.ddpg import DDPG, SeedBatch
@@ -145,7 +145,8 @@ def learner_on_a_random_batch(task: Task, config: Config, seeds: int | None = No
     many seeds it updates."""
     torch.set_num_threads(config.torch_threads)
     env = TaskEnv(task, seed=0)
-    agents = [make_agent(env, config) for _ in range(seeds or 1)]
+    target = original_target(task, env.reset())  # goal_sign 'target' takes it
+    agents = [make_agent(env, config, target) for _ in range(seeds or 1)]
     rng, n = np.random.default_rng(0), config.batch_size
     batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
                   rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),

@@ -39,7 +39,7 @@ from pggbench.rundir import (
 )
 from pggbench.task import Task
 from pggbench.methods import methods as known_methods
-from pggbench.train import Cell, Config, train_cell, train_cells
+from pggbench.train import Cell, Config, goal_sign_problem, train_cell, train_cells
 
 FINISHED = "done"
 RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
@@ -510,6 +510,9 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
         raise PlanError(f"--task lists a task twice: {','.join(task_names)}")
     configs = {t.name: resolve_config(t, preset, overrides) for t in tasks}
     for t in tasks:
+        problem = goal_sign_problem(t, configs[t.name])
+        if problem is not None:
+            raise PlanError(f"task file {t.source}: {problem}")
         needing = [m for m in methods if registry[m].needs_target]
         if not t.single_goal and needing:
             raise PlanError(f"task {t.name} samples a goal per episode, so {', '.join(needing)} "

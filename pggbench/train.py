@@ -34,16 +34,33 @@ from pggbench.task import Task, TaskError
 EVAL_SHORTCUT = True
 
 
+# Settings added after runs were written, each with the value that is what the code did before
+# the setting existed: a checkpoint without one reads as that (Cell.load_state_dict).
+SINCE_DEFAULTS = {"goal_sign": "achieved"}
+
+
+def goal_sign_problem(task: Task, config: Config) -> str | None:
+    """Why config's goal_sign does not fit task (one line), or None."""
+    if config.goal_sign != "target":
+        return None
+    if task.goal.kind == "orientation" and task.single_goal:
+        return None
+    has = "a position goal" if task.goal.kind != "orientation" else "no fixed target"
+    return (f"goal_sign 'target' is for a task with an orientation goal and one fixed target; "
+            f"task {task.name} has {has} (valid for it: goal_sign 'achieved')")
+
+
 def make_agent(env: TaskEnv, config: Config, target: np.ndarray | None = None) -> DDPG:
     """A DDPG learner sized for env, with config's hyperparameters. With goal_sign = "target",
-    it is given the task's target, whose side of q and -q every orientation goal takes."""
+    it is given the task's target (required then), whose side of q and -q every orientation
+    goal takes."""
     reference = None
     if config.goal_sign == "target":
-        if env.task.goal.kind != "orientation" or target is None:
-            raise TaskError(f"goal_sign 'target' is for a task with an orientation goal and one "
-                            f"fixed target; task {env.task.name} has "
-                            f"{'no fixed target' if target is None else 'a position goal'} "
-                            "(valid for it: goal_sign 'achieved')")
+        problem = goal_sign_problem(env.task, config)
+        if problem is not None:
+            raise TaskError(problem)
+        if target is None:
+            raise ValueError("goal_sign 'target': make_agent needs the task's target")
         reference = np.asarray(target, dtype=np.float64)
     return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
                 config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
@@ -62,6 +79,8 @@ class Cell:
     def __init__(self, task: Task, method_name: str, seed: int, config: Config):
         self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
         self.method = resolve(method_name)
+        if goal_sign_problem(task, config) is not None:  # before any env is made
+            raise TaskError(goal_sign_problem(task, config))
         if self.method.needs_target and not task.single_goal:
             raise TaskError(f"{self.method.label} needs a single fixed target; task {task.name} "
                             "samples its goals")
@@ -258,8 +277,9 @@ class Cell:
 
     def load_state_dict(self, state: dict, replay_chunks: list[dict]) -> None:
         def comparable(description: dict) -> dict:  # a resumed cell may train more epochs
-            # a setting added since the checkpoint was written reads as its default
-            config = {**as_dict(Config()), **description["config"], "epochs": None}
+            # a setting added since the checkpoint was written, whose default is what the
+            # code did before it existed, reads as that default
+            config = {**SINCE_DEFAULTS, **description["config"], "epochs": None}
             return {**description, "config": config}
 
         if comparable(state["describe"]) != comparable(self.describe()):

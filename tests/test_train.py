@@ -208,6 +208,10 @@ def test_goal_sign_target_is_for_an_orientation_goal_with_a_target_and_old_check
     with pytest.raises(TaskError, match="goal_sign 'target' is for a task with an orientation "
                        "goal and one fixed target; task fetch-reach-far has a position goal"):
         Cell(task, "her", 0, config)
+    # and a run of it is refused at planning, before anything is written
+    from pggbench.grid import PlanError, plan_run
+    with pytest.raises(PlanError, match="has a position goal"):
+        plan_run(["fetch-reach-far"], ["her"], 1, "quick", {"goal_sign": "target"})
     cell = Cell(task, "her", 0, resolve_config(task, "quick"))
     try:
         state = cell.state_dict(FORMAT)
