@@ -79,8 +79,9 @@ class Cell:
     def __init__(self, task: Task, method_name: str, seed: int, config: Config):
         self.task, self.method_name, self.seed, self.config = task, method_name, seed, config
         self.method = resolve(method_name)
-        if goal_sign_problem(task, config) is not None:  # before any env is made
-            raise TaskError(goal_sign_problem(task, config))
+        problem = goal_sign_problem(task, config)
+        if problem is not None:  # before any env is made
+            raise TaskError(problem)
         if self.method.needs_target and not task.single_goal:
             raise TaskError(f"{self.method.label} needs a single fixed target; task {task.name} "
                             "samples its goals")
