@@ -310,7 +310,21 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
         console.print(f"run {run_dir}: every cell is done; nothing to resume (--epochs N trains "
                       "it on)", highlight=False)
         return None
+    _note_other_machine(run_dir, record)
     return record
+
+
+def _note_other_machine(run_dir: Path, record: dict) -> None:
+    """One line when the run was started on another kind of CPU than this one: its cells go on
+    with other floating-point numbers than they would have there (not an error)."""
+    from pggbench.rundir import cpu_name
+
+    started = record.get("host") if isinstance(record.get("host"), dict) else {}
+    if started.get("cpu") and started["cpu"] != cpu_name():
+        console.print(f"note: run {run_dir} was started on a {started['cpu']}, this machine is "
+                      f"a {cpu_name()}: the cells computed here give other floating-point numbers "
+                      "than they would there (each cell's config.json records, in trained_on, "
+                      "where its epochs were computed)", highlight=False)
 
 
 def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):

@@ -32,6 +32,7 @@ from pggbench.rundir import (
     cell_folder,
     claim_run_dir,
     git_state,
+    host,
     new_run_record,
     now,
     read_run,
@@ -271,7 +272,7 @@ def run_cells(run_dir: Path, backend: Backend,
             cell.pop(key, None)
     # every training session of the run, with the code it ran (a resumed run may mix commits)
     record.setdefault("segments", []).append(
-        {"started": now(), "git": git_state(), "command": sys.argv[:],
+        {"started": now(), "git": git_state(), "host": host(), "command": sys.argv[:],
          "cells": [c["folder"] for c in todo]})
     save()
     submit, cancel = _start_backend(backend)
@@ -383,18 +384,30 @@ def _start_backend(backend: Backend):
     """(submit(jobs) -> Future, cancel(futures)) for the chosen backend; a job is one cell's,
     or a seed batch's cells'."""
     if backend.name == "local":
-        # Workers ignore SIGINT from their first moment (before they import torch): Ctrl-C
-        # reaches the driver, which stops them, and no worker prints a KeyboardInterrupt trace.
+        # Workers never see SIGINT: Ctrl-C reaches the driver, which stops them, and no worker
+        # prints a KeyboardInterrupt trace. The pool starts its processes in submit, so SIGINT
+        # is blocked there (a blocked signal stays blocked across the exec that spawns a
+        # worker, and the driver gets a Ctrl-C of that moment once it unblocks), and each
+        # worker ignores it once it runs Python (the initializer).
         pool = ProcessPoolExecutor(backend.workers, mp_context=get_context("spawn"),
                                    initializer=signal.signal,
                                    initargs=(signal.SIGINT, signal.SIG_IGN))
+
+        def submit(jobs: list[dict]) -> Future:
+            if not hasattr(signal, "pthread_sigmask"):  # not a POSIX system
+                return pool.submit(run_job, jobs)
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                return pool.submit(run_job, jobs)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
         def cancel(futures: list[Future]) -> None:
             for f in futures:
                 f.cancel()
             pool.shutdown(wait=True, cancel_futures=True)
 
-        return (lambda jobs: pool.submit(run_job, jobs)), cancel
+        return submit, cancel
     if backend.name == "ray":
         from pggbench import ray_backend
 

@@ -130,6 +130,31 @@ def versions() -> dict:
     return found
 
 
+def cpu_name() -> str:
+    """This machine's processor as its OS names it, vendor first ("AuthenticAMD AMD EPYC"):
+    /proc/cpuinfo on Linux, else platform.processor(). The same code and seed give other
+    floating-point numbers on another kind of CPU (BLAS, MKL and oneDNN choose their kernels,
+    and so their order of summation, by vendor, instruction set and cache sizes), so runs,
+    their segments and cells record it."""
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as lines:
+            for line in lines:
+                if not line.strip():
+                    break  # the first processor's block
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    name = " ".join(v for v in (fields.get("vendor_id"), fields.get("model name")) if v)
+    return name or platform.processor() or platform.machine() or "unknown"
+
+
+def host() -> dict:
+    """run.json's and each segment's `host`: architecture, CPU count and CPU."""
+    return {"machine": platform.machine(), "cpus": os.cpu_count(), "cpu": cpu_name()}
+
+
 def now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
@@ -143,7 +168,7 @@ def new_run_record(run_id: str, config: dict, cells: list[dict]) -> dict:
         "config": config,
         "git": git_state(),
         "versions": versions(),
-        "host": {"machine": platform.machine(), "cpus": os.cpu_count()},
+        "host": host(),
         "cells": cells,
     }
 

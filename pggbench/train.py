@@ -26,7 +26,7 @@ from pggbench.env import TaskEnv, original_target
 from pggbench.goals import GoalContext, Pursued
 from pggbench.methods import resolve
 from pggbench.replay import Batch, Episode, ReplayBuffer
-from pggbench.rundir import write_csv, write_json
+from pggbench.rundir import cpu_name, write_csv, write_json
 from pggbench.task import Task, TaskError
 
 # Evaluation simulates one episode where all of them are the same (Cell.evaluate); False runs
@@ -108,6 +108,8 @@ class Cell:
         self.eval_rows: list[dict] = []
         self.eval_paths: list[dict] = []
         self.cycle_rows: list[dict] = []
+        # where its epochs were computed: from_epoch, cpu, torch_cpu, device (config.json)
+        self.trained_on: list[dict] = []
         # (file in replay/, first and end stored-episode index) of the checkpointed episodes
         self.replay_chunks: list[tuple[str, int, int]] = []
         self.losses: list[tuple] = []
@@ -274,6 +276,7 @@ class Cell:
             "rng": (self.rng.bit_generator.state, *self.process_rng),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
             "strategy": self.strategy.state_dict() if self.strategy is not None else {},
+            "trained_on": self.trained_on,
         }
 
     def load_state_dict(self, state: dict, replay_chunks: list[dict]) -> None:
@@ -297,10 +300,26 @@ class Cell:
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
         self.process_rng = (python_state, torch_state)
+        # a checkpoint from before cells recorded their machine
+        self.trained_on = list(state.get("trained_on") or [
+            {"from_epoch": 1, "cpu": None, "torch_cpu": None, "device": None}])
         for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
             env.load_state_dict(env_state)
         if self.strategy is not None:
             self.strategy.load_state_dict(state.get("strategy", {}))
+
+    def note_machine(self) -> None:
+        """Add this machine to trained_on when the next epoch is the first computed on it:
+        the same cell gives other floating-point numbers on another CPU or GPU, so a cell
+        resumed elsewhere says from which epoch on."""
+        device = self.config.device
+        here = {"cpu": cpu_name(), "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+                "device": torch.cuda.get_device_name(device) if device.startswith("cuda")
+                else "cpu"}
+        last = self.trained_on[-1] if self.trained_on else None
+        if self.epoch < self.config.epochs and (
+                last is None or {k: last.get(k) for k in here} != here):
+            self.trained_on.append({"from_epoch": self.epoch + 1, **here})
 
     def close(self) -> None:
         if self.threads is not None:
@@ -328,8 +347,10 @@ def _open(cell: Cell, cell_dir: Path) -> None:
     if checkpoint.exists(cell_dir):
         checkpoint.load(cell, cell_dir)
         cell.write_files(cell_dir)  # the files may be one epoch behind the checkpoint
-    # rewritten on a resume too: --epochs N extends the cell, and config.json says so
-    write_json(cell_dir / "config.json", cell.describe())
+    cell.note_machine()
+    # rewritten on a resume too: --epochs N extends the cell, and config.json says so, and
+    # where each of its stretches of epochs was computed
+    write_json(cell_dir / "config.json", {**cell.describe(), "trained_on": cell.trained_on})
 
 
 def _close_epoch(cell: Cell, cell_dir: Path, row: dict,

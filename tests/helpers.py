@@ -103,3 +103,27 @@ def static_value(entities, path: str, component: str):
 
 def files_under(path: Path) -> dict[str, int]:
     return {str(p.relative_to(path)): p.stat().st_mtime_ns for p in path.rglob("*")}
+
+
+def rows_alike(policy):
+    """policy (goals -> act(observations)), as on a CPU whose matrix kernels round identical rows
+    of a batch alike (the Intel Xeon of the sessions through 2026-12-17 did; the AMD EPYC of
+    2026-12-19 does not: its kernels take a batch's last rows by another path): a row with row
+    0's goal and observation gets row 0's action. Tests of the collector's replicas use it to
+    count steps the same way on every machine."""
+    import numpy as np
+
+    def with_goals(goals):
+        act, goals = policy(goals), np.asarray(goals)
+
+        def acting(observations):
+            u = act(observations)
+            for i in range(1, len(u)):
+                if np.array_equal(goals[i], goals[0]) and \
+                        np.array_equal(observations[i], observations[0]):
+                    u[i] = u[0]
+            return u
+
+        return acting
+
+    return with_goals

@@ -3,6 +3,7 @@
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from helpers import rows_alike
 
 from pggbench.collector import Exploration, collect
 from pggbench.env import TaskEnv, original_target
@@ -62,7 +63,16 @@ def test_replicas_that_diverge_catch_up_to_the_same_episodes(monkeypatch):
     stepped = []
     step = TaskEnv.step
     monkeypatch.setattr(TaskEnv, "step", lambda env, u: stepped.append(env) or step(env, u))
-    policy = agent.policy
+    raw = agent.policy
+    # episodes are the same with and without replicas on this machine's own kernels...
+    plain = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None)
+    replicated = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None,
+                         replicas=True)
+    for a, b in zip(plain, replicated):
+        assert np.array_equal(a.actions, b.actions)
+        assert np.array_equal(a.observations, b.observations)
+    # ...and which envs step is counted with kernels that round identical rows alike
+    policy = rows_alike(raw)
 
     def diverging(goals):
         act, t = policy(goals), [0]
@@ -77,6 +87,7 @@ def test_replicas_that_diverge_catch_up_to_the_same_episodes(monkeypatch):
         return forced
 
     agent.policy = diverging
+    stepped.clear()
     plain = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None)
     stepped.clear()
     replicated = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None,

@@ -243,6 +243,33 @@ def test_ctrl_c_at_any_moment_is_one_message_and_exit_130(tmp_path, tiny_task, d
         assert f"{CONSOLE_SCRIPT} run --resume {runs[0].parent}" in output
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
+def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
+    """A Ctrl-C while a worker is still starting Python (before the pool's initializer) never
+    reaches it: the kernel's record of the new process, read at once, has SIGINT blocked, and
+    the driver's own mask is as before."""
+    import multiprocessing
+
+    from pggbench import grid
+
+    def blocked(pid: int | str) -> bool:
+        status = Path(f"/proc/{pid}/status").read_text()
+        mask = int(re.search(r"SigBlk:\s*([0-9a-f]+)", status).group(1), 16)
+        return bool(mask & (1 << (signal.SIGINT - 1)))
+
+    assert not blocked("self")
+    before = {p.pid for p in multiprocessing.active_children()}
+    submit, cancel = grid._start_backend(grid.Backend(workers=1))
+    future = submit([{}])  # not a job: the worker returns a failure, which is not the point
+    try:
+        workers = [p.pid for p in multiprocessing.active_children() if p.pid not in before]
+        assert len(workers) == 1
+        assert blocked(workers[0])
+        assert not blocked("self")
+    finally:
+        cancel([future])
+
+
 def _in_a_terminal(args: list[str], answer: bytes, columns: int = 80) -> tuple[int, str]:
     """Run pggbench on a pseudo-terminal of `columns` columns, answer its question, return the
     exit code and everything it printed."""

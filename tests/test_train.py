@@ -3,6 +3,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import rows_alike
 
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
@@ -118,13 +119,21 @@ def count_env_steps(monkeypatch) -> list[int]:
     return counter
 
 
+@pytest.mark.parametrize("kernels", ["this machine's", "rows alike"])
 @pytest.mark.parametrize("task_name", ["fetch-reach-far", "hand-egg-rotate-easy"])
 def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path, monkeypatch,
-                                                                       task_name):
+                                                                       task_name, kernels):
     """Both tasks start every episode in one state: with the shortcut, evaluation simulates
-    one episode per batch size, and every file is the same as when it simulates them all."""
+    one episode per batch size where the actor gives a batch's identical rows one action, and
+    every file is the same as when it simulates them all. On this machine's own kernels the
+    files are the same too; it simulates fewer steps where they round identical rows alike."""
     from pggbench import train
+    from pggbench.ddpg import DDPG
 
+    if kernels == "rows alike":
+        policy = DDPG.policy
+        monkeypatch.setattr(DDPG, "policy", lambda agent, goals: rows_alike(
+            lambda g: policy(agent, g))(goals))
     task = load_task(task_name)
     # 2 test envs, 5 episodes: batches of 2, 2 and 1, and a batch of one rounds differently
     config = tiny(task, epochs=1, test_rollouts=5)
@@ -144,7 +153,11 @@ def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path,
     assert list(episodes["episode"]) == [0, 1, 2, 3, 4]
     T = task.env.episode_length
     training = config.cycles * config.rollouts * T
-    assert counted == {False: training + 5 * T, True: training + 2 * T}
+    assert counted[False] == training + 5 * T
+    if kernels == "rows alike":
+        assert counted[True] == training + 2 * T
+    else:  # a batch of 2 and one of 1 simulated, at most every step of both
+        assert training + 2 * T <= counted[True] <= training + 3 * T
 
 
 def test_a_task_without_a_fixed_start_simulates_every_evaluation_episode(tmp_path,

@@ -286,6 +286,50 @@ def _unit(cell_config: dict | None, spec: object) -> str:
     return "rad" if _distance_name(cell_config, spec) == "rotation" else ""
 
 
+def machines(cell_config: dict | None) -> list[tuple[int, str]]:
+    """(first epoch, machine) for each stretch of a cell's epochs, from config.json's
+    trained_on: "<cpu> (<torch's CPU kernels>)", with the GPU when there was one, or "not
+    recorded" (cells from before pggbench recorded it)."""
+    entries = (cell_config or {}).get("trained_on")
+    out = []
+    for entry in entries if isinstance(entries, list) else []:
+        if not isinstance(entry, dict):
+            continue
+        first = entry.get("from_epoch") if isinstance(entry.get("from_epoch"), int) else 1
+        if not entry.get("cpu"):
+            out.append((first, "not recorded"))
+            continue
+        label = f"{entry['cpu']} ({entry.get('torch_cpu') or 'kernels not recorded'})"
+        if entry.get("device") not in (None, "cpu"):
+            label += f", {entry['device']}"
+        out.append((first, label))
+    return out
+
+
+def _machine_notes(run_id: str, by_cell: dict[str, list[tuple[int, str]]]) -> list[str]:
+    """A note when a run's cells, or one cell's epochs, were computed on different machines."""
+    notes = []
+    kinds: dict[str, int] = {}
+    for stretches in by_cell.values():
+        for label in dict.fromkeys(label for _, label in stretches):
+            kinds[label] = kinds.get(label, 0) + 1
+    recorded = [k for k in kinds if k != "not recorded"]
+    if len(recorded) > 1:
+        notes.append(f"run {run_id}: its cells were computed on {len(recorded)} kinds of "
+                     "machine (" + "; ".join(f"{k}: {n} cell{'s' if n > 1 else ''}"
+                                             for k, n in kinds.items())
+                     + "); the same code and seed give other floating-point numbers on "
+                     "another CPU, so seeds from different machines are more seeds of one "
+                     "experiment, not repeats digit for digit")
+    for folder, stretches in by_cell.items():
+        known = [(first, label) for first, label in stretches if label != "not recorded"]
+        for (_, before), (first, after) in zip(known, known[1:]):
+            if before != after:
+                notes.append(f"run {run_id}, {folder}: epochs from {first} on were computed on "
+                             f"{after}, the ones before on {before}")
+    return notes
+
+
 def status_counts(statuses: pd.Series) -> str:
     """'2 done, 1 failed': how many cells have each status, in STATUS_ORDER, others after."""
     counts = statuses.value_counts()
@@ -307,6 +351,7 @@ def load_run(run_dir: Path) -> Run:
     specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
     cells, metric_frames, cycle_frames, notes = [], [], [], []
     other_sides: dict[tuple[str, str], list[tuple]] = {}
+    trained_on: dict[str, list[tuple[int, str]]] = {}
     for cell in record["cells"]:
         folder = run_dir / str(cell["folder"])
         task, method, seed, status = str(cell["task"]), str(cell["method"]), cell["seed"], \
@@ -323,10 +368,14 @@ def load_run(run_dir: Path) -> Run:
         label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
         keys = {"run": run_id, "task": task, "method": method, "label": label, "seed": seed}
         epochs = 0 if metrics is None else len(metrics)
+        stretches = machines(cell_config)
+        if epochs:
+            trained_on[str(cell["folder"])] = stretches or [(1, "not recorded")]
         cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
                       "distance": _distance_name(cell_config, specs.get(task)),
                       "unit": _unit(cell_config, specs.get(task)),
-                      "folder": str(cell["folder"]), "error": str(cell.get("error") or "")})
+                      "folder": str(cell["folder"]), "error": str(cell.get("error") or ""),
+                      "trained_on": "; ".join(label for _, label in stretches)})
         if epochs:
             metric_frames.append(metrics.assign(**keys, threshold=threshold))
             cycles, note, share = _read_cycles(folder / "cycles.csv",
@@ -345,6 +394,7 @@ def load_run(run_dir: Path) -> Run:
                      f"{', '.join(f'{share:.0%}' for _, share in seeds)} of their cycles, and "
                      "the evaluation tells the target with its own sign, a goal they did not "
                      "train for; see goal_sign in pggbench's README")
+    notes.extend(_machine_notes(run_id, trained_on))
     if not metric_frames:
         counts = status_counts(pd.Series([c["status"] for c in cells], dtype=object))
         raise ReportError(f"run {run_id} ({run_dir}) has no finished epoch yet"

@@ -651,6 +651,11 @@ def versions_display(data: Dataset) -> pd.DataFrame:
         host = r.get("host") if isinstance(r.get("host"), dict) else {}
         if host:
             put("host", run.id, ", ".join(f"{k} {v}" for k, v in host.items()))
+        trained = run.cells.loc[run.cells["epochs"] > 0, "trained_on"].replace("", "not recorded")
+        if len(trained):
+            put("cells trained on", run.id, "; ".join(
+                f"{machine}: {n} cell{'s' if n > 1 else ''}"
+                for machine, n in trained.value_counts(sort=False).items()))
         put("methods", run.id, ", ".join(dict.fromkeys(run.cells["label"])))
         put("seeds", run.id, ", ".join(str(s) for s in sorted(set(run.cells["seed"]))))
         put("cells", run.id, status_counts(run.cells["status"]))
