@@ -25,6 +25,12 @@ def test_bench_writes_consistent_figures(tmp_path):
     assert figures["config"]["hidden"] == spec["learner"]["hidden"]
     assert figures["updates_per_env_step"] == \
         quick["batches"] / (quick["rollouts"] * spec["env"]["episode_length"])
+    # the machine they were measured on, as /proc/cpuinfo names it (the file and the table)
+    with open("/proc/cpuinfo") as info:
+        fields = dict((k.strip(), v.strip()) for k, v in
+                      (line.split(":", 1) for line in info if ":" in line))
+    vendor, model = fields["vendor_id"], fields["model name"]
+    assert figures["cpu"] == f"{vendor} {model}" and f"{vendor} {model}" in result.output
     # the terminal table shows the file's figures
     printed = re.search(r"learner update .*?([0-9.]+) ms \(([0-9,]+)/s\)", result.output)
     assert printed, result.output
