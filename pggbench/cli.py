@@ -315,16 +315,19 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
 
 
 def _note_other_machine(run_dir: Path, record: dict) -> None:
-    """One line when the run was started on another kind of CPU than this one: its cells go on
-    with other floating-point numbers than they would have there (not an error)."""
+    """One line when the run's last session ran on another kind of CPU than this one (its
+    last segment's host, else run.json's): its cells go on with other floating-point numbers
+    than they would have there (not an error). The driver's CPU: with Ray, cells record their
+    nodes' in trained_on."""
     from pggbench.rundir import cpu_name
 
-    started = record.get("host") if isinstance(record.get("host"), dict) else {}
-    if started.get("cpu") and started["cpu"] != cpu_name():
-        console.print(f"note: run {run_dir} was started on a {started['cpu']}, this machine is "
-                      f"a {cpu_name()}: the cells computed here give other floating-point numbers "
-                      "than they would there (each cell's config.json records, in trained_on, "
-                      "where its epochs were computed)", highlight=False)
+    hosts = [s.get("host") for s in record.get("segments") or [] if isinstance(s, dict)]
+    hosts = [h for h in [record.get("host"), *hosts] if isinstance(h, dict) and h.get("cpu")]
+    if hosts and hosts[-1]["cpu"] != cpu_name():
+        console.print(f"note: run {run_dir} was last trained on a {hosts[-1]['cpu']}, this "
+                      f"machine is a {cpu_name()}: the cells computed here give other "
+                      "floating-point numbers than they would there (each cell's config.json "
+                      "records, in trained_on, where its epochs were computed)", highlight=False)
 
 
 def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):

@@ -22,7 +22,7 @@ import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from multiprocessing import get_context, resource_tracker
 from pathlib import Path
 from typing import Callable
 
@@ -396,6 +396,9 @@ def _start_backend(backend: Backend):
         def submit(jobs: list[dict]) -> Future:
             if not hasattr(signal, "pthread_sigmask"):  # not a POSIX system
                 return pool.submit(run_job, jobs)
+            # multiprocessing's resource tracker unblocks SIGINT after starting itself: started
+            # (again, if it died) before the block, not inside it
+            resource_tracker.ensure_running()
             before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             try:
                 return pool.submit(run_job, jobs)

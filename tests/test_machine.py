@@ -6,6 +6,8 @@ import json
 import shutil
 import subprocess
 
+from pathlib import Path
+
 import pytest
 import torch
 from helpers import invoke
@@ -21,6 +23,8 @@ def lscpu_name() -> str:
     """vendor and model name as lscpu (util-linux) reads them, not pggbench."""
     if shutil.which("lscpu") is None:
         pytest.skip("no lscpu here to check the CPU's name against")
+    if "vendor_id" not in Path("/proc/cpuinfo").read_text():
+        pytest.skip("this CPU's /proc/cpuinfo names no vendor (not x86): cpu_name falls back")
     fields = {}
     for line in subprocess.run(["lscpu"], capture_output=True, text=True,
                                env={"LC_ALL": "C"}).stdout.splitlines():
@@ -79,9 +83,17 @@ def test_run_json_segments_and_report_name_the_machines(tmp_path, tiny_task):
     config["trained_on"] = [{"from_epoch": 1, "cpu": "GenuineIntel Some Xeon",
                              "torch_cpu": "AVX512", "device": "cpu"}]
     seed_1.write_text(json.dumps(config))
-    notes = [n for n in load_run(run_dir).notes if "kinds of machine" in n]
-    assert len(notes) == 1
+    notes = [n for n in load_run(run_dir).notes if "machine" in n]
+    assert len(notes) == 1 and "2 kinds of machine" in notes[0]
     assert f"{label}: 1 cell" in notes[0] and "GenuineIntel Some Xeon (AVX512): 1 cell" in notes[0]
+    # an entry for an epoch the cell never finished (a resume stopped in its first epoch) is no
+    # machine it used: seed 0 has 1 epoch
+    seed_0 = run_dir / "tiny" / "her" / "seed_0" / "config.json"
+    config = json.loads(seed_0.read_text())
+    config["trained_on"].append({"from_epoch": 2, "cpu": "Other Cpu", "torch_cpu": "AVX2",
+                                 "device": "cpu"})
+    seed_0.write_text(json.dumps(config))
+    assert [n for n in load_run(run_dir).notes if "machine" in n] == notes
     result = invoke("report", run_dir, "--out", tmp_path / "rep", "--reps", 100)
     assert result.exit_code == 0, result.output
     text = (tmp_path / "rep" / "report.md").read_text()
@@ -96,19 +108,16 @@ def test_a_resume_on_another_cpu_says_so_in_one_line(tmp_path, tiny_task):
     assert invoke("run", "--task", task, *common, "--run-id", "r").exit_code == 0
     path = tmp_path / "r" / "run.json"
     record = json.loads(path.read_text())
-    record["host"]["cpu"] = "GenuineIntel Some Xeon"
+    # as if the run and its first session had been on a Xeon
+    for host in [record["host"]] + [s["host"] for s in record["segments"]]:
+        host["cpu"] = "GenuineIntel Some Xeon"
     path.write_text(json.dumps(record))
     result = invoke("run", "--resume", tmp_path / "r", "--epochs", 2, "--quiet", "-y",
                     "--runs-dir", tmp_path)
     assert result.exit_code == 0, result.output
-    lines = [line for line in result.output.splitlines() if "was started on" in line]
+    lines = [line for line in result.output.splitlines() if "was last trained on" in line]
     assert len(lines) == 1 and "GenuineIntel Some Xeon" in lines[0] and lscpu_name() in lines[0]
-    # and the same machine says nothing
+    # its last session was this machine's: nothing to say
     result = invoke("run", "--resume", tmp_path / "r", "--epochs", 3, "--quiet", "-y",
                     "--runs-dir", tmp_path)
-    assert result.exit_code == 0 and "was started on" in result.output
-    record["host"]["cpu"] = lscpu_name()
-    path.write_text(json.dumps({**json.loads(path.read_text()), "host": record["host"]}))
-    result = invoke("run", "--resume", tmp_path / "r", "--epochs", 4, "--quiet", "-y",
-                    "--runs-dir", tmp_path)
-    assert result.exit_code == 0 and "was started on" not in result.output
+    assert result.exit_code == 0 and "was last trained on" not in result.output

@@ -3,7 +3,7 @@
 machine each set was made on; and the Fetch cells, whose physics is not chaotic, against the
 first set within float32 rounding on every machine."""
 
-import sys
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +14,10 @@ from pggbench.task import load_task
 from pggbench.train import train_cell
 
 PINNED = Path(__file__).resolve().parent / "data" / "pinned"
-sys.path.insert(0, str(PINNED))
-from make import CELLS, FILES, machine, small_config  # noqa: E402
+_spec = importlib.util.spec_from_file_location("pinned_make", PINNED / "make.py")
+make = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make)
+CELLS, FILES, machine, small_config = make.CELLS, make.FILES, make.machine, make.small_config
 
 FIRST = PINNED / "GenuineIntel-AVX512"  # what c887b95 wrote, on the machine it ran on
 

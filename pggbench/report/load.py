@@ -368,7 +368,9 @@ def load_run(run_dir: Path) -> Run:
         label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
         keys = {"run": run_id, "task": task, "method": method, "label": label, "seed": seed}
         epochs = 0 if metrics is None else len(metrics)
-        stretches = machines(cell_config)
+        # an entry is written when a cell opens, before its epoch runs: one for an epoch that
+        # never finished (a resume stopped in its first epoch) is no machine the cell used
+        stretches = [s for s in machines(cell_config) if s[0] <= epochs]
         if epochs:
             trained_on[str(cell["folder"])] = stretches or [(1, "not recorded")]
         cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
