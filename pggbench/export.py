@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import queue
+import re
 import shutil
 import tempfile
 import threading
@@ -329,10 +330,22 @@ def _refuse_inside_run(uri: str, data: RunData) -> None:
                               "outside it (or run export from another folder)")
 
 
-def _experiment_id(client, name: str) -> str:
+def _artifact_location(uri: str, name: str) -> str | None:
+    """A new experiment's artifact folder: for a SQLite store, mlruns/<name> beside the database
+    file (MLflow's own default is ./mlruns of whichever folder the command ran in, so an
+    absolute --tracking-uri left its artifacts behind there); MLflow's default otherwise."""
+    if not uri.startswith("sqlite:///") or uri.endswith(":memory:"):
+        return None
+    database = Path(uri[len("sqlite:///"):]).resolve()
+    # MLflow reads the location as a URI: a folder name of plain characters, never a path
+    folder = re.sub(r"[^A-Za-z0-9._-]", "_", name).strip(".") or "experiment"
+    return str(database.parent / "mlruns" / folder)
+
+
+def _experiment_id(client, name: str, uri: str) -> str:
     found = client.get_experiment_by_name(name)
     if found is None:
-        return client.create_experiment(name)
+        return client.create_experiment(name, artifact_location=_artifact_location(uri, name))
     if found.lifecycle_stage != "active":
         raise ExportError(f"MLflow experiment '{name}' is deleted; restore it (mlflow "
                           f"experiments restore --experiment-id {found.experiment_id}) or give "
@@ -403,7 +416,7 @@ def _chunks(items: list, size: int) -> Iterator[list]:
 
 def _export_mlflow(client, data: RunData, uri: str, experiment: str, report_dir: Path | None,
                    Metric, Param, RunTag) -> Exported:
-    experiment_id = _experiment_id(client, experiment)
+    experiment_id = _experiment_id(client, experiment, uri)
     notes: list[str] = []
     parent_id, children = _parent_run(client, data, experiment_id, notes, RunTag)
     new = before = 0
@@ -631,7 +644,7 @@ class LiveTracker:
             self.data = read_export_run(self.run_dir, active=True)
             _refuse_inside_run(self.uri, self.data)
             self.client = MlflowClient(tracking_uri=self.uri)
-            self.experiment_id = _experiment_id(self.client, self.experiment)
+            self.experiment_id = _experiment_id(self.client, self.experiment, self.uri)
             self.parent_id, self.children = _parent_run(
                 self.client, self.data, self.experiment_id, self._notes, RunTag)
             _set_status(self.client, self.client.get_run(self.parent_id), "running", None)

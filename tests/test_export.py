@@ -188,6 +188,34 @@ def test_mlflow_export_of_a_run_in_progress_gets_the_rest_later(made, tmp_path, 
     assert {r.info.status for r in after.values()} == {"FINISHED"}
 
 
+
+def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(made, tmp_path,
+                                                                             monkeypatch):
+    """An absolute sqlite:/// URI: MLflow alone would put a new experiment's artifacts in
+    ./mlruns of the folder export ran in; they belong beside the database."""
+    pytest.importorskip("mlflow")
+    from mlflow.tracking import MlflowClient
+
+    _, run_dir = made
+    store, elsewhere = tmp_path / "store", tmp_path / "elsewhere"
+    store.mkdir()
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    uri = f"sqlite:///{store / 'tracking.db'}"
+    result = invoke("export", run_dir, "--to", "mlflow", "--tracking-uri", uri,
+                    "--experiment", "beside it")
+    assert result.exit_code == 0, result.output
+    assert list(elsewhere.iterdir()) == []
+    client = MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name("beside it")
+    folder = store / "mlruns" / "beside_it"
+    assert Path(experiment.artifact_location) == folder
+    parent = [r for r in client.search_runs([experiment.experiment_id])
+              if r.data.tags.get("pggbench_kind") == "run"]
+    assert len(parent) == 1
+    copied = folder / parent[0].info.run_id / "artifacts" / "run.json"
+    assert copied.read_bytes() == (run_dir / "run.json").read_bytes()
+
 # -- TensorBoard ----------------------------------------------------------------------------------
 
 def read_events(cell_dir: Path):
