@@ -29,7 +29,7 @@ import gymnasium as gym
 import torch
 
 from pggbench.bench import seed_batch_steps_per_s, training_steps_per_s
-from pggbench.rundir import write_json
+from pggbench.rundir import cpu_name, write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
 
@@ -82,7 +82,9 @@ def main() -> None:
         return
     task = load_task("hand-egg-rotate-easy")
     figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
-                     "seed_batch": args.seed_batch}
+                     "seed_batch": args.seed_batch, "cpu": cpu_name(),
+                     "torch_cpu": torch.backends.cpu.get_cpu_capability()}
+    print(f"machine: {figures['cpu']} ({figures['torch_cpu']} kernels)")
     for precision in args.precisions.split(","):
         config = resolve_config(task, "paper", {"precision": precision})
         cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
