@@ -2,8 +2,10 @@
 
 Same task (the egg rotate env with a fixed start), same hyperparameters (3x256 networks, batch
 256, gamma 0.98, polyak 0.95 = tau 0.05, Adam 1e-3, 1e6 buffer, HER future k = 4) and the same
-update ratio (40 updates per 2 episodes of 100 steps), one torch thread each, one after the
-other in this process. Prints env steps/s of each (medians of --repeats) and the ratio.
+update ratio (40 updates per 2 episodes of 100 steps), one torch thread each, all in this
+process. Each figure is the median of --repeats timed runs taken round-robin (one run of each
+in turn, as `pggbench bench` takes its figures), so a slow spell of a shared machine touches
+SB3's figure and pggbench's alike. Prints env steps/s of each and the ratio.
 
     pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5] \\
         [--precisions fp32,bf16] [--seed-batch 5] [--out reports/measurements/sb3-compare.json]
@@ -21,20 +23,22 @@ whole-command timer, e.g. hyperfine.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 import gymnasium as gym
 import torch
 
-from pggbench.bench import seed_batch_steps_per_s, training_steps_per_s
+from pggbench.bench import interleaved, training_meter
 from pggbench.rundir import cpu_name, write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
 
 
-def sb3_steps_per_s(steps: int, repeats: int) -> float:
+def sb3_model():
+    """SB3's DDPG + HerReplayBuffer with pggbench's paper hyperparameters on the same task."""
     from stable_baselines3 import DDPG, HerReplayBuffer
     from stable_baselines3.common.noise import NormalActionNoise
 
@@ -51,16 +55,21 @@ def sb3_steps_per_s(steps: int, repeats: int) -> float:
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
         policy_kwargs={"net_arch": [256, 256, 256]}, verbose=0, seed=0, device="cpu")
-    if repeats == 0:  # --sb3-train: one training from scratch, untimed
-        model.learn(total_timesteps=steps)
-        return 0.0
-    model.learn(total_timesteps=4 * T)  # warm-up: past learning_starts, buffers allocated
-    rates = []
-    for _ in range(repeats):
+    return model, T
+
+
+def sb3_meter(steps: int) -> Callable[[], float]:
+    """SB3's training env steps/s over `steps` steps a call, after a warm-up past
+    learning_starts (its buffers allocated), as bench.training_meter is for pggbench."""
+    model, T = sb3_model()
+    model.learn(total_timesteps=4 * T)
+
+    def measure() -> float:
         start = time.perf_counter()
         model.learn(total_timesteps=steps, reset_num_timesteps=False)
-        rates.append(steps / (time.perf_counter() - start))
-    return statistics.median(rates)
+        return steps / (time.perf_counter() - start)
+
+    return measure
 
 
 def main() -> None:
@@ -77,23 +86,28 @@ def main() -> None:
                              "whole processes against `pggbench run ... --epochs 1`")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    if args.sb3_train:
-        sb3_steps_per_s(args.sb3_train, repeats=0)
+    if args.sb3_train:  # one training from scratch, untimed here
+        sb3_model()[0].learn(total_timesteps=args.sb3_train)
         return
     task = load_task("hand-egg-rotate-easy")
     figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
                      "seed_batch": args.seed_batch, "cpu": cpu_name(),
                      "torch_cpu": torch.backends.cpu.get_cpu_capability()}
     print(f"machine: {figures['cpu']} ({figures['torch_cpu']} kernels)")
-    for precision in args.precisions.split(","):
-        config = resolve_config(task, "paper", {"precision": precision})
-        cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
-        figures[f"pggbench_{precision}_steps_per_s"] = training_steps_per_s(
-            task, config, cycles=cycles, repeats=args.repeats)
-        if args.seed_batch:
-            figures[f"pggbench_{precision}_seed_batch_steps_per_s"] = seed_batch_steps_per_s(
-                task, config, args.seed_batch, cycles=cycles, repeats=args.repeats)
-    sb3 = figures["sb3_steps_per_s"] = sb3_steps_per_s(args.steps, args.repeats)
+    with ExitStack() as stack:
+        meters: dict[str, Callable[[], float]] = {}
+        for precision in args.precisions.split(","):
+            config = resolve_config(task, "paper", {"precision": precision})
+            cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
+            meters[f"pggbench_{precision}_steps_per_s"] = training_meter(
+                task, config, stack, cycles)
+            if args.seed_batch:  # the meter gives one cell's rate; the process makes N times it
+                one = training_meter(task, config, stack, cycles, args.seed_batch)
+                meters[f"pggbench_{precision}_seed_batch_steps_per_s"] = \
+                    lambda one=one: args.seed_batch * one()
+        meters["sb3_steps_per_s"] = sb3_meter(args.steps)
+        figures.update(interleaved(meters, args.repeats))
+    sb3 = figures["sb3_steps_per_s"]
     print(f"Stable-Baselines3 DDPG + HerReplayBuffer (fp32): {sb3:,.0f} env steps/s")
     for precision in args.precisions.split(","):
         ours = figures[f"pggbench_{precision}_steps_per_s"]
