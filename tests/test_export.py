@@ -188,7 +188,6 @@ def test_mlflow_export_of_a_run_in_progress_gets_the_rest_later(made, tmp_path, 
     assert {r.info.status for r in after.values()} == {"FINISHED"}
 
 
-
 def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(made, tmp_path,
                                                                              monkeypatch):
     """An absolute sqlite:/// URI: MLflow alone would put a new experiment's artifacts in
@@ -215,6 +214,7 @@ def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(made
     assert len(parent) == 1
     copied = folder / parent[0].info.run_id / "artifacts" / "run.json"
     assert copied.read_bytes() == (run_dir / "run.json").read_bytes()
+
 
 # -- TensorBoard ----------------------------------------------------------------------------------
 
