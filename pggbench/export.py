@@ -320,26 +320,32 @@ def _check_server(uri: str, timeout_s: float = 5.0) -> None:
         raise ExportError(f"no MLflow tracking server answers at {uri} ({err})") from None
 
 
+def _sqlite_file(uri: str) -> Path | None:
+    """The database file of a sqlite:/// URI (None for another store, or one in memory)."""
+    if not uri.startswith("sqlite:///") or uri.endswith(":memory:"):
+        return None
+    return Path(uri[len("sqlite:///"):])
+
+
 def _refuse_inside_run(uri: str, data: RunData) -> None:
     """The run folder is only read (runs/README.md): no database inside it."""
-    if uri.startswith("sqlite:///"):
-        db = Path(uri[len("sqlite:///"):])
-        if db.resolve().is_relative_to(data.path.resolve()):
-            raise ExportError(f"the MLflow database {db} would be inside the run folder "
-                              f"{data.path}, which export only reads; give a --tracking-uri "
-                              "outside it (or run export from another folder)")
+    db = _sqlite_file(uri)
+    if db is not None and db.resolve().is_relative_to(data.path.resolve()):
+        raise ExportError(f"the MLflow database {db} would be inside the run folder "
+                          f"{data.path}, which export only reads; give a --tracking-uri "
+                          "outside it (or run export from another folder)")
 
 
 def _artifact_location(uri: str, name: str) -> str | None:
     """A new experiment's artifact folder: for a SQLite store, mlruns/<name> beside the database
     file (MLflow's own default is ./mlruns of whichever folder the command ran in, so an
     absolute --tracking-uri left its artifacts behind there); MLflow's default otherwise."""
-    if not uri.startswith("sqlite:///") or uri.endswith(":memory:"):
+    database = _sqlite_file(uri)
+    if database is None:
         return None
-    database = Path(uri[len("sqlite:///"):]).resolve()
     # MLflow reads the location as a URI: a folder name of plain characters, never a path
     folder = re.sub(r"[^A-Za-z0-9._-]", "_", name).strip(".") or "experiment"
-    return str(database.parent / "mlruns" / folder)
+    return str(database.resolve().parent / "mlruns" / folder)
 
 
 def _experiment_id(client, name: str, uri: str) -> str:
