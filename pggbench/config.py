@@ -59,8 +59,8 @@ class Config:
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$",
                         description="torch device of the learner: cpu, cuda or cuda:N")
     precision: Literal["fp32", "bf16"] = Field(
-        "fp32", description="learner arithmetic: fp32, or bf16 (hidden-to-hidden layers in "
-        "bf16; weights, Adam, first and last layers fp32)")
+        "fp32", description="learner arithmetic: fp32, or bf16 (every layer in bf16 but the "
+        "critic's last; weights, Adam and the networks' outputs fp32)")
     env_threads: int = Field(1, ge=1, description="threads stepping a cell's envs (MuJoCo "
                              "releases the GIL); 2 puts one cell's physics on two cores")
 

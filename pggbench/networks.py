@@ -71,11 +71,13 @@ class MLP:
     MLP's layout. A stack starts at zero, drawing nothing from torch's generator.
 
     `params` (fp32) is the master copy the optimiser steps, `grad` its gradient. With bf16, the
-    hidden-to-hidden layers (85% of the multiply-adds of a 3x256 actor or critic) run in bf16 on
-    a bf16 copy of their weights, which `sync()` refreshes after the master copy
-    changed. The first layer stays fp32 so the observation and the goal reach the network at
-    full precision, and the last one so that Q values come out at full precision: they reach
-    1/(1-gamma) = 50 in magnitude, where bf16's step is 0.25, coarser than one step's reward.
+    layers run in bf16 on a bf16 copy of their weights, which `sync()` refreshes after the
+    master copy changed, and the network's output comes back in fp32. One layer stays fp32: the
+    last one of a network without a tanh (the critic), so that Q values come out at full
+    precision: they reach 1/(1-gamma) = 50 in magnitude, where bf16's step is 0.25, coarser
+    than one step's reward. A tanh output lies in [-1, 1], where bf16's step is at most 2^-8,
+    far below the exploration noise. The first layer's inputs (the normalised observation and
+    goal, clipped to +-5) are rounded to bf16's 8-bit mantissa, as under torch's autocast.
     """
 
     def __init__(self, sizes: list[int], tanh_out: bool, device: torch.device,
@@ -90,22 +92,23 @@ class MLP:
         self.params.grad = self.grad  # what torch.optim steps
         low = COMPUTE_DTYPES[precision]
         last = len(shapes) - 1
-        self.layer_dtypes = [torch.float32 if layer in (0, last) else low
+        low_layers = len(shapes) if tanh_out else last  # the critic's last layer stays fp32
+        self.layer_dtypes = [low if layer < low_layers else torch.float32
                              for layer in range(len(shapes))]
         self.weights, self.biases = self._views(self.params)
         self._w, self._b = list(self.weights), list(self.biases)
         self._gw, self._gb = self._views(self.grad)
-        # the hidden-to-hidden layers sit together in the flat tensor: one slice to cast
+        # the bf16 layers come first in the flat tensor: one slice to cast
         offsets = [0]
         for o, i in shapes:
             offsets.append(offsets[-1] + (o * i + o) * (seeds or 1))
-        self._low = slice(offsets[1], offsets[last]) if low != torch.float32 else slice(0, 0)
+        self._low = slice(0, offsets[low_layers]) if low != torch.float32 else slice(0, 0)
         if self._low.stop > self._low.start:
             self._compute = torch.empty(total, device=device, dtype=low)
             self._compute_grad = torch.empty_like(self._compute)
             w, b = self._views(self._compute)
             gw, gb = self._views(self._compute_grad)
-            for layer in range(1, last):
+            for layer in range(low_layers):
                 self._w[layer], self._b[layer] = w[layer], b[layer]
                 self._gw[layer], self._gb[layer] = gw[layer], gb[layer]
         if seeds is not None:  # a stack: its seeds' own networks are copied in (SeedBatch)
@@ -171,6 +174,7 @@ class MLP:
             h = _linear(h, w, b)
             if layer < last:
                 h = h.relu_()
+        h = h.float()
         if self.tanh_out:
             h = h.tanh_()
         inputs.append(h)  # the output: tanh's backward is written in it
@@ -197,7 +201,7 @@ class MLP:
             if layer > 0:
                 g = _relu_backward(g @ self._w[layer], h)
             elif input_columns is not None:
-                result = g @ self._w[0][..., input_columns]
+                result = (g @ self._w[0][..., input_columns]).float()
         if weights and self._low.stop > self._low.start:
             self.grad[self._low].copy_(self._compute_grad[self._low])
         return result

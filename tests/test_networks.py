@@ -82,17 +82,25 @@ def test_bf16_gradients_are_as_accurate_as_autocast():
     assert 0 < drift(net16.grad) < 1.5 * drift(autocast)
 
 
-def test_bf16_keeps_the_first_and_last_layers_in_fp32():
+def test_bf16_keeps_only_the_critics_last_layer_in_fp32():
     torch.manual_seed(0)
-    net = MLP([65, 256, 256, 256, 1], False, torch.device("cpu"), precision="bf16")
-    assert net.layer_dtypes == [torch.float32, torch.bfloat16, torch.bfloat16, torch.float32]
-    y, inputs = net.forward(torch.randn(8, 65))
-    assert y.dtype == torch.float32  # Q values at full precision
-    assert [h.dtype for h in inputs[:-1]] == net.layer_dtypes
-    # the bf16 part is exactly the hidden-to-hidden weights and biases
-    assert net._low.stop - net._low.start == 2 * (256 * 256 + 256)
-    two_layers = MLP([65, 64, 1], False, torch.device("cpu"), precision="bf16")
-    assert two_layers.layer_dtypes == [torch.float32, torch.float32]
+    bf16, fp32 = torch.bfloat16, torch.float32
+    critic = MLP([85, 256, 256, 256, 1], False, torch.device("cpu"), precision="bf16")
+    assert critic.layer_dtypes == [bf16, bf16, bf16, fp32]
+    y, inputs = critic.forward(torch.randn(8, 85))
+    assert y.dtype == fp32  # Q values at full precision
+    assert [h.dtype for h in inputs[:-1]] == critic.layer_dtypes
+    # the bf16 part is exactly the first three layers' weights and biases, at the front
+    assert (critic._low.start, critic._low.stop) == (0, 85 * 256 + 256 + 2 * (256 * 256 + 256))
+    actor = MLP([65, 256, 256, 20], True, torch.device("cpu"), precision="bf16")
+    assert actor.layer_dtypes == [bf16, bf16, bf16]
+    assert (actor._low.start, actor._low.stop) == (0, actor.params.numel())
+    pi, inputs = actor.forward(torch.randn(8, 65))
+    assert pi.dtype == fp32 and inputs[-1].dtype == fp32  # the tanh runs on an fp32 output
+    assert torch.all(pi.abs() <= 1)
+    d_input = critic.backward(torch.ones_like(y), critic.forward(torch.randn(8, 85))[1],
+                              weights=False, input_columns=slice(65, 85))
+    assert d_input.dtype == fp32 and d_input.shape == (8, 20)
 
 
 def test_call_uses_fp32_master_weights():
