@@ -12,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 import torch
+from torch.optim.adam import adam
 
 from pggbench.networks import MLP
 from pggbench.normalizer import Normalizer
@@ -206,7 +207,7 @@ class SeedBatch:
                                        stack.pieces(stack.grad, seed)):
                     piece.grad = grad
                     pieces.append(piece)
-            setattr(self, name, torch.optim.Adam(pieces, **group))
+            setattr(self, name, _PieceAdam(pieces, **group))
         self._copy(into_stack=True)
 
     def _copy(self, into_stack: bool) -> None:
@@ -239,6 +240,7 @@ class SeedBatch:
                             **{key: own[key][offset:offset + size].view_as(piece).clone()
                                for key in ("exp_avg", "exp_avg_sq")}}
                         offset += size
+                    stacked.lists = None  # new moment tensors: _PieceAdam gathers them again
                 elif not into_stack and stacked.state[mine[0]]:
                     own.update(step=stacked.state[mine[0]]["step"].clone(),
                                **{key: torch.cat([stacked.state[p][key].flatten() for p in mine])
@@ -263,6 +265,38 @@ class SeedBatch:
         """The target networks' step, then every seed's state back into its own DDPG."""
         DDPG.update_targets(self)
         self._copy(into_stack=False)
+
+
+class _PieceAdam(torch.optim.Adam):
+    """A seed batch's Adam: torch's fused Adam over every (seed, layer) piece, stepped through
+    its functional form (torch.optim.adam.adam) on lists of the pieces, their gradients and
+    moments gathered once, not at every step: Optimizer.step gathers them anew each time, a
+    Python loop over 5 seeds x 8 pieces that was a third of the step's time. The same kernel on
+    the same tensors, so the same bits (tests/test_seed_batch.py)."""
+
+    def __init__(self, pieces: list[torch.Tensor], **group):
+        super().__init__(pieces, **group)
+        if group.get("amsgrad") or not group.get("fused"):
+            raise ValueError("a seed batch steps a fused Adam without amsgrad")
+        self.lists: tuple | None = None
+
+    def step(self, closure=None):
+        if closure is not None or not self.state:  # the first step makes the moments
+            return super().step(closure)
+        group = self.param_groups[0]
+        if self.lists is None:
+            params = group["params"]
+            states = [self.state[p] for p in params]
+            self.lists = (params, [p.grad for p in params],
+                          *([state[key] for state in states]
+                            for key in ("exp_avg", "exp_avg_sq", "step")))
+        params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
+        beta1, beta2 = group["betas"]
+        adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, foreach=False,
+             capturable=False, differentiable=False, grad_scale=None, found_inf=None,
+             has_complex=False, decoupled_weight_decay=group["decoupled_weight_decay"],
+             amsgrad=False, beta1=beta1, beta2=beta2, lr=group["lr"],
+             weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
 
 
 def _adam_step(optimizer: torch.optim.Optimizer) -> int:
