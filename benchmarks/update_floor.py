@@ -6,12 +6,13 @@ times, round-robin and with one torch thread:
   update    the whole update (bench.update_meter's figure);
   matmuls   the same products replayed back to back on tensors of the same shapes, strides and
             dtypes: what the update would cost if everything else were free (also each dtype's
-            products replayed apart: the bf16 ones of the hidden layers, the fp32 ones of the
-            first and last; apart, each runs with warmer caches, so the two need not add up);
+            products replayed apart: the bf16 ones and the fp32 ones (in bf16 only the
+            critic's last layer); apart, each runs with warmer caches, so the two need not
+            add up);
   adam      the two fused Adam steps alone (the critic's and the actor's);
 and prints each as milliseconds a seed, with what is left (the elementwise passes, casts, the
 normalisers and Python) and the products' speed in GFLOP/s. An update cannot be faster than
-matmuls + adam in this arithmetic (bf16 hidden layers, fp32 first and last layers, fp32 Adam).
+matmuls + adam in this arithmetic (networks.MLP says which layers run in bf16; Adam in fp32).
 
     python benchmarks/update_floor.py [--precision bf16] [--seeds 5] [--repeats 5] [--json F]
 """
