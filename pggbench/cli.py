@@ -74,7 +74,8 @@ def run(
     device: Annotated[str, typer.Option(help="Torch device for the learner: cpu, cuda or "
                                              "cuda:N.")] = "cpu",
     precision: Annotated[str | None, typer.Option(
-        help=f"The {settings.describe('precision')}; faster on CPUs with bf16 instructions (AMX, AVX512_BF16) and on GPUs.",
+        help=f"The {settings.describe('precision')}; faster on CPUs with bf16 instructions "
+             "(AMX, AVX512_BF16) and on GPUs.",
         show_default=settings.default("precision"))] = None,
     env_threads: Annotated[int | None, typer.Option(
         help=f"The {settings.describe('env_threads')}.",
