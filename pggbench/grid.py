@@ -18,6 +18,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -400,9 +401,15 @@ def _start_backend(backend: Backend):
             # (again, if it died) before the block, not inside it
             resource_tracker.ensure_running()
             before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            # and ignored: an ignored SIGINT stays ignored across the exec, and Python leaves
+            # it so, so a worker is safe before it runs its initializer too
+            main = threading.current_thread() is threading.main_thread()
+            handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
             try:
                 return pool.submit(run_job, jobs)
             finally:
+                if main:
+                    signal.signal(signal.SIGINT, handler)
                 signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
         def cancel(futures: list[Future]) -> None:
