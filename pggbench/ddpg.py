@@ -12,7 +12,6 @@ from typing import Callable
 
 import numpy as np
 import torch
-from torch.optim.adam import adam
 
 from pggbench.networks import MLP
 from pggbench.normalizer import Normalizer
@@ -268,16 +267,20 @@ class SeedBatch:
 
 
 class _PieceAdam(torch.optim.Adam):
-    """A seed batch's Adam: torch's fused Adam over every (seed, layer) piece, stepped through
-    its functional form (torch.optim.adam.adam) on lists of the pieces, their gradients and
-    moments gathered once, not at every step: Optimizer.step gathers them anew each time, a
-    Python loop over 5 seeds x 8 pieces that was a third of the step's time. The same kernel on
-    the same tensors, so the same bits (tests/test_seed_batch.py)."""
+    """A seed batch's Adam: torch's fused Adam kernel over every (seed, layer) piece, called on
+    lists of the pieces, their gradients and moments gathered once, not at every step:
+    Optimizer.step gathers them anew each time, a Python loop over 5 seeds x 8 pieces that was
+    a third of the step's time. The pieces also share one step count, a tensor stepped once:
+    torch steps each piece's own (a _foreach_add_ over 40 one-element tensors that took half
+    as long as the kernel itself). The kernel reads the same count and writes the same
+    tensors, so the bits are the unbatched Adam's (tests/test_seed_batch.py)."""
 
     def __init__(self, pieces: list[torch.Tensor], **group):
         super().__init__(pieces, **group)
-        if group.get("amsgrad") or not group.get("fused"):
-            raise ValueError("a seed batch steps a fused Adam without amsgrad")
+        if (group.get("amsgrad") or not group.get("fused") or group.get("maximize")
+                or group.get("decoupled_weight_decay")):
+            raise ValueError("a seed batch steps a fused Adam, without amsgrad, maximize or "
+                             "decoupled weight decay")
         self.lists: tuple | None = None
 
     def step(self, closure=None):
@@ -287,16 +290,22 @@ class _PieceAdam(torch.optim.Adam):
         if self.lists is None:
             params = group["params"]
             states = [self.state[p] for p in params]
+            counts = {int(state["step"]) for state in states}
+            if len(counts) > 1:
+                raise ValueError(f"the pieces of a seed batch's Adam are at steps {counts}")
+            count = states[0]["step"].clone()
+            for state in states:
+                state["step"] = count  # one tensor, stepped once for all
             self.lists = (params, [p.grad for p in params],
-                          *([state[key] for state in states]
-                            for key in ("exp_avg", "exp_avg_sq", "step")))
-        params, grads, exp_avgs, exp_avg_sqs, steps = self.lists
+                          *([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq")),
+                          count, [count] * len(params))
+        params, grads, exp_avgs, exp_avg_sqs, count, counts = self.lists
+        count.add_(1)
         beta1, beta2 = group["betas"]
-        adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, foreach=False,
-             capturable=False, differentiable=False, grad_scale=None, found_inf=None,
-             has_complex=False, decoupled_weight_decay=group["decoupled_weight_decay"],
-             amsgrad=False, beta1=beta1, beta2=beta2, lr=group["lr"],
-             weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"])
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], counts, lr=group["lr"],
+                           beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
+                           eps=group["eps"], amsgrad=False, maximize=False, grad_scale=None,
+                           found_inf=None)
 
 
 def _adam_step(optimizer: torch.optim.Optimizer) -> int:

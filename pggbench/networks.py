@@ -19,21 +19,45 @@ import torch.nn.functional as F
 COMPUTE_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
-def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
-    """ReLU's backward: the gradient where the ReLU's output is > 0 (or NaN), 0 elsewhere.
+def _relu_(h: torch.Tensor) -> torch.Tensor:
+    """ReLU in place: h where h > 0, +0 where h <= 0 (-0 included), NaN kept as NaN.
 
-    In bf16 this is done on the bits, because aten's threshold_backward has no vectorised bf16
-    path on CPU (in the update it cost about 60 us a call, against 15 us in fp32). A ReLU
-    output is +0 (-0 from a -0 input), a positive number or NaN of either sign. Its int16 view
-    without the sign bit, clamped to at most 1, is 0 for +-0 and 1 otherwise; multiplying the
-    gradient's bits by it keeps or zeroes them (in place: grad is a fresh product). For every
-    value a ReLU can output this gives threshold_backward's bits, which tests/test_networks.py
-    checks.
+    In bf16 this is one pass on the int16 view, 3.5x faster than torch's relu_ (46 against 13
+    us a (5, 256, 256) pass here), which converts every element to fp32 and back. As int16 a
+    bf16 value is >= 0 where its sign bit is clear (+0, positive numbers, +inf, +NaN); with
+    the sign bit set, -inf is -128 (0xFF80), a NaN lies above it (0xFF81 to 0xFFFF) and -0
+    and every other negative number below. threshold_(v, -128, 0) (v where v > -128, else 0)
+    therefore zeroes the negatives and -0 and keeps every NaN as it is, so a NaN still
+    reaches the losses (a cell stops on a non-finite one). For every other value it
+    gives torch's relu's bits but one: -0 comes out as +0, not -0, which no finite value
+    downstream can tell apart (tests/test_networks.py checks all 65,536 bit patterns).
+    """
+    if h.dtype != torch.bfloat16:
+        return h.relu_()
+    torch.threshold_(h.view(torch.int16), -128, 0)
+    return h
+
+
+def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
+    """ReLU's backward: the gradient where the ReLU's output is > 0, 0 where it is 0 (a NaN
+    output: below).
+
+    In bf16 this is aten's threshold_backward on the int16 views, written into grad (a fresh
+    product): aten has no vectorised bf16 path for it on CPU (53 us a (5, 256, 256) pass
+    here, against 16 on the int16 view). _relu_'s output is +0, a positive number or +inf,
+    which are <= 0 as int16 only where they are +0, or a NaN. The one difference from
+    threshold_backward in bf16: a NaN with its sign bit set (negative as int16; torch's casts
+    write NaN so) has its gradient zeroed, not kept. A NaN activation reaches the update's
+    critic or actor loss in the forward pass (_relu_ keeps it), and the cell stops on either
+    (train.Cell.record_update), so no NaN gradient is needed to see a divergence
+    (tests/test_networks.py checks the mask, tests/test_train.py the stop).
     """
     if output.dtype != torch.bfloat16:
         return torch.ops.aten.threshold_backward(grad, output, 0)
-    keep = output.view(torch.int16).bitwise_and(0x7FFF).clamp_max_(1)
-    return grad.view(torch.int16).mul_(keep).view(torch.bfloat16)
+    bits = grad.view(torch.int16)
+    torch.ops.aten.threshold_backward.grad_input(bits, output.view(torch.int16), 0,
+                                                 grad_input=bits)
+    return grad
 
 
 def _linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -59,6 +83,21 @@ def _weight_grad(g: torch.Tensor, h: torch.Tensor, out: torch.Tensor) -> None:
             torch.mm(gs.t(), hs, out=outs)
     else:
         torch.bmm(g.mT, h, out=out)
+
+
+def _input_grad(g: torch.Tensor, w: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """g @ w, the gradient with respect to a layer's input, in `dtype`.
+
+    For a layer of one output cast to another dtype (in bf16, the critic's fp32 Q layer into
+    the bf16 layers before it) the product is an outer product: torch runs it as a matmul with
+    an fp32 result, then casts. A broadcast multiply written straight into `dtype` is one pass
+    with the same values (each element is one rounded multiply, then one rounding to dtype);
+    only a zero's sign may differ (a matmul's 0 + (-0) is +0).
+    """
+    if w.shape[-2] == 1 and dtype != w.dtype:
+        out = torch.empty((*g.shape[:-1], w.shape[-1]), dtype=dtype, device=g.device)
+        return torch.mul(g, w, out=out)
+    return (g @ w).to(dtype)
 
 
 class MLP:
@@ -164,16 +203,17 @@ class MLP:
         return h.tanh_() if self.tanh_out else h
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """Output (fp32), and each layer's input in that layer's dtype, which backward() needs."""
+        """Output (fp32), and each layer's input, which backward() needs: the first layer's in
+        its dtype, the others as the ReLU before them gave them (in bf16, the critic's last
+        layer's too: cast to fp32 where used, so that backward masks with the bf16 bits)."""
         inputs: list[torch.Tensor] = []
-        h = x
+        h = x.to(self.layer_dtypes[0])
         last = len(self._w) - 1
         for layer, (w, b, dtype) in enumerate(zip(self._w, self._b, self.layer_dtypes)):
-            h = h.to(dtype)
             inputs.append(h)
-            h = _linear(h, w, b)
+            h = _linear(h.to(dtype), w, b)
             if layer < last:
-                h = h.relu_()
+                h = _relu_(h)
         h = h.float()
         if self.tanh_out:
             h = h.tanh_()
@@ -193,13 +233,13 @@ class MLP:
             g = torch.ops.aten.tanh_backward(g, inputs[-1])
         result = None
         for layer in range(len(self._w) - 1, -1, -1):
-            h = inputs[layer]
-            g = g.to(h.dtype)
+            h, dtype = inputs[layer], self.layer_dtypes[layer]
+            g = g.to(dtype)
             if weights:
-                _weight_grad(g, h, self._gw[layer])
+                _weight_grad(g, h.to(dtype), self._gw[layer])
                 torch.sum(g, -2, out=self._gb[layer])
-            if layer > 0:
-                g = _relu_backward(g @ self._w[layer], h)
+            if layer > 0:  # in the ReLU output's dtype, then masked by it
+                g = _relu_backward(_input_grad(g, self._w[layer], h.dtype), h)
             elif input_columns is not None:
                 result = (g @ self._w[0][..., input_columns]).float()
         if weights and self._low.stop > self._low.start:

@@ -181,9 +181,10 @@ class Cell:
     def record_update(self, cycle: int, b: int, batch: Batch, stats: UpdateStats) -> None:
         """Keep update b's losses for the cycle's row, and for the first one the mean distance
         to the target of its relabelled goals (HER)."""
-        if not np.isfinite(stats.critic_loss):
-            raise FloatingPointError(f"critic loss is {stats.critic_loss} at epoch "
-                                     f"{self.epoch + 1}, cycle {cycle}: training stopped")
+        for name, loss in (("critic", stats.critic_loss), ("actor", stats.actor_loss)):
+            if not np.isfinite(loss):  # a NaN anywhere in the update's forward passes ends here
+                raise FloatingPointError(f"{name} loss is {loss} at epoch {self.epoch + 1}, "
+                                         f"cycle {cycle}: training stopped")
         self.losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
         if b == 0 and self.target is not None and batch.relabelled.any():
             self.her_distance = float(self.task.distance(batch.goals[batch.relabelled],
@@ -382,8 +383,8 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
 
 
 class Diverged(FloatingPointError):
-    """Cells of a seed batch whose critic loss went non-finite in one update: `errors`, each
-    one's FloatingPointError by its index in the batch."""
+    """Cells of a seed batch whose critic or actor loss went non-finite in one update:
+    `errors`, each one's FloatingPointError by its index in the batch."""
 
     def __init__(self, errors: dict[int, FloatingPointError]):
         super().__init__("; ".join(str(err) for err in errors.values()))

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from pggbench.networks import MLP, _relu_backward
+from pggbench.networks import MLP, _relu_, _relu_backward
 
 SIZES = [9, 16, 16, 3]
 
@@ -89,7 +89,8 @@ def test_bf16_keeps_only_the_critics_last_layer_in_fp32():
     assert critic.layer_dtypes == [bf16, bf16, bf16, fp32]
     y, inputs = critic.forward(torch.randn(8, 85))
     assert y.dtype == fp32  # Q values at full precision
-    assert [h.dtype for h in inputs[:-1]] == critic.layer_dtypes
+    # the layers' inputs as the ReLUs gave them, the fp32 layer's too (it casts its own)
+    assert [h.dtype for h in inputs[:-1]] == [bf16] * 4
     # the bf16 part is exactly the first three layers' weights and biases, at the front
     assert (critic._low.start, critic._low.stop) == (0, 85 * 256 + 256 + 2 * (256 * 256 + 256))
     actor = MLP([65, 256, 256, 20], True, torch.device("cpu"), precision="bf16")
@@ -126,19 +127,45 @@ def test_soft_update_and_state_dict():
         MLP([9, 8, 3], False, torch.device("cpu")).load_state_dict(net.state_dict())
 
 
+def test_bf16_relu_on_the_bits_over_every_bit_pattern():
+    """_relu_ against max(x, 0) computed in fp64, over all 65,536 bf16 bit patterns: +0 for
+    every x <= 0 (-0 and -inf included), x where x > 0, and a NaN of either sign kept bit for
+    bit; equal to torch's relu everywhere but at -0 (torch keeps -0)."""
+    bits = torch.arange(-32768, 32768, dtype=torch.int32).to(torch.int16)
+    x = bits.view(torch.bfloat16)
+    got = _relu_(x.clone())
+    assert got.dtype == torch.bfloat16
+    values = x.double()
+    nan = values.isnan()
+    expected = torch.where(values > 0, values, 0.0).to(torch.bfloat16).view(torch.int16)
+    expected = torch.where(nan, bits, expected)
+    assert torch.equal(got.view(torch.int16), expected)
+    assert nan.sum() == 254 and got[nan].isnan().all()
+    torch_relu = x.relu().view(torch.int16)
+    same = got.view(torch.int16) == torch_relu
+    assert (~same & ~nan).sum() == 1 and x[~same & ~nan].item() == 0.0
+    assert torch.signbit(x[~same & ~nan].float()).item()  # the one difference: -0
+
+
 def test_bf16_relu_backward_on_the_bits_equals_the_mask():
     """The int16 trick against a mask computed in fp64 on the same values: the gradient kept
-    where the ReLU output is > 0, +0 where it is +0 or -0, kept where it is NaN of either sign
-    (NaN <= 0 is false, as in aten's threshold_backward)."""
+    where _relu_'s output is > 0 or a NaN with a clear sign bit, 0 where it is +0 or a NaN
+    with the sign bit set; and aten's threshold_backward's bits wherever the output is not a
+    NaN."""
     torch.manual_seed(0)
-    output = torch.randn(64, 48).relu().to(torch.bfloat16)
-    output[0, :5] = torch.tensor([0.0, -0.0, float("nan"), -float("nan"), 1e-38])
+    output = _relu_(torch.randn(64, 48).to(torch.bfloat16))
+    # +0, a NaN with a clear sign bit, one with it set (torch writes a cast NaN so), the
+    # smallest subnormal, +inf: as bits, since a cast would not keep a NaN's sign
+    output.view(torch.int16)[0, :5] = torch.tensor([0, 0x7FC0, -1, 1, 0x7F80])
     grad = torch.randn(64, 48).to(torch.bfloat16)
     grad[1, :2] = torch.tensor([-0.0, float("inf")])
     values = output.double()
-    expected = torch.where(values.isnan() | (values > 0), grad.double(), 0.0).to(torch.bfloat16)
+    keep = (values > 0) | (values.isnan() & ~torch.signbit(output.float()))
+    assert keep[0].tolist()[:5] == [False, True, False, True, True]
+    expected = torch.where(keep, grad.double(), 0.0).to(torch.bfloat16)
     got = _relu_backward(grad.clone(), output)
     assert got.dtype == torch.bfloat16
     assert torch.equal(got.view(torch.int16), expected.view(torch.int16))
-    assert torch.equal(got.view(torch.int16),
-                       torch.ops.aten.threshold_backward(grad, output, 0).view(torch.int16))
+    aten = torch.ops.aten.threshold_backward(grad, output, 0)
+    finite = ~values.isnan()
+    assert torch.equal(got.view(torch.int16)[finite], aten.view(torch.int16)[finite])

@@ -6,7 +6,7 @@ import pytest
 from helpers import rows_alike
 
 from pggbench.task import load_task
-from pggbench.train import resolve_config, train_cell
+from pggbench.train import Cell, resolve_config, train_cell
 
 CLOCK_COLUMNS = ["wall_time_s"]  # the only column measured by a clock
 
@@ -73,6 +73,26 @@ def test_bf16_learner_trains_and_stays_finite(tmp_path):
     metrics = train_cell(task, "her", seed=0, config=tiny(task, precision="bf16"),
                          cell_dir=tmp_path)
     assert all(np.isfinite(row["critic_loss"]) for row in metrics)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_an_actor_gone_nan_stops_the_cell_at_that_update(precision):
+    """A NaN in the actor's weights (not its target's) leaves that update's critic loss finite,
+    since the critic's step acts with the target actor; the actor loss is NaN, and the cell
+    stops on it then, not updates later."""
+    task = load_task("fetch-reach-far")
+    cell = Cell(task, "her", 0, tiny(task, precision=precision))
+    try:
+        cell.gather()
+        cell.agent.actor.params[0] = float("nan")
+        cell.agent.actor.sync()
+        batch = cell.sample_batch()
+        stats = cell.agent.update(batch)
+        assert np.isfinite(stats.critic_loss) and np.isnan(stats.actor_loss)
+        with pytest.raises(FloatingPointError, match="actor loss is nan at epoch 1, cycle 0"):
+            cell.record_update(0, 0, batch, stats)
+    finally:
+        cell.close()
 
 
 def test_resume_with_a_wrapped_ring_and_only_needed_replay_chunks(tmp_path):
