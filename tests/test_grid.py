@@ -92,12 +92,14 @@ def test_resume_with_more_seeds_runs_only_the_new_ones(tmp_path, tiny_task):
 
 def test_a_failing_cell_is_recorded_and_the_others_go_on(tmp_path, tiny_task):
     good = tiny_task(name="good")
-    # a learning rate this large makes the critic's loss overflow in the first cycle
+    # a learning rate this large makes the losses overflow in the first cycle: the first
+    # critic steps give inf Q values in an actor step whose update's critic loss was finite
     bad = tiny_task(name="bad", learner="lr_critic = 1e12\nlr_actor = 1e12")
     result = invoke("run", "--task", f"{bad},{good}", "--methods", "her", "--seeds", 1,
                     "--preset", "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
     assert result.exit_code == 1
-    assert "critic loss is inf" in result.output and "--resume" in result.output
+    assert "actor loss is inf at epoch 1, cycle 0" in result.output
+    assert "--resume" in result.output
     cells = {c["task"]: c for c in json.loads((tmp_path / "r" / "run.json").read_text())["cells"]}
     assert cells["bad"]["status"] == "failed" and cells["good"]["status"] == "done"
     assert "FloatingPointError" in cells["bad"]["error"]
