@@ -22,17 +22,17 @@ COMPUTE_DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 def _relu_(h: torch.Tensor) -> torch.Tensor:
     """ReLU in place: h where h > 0, +0 where h <= 0 (-0 included), NaN kept as NaN.
 
-    In bf16 this is one pass on the int16 view, 3.5x faster than torch's relu_ (46 against 13
-    us a (5, 256, 256) pass here), which converts every element to fp32 and back. As int16 a
-    bf16 value is >= 0 where its sign bit is clear (+0, positive numbers, +inf, +NaN); with
-    the sign bit set, -inf is -128 (0xFF80), a NaN lies above it (0xFF81 to 0xFFFF) and -0
-    and every other negative number below. threshold_(v, -128, 0) (v where v > -128, else 0)
-    therefore zeroes the negatives and -0 and keeps every NaN as it is, so a NaN still
-    reaches the losses (a cell stops on a non-finite one). For every other value it
-    gives torch's relu's bits but one: -0 comes out as +0, not -0, which no finite value
+    In bf16 on the CPU this is one pass on the int16 view, 3.5x faster than torch's relu_
+    (46 against 13 us a (5, 256, 256) pass here), which converts every element to fp32 and
+    back. As int16 a bf16 value is >= 0 where its sign bit is clear (+0, positive numbers,
+    +inf, +NaN); with the sign bit set, -inf is -128 (0xFF80), a NaN lies above it (0xFF81
+    to 0xFFFF) and -0 and every other negative number below. threshold_(v, -128, 0) (v where
+    v > -128, else 0) therefore zeroes the negatives and -0 and keeps every NaN as it is, so
+    a NaN still reaches the losses (a cell stops on a non-finite one). For every other value
+    it gives torch's relu's bits but one: -0 comes out as +0, not -0, which no finite value
     downstream can tell apart (tests/test_networks.py checks all 65,536 bit patterns).
     """
-    if h.dtype != torch.bfloat16:
+    if h.dtype != torch.bfloat16 or h.device.type != "cpu":  # a GPU has fast bf16 ReLUs
         return h.relu_()
     torch.threshold_(h.view(torch.int16), -128, 0)
     return h
@@ -42,17 +42,17 @@ def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     """ReLU's backward: the gradient where the ReLU's output is > 0, 0 where it is 0 (a NaN
     output: below).
 
-    In bf16 this is aten's threshold_backward on the int16 views, written into grad (a fresh
-    product): aten has no vectorised bf16 path for it on CPU (53 us a (5, 256, 256) pass
-    here, against 16 on the int16 view). _relu_'s output is +0, a positive number or +inf,
-    which are <= 0 as int16 only where they are +0, or a NaN. The one difference from
-    threshold_backward in bf16: a NaN with its sign bit set (negative as int16; torch's casts
-    write NaN so) has its gradient zeroed, not kept. A NaN activation reaches the update's
-    critic or actor loss in the forward pass (_relu_ keeps it), and the cell stops on either
-    (train.Cell.record_update), so no NaN gradient is needed to see a divergence
-    (tests/test_networks.py checks the mask, tests/test_train.py the stop).
+    In bf16 on the CPU this is aten's threshold_backward on the int16 views, written into
+    grad (a fresh product): aten has no vectorised bf16 path for it on the CPU (53 us a (5,
+    256, 256) pass here, against 16 on the int16 view). _relu_'s output is +0, a positive
+    number or +inf, which are <= 0 as int16 only where they are +0, or a NaN. The one
+    difference from threshold_backward in bf16: a NaN with its sign bit set (negative as
+    int16; torch's casts write NaN so) has its gradient zeroed, not kept. A NaN activation
+    reaches the update's critic or actor loss in the forward pass (_relu_ keeps it), and the
+    cell stops on either (train.Cell.record_update), so no NaN gradient is needed to see a
+    divergence (tests/test_networks.py checks the mask, tests/test_train.py the stop).
     """
-    if output.dtype != torch.bfloat16:
+    if output.dtype != torch.bfloat16 or output.device.type != "cpu":
         return torch.ops.aten.threshold_backward(grad, output, 0)
     bits = grad.view(torch.int16)
     torch.ops.aten.threshold_backward.grad_input(bits, output.view(torch.int16), 0,
