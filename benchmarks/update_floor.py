@@ -1,7 +1,7 @@
 """How far the learner update is from its matmuls: the floor under issue 18's update targets.
 
-Records every matrix product of one DDPG update (mm, bmm, baddbmm, addmm and oneDNN's linear,
-as torch runs them, bias broadcasts included) for the paper preset's networks, unbatched or as a seed batch, then
+Records every matrix product of one DDPG update (mm, bmm, baddbmm, addmm, as aten runs them,
+bias broadcasts included) for the paper preset's networks, unbatched or as a seed batch, then
 times, round-robin and with one torch thread:
   update    the whole update (bench.update_meter's figure);
   matmuls   the same products replayed back to back on tensors of the same shapes, strides and
@@ -21,8 +21,8 @@ With --breakdown it then says where the two parts go:
   oneDNN    the bf16 products replayed with oneDNN's verbose log on: the time oneDNN itself
             reports executing them, against the replay's time through torch, the two taken in
             turn. The difference is torch's side of each call (allocations, argument checks,
-            oneDNN's primitive lookup; for baddbmm a bias broadcast copied into the output
-            first), which every such call pays. fp32 products run in MKL and are not in it;
+            oneDNN's primitive lookup; for addmm and baddbmm a bias broadcast copied into the
+            output first), which every such call pays. fp32 products run in MKL and are not in it;
   by op     the update timed op by op under a dispatch mode: each aten call's own time (its
             kernel and the dispatcher below Python), summed by op, and how many calls an
             update makes. The mode slows each call a little; its sum is printed beside the
@@ -58,8 +58,7 @@ from pggbench.task import load_task
 from pggbench.train import resolve_config
 
 PRODUCTS = {torch.ops.aten.mm.default, torch.ops.aten.mm.out, torch.ops.aten.bmm.default,
-            torch.ops.aten.bmm.out, torch.ops.aten.baddbmm.default, torch.ops.aten.addmm.default,
-            torch.ops.mkldnn._linear_pointwise.default}  # the last: networks._linear in bf16
+            torch.ops.aten.bmm.out, torch.ops.aten.baddbmm.default, torch.ops.aten.addmm.default}
 
 
 class _Recorder(TorchDispatchMode):
@@ -129,8 +128,6 @@ def _like(value):
 
 def _flops(func, args) -> int:
     """2 * m * n * k of one product (times the batch for bmm / baddbmm)."""
-    if func == torch.ops.mkldnn._linear_pointwise.default:  # (input, weight (out, in), ...)
-        return 2 * args[0].shape[0] * args[0].shape[1] * args[1].shape[0]
     a, b = (args[0], args[1]) if func in (torch.ops.aten.mm.default, torch.ops.aten.mm.out,
                                            torch.ops.aten.bmm.default,
                                            torch.ops.aten.bmm.out) else (args[1], args[2])

@@ -60,27 +60,14 @@ def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     return grad
 
 
-# oneDNN's linear, bias and all in one call: what torch's own bf16 linear runs on the CPU
-# (where oneDNN does bf16), less a copy (below)
-_ONEDNN_BF16 = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-
-
 def _linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """h @ w.T + b for one network, or for stacked ones (a leading seeds dimension).
-
-    One bf16 network on a CPU with oneDNN's bf16 calls oneDNN's linear with its bias directly:
-    F.linear (addmm) first copies the bias, broadcast, into the output for oneDNN to add to,
-    and that pass over the output cost 3% of the unbatched update here. The bits are
-    F.linear's (tests/test_networks.py), but for a NaN's sign in a one-output layer on a
-    small batch, which torch runs outside oneDNN.
 
     A stacked layer is one batched matmul, which gives each seed an unbatched F.linear's bits,
     except for a single output (the critic's Q), which torch runs as a matrix-vector product,
     rounded differently: that layer goes seed by seed.
     """
     if w.dim() == 2:
-        if w.dtype == torch.bfloat16 and _ONEDNN_BF16 and w.device.type == "cpu":
-            return torch.ops.mkldnn._linear_pointwise(h, w, b, "none", [], "")
         return F.linear(h, w, b)
     if w.shape[1] == 1:
         return torch.stack([F.linear(hs, ws, bs) for hs, ws, bs in zip(h, w, b)])

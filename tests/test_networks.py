@@ -4,9 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-import torch.nn.functional as F
-
-from pggbench.networks import MLP, _linear, _relu_, _relu_backward
+from pggbench.networks import MLP, _relu_, _relu_backward
 
 SIZES = [9, 16, 16, 3]
 
@@ -171,29 +169,3 @@ def test_bf16_relu_backward_on_the_bits_equals_the_mask():
     aten = torch.ops.aten.threshold_backward(grad, output, 0)
     finite = ~values.isnan()
     assert torch.equal(got.view(torch.int16)[finite], aten.view(torch.int16)[finite])
-
-@pytest.mark.parametrize("batch", [1, 7, 256])
-def test_bf16_linear_has_f_linear_bits(batch):
-    """One bf16 network's layer (oneDNN's linear where the CPU has oneDNN's bf16) gives
-    F.linear's bits, over the paper networks' layer shapes, a transposed input, and inputs
-    holding a NaN and infinities. The one exception: a one-output layer on a small batch,
-    which torch runs outside oneDNN, writes its NaNs with the other sign (no bf16 layer of
-    the paper's networks has one output; the critic's last stays fp32)."""
-    generator = torch.Generator().manual_seed(batch)
-    for fan_in, fan_out in [(65, 256), (85, 256), (256, 256), (256, 20), (256, 1)]:
-        w = (torch.randn(fan_out, fan_in, generator=generator) / fan_in ** 0.5).bfloat16()
-        b = torch.randn(fan_out, generator=generator).bfloat16()
-        h = torch.randn(batch, fan_in, generator=generator).bfloat16()
-        h_t = torch.randn(fan_in, batch, generator=generator).bfloat16().t()
-        special = h.clone()
-        special[0, :3] = torch.tensor([float("nan"), float("inf"), -float("inf")])
-        for x in (h, h_t, special):
-            got, expected = _linear(x, w, b), F.linear(x, w, b)
-            assert got.dtype == torch.bfloat16 and got.shape == (batch, fan_out)
-            nan = expected.isnan()
-            assert torch.equal(got.isnan(), nan)
-            if fan_out > 1:
-                assert torch.equal(got.view(torch.int16), expected.view(torch.int16))
-            else:
-                assert torch.equal(got.view(torch.int16)[~nan], expected.view(torch.int16)[~nan])
-        assert _linear(special, w, b)[0].isnan().all()
