@@ -20,9 +20,10 @@ matmuls + adam in this arithmetic (networks.MLP says which layers run in bf16; A
 With --breakdown it then says where the two parts go:
   oneDNN    the bf16 products replayed with oneDNN's verbose log on: the time oneDNN itself
             reports executing them, against the replay's time through torch, the two taken in
-            turn. The difference is torch's side of each call (allocations, argument checks,
-            oneDNN's primitive lookup; for addmm and baddbmm a bias broadcast copied into the
-            output first), which every such call pays. fp32 products run in MKL and are not in it;
+            turn. The difference is torch's side of each call (allocations, oneDNN's memory
+            descriptors, attributes and scratchpad; for addmm and baddbmm a bias broadcast
+            copied into the output first), which every such call pays. fp32 products run in
+            MKL and are not in it;
   by op     the update timed op by op under a dispatch mode: each aten call's own time (its
             kernel and the dispatcher below Python), summed by op, and how many calls an
             update makes. The mode slows each call a little; its sum is printed beside the
