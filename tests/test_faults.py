@@ -243,6 +243,40 @@ def test_ctrl_c_at_any_moment_is_one_message_and_exit_130(tmp_path, tiny_task, d
         assert f"{CONSOLE_SCRIPT} run --resume {runs[0].parent}" in output
 
 
+# A Ctrl-C while pggbench.cli is imported, as pydantic-core met one in CI: the library catches
+# the KeyboardInterrupt and raises another error, with the interrupt in its text only.
+_CTRL_C_IN_AN_IMPORT = """
+import os, signal, sys, time
+class SwallowsTheInterrupt:
+    def find_spec(self, name, path=None, target=None):
+        if name == "pggbench.cli":
+            sys.meta_path.remove(self)
+            caught = False
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)
+            except KeyboardInterrupt:
+                caught = True
+            if caught:  # raised outside the handler: no __context__ says what it was
+                raise RuntimeError("SchemaError: KeyboardInterrupt")
+        return None
+sys.meta_path.insert(0, SwallowsTheInterrupt())
+sys.argv = ["pggbench", "--help"]
+from pggbench.__main__ import main
+main()
+"""
+
+
+def test_ctrl_c_inside_an_import_that_swallows_it_is_one_message_and_exit_130():
+    """The Ctrl-C waits for the imports to end, so no library's handling of it mid-import can
+    turn it into a traceback; the command then ends at once, before --help prints."""
+    done = subprocess.run([sys.executable, "-c", _CTRL_C_IN_AN_IMPORT], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip() == "interrupted before the command started: nothing was written"
+    assert done.stdout == ""
+
+
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
 def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
     """A Ctrl-C while a worker is still starting Python (before the pool's initializer) never
