@@ -270,11 +270,10 @@ main()
 def test_ctrl_c_inside_an_import_that_swallows_it_is_one_message_and_exit_130():
     """The Ctrl-C waits for the imports to end, so no library's handling of it mid-import can
     turn it into a traceback; the command then ends at once, before --help prints."""
-    done = subprocess.run([sys.executable, "-c", _CTRL_C_IN_AN_IMPORT], capture_output=True,
-                          text=True, timeout=120)
-    assert done.returncode == 130, done.stderr
-    assert done.stderr.strip() == "interrupted before the command started: nothing was written"
-    assert done.stdout == ""
+    process = start(command=[sys.executable, "-c", _CTRL_C_IN_AN_IMPORT])
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 130, output
+    assert output.strip() == "interrupted before the command started: nothing was written"
 
 
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc")
