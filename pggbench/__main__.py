@@ -16,12 +16,10 @@ import sys
 
 from pggbench import is_ctrl_c
 
-INTERRUPTED = "interrupted before the command started: nothing was written"
-
 
 def _import_app():
-    """pggbench.cli's app, imported with a Ctrl-C held until the imports end; None if one came
-    (a SIGINT ignored, as in a job started with nohup ... &, stays ignored)."""
+    """pggbench.cli's app, imported with a Ctrl-C held until the imports end and raised then,
+    outside them (a SIGINT ignored, as in a job started with nohup ... &, stays ignored)."""
     pressed: list[int] = []
     hold = signal.getsignal(signal.SIGINT) is signal.default_int_handler
     if hold:
@@ -31,22 +29,20 @@ def _import_app():
     finally:
         if hold:
             signal.signal(signal.SIGINT, signal.default_int_handler)
-    return None if pressed else app
+    if pressed:
+        raise KeyboardInterrupt
+    return app
 
 
 def main() -> None:
     try:
-        app = _import_app()
-        if app is None:
-            print(INTERRUPTED, file=sys.stderr)
-            raise SystemExit(130)
-        app()
+        _import_app()()
     except SystemExit:  # the command's own ending, a Ctrl-C's included
         raise
     except BaseException as err:
         if not is_ctrl_c(err):
             raise
-        print(INTERRUPTED, file=sys.stderr)
+        print("interrupted before the command started: nothing was written", file=sys.stderr)
         raise SystemExit(130) from None
 
 
