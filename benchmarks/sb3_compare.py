@@ -32,7 +32,7 @@ import gymnasium as gym
 import torch
 
 from pggbench.bench import interleaved, training_meter
-from pggbench.rundir import cpu_name, write_json
+from pggbench.rundir import cpu_generation, cpu_name, write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
 
@@ -92,8 +92,10 @@ def main() -> None:
     task = load_task("hand-egg-rotate-easy")
     figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
                      "seed_batch": args.seed_batch, "cpu": cpu_name(),
+                     "cpu_generation": cpu_generation(),
                      "torch_cpu": torch.backends.cpu.get_cpu_capability()}
-    print(f"machine: {figures['cpu']} ({figures['torch_cpu']} kernels)")
+    about = filter(None, (figures["cpu_generation"], f"{figures['torch_cpu']} kernels"))
+    print(f"machine: {figures['cpu']} ({', '.join(about)})")
     with ExitStack() as stack:
         meters: dict[str, Callable[[], float]] = {}
         for precision in args.precisions.split(","):

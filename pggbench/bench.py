@@ -29,7 +29,7 @@ from pggbench import checkpoint
 from pggbench.collector import collect
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Batch, Episode
-from pggbench.rundir import cpu_name
+from pggbench.rundir import cpu_generation, cpu_name
 from pggbench.task import Task, load_task
 from pggbench.ddpg import DDPG, SeedBatch
 from pggbench.train import Cell, Config, make_agent, resolve_config, run_cycle_together
@@ -426,7 +426,8 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
                             "precision", "env_threads", "torch_threads", "device")},
         "cpus": os.cpu_count(),
         # figures from another kind of CPU are other figures (README, Test: Machines)
-        "cpu": cpu_name(), "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+        "cpu": cpu_name(), "cpu_generation": cpu_generation(),
+        "torch_cpu": torch.backends.cpu.get_cpu_capability(),
         "physics_bound_steps_per_s": 1.0 / physics,
         "env_path_steps_per_s": 1.0 / env_path,
         "env_path_vs_physics": physics / env_path,
@@ -490,9 +491,11 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
     """(figure, value, against its bound or target) rows for the terminal. The targets are
     issue 18's, set for the hand task's paper preset."""
     target = result.get("update_target_ms")
+    # JSON files written before cpu_generation have none
+    about_the_cpu = ", ".join(filter(None, (result.get("cpu_generation"),
+                                            f"{result['torch_cpu']} kernels")))
     rows = [
-        ("machine", f"{result['cpu']} ({result['torch_cpu']} kernels), {result['cpus']} cores",
-         ""),
+        ("machine", f"{result['cpu']} ({about_the_cpu}), {result['cpus']} cores", ""),
         ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
         ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
          f"{result['env_path_vs_physics']:.0%} of physics"),

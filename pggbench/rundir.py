@@ -130,12 +130,8 @@ def versions() -> dict:
     return found
 
 
-def cpu_name() -> str:
-    """This machine's processor as its OS names it, vendor first ("AuthenticAMD AMD EPYC"):
-    /proc/cpuinfo on Linux, else platform.processor(). The same code and seed give other
-    floating-point numbers on another kind of CPU (BLAS, MKL and oneDNN choose their kernels,
-    and so their order of summation, by vendor, instruction set and cache sizes), so runs,
-    their segments and cells record it."""
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields in /proc/cpuinfo (Linux); {} where there is none."""
     fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as lines:
@@ -146,8 +142,30 @@ def cpu_name() -> str:
                 fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
+    return fields
+
+
+def cpu_name() -> str:
+    """This machine's processor as its OS names it, vendor first ("AuthenticAMD AMD EPYC"):
+    /proc/cpuinfo on Linux, else platform.processor(). The same code and seed give other
+    floating-point numbers on another kind of CPU (BLAS, MKL and oneDNN choose their kernels,
+    and so their order of summation, by vendor, instruction set and cache sizes), so runs,
+    their segments and cells record it."""
+    fields = _cpuinfo()
     name = " ".join(v for v in (fields.get("vendor_id"), fields.get("model name")) if v)
     return name or platform.processor() or platform.machine() or "unknown"
+
+
+def cpu_generation() -> str:
+    """The x86 CPU's family and model numbers ("family 25, model 17"), "" where the OS gives
+    none. A cloud VM's model name often leaves the generation out ("AMD EPYC" for a Zen 4
+    and a Zen 5 alike), and speed figures differ by generation (bf16's products ran 2x
+    slower on the Zen 4 than on the Zen 5: README, Performance), so `pggbench bench` records
+    it beside cpu_name(). Run records keep cpu_name() alone: the two gave the same numbers."""
+    fields = _cpuinfo()
+    if "cpu family" not in fields or "model" not in fields:
+        return ""
+    return f"family {fields['cpu family']}, model {fields['model']}"
 
 
 def host() -> dict:

@@ -32,6 +32,8 @@ def test_bench_writes_consistent_figures(tmp_path):
     if "vendor_id" in fields:  # x86: elsewhere cpu_name falls back to what platform says
         vendor, model = fields["vendor_id"], fields["model name"]
         assert figures["cpu"] == f"{vendor} {model}" and f"{vendor} {model}" in result.output
+        generation = f"family {fields['cpu family']}, model {fields['model']}"
+        assert figures["cpu_generation"] == generation and generation in result.output
     # the terminal table shows the file's figures
     printed = re.search(r"learner update .*?([0-9.]+) ms \(([0-9,]+)/s\)", result.output)
     assert printed, result.output

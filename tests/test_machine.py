@@ -14,13 +14,13 @@ from helpers import invoke
 
 from pggbench import checkpoint
 from pggbench.report.load import load_run
-from pggbench.rundir import cpu_name
+from pggbench.rundir import cpu_generation, cpu_name
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
 
 
-def lscpu_name() -> str:
-    """vendor and model name as lscpu (util-linux) reads them, not pggbench."""
+def lscpu() -> dict[str, str]:
+    """The CPU's fields as lscpu (util-linux) reads them, not pggbench."""
     if shutil.which("lscpu") is None:
         pytest.skip("no lscpu here to check the CPU's name against")
     if "vendor_id" not in Path("/proc/cpuinfo").read_text():
@@ -30,11 +30,22 @@ def lscpu_name() -> str:
                                env={"LC_ALL": "C"}).stdout.splitlines():
         key, _, value = line.partition(":")
         fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def lscpu_name() -> str:
+    """vendor and model name as lscpu reads them."""
+    fields = lscpu()
     return f"{fields['Vendor ID']} {fields['Model name']}"
 
 
 def test_cpu_name_is_the_vendor_and_model_lscpu_reads():
     assert cpu_name() == lscpu_name()
+
+
+def test_cpu_generation_is_the_family_and_model_numbers_lscpu_reads():
+    fields = lscpu()
+    assert cpu_generation() == f"family {fields['CPU family']}, model {fields['Model']}"
 
 
 def small(task, epochs):
