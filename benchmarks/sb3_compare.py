@@ -31,7 +31,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 
-from pggbench.bench import interleaved, training_meter
+from pggbench.bench import interleaved, machine_words, training_meter
 from pggbench.rundir import cpu_generation, cpu_name, write_json
 from pggbench.task import load_task
 from pggbench.train import resolve_config
@@ -94,8 +94,7 @@ def main() -> None:
                      "seed_batch": args.seed_batch, "cpu": cpu_name(),
                      "cpu_generation": cpu_generation(),
                      "torch_cpu": torch.backends.cpu.get_cpu_capability()}
-    about = filter(None, (figures["cpu_generation"], f"{figures['torch_cpu']} kernels"))
-    print(f"machine: {figures['cpu']} ({', '.join(about)})")
+    print(f"machine: {machine_words(figures)}")
     with ExitStack() as stack:
         meters: dict[str, Callable[[], float]] = {}
         for precision in args.precisions.split(","):

@@ -487,15 +487,20 @@ def write_bench(result: dict, out: Path) -> None:
     write_json(out, result)
 
 
+def machine_words(figures: dict) -> str:
+    """The CPU a figures file was measured on, as a table or a line prints it: its name, its
+    family and model numbers (absent from files written before cpu_generation) and torch's
+    kernel level."""
+    about = filter(None, (figures.get("cpu_generation"), f"{figures['torch_cpu']} kernels"))
+    return f"{figures['cpu']} ({', '.join(about)})"
+
+
 def describe(result: dict) -> list[tuple[str, str, str]]:
     """(figure, value, against its bound or target) rows for the terminal. The targets are
     issue 18's, set for the hand task's paper preset."""
     target = result.get("update_target_ms")
-    # JSON files written before cpu_generation have none
-    about_the_cpu = ", ".join(filter(None, (result.get("cpu_generation"),
-                                            f"{result['torch_cpu']} kernels")))
     rows = [
-        ("machine", f"{result['cpu']} ({about_the_cpu}), {result['cpus']} cores", ""),
+        ("machine", f"{machine_words(result)}, {result['cpus']} cores", ""),
         ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
         ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
          f"{result['env_path_vs_physics']:.0%} of physics"),
