@@ -428,6 +428,8 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         # figures from another kind of CPU are other figures (README, Test: Machines)
         "cpu": cpu_name(), "cpu_generation": cpu_generation(),
         "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+        "gpu": (torch.cuda.get_device_name(config.device) if config.device.startswith("cuda")
+                else None),
         "physics_bound_steps_per_s": 1.0 / physics,
         "env_path_steps_per_s": 1.0 / env_path,
         "env_path_vs_physics": physics / env_path,
@@ -500,7 +502,8 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
     issue 18's, set for the hand task's paper preset."""
     target = result.get("update_target_ms")
     rows = [
-        ("machine", f"{machine_words(result)}, {result['cpus']} cores", ""),
+        ("machine", f"{machine_words(result)}, {result['cpus']} cores"
+         + (f"; the learner on {result['gpu']}" if result.get("gpu") else ""), ""),
         ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
         ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
          f"{result['env_path_vs_physics']:.0%} of physics"),

@@ -269,11 +269,7 @@ def _both(first, second):
     return on_event
 
 
-def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
-    if workers is not None and workers < 1:
-        fail(f"--workers must be at least 1 (got {workers})")
-    if backend not in ("local", "ray"):
-        fail(f"unknown backend '{backend}'; valid backends: local, ray")
+def _check_device(device: str) -> None:
     if device not in ("cpu", "cuda") and not re.fullmatch(r"cuda:\d+", device):
         fail(f"unknown device '{device}'; valid devices: cpu, cuda, cuda:N")
     if device.startswith("cuda"):
@@ -281,6 +277,14 @@ def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
 
         if not torch.cuda.is_available():
             fail(f"--device {device} asked for, but torch sees no CUDA device; use --device cpu")
+
+
+def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
+    if workers is not None and workers < 1:
+        fail(f"--workers must be at least 1 (got {workers})")
+    if backend not in ("local", "ray"):
+        fail(f"unknown backend '{backend}'; valid backends: local, ray")
+    _check_device(device)
     if seeds is not None and seeds < 1:
         fail(f"--seeds must be at least 1 (got {seeds})")
     if epochs is not None and epochs < 1:
@@ -665,6 +669,8 @@ def bench(
         help="Preset whose update ratio and networks are measured.")] = "paper",
     precision: Annotated[str, typer.Option(help="Learner arithmetic: fp32 or bf16.")] = "fp32",
     env_threads: Annotated[int, typer.Option(help="Threads stepping the cell's envs.")] = 1,
+    device: Annotated[str, typer.Option(help="Torch device for the learner: cpu, cuda or "
+                                             "cuda:N.")] = "cpu",
     repeats: Annotated[int, typer.Option(help="Timed runs per figure; medians are shown.")] = 5,
     parallel: Annotated[bool, typer.Option(
         help="Also measure two cells in two processes against one (with --seed-batch, two "
@@ -689,9 +695,11 @@ def bench(
         fail(f"--env-threads must be at least 1 (got {env_threads})")
     if seed_batch is not None and seed_batch < 2:
         fail(f"--seed-batch must be at least 2 (got {seed_batch})")
+    _check_device(device)
     try:
         name = load_task(task).name
-        result = run_bench(task, preset, {"precision": precision, "env_threads": env_threads},
+        result = run_bench(task, preset, {"precision": precision, "env_threads": env_threads,
+                                          "device": device},
                            repeats, parallel, memory, seed_batch=seed_batch)
     except TaskError as err:
         fail(str(err))

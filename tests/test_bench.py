@@ -5,6 +5,8 @@ import re
 import tomllib
 from pathlib import Path
 
+import torch
+
 from pytest import approx
 
 from helpers import error_line, invoke
@@ -34,6 +36,7 @@ def test_bench_writes_consistent_figures(tmp_path):
         assert figures["cpu"] == f"{vendor} {model}" and f"{vendor} {model}" in result.output
         generation = f"family {fields['cpu family']}, model {fields['model']}"
         assert figures["cpu_generation"] == generation and generation in result.output
+    assert figures["config"]["device"] == "cpu" and figures["gpu"] is None  # --device's default
     # the terminal table shows the file's figures
     printed = re.search(r"learner update .*?([0-9.]+) ms \(([0-9,]+)/s\)", result.output)
     assert printed, result.output
@@ -91,6 +94,16 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
     assert result.exit_code == 2
     assert error_line(result) == "error: --seed-batch must be at least 2 (got 1)"
     assert not (tmp_path / "x.json").exists()
+    result = invoke("bench", "--device", "tpu", "--out", tmp_path / "x.json")
+    assert result.exit_code == 2
+    assert error_line(result) == "error: unknown device 'tpu'; valid devices: cpu, cuda, cuda:N"
+    assert not (tmp_path / "x.json").exists()
+    if not torch.cuda.is_available():
+        result = invoke("bench", "--device", "cuda", "--out", tmp_path / "x.json")
+        assert result.exit_code == 2
+        assert error_line(result) == ("error: --device cuda asked for, but torch sees no CUDA "
+                                      "device; use --device cpu")
+        assert not (tmp_path / "x.json").exists()
 
 
 def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
