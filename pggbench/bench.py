@@ -29,7 +29,7 @@ from pggbench import checkpoint
 from pggbench.collector import collect
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Batch, Episode
-from pggbench.rundir import cpu_generation, cpu_name
+from pggbench.rundir import cpu_generation, cpu_name, gpu_name
 from pggbench.task import Task, load_task
 from pggbench.ddpg import DDPG, SeedBatch
 from pggbench.train import Cell, Config, make_agent, resolve_config, run_cycle_together
@@ -428,8 +428,7 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         # figures from another kind of CPU are other figures (README, Test: Machines)
         "cpu": cpu_name(), "cpu_generation": cpu_generation(),
         "torch_cpu": torch.backends.cpu.get_cpu_capability(),
-        "gpu": (torch.cuda.get_device_name(config.device) if config.device.startswith("cuda")
-                else None),
+        "gpu": gpu_name(config.device),
         "physics_bound_steps_per_s": 1.0 / physics,
         "env_path_steps_per_s": 1.0 / env_path,
         "env_path_vs_physics": physics / env_path,

@@ -29,6 +29,7 @@ app = typer.Typer(
 # wide enough for a table when the output is a file or a pipe
 console = Console(soft_wrap=True, width=None if sys.stdout.isatty() else 160)
 PENDING_EXIT = 3  # check / suite: no rule fails, some wait for cells not finished
+DEVICE_HELP = "Torch device for the learner: cpu, cuda or cuda:N."  # run's and bench's
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
@@ -71,8 +72,7 @@ def run(
     pgg_allow_drops: Annotated[bool, typer.Option(
         "--pgg-allow-drops", help="Let PGG pick goals achieved with the object off the palm.")]
         = False,
-    device: Annotated[str, typer.Option(help="Torch device for the learner: cpu, cuda or "
-                                             "cuda:N.")] = "cpu",
+    device: Annotated[str, typer.Option(help=DEVICE_HELP)] = "cpu",
     precision: Annotated[str | None, typer.Option(
         help=f"The {settings.describe('precision')}; faster on CPUs with bf16 instructions "
              "(AMX, AVX512_BF16) and on GPUs.",
@@ -669,8 +669,7 @@ def bench(
         help="Preset whose update ratio and networks are measured.")] = "paper",
     precision: Annotated[str, typer.Option(help="Learner arithmetic: fp32 or bf16.")] = "fp32",
     env_threads: Annotated[int, typer.Option(help="Threads stepping the cell's envs.")] = 1,
-    device: Annotated[str, typer.Option(help="Torch device for the learner: cpu, cuda or "
-                                             "cuda:N.")] = "cpu",
+    device: Annotated[str, typer.Option(help=DEVICE_HELP)] = "cpu",
     repeats: Annotated[int, typer.Option(help="Timed runs per figure; medians are shown.")] = 5,
     parallel: Annotated[bool, typer.Option(
         help="Also measure two cells in two processes against one (with --seed-batch, two "

@@ -168,6 +168,16 @@ def cpu_generation() -> str:
     return f"family {fields['cpu family']}, model {fields['model']}"
 
 
+def gpu_name(device: str) -> str | None:
+    """The GPU a torch device string names ("cuda", "cuda:1"), None for the CPU: a cell's
+    trained_on and `pggbench bench`'s figures record it."""
+    if not device.startswith("cuda"):
+        return None
+    import torch
+
+    return torch.cuda.get_device_name(device)
+
+
 def host() -> dict:
     """run.json's and each segment's `host`: architecture, CPU count and CPU."""
     return {"machine": platform.machine(), "cpus": os.cpu_count(), "cpu": cpu_name()}

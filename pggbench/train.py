@@ -26,7 +26,7 @@ from pggbench.env import TaskEnv, original_target
 from pggbench.goals import GoalContext, Pursued
 from pggbench.methods import resolve
 from pggbench.replay import Batch, Episode, ReplayBuffer
-from pggbench.rundir import cpu_name, write_csv, write_json
+from pggbench.rundir import cpu_name, gpu_name, write_csv, write_json
 from pggbench.task import Task, TaskError
 
 # Evaluation simulates one episode where all of them are the same (Cell.evaluate); False runs
@@ -313,10 +313,8 @@ class Cell:
         """Add this machine to trained_on when the next epoch is the first computed on it:
         the same cell gives other floating-point numbers on another CPU or GPU, so a cell
         resumed elsewhere says from which epoch on."""
-        device = self.config.device
         here = {"cpu": cpu_name(), "torch_cpu": torch.backends.cpu.get_cpu_capability(),
-                "device": torch.cuda.get_device_name(device) if device.startswith("cuda")
-                else "cpu"}
+                "device": gpu_name(self.config.device) or "cpu"}
         last = self.trained_on[-1] if self.trained_on else None
         if self.epoch < self.config.epochs and (
                 last is None or {k: last.get(k) for k in here} != here):
