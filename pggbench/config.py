@@ -27,12 +27,18 @@ class Config:
     rollouts: int = Field(2, ge=1, description="episodes collected per cycle (parallel envs)")
     batches: int = Field(40, ge=0, description="learner updates per cycle")
     test_rollouts: int = Field(10, ge=1, description="evaluation episodes per epoch")
+    eval_before_training: bool = Field(
+        False, description="evaluate once before the first epoch too (epoch 0 in metrics.csv), "
+        "as the authors' loop does")
     hidden: list[int] = Field(default_factory=lambda: [256, 256, 256], min_length=1,
                               description="hidden layer widths of actor and critic")
     lr_actor: float = Field(1e-3, gt=0, description="Adam step size of the actor")
     lr_critic: float = Field(1e-3, gt=0, description="Adam step size of the critic")
     batch_size: int = Field(256, ge=1, description="transitions per update")
     buffer_size: int = Field(1_000_000, ge=1, description="transitions the replay buffer keeps")
+    buffer_replacement: Literal["oldest", "random"] = Field(
+        "oldest", description="which stored episode a new one replaces once the buffer is full: "
+        "the oldest (a ring, as baselines), or one at random (the authors' replay buffer)")
     polyak: float = Field(0.95, ge=0, le=1,
                           description="target <- polyak * target + (1 - polyak) * network")
     # baselines uses 1 - 1/T = 0.99 for T = 100; 0.98 looks about 50 steps ahead, half an episode.
@@ -108,12 +114,13 @@ def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Co
     if preset not in task.presets:
         raise TaskError(f"task {task.name} has no preset '{preset}'; "
                         f"valid presets: {', '.join(sorted(task.presets))}")
-    for key in task.learner:
-        if key not in FIELDS:
-            raise TaskError(f"task file {task.source}: field 'learner.{key}': unknown setting; "
-                            f"valid: {', '.join(sorted(FIELDS))}")
-    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
     preset_values = task.presets[preset].model_dump()
+    for table, keys in (("learner", task.learner), (f"presets.{preset}", preset_values)):
+        for key in keys:
+            if key not in FIELDS:
+                raise TaskError(f"task file {task.source}: field '{table}.{key}': unknown "
+                                f"setting; valid: {', '.join(sorted(FIELDS))}")
+    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
     try:
         return Config(**{**task.learner, **preset_values, **flags})
     except ValidationError as err:

@@ -32,6 +32,8 @@ class Step:
     achieved_goal: np.ndarray
     on_palm: bool
     env_goal: np.ndarray  # the goal the env itself sampled (used only by multi-goal tasks)
+    # after a real reset: the quaternion of the task's target.relative_to joint, if it names one
+    reference: np.ndarray | None = None
 
 
 class TaskEnv:
@@ -49,6 +51,7 @@ class TaskEnv:
                 raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
             self._drop_site = site_id
         self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
+        _turn_initial_state(self._env, task)
         self._start = _fixed_joints(self._env, task)  # [(qpos slice, dof slice, values)]
         self._start_state: np.ndarray | None = None  # the first reset's state, to restore
         self._stream_after_reset: dict | None = None  # load_state_dict's
@@ -124,11 +127,21 @@ class TaskEnv:
             mujoco.mj_forward(model, data)
             obs = self._env._get_obs()
         first = self._step_of(obs)
+        first.reference = self._reference()
         self._env_goal = first.env_goal  # the env samples its goal at reset only
         if self.task.single_goal and self.fixed_start:
             self._start_state = np.empty(mujoco.mj_stateSize(model, _STATE))
             mujoco.mj_getState(model, data, self._start_state, _STATE)
         return first
+
+    def _reference(self) -> np.ndarray | None:
+        """The quaternion the task's target turns, where it names a joint (target.relative_to):
+        that joint's after the env's reset, as the authors' _sample_goal reads target:joint."""
+        name = self.task.target.relative_to
+        if name is None:
+            return None
+        address = _free_joint_qpos(self._env.model, self.task, name, "target.relative_to")
+        return self._env.data.qpos[address + 3:address + 7].copy()
 
     def _observe(self) -> Step:
         if self._fast is not None:
@@ -167,10 +180,35 @@ class TaskEnv:
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # all that a step depends on
 
 
+def _free_joint_qpos(model, task: Task, name: str, field: str) -> int:
+    """qpos address of the free joint `name`; a ValueError of one line if it is none."""
+    joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if joint < 0 or model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_FREE:
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)
+                 if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+        raise ValueError(f"task {task.name}: {field} '{name}' is not a free joint of "
+                         f"{task.env.id}; its free joints: {', '.join(names)}")
+    return int(model.jnt_qposadr[joint])
+
+
+def _turn_initial_state(env, task: Task) -> None:
+    """The task's start.orientations, written into the env's initial state (the qpos its reset
+    starts from, before it lets the hand settle): what a body's euler or axisangle in the XML
+    does, without editing gymnasium-robotics' files."""
+    if task.start is None or not task.start.orientations:
+        return
+    if not hasattr(env, "initial_qpos"):
+        raise ValueError(f"task {task.name}: start.orientations needs a gymnasium-robotics "
+                         f"MuJoCo env with an initial state; {task.env.id} has none")
+    for name, orientation in task.start.orientations.items():
+        address = _free_joint_qpos(env.model, task, name, "start.orientations")
+        env.initial_qpos[address + 3:address + 7] = orientation.quaternion()
+
+
 def _fixed_joints(env, task: Task) -> list[tuple[slice, slice, np.ndarray]]:
     """The task's [start] as (qpos slice, qvel slice, values) of the env's model; a joint name
     not in the model, or values of the wrong size for the joint, is a ValueError of one line."""
-    if task.start is None:
+    if task.start is None or not task.start.joints:
         return []
     model = env.model
     sizes = {mujoco.mjtJoint.mjJNT_FREE: (7, 6), mujoco.mjtJoint.mjJNT_BALL: (4, 3),
@@ -199,8 +237,14 @@ def original_target(task: Task, initial: Step) -> np.ndarray | None:
         return None
     if spec.goal is not None:
         return np.asarray(spec.goal, dtype=np.float64)
-    # world-frame rotation of the initial orientation: q_target = q(axis, angle) * q_initial
-    target = multiply(about_axis(spec.axis, spec.angle), initial.achieved_goal)
+    # the initial orientation, or the joint's the task names (the authors' target:joint), turned
+    # about a world axis, q(axis, angle) * q, or about the body's own axis, q * q(axis, angle)
+    turned = initial.achieved_goal if spec.relative_to is None else initial.reference
+    if turned is None:
+        raise ValueError(f"task {task.name}: target.relative_to needs the joint's quaternion "
+                         "after a reset (TaskEnv.reset)")
+    turn = about_axis(spec.axis, spec.angle)
+    target = multiply(turn, turned) if spec.frame == "world" else multiply(turned, turn)
     return target / np.linalg.norm(target)
 
 

@@ -1,5 +1,6 @@
-"""Unit quaternions in MuJoCo's order (w, x, y, z): the rotation distance of the egg tasks, the
-targets they turn to, and the rotation matrices that draw them."""
+"""Unit quaternions in MuJoCo's order (w, x, y, z): the rotation distances of the egg tasks, the
+targets they turn to, the orientations MuJoCo's XML writes as euler or axisangle, and the
+rotation matrices that draw them."""
 
 from __future__ import annotations
 
@@ -19,6 +20,18 @@ def rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def env_rotation_distance(quat_a: np.ndarray, quat_b: np.ndarray) -> np.ndarray:
+    """gym's (and gymnasium-robotics', and the paper's authors') rotation distance: 2*arccos(w)
+    of q_a * conj(q_b), w clipped to [-1, 1], in [0, 2 pi]. Without abs() it tells q from -q:
+    a quaternion and its negation, one orientation, come out 2 pi apart. The w of
+    q_a * conj(q_b) is the dot product <q_a, q_b>."""
+    quat_a = np.asarray(quat_a, dtype=np.float64)
+    quat_b = np.asarray(quat_b, dtype=np.float64)
+    dot = np.sum(quat_a * quat_b, axis=-1)
+    dot /= np.linalg.norm(quat_a, axis=-1) * np.linalg.norm(quat_b, axis=-1)
+    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
 def in_hemisphere_of(quats: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Each quaternion as the one of q, -q (one rotation) with <q, reference> >= 0.
 
@@ -36,6 +49,15 @@ def about_axis(axis: tuple[float, float, float], angle: float) -> np.ndarray:
     axis_arr = np.asarray(axis, dtype=np.float64)
     axis_arr = axis_arr / np.linalg.norm(axis_arr)
     return np.concatenate([[np.cos(angle / 2.0)], np.sin(angle / 2.0) * axis_arr])
+
+
+def from_euler(euler: tuple[float, float, float]) -> np.ndarray:
+    """The orientation of MuJoCo's `euler="a b c"` (radians) under its default eulerseq "xyz":
+    rotations about the frame's own x, then its new y, then its new z, i.e. q_x(a) q_y(b) q_z(c)."""
+    turn = np.array([1.0, 0.0, 0.0, 0.0])
+    for axis, angle in zip(np.eye(3), euler):
+        turn = multiply(turn, about_axis(tuple(axis), float(angle)))
+    return turn
 
 
 def multiply(q: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from pggbench.quaternion import rotation_distance
+from pggbench.quaternion import env_rotation_distance, rotation_distance
 
 # The task files: inside the package after a wheel or sdist install (pyproject maps tasks/ to
 # pggbench/tasks), at the repository's top in a checkout (an editable install).
@@ -42,24 +42,29 @@ class GoalSpec(_Strict):
         description="orientation: the quaternion (w,x,y,z) part of a 7-d pose goal; "
         "position: the env's achieved_goal vector as it is"
     )
-    distance: Literal["rotation", "euclidean"]
+    distance: Literal["rotation", "env_rotation", "euclidean"] = Field(
+        description="rotation: the true angle between two orientations, in [0, pi] (q and -q "
+        "are one); env_rotation: gym's and the paper's authors' 2*arccos(w) of q_a*conj(q_b), "
+        "in [0, 2 pi], which puts q and -q 2 pi apart; euclidean: for positions")
     threshold: float = Field(gt=0, description="a goal is reached when the distance is below this")
     unit: str | None = Field(
         None, pattern=r"^\S{1,12}$",
         description="unit of the distance and the threshold as reports show it (m, rad); "
         "none: reports show bare numbers")
-    reward: Literal["sparse", "dense"] = Field(
+    reward: Literal["sparse", "dense", "negative_distance"] = Field(
         "sparse", description="sparse: 0 within the threshold, -1 elsewhere (the paper's); "
-        "dense: minus the distance, as a share of max_distance")
+        "dense: minus the distance, as a share of max_distance, at least -1; "
+        "negative_distance: minus the distance as it is (gym's and the authors' dense reward)")
     max_distance: float | None = Field(
         None, gt=0, description="dense rewards: the distance that earns -1 (and any farther); "
         "pi for rotations unless given, required for positions")
 
     @model_validator(mode="after")
     def _distance_fits_kind(self) -> GoalSpec:
-        wanted = {"orientation": "rotation", "position": "euclidean"}[self.kind]
-        if self.distance != wanted:
-            raise ValueError(f"a goal of kind '{self.kind}' needs distance '{wanted}'")
+        wanted = {"orientation": ("rotation", "env_rotation"), "position": ("euclidean",)}[self.kind]
+        if self.distance not in wanted:
+            raise ValueError(f"a goal of kind '{self.kind}' needs distance "
+                             + " or ".join(f"'{w}'" for w in wanted))
         if self.reward == "dense" and self.max_distance is None and self.kind == "position":
             raise ValueError("a dense reward on positions needs max_distance (in the goal's unit)")
         return self
@@ -82,6 +87,12 @@ class TargetSpec(_Strict):
     from_env: bool = Field(
         False, description="multi-goal: each episode pursues the goal the env samples at reset"
     )
+    relative_to: str | None = Field(
+        None, description="orientation targets: the free joint whose quaternion after the env's "
+        "reset is turned (the authors' target:joint); default: the object's initial orientation")
+    frame: Literal["world", "body"] = Field(
+        "world", description="orientation targets: axis in the world frame, q(axis, angle) * q, "
+        "or in the turned body's own frame, q * q(axis, angle) (the authors' quat_mul order)")
 
     @model_validator(mode="after")
     def _exactly_one(self) -> TargetSpec:
@@ -92,6 +103,8 @@ class TargetSpec(_Strict):
             raise ValueError("axis and angle go together")
         if self.axis is not None and float(np.linalg.norm(self.axis)) == 0.0:
             raise ValueError("axis must not be the zero vector")
+        if self.axis is None and (self.relative_to is not None or self.frame != "world"):
+            raise ValueError("relative_to and frame go with axis and angle")
         return self
 
 
@@ -102,19 +115,55 @@ class DropSpec(_Strict):
     min_height: float
 
 
+class Orientation(_Strict):
+    """A free joint's initial orientation, written as MuJoCo's XML writes a body's (radians):
+    exactly one of euler (default eulerseq "xyz") or axisangle (x, y, z, angle)."""
+
+    euler: tuple[float, float, float] | None = None
+    axisangle: tuple[float, float, float, float] | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Orientation:
+        if (self.euler is None) == (self.axisangle is None):
+            raise ValueError("give exactly one of euler = [a, b, c] or axisangle = [x, y, z, angle]")
+        if self.axisangle is not None and float(np.linalg.norm(self.axisangle[:3])) == 0.0:
+            raise ValueError("axisangle's axis must not be the zero vector")
+        return self
+
+    def quaternion(self) -> np.ndarray:
+        from pggbench.quaternion import about_axis, from_euler
+
+        if self.euler is not None:
+            return from_euler(self.euler)
+        x, y, z, angle = self.axisangle
+        return about_axis((x, y, z), angle)
+
+
 class StartSpec(_Strict):
-    """A fixed initial state, set after every reset of the env (for envs that draw their
-    object's start at random and take no option to fix it, e.g. FetchPush). Each entry sets one
-    joint's qpos by the model's joint name, with its velocity zeroed: 7 values (x, y, z, then the
-    quaternion w, x, y, z) for a free joint, 4 for a ball joint, 1 for a hinge or slide. Names
-    and sizes are checked against the env's model before a run writes anything."""
+    """A fixed initial state. `joints` are set after every reset of the env (for envs that draw
+    their object's start at random and take no option to fix it, e.g. FetchPush): each entry
+    sets one joint's qpos by the model's joint name, with its velocity zeroed: 7 values (x, y,
+    z, then the quaternion w, x, y, z) for a free joint, 4 for a ball joint, 1 for a hinge or
+    slide. `orientations` turn free joints in the env's initial state, before its reset lets the
+    hand settle (the authors' egg XML turns its bodies so). Names and sizes are checked against
+    the env's model before a run writes anything."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     joints: dict[str, tuple[float, ...]] = Field(
+        default_factory=dict,
         description='joint name -> qpos, e.g. "object0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0]')
+    orientations: dict[str, Orientation] = Field(
+        default_factory=dict,
+        description='free joint name -> its initial orientation before the reset, e.g. '
+        '"object:joint" = { euler = [-1, 1, 0] }')
 
 
-class Preset(_Strict):
+class Preset(BaseModel):
+    """A budget. Besides the five fields below, a preset may set any other setting of
+    pggbench/config.py (the authors' preset sets buffer_size, buffer_replacement and
+    eval_before_training); resolve_config checks their names and values."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
     epochs: int = Field(gt=0)
     cycles: int = Field(gt=0, description="cycles per epoch")
     rollouts: int = Field(gt=0, description="episodes collected per cycle (parallel envs)")
@@ -155,13 +204,18 @@ class Task(_Strict):
         """The task's distance between goals, vectorised over leading axes."""
         if self.goal.distance == "rotation":
             return rotation_distance(goal_a, goal_b)
+        if self.goal.distance == "env_rotation":
+            return env_rotation_distance(goal_a, goal_b)
         return np.linalg.norm(np.asarray(goal_a) - np.asarray(goal_b), axis=-1)
 
     def reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
         """The reward for reaching `achieved_goal` when pursuing `desired_goal` (float32).
         Sparse: 0 where the goal is reached, -1 elsewhere. Dense: -distance / max_distance,
-        at least -1. Either way in [-1, 0]; success is the threshold's in both."""
+        at least -1. Either way in [-1, 0]. negative_distance: -distance, unbounded below (the
+        learner's return clip still holds). Success is the threshold's in all three."""
         distance = self.distance(achieved_goal, desired_goal)
+        if self.goal.reward == "negative_distance":
+            return -distance.astype(np.float32)
         if self.goal.reward == "dense":
             return -np.minimum(distance / self.goal.reward_scale, 1.0).astype(np.float32)
         return (distance < self.goal.threshold).astype(np.float32) - 1.0

@@ -36,7 +36,8 @@ EVAL_SHORTCUT = True
 
 # Settings added after runs were written, each with the value that is what the code did before
 # the setting existed: a checkpoint without one reads as that (Cell.load_state_dict).
-SINCE_DEFAULTS = {"goal_sign": "achieved"}
+SINCE_DEFAULTS = {"goal_sign": "achieved", "buffer_replacement": "oldest",
+                  "eval_before_training": False}
 
 
 def goal_sign_problem(task: Task, config: Config) -> str | None:
