@@ -1,9 +1,9 @@
 """What simulating identical evaluation episodes once saves (pggbench.train.EVAL_SHORTCUT).
 
     .venv/bin/python benchmarks/eval_shortcut.py [--repeats 3] \
-        [--tasks fetch-reach-far,hand-egg-rotate-easy]
+        [--tasks fetch-reach-far,hand-egg-spin-z-easy]
 
-One epoch of fetch-reach-far (quick preset) and of hand-egg-rotate-easy (paper preset: 50
+One epoch of fetch-reach-far (quick preset) and of hand-egg-spin-z-easy (paper preset: 50
 cycles, 2,000 updates, 10 test episodes), each on a fresh seed-0 cell, with the shortcut off and
 on, interleaved (the order alternates each repeat, so a slow spell of a shared machine touches
 both). Prints the median wall time of the epoch and of its evaluation alone, and their ratios,
@@ -42,9 +42,9 @@ def one_epoch(task, preset: str, shortcut: bool) -> tuple[list[float], dict]:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--tasks", default="fetch-reach-far,hand-egg-rotate-easy")
+    parser.add_argument("--tasks", default="fetch-reach-far,hand-egg-spin-z-easy")
     args = parser.parse_args()
-    presets = {"fetch-reach-far": "quick", "hand-egg-rotate-easy": "paper"}
+    presets = {"fetch-reach-far": "quick", "hand-egg-spin-z-easy": "paper"}
     for name in args.tasks.split(","):
         task, preset = load_task(name), presets[name]
         times: dict[bool, list[list[float]]] = {False: [], True: []}

@@ -5,7 +5,7 @@ early in training), then prints how often the egg is off the palm, and the goal 
 with drops allowed and with drops excluded: its distance to the target and whether it was
 achieved off the palm.
 
-    python benchmarks/pgg_drops.py --task hand-egg-rotate-easy --episodes 200
+    python benchmarks/pgg_drops.py --task hand-egg-spin-z-easy --episodes 200
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pggbench.train import Config, make_agent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="hand-egg-rotate-easy")
+    parser.add_argument("--task", default="hand-egg-spin-z-easy")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--random-eps", type=float, default=Config.random_eps,

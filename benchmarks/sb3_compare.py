@@ -15,7 +15,7 @@ SB3's figure and pggbench's alike. Prints env steps/s of each and the ratio.
 
 Whole processes, imports and set-up included: `python benchmarks/sb3_compare.py --sb3-train
 10000` trains SB3 for one paper epoch's 10,000 env steps from scratch; time it against
-`pggbench run --task hand-egg-rotate-easy --methods her --seeds 1 --epochs 1 --quiet -y
+`pggbench run --task hand-egg-spin-z-easy --methods her --seeds 1 --epochs 1 --quiet -y
 --runs-dir DIR` (the same steps and updates, plus its evaluation and checkpoint) with any
 whole-command timer, e.g. hyperfine.
 """
@@ -44,7 +44,7 @@ def sb3_model():
 
     import pggbench.env  # noqa: F401 - registers gymnasium-robotics' envs quietly
 
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     env = gym.make(task.env.id, **task.env.kwargs)
     T = task.env.episode_length
     model = DDPG(
@@ -89,7 +89,7 @@ def main() -> None:
     if args.sb3_train:  # one training from scratch, untimed here
         sb3_model()[0].learn(total_timesteps=args.sb3_train)
         return
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
                      "seed_batch": args.seed_batch, "cpu": cpu_name(),
                      "cpu_generation": cpu_generation(),

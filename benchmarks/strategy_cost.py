@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/strategy_cost.py [--repeats 5]
 
-A paper-preset cell of hand-egg-rotate-easy (3x256 networks, 1e6 transitions) gets its buffer
+A paper-preset cell of hand-egg-spin-z-easy (3x256 networks, 1e6 transitions) gets its buffer
 filled with 10,000 synthetic episodes (random unit quaternions as achieved goals, so PGG's,
 HGG's and MEGA's arithmetic runs on a full buffer; what they choose is meaningless), then each
 strategy chooses the cycle's goals `repeats` times. Prints the median ms per cycle.
@@ -26,7 +26,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     config = resolve_config(task, "paper")
     cell = Cell(task, "her", 0, config)
     rng = np.random.default_rng(0)

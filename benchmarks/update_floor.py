@@ -236,7 +236,7 @@ def _print_breakdown(part: dict, med: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="hand-egg-rotate-easy")
+    parser.add_argument("--task", default="hand-egg-spin-z-easy")
     parser.add_argument("--precision", default="bf16", choices=["fp32", "bf16"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[5],
                         help="seed-batch sizes; 1 is the unbatched learner. Each size's "

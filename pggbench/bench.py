@@ -44,7 +44,7 @@ LEARNER_SHARE_TARGET = 0.40
 # The paper's Figure 3 (Kuang, Vogiatzis, Faria): both hand tasks x DDPG, DDPG+HER, DDPG+HER+PGG
 # x 5 seeds, each cell at its task file's paper preset (200 epochs of 50 cycles x 2 episodes of
 # 100 steps, 40 updates a cycle, 10 test episodes).
-FIGURE3_TASKS = ("hand-egg-rotate-easy", "hand-egg-rotate-hard")
+FIGURE3_TASKS = ("hand-egg-spin-z-easy", "hand-egg-spin-z-hard")
 FIGURE3_METHODS = ("ddpg", "her", "pgg")
 FIGURE3_SEEDS = 5
 FIGURE3_PRESET = "paper"

@@ -43,19 +43,20 @@ def save(cell, cell_dir: Path) -> None:
     replay/epoch_<k>.npz, the rest of the state to checkpoint.pt; both are renamed into place,
     and chunk files whose episodes have all left the buffer are removed once the checkpoint that
     no longer needs them is in place. A full hand buffer is 370 MB; an epoch's new episodes are
-    1% of that."""
+    1% of that (the authors' preset: 740 MB, and 10% an epoch)."""
     replay = cell_dir / REPLAY_DIR
     replay.mkdir(exist_ok=True)
     buffer = cell.buffer
     saved = cell.replay_chunks[-1][2] if cell.replay_chunks else 0
-    oldest = buffer.n_stored - buffer.capacity
-    saved = max(saved, oldest)  # an epoch may store more episodes than the buffer holds
+    saved = max(saved, buffer.oldest())  # an epoch may store more episodes than the buffer holds
     if buffer.n_stored > saved:
         name = f"epoch_{cell.epoch:05d}.npz"
         with replacing(replay / name) as tmp, open(tmp, "wb") as file:
             np.savez(file, **buffer.chunk(saved))
         cell.replay_chunks.append((name, saved, buffer.n_stored))
-    cell.replay_chunks = [c for c in cell.replay_chunks if c[2] > oldest]
+    # a chunk is kept while the buffer holds any of its episodes: a ring's oldest chunks go
+    # first; with random replacement a chunk goes once its last episode has been replaced
+    cell.replay_chunks = [c for c in cell.replay_chunks if buffer.holds_any(c[1], c[2])]
     data = io.BytesIO()  # serialised in memory, so a full disk is an OSError ("No space
     torch.save(cell.state_dict(FORMAT), data)  # left on device"), not torch's zip writer's
     with replacing(cell_dir / CHECKPOINT) as tmp, open(tmp, "wb") as file:

@@ -48,7 +48,7 @@ def _split(text: str) -> list[str]:
 def run(
     task: Annotated[str | None, typer.Option(
         help="Task name(s) from tasks/ or path(s) to task files, comma-separated.",
-        show_default="hand-egg-rotate-easy")] = None,
+        show_default="hand-egg-rotate-fixed-easy, the paper's Easy")] = None,
     methods: Annotated[str | None, typer.Option(
         help="Comma-separated methods (`pggbench methods` lists them with what they do): "
         "ddpg, her (DDPG+HER), pgg (DDPG+HER+PGG), pgg-noher, hgg, mega, or a plug-in's.",
@@ -57,8 +57,8 @@ def run(
         help="Number of seeds per method: seeds 0..N-1. With --resume: grow the run to N seeds.",
         show_default="5")] = None,
     preset: Annotated[str | None, typer.Option(
-        help="Budget preset from the task file (quick, paper, ...).", show_default="paper")]
-        = None,
+        help="Budget preset from the task file (quick, paper, authors, ...).",
+        show_default="authors where every task has it, else paper")] = None,
     epochs: Annotated[int | None, typer.Option(
         help="Override the preset's epochs. With --resume: extend every task of the run to N "
         "epochs (finished cells train on from their checkpoints).",
@@ -346,9 +346,8 @@ def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
         if (runs_dir / run_id).exists():
             fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
     try:
-        return grid.plan_run(_split(task or "hand-egg-rotate-easy"),
-                             _split(methods or "ddpg,her,pgg"), seeds or 5, preset or "paper",
-                             overrides)
+        return grid.plan_run(_split(task or grid.DEFAULT_TASK),
+                             _split(methods or "ddpg,her,pgg"), seeds or 5, preset, overrides)
     except (grid.PlanError, TaskError, MethodError) as err:
         fail(str(err))
 
@@ -664,7 +663,7 @@ def show(
 
 @app.command()
 def bench(
-    task: Annotated[str, typer.Option(help="Task name or task file.")] = "hand-egg-rotate-easy",
+    task: Annotated[str, typer.Option(help="Task name or task file.")] = "hand-egg-spin-z-easy",
     preset: Annotated[str, typer.Option(
         help="Preset whose update ratio and networks are measured.")] = "paper",
     precision: Annotated[str, typer.Option(help="Learner arithmetic: fp32 or bf16.")] = "fp32",

@@ -507,7 +507,16 @@ class PlanError(ValueError):
     task."""
 
 
-def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
+DEFAULT_TASK = "hand-egg-rotate-fixed-easy"  # the paper's Easy, as the authors' code has it
+
+
+def default_preset(tasks: list) -> str:
+    """The preset a run takes when none is named: the authors' budget where every task has
+    one (their tasks), else the reference epoch ('paper') every task file has."""
+    return "authors" if all("authors" in t.presets for t in tasks) else "paper"
+
+
+def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str | None,
              overrides: dict) -> tuple[GridPlan, dict[str, float | None]]:
     """Validate everything a new run needs before anything is written: the methods, the task
     files, every cell's config (config.Config's ranges) and each task's env, built and reset
@@ -531,6 +540,7 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str,
     tasks = [load_task(name) for name in task_names]
     if len({t.name for t in tasks}) != len(tasks):
         raise PlanError(f"--task lists a task twice: {','.join(task_names)}")
+    preset = preset or default_preset(tasks)
     configs = {t.name: resolve_config(t, preset, overrides) for t in tasks}
     for t in tasks:
         problem = goal_sign_problem(t, configs[t.name])

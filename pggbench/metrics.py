@@ -71,7 +71,8 @@ def epoch_row(task: Task, epoch: int, env_steps: int, updates: int, wall_time_s:
         "train_final_distance": mean_of("train_final_distance"),
         "train_drop_rate": mean_of("train_drop_rate"),
         # the goal the method's strategy chose in the epoch's last cycle (PGG, HGG, MEGA, ...)
-        "pursued_goal_distance": cycles[-1]["pursued_goal_distance"] if strategy else "",
+        "pursued_goal_distance": cycles[-1]["pursued_goal_distance"] if strategy and cycles
+        else "",
         "her_goal_distance": mean_of("her_goal_distance"),
         "critic_loss": mean_of("critic_loss"), "actor_loss": mean_of("actor_loss"),
         "mean_q": mean_of("mean_q"),

@@ -274,7 +274,7 @@ def _task_data(path: Path, seen: tuple[Path, ...] = ()) -> dict:
 
 def load_task(name_or_path: str | Path) -> Task:
     """A task by name (tasks/<name>.toml) or by path to a TOML file. A file may start from
-    another task (`extends = "hand-egg-rotate-easy"`) and give only what differs: its tables
+    another task (`extends = "hand-egg-spin-z-easy"`) and give only what differs: its tables
     are laid over that task's key by key."""
     path = _task_path(str(name_or_path))
     data = _task_data(path)

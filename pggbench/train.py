@@ -98,7 +98,7 @@ class Cell:
                          if self.method.strategy is not None else None)
         self.agent = make_agent(spec, config, self.target)
         self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
-                                   config.buffer_size, self.target)
+                                   config.buffer_size, self.target, config.buffer_replacement)
         self.exploration = Exploration(config.noise_eps, config.random_eps)
         self.threads = (ThreadPoolExecutor(config.env_threads, thread_name_prefix="env")
                         if config.env_threads > 1 else None)
@@ -161,7 +161,7 @@ class Cell:
     def store(self, episodes: list[Episode]) -> None:
         """Into the replay buffer; the normalisers see the new episodes' observations and the
         goals training will see for them (relabelled ones included), as baselines does."""
-        slots = np.array([self.buffer.add(episode) for episode in episodes])
+        slots = np.array([self.buffer.add(episode, self.rng) for episode in episodes])
         self.env_steps += self.T * len(episodes)
         clip = self.config.clip_obs
         observations = np.concatenate([e.observations for e in episodes])
@@ -217,6 +217,16 @@ class Cell:
                                 self.strategy is not None)
         self.metrics.append(row)
         return row
+
+    def evaluate_untrained(self) -> dict:
+        """Epoch 0: the evaluation before the first cycle, as the authors' loop makes it
+        (eval_before_training); its metrics row has no cycles, updates or env steps."""
+        started = time.perf_counter()
+        return self.end_epoch([], self.evaluate(), time.perf_counter() - started)
+
+    @property
+    def wants_untrained_evaluation(self) -> bool:
+        return self.config.eval_before_training and self.epoch == 0 and not self.metrics
 
     def evaluate(self) -> list[Episode]:
         """test_rollouts deterministic episodes pursuing the original target, in batches of
@@ -274,7 +284,10 @@ class Cell:
             "counters": (self.epoch, self.env_steps, self.updates, self.wall_time_s),
             "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
             "agent": self.agent.state_dict(),
-            "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks)},
+            "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks),
+                       # which episode each slot holds: a ring's follow from n_stored
+                       **({"stored_index": torch.from_numpy(self.buffer.stored_index.copy())}
+                          if self.buffer.replacement == "random" else {})},
             "rng": (self.rng.bit_generator.state, *self.process_rng),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
             "strategy": self.strategy.state_dict() if self.strategy is not None else {},
@@ -297,7 +310,9 @@ class Cell:
                          for k, v in row.items()} for row in self.metrics]
         self.agent.load_state_dict(state["agent"])
         self.replay_chunks = [tuple(c) for c in state["replay"]["chunks"]]
-        self.buffer.restore(replay_chunks, state["replay"]["n_stored"])
+        stored_index = state["replay"].get("stored_index")
+        self.buffer.restore(replay_chunks, state["replay"]["n_stored"],
+                            None if stored_index is None else stored_index.numpy())
         self.rng.bit_generator.state, python_state, torch_state = state["rng"]
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
@@ -372,6 +387,8 @@ def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir
     cell = Cell(task, method_name, seed, config)
     try:
         _open(cell, cell_dir)
+        if cell.wants_untrained_evaluation:
+            _close_epoch(cell, cell_dir, cell.evaluate_untrained(), on_epoch)
         while cell.epoch < config.epochs:
             _close_epoch(cell, cell_dir, cell.run_epoch(), on_epoch)
         if not keep_checkpoint:
@@ -465,6 +482,10 @@ def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
 def _train_together(cells: list[Cell], cell_dirs: list[Path], until: int,
                     on_epoch: Callable[[int, dict], None]) -> None:
     """Epochs of cells at one epoch, their updates batched, until they reach `until`."""
+    for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
+        if cell.wants_untrained_evaluation:
+            _close_epoch(cell, cell_dir, cell.evaluate_untrained(),
+                         lambda row, i=i: on_epoch(i, row))
     learner = SeedBatch([cell.agent for cell in cells])
     while cells[0].epoch < until:
         started = time.perf_counter()

@@ -72,7 +72,7 @@ def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: flo
 
 RUN_ID = "20260101-000000-abcdef"
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
-CELLS = [("hand-egg-rotate-easy", "pgg", 0), ("fetch-reach-far", "pgg", 0),
+CELLS = [("hand-egg-spin-z-easy", "pgg", 0), ("fetch-reach-far", "pgg", 0),
          ("fetch-reach-far", "her", 0)]
 
 

@@ -49,7 +49,7 @@ def test_bench_writes_consistent_figures(tmp_path):
     # this run's own rates: 2,000,000 training steps a cell at the end-to-end rate, plus the
     # measured evaluation each epoch; the cells one per core, whole, with no measured scaling
     # (--no-parallel) nothing taken off; the floor: the training steps at the physics bound
-    hand = tomllib.loads((TASKS / "hand-egg-rotate-easy.toml").read_text())
+    hand = tomllib.loads((TASKS / "hand-egg-spin-z-easy.toml").read_text())
     paper, T = hand["presets"]["paper"], hand["env"]["episode_length"]
     cells, at_once = 2 * 3 * 5, figures["cpus"]
     rounds = -(-cells // at_once)
@@ -109,7 +109,7 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
 def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
     from pggbench.bench import figure3_estimate, figure3_rows
 
-    measured = {"task": "hand-egg-rotate-easy", "preset": "paper", "training_steps_per_s": 250.0,
+    measured = {"task": "hand-egg-spin-z-easy", "preset": "paper", "training_steps_per_s": 250.0,
                 "evaluation_s": 0.5, "physics_bound_steps_per_s": 1500.0,
                 "two_cells_vs_one": 1.6}
     estimate = figure3_estimate(measured, cells_at_once=4)
@@ -117,7 +117,7 @@ def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
     assert estimate["estimate_s"] == approx(8 * 200 * (10_000 / 250 + 0.5) / 0.8)
     assert estimate["physics_floor_s"] == approx(8 * 2_000_000 / 1500)
     assert estimate["rate_is_figure3s"] and estimate["per_cell_scaling_measured"]
-    assert estimate["budgets"]["hand-egg-rotate-hard"]["env_steps_per_cell"] == 2_000_000
+    assert estimate["budgets"]["hand-egg-spin-z-hard"]["env_steps_per_cell"] == 2_000_000
     (_, value, against), _ = figure3_rows(estimate)
     assert value == "22.5 h" and "NOT" not in against and "0.80x" in against
     # seed-batched: the 6 (task, method) pairs' 5 seeds, one process each, on 4 slots: 2

@@ -73,5 +73,5 @@ def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
 def test_tasks_lists_every_task_with_initial_distance():
     result = invoke("tasks")
     assert result.exit_code == 0
-    assert "hand-egg-rotate-easy" in result.output and "1.571" in result.output
+    assert "hand-egg-spin-z-easy" in result.output and "1.571" in result.output
     assert "3.142" in result.output

@@ -11,7 +11,7 @@ from pggbench.task import load_task
 
 @pytest.fixture(scope="module")
 def easy():
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     env = TaskEnv(task, seed=0)
     yield task, env
     env.close()
@@ -30,8 +30,8 @@ def test_every_episode_starts_in_the_same_state(easy):
     np.testing.assert_allclose(again.observation, first.observation, atol=1e-6)
 
 
-@pytest.mark.parametrize("name, angle", [("hand-egg-rotate-easy", math.pi / 2),
-                                         ("hand-egg-rotate-hard", math.pi)])
+@pytest.mark.parametrize("name, angle", [("hand-egg-spin-z-easy", math.pi / 2),
+                                         ("hand-egg-spin-z-hard", math.pi)])
 def test_target_is_the_initial_orientation_turned_about_world_z(name, angle):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
@@ -67,7 +67,7 @@ def test_goal_dims(easy):
 
 
 def test_fast_hand_step_equals_gymnasium_robotics_step():
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     fast, reference = TaskEnv(task, seed=0), TaskEnv(task, seed=0)
     assert fast._fast is not None
     reference._fast = None  # the env's own public reset and step
@@ -147,8 +147,8 @@ def test_without_a_start_table_the_fetch_object_start_is_random():
     env.close()
 
 
-@pytest.mark.parametrize("name, angle", [("hand-block-rotate-easy", math.pi / 2),
-                                         ("hand-block-rotate-hard", math.pi)])
+@pytest.mark.parametrize("name, angle", [("hand-block-spin-z-easy", math.pi / 2),
+                                         ("hand-block-spin-z-hard", math.pi)])
 def test_block_tasks_turn_the_cube_about_world_z_from_one_start(name, angle):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
@@ -166,7 +166,7 @@ def test_block_tasks_turn_the_cube_about_world_z_from_one_start(name, angle):
     env.close()
 
 
-@pytest.mark.parametrize("name", ["hand-egg-rotate-easy", "fetch-reach-far", "fetch-push-fixed"])
+@pytest.mark.parametrize("name", ["hand-egg-spin-z-easy", "fetch-reach-far", "fetch-push-fixed"])
 def test_a_resumed_env_goes_on_with_the_random_stream_of_one_that_never_stopped(name):
     """Resets after the first restore its state and draw nothing from the env's stream, while a
     resumed env's first reset is the env's own: it gives its draws back, so the streams, and

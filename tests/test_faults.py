@@ -338,7 +338,7 @@ def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
     # the plan is wrapped at word boundaries: every word of it is whole on one line
     lines = [re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", line).strip() for line in output.splitlines()]
     plan = " ".join(line for line in lines if line)
-    for word in ("hand-egg-rotate-easy:", "calibration", "distance", "episodes"):
+    for word in ("hand-egg-spin-z-easy:", "calibration", "distance", "episodes"):
         assert word in plan.split(), plan
     assert max(len(line) for line in lines) <= 80
 
@@ -420,7 +420,7 @@ def test_a_wheel_install_finds_its_tasks_from_any_folder(tmp_path):
 def test_help_shows_every_default_and_flags_take_no_value():
     result = invoke("run", "--help")
     text = " ".join(result.output.split())
-    for shown in ("[default: (hand-egg-rotate-easy)]", "[default: (ddpg,her,pgg)]",
+    for shown in ("[default: (hand-egg-spin-z-easy)]", "[default: (ddpg,her,pgg)]",
                   "[default: (5)]", "[default: (paper)]", "[default: (fp32)]",
                   "[default: (0.98)]", "[default: (the number of cores)]",
                   "pip install 'pggbench[ray]'"):

@@ -14,7 +14,7 @@ def random_quaternions(rng, n):
 
 
 def rotation_buffer(rng, episodes=30):
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     T = task.env.episode_length
     target = random_quaternions(rng, 1)[0]
     buffer = ReplayBuffer(task, 5, 4, 2, size=episodes * T, target=target)
@@ -51,7 +51,7 @@ def test_normalized_metric_choice_is_the_brute_force_argmin():
 
 
 def test_before_any_data_the_target_is_pursued():
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     target = np.array([0.0, 0.0, 0.0, 1.0])
     buffer = ReplayBuffer(task, 5, 4, 2, size=1000, target=target)
     choice = choose_goal(buffer, target, "task", Normalizer(4), exclude_drops=True)

@@ -51,7 +51,7 @@ def xyzw_matrix(q):
 
 
 def test_hand_cell_recording_holds_the_cells_values(run_copy):
-    cell = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    cell = run_copy / "hand-egg-spin-z-easy/pgg/seed_0"
     out = write_cell_recording(cell)  # run.json found three folders up
     assert out == cell / "goals.rrd" and out.is_file()
     assert not list(cell.glob(".goals.rrd*"))  # no temporary file left behind
@@ -129,7 +129,7 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
 
     # the cell's properties
     props = rows_of(entities, "/__properties/cell", temporal=False)[0]
-    assert props["task"] == ["hand-egg-rotate-easy"] and props["method"] == ["pgg"]
+    assert props["task"] == ["hand-egg-spin-z-easy"] and props["method"] == ["pgg"]
     assert props["seed"] == [0] and props["run_id"] == [RUN_ID]
     assert props["git_commit"] == [COMMIT] and props["method_label"] == ["DDPG+HER+PGG"]
     # the layout is view's to add (a blueprint in every file leaks threads in rerun 0.41)
@@ -137,7 +137,7 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
 
 
 def test_recording_id_is_stable_per_cell_and_distinct_between_cells(run_copy):
-    hand = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    hand = run_copy / "hand-egg-spin-z-easy/pgg/seed_0"
     first = read_rrd(write_cell_recording(hand))[0].recording_id
     again = read_rrd(write_cell_recording(hand))[0].recording_id
     other = read_rrd(write_cell_recording(run_copy / "fetch-reach-far/pgg/seed_0"))[0]
@@ -181,7 +181,7 @@ def test_fetch_cells_record_positions(run_copy):
 def test_rewriting_every_epoch_leaves_no_threads_behind(run_copy):
     import psutil
 
-    cell = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    cell = run_copy / "hand-egg-spin-z-easy/pgg/seed_0"
     write_cell_recording(cell)
     threads = psutil.Process().num_threads()
     for _ in range(5):
@@ -214,7 +214,7 @@ def test_subsampling_keeps_every_kth_row_and_the_last():
 
 def test_long_cells_are_subsampled_consistently(run_copy, monkeypatch):
     monkeypatch.setattr(recording, "MAX_CYCLE_ROWS", 2)
-    cell = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    cell = run_copy / "hand-egg-spin-z-easy/pgg/seed_0"
     _, entities = read_rrd(write_cell_recording(cell))
     cycles = pd.read_csv(cell / "cycles.csv")
     kept = keep_every(len(cycles), 2)
@@ -265,10 +265,10 @@ def synthetic_cell(cell_dir: Path, template: Path, epochs: int, cycles: int, epi
 
 
 def test_a_paper_size_hand_cell_stays_under_20_mb(trained_run, tmp_path):
-    # the paper preset of hand-egg-rotate-easy: 200 epochs x 50 cycles, 10 evaluation episodes
+    # the paper preset of hand-egg-spin-z-easy: 200 epochs x 50 cycles, 10 evaluation episodes
     # of 100 steps
-    cell = tmp_path / "hand-egg-rotate-easy/pgg/seed_0"
-    synthetic_cell(cell, trained_run / "hand-egg-rotate-easy/pgg/seed_0", 200, 50, 10, 100)
+    cell = tmp_path / "hand-egg-spin-z-easy/pgg/seed_0"
+    synthetic_cell(cell, trained_run / "hand-egg-spin-z-easy/pgg/seed_0", 200, 50, 10, 100)
     started = time.perf_counter()
     out = write_cell_recording(cell)
     seconds = time.perf_counter() - started

@@ -105,3 +105,29 @@ def test_restore_refuses_missing_episodes():
         ReplayBuffer(task, 10, 3, 4, size=5 * T, target=np.zeros(3)).restore([late], 4)
     with pytest.raises(ValueError, match="not all in the buffer"):
         buffer.chunk(-1)
+
+
+def test_random_replacement_fills_in_order_then_replaces_uniformly_drawn_slots():
+    """The authors' _get_storage_idx: slots in order until full, then a slot drawn uniformly
+    for each new episode; chunks with each episode's number restore the buffer exactly."""
+    task = load_task("fetch-reach-far")
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(task, 10, 3, 4, size=4 * T, target=np.zeros(3), replacement="random")
+    assert [buffer.add(make_episode(i, rng)) for i in range(4)] == [0, 1, 2, 3]
+    draws = np.random.default_rng(9)
+    expected = np.random.default_rng(9).integers(4, size=2000)
+    slots = [buffer.add(make_episode(4 + i, rng), draws) for i in range(2000)]
+    assert slots == expected.tolist()
+    assert sorted(buffer.achieved_goals[:, 0, 0]) == sorted(buffer.stored_index.tolist())
+    counts = np.bincount(slots, minlength=4)
+    assert counts.min() > 420  # 500 each expected; a ring would be exactly 500, random is not
+    assert len(set(counts.tolist())) > 1
+    # each episode's number, and restore from the chunks of the episodes still held
+    chunks = [buffer.chunk(0)]
+    rebuilt = ReplayBuffer(task, 10, 3, 4, size=4 * T, target=np.zeros(3), replacement="random")
+    rebuilt.restore(chunks, buffer.n_stored, buffer.stored_index)
+    for name in ReplayBuffer.ARRAYS:
+        assert np.array_equal(getattr(rebuilt, name), getattr(buffer, name)), name
+    assert buffer.oldest() == int(buffer.stored_index.min())
+    with pytest.raises(ValueError, match="needs the cell's rng"):
+        buffer.add(make_episode(0, rng))

@@ -38,7 +38,7 @@ def assert_same_files(a, b):
         pd.testing.assert_frame_equal(read(a)[name], read(b)[name], check_exact=True)
 
 
-@pytest.mark.parametrize("task_name, method", [("hand-egg-rotate-easy", "pgg"),
+@pytest.mark.parametrize("task_name, method", [("hand-egg-spin-z-easy", "pgg"),
                                                ("fetch-reach-far", "her")])
 def test_a_seed_gives_its_unbatched_files_whatever_shares_its_batch(tmp_path, task_name, method):
     task, config = small_config(task_name)
@@ -56,7 +56,7 @@ def test_a_seed_gives_its_unbatched_files_whatever_shares_its_batch(tmp_path, ta
 
 
 def test_batched_and_unbatched_checkpoints_resume_each_other(tmp_path):
-    task, config = small_config("hand-egg-rotate-easy")
+    task, config = small_config("hand-egg-spin-z-easy")
     one = dataclasses.replace(config, epochs=1)
     train_cell(task, "her", 0, config, tmp_path / "straight", keep_checkpoint=False)
     # epoch 1 batched, epoch 2 unbatched

@@ -67,5 +67,5 @@ def test_the_paper_suite_file_is_valid():
     rules = load_rules(Path(__file__).resolve().parent.parent / "benchmarks" / "paper-fig3.toml")
     assert [r.id for r in rules.model.runs] == ["fig3-easy", "fig3-hard", "fig3-hard-signed"]
     claims = {(rule.task, rule.method) for _, rule in rules.rules()}
-    for task in ("hand-egg-rotate-easy", "hand-egg-rotate-hard"):
+    for task in ("hand-egg-spin-z-easy", "hand-egg-spin-z-hard"):
         assert {(task, "ddpg"), (task, "her"), (task, "pgg")} <= claims

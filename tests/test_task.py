@@ -9,25 +9,25 @@ from pggbench.task import TaskError, load_task, task_names
 
 
 def test_sparse_reward_uses_task_distance_and_threshold():
-    task = load_task("hand-egg-rotate-easy")
+    task = load_task("hand-egg-spin-z-easy")
     identity = np.array([1.0, 0, 0, 0])
     near, far = about_axis((0, 0, 1), 0.09), about_axis((0, 0, 1), 0.11)
     np.testing.assert_array_equal(task.reward(np.stack([near, far, -near]), identity), [0, -1, 0])
 
 
 def test_every_shipped_task_loads():
-    assert {"hand-egg-rotate-easy", "hand-egg-rotate-hard", "fetch-reach-far"} <= set(task_names())
+    assert {"hand-egg-spin-z-easy", "hand-egg-spin-z-hard", "fetch-reach-far"} <= set(task_names())
     for name in task_names():
         task = load_task(name)
         assert {"quick", "paper"} <= set(task.presets)
 
 
 def test_unknown_task_names_the_valid_ones():
-    with pytest.raises(TaskError, match="unknown task 'nope'.*hand-egg-rotate-easy"):
+    with pytest.raises(TaskError, match="unknown task 'nope'.*hand-egg-spin-z-easy"):
         load_task("nope")
 
 
-GOOD = Path(__file__).resolve().parent.parent / "tasks" / "hand-egg-rotate-easy.toml"
+GOOD = Path(__file__).resolve().parent.parent / "tasks" / "hand-egg-spin-z-easy.toml"
 
 
 @pytest.mark.parametrize("edit, field", [
@@ -53,7 +53,7 @@ def test_invalid_toml_is_named(tmp_path):
 
 
 def test_dense_reward_is_minus_the_distance_as_a_share_of_pi():
-    task = load_task("hand-egg-rotate-easy-dense")
+    task = load_task("hand-egg-spin-z-easy-dense")
     assert task.goal.reward == "dense"
     identity = np.array([1.0, 0, 0, 0])
     angles = np.array([0.0, 0.05, 0.5, 2.0, 3.0])
@@ -62,7 +62,7 @@ def test_dense_reward_is_minus_the_distance_as_a_share_of_pi():
     np.testing.assert_allclose(task.reward(turned, identity), -angles / np.pi, atol=1e-6)
     assert task.reward(turned, identity).dtype == np.float32
     # success stays the sparse task's threshold: the dense twin differs in its reward alone
-    sparse = load_task("hand-egg-rotate-easy")
+    sparse = load_task("hand-egg-spin-z-easy")
     assert task.goal.threshold == sparse.goal.threshold
     assert task.model_dump(exclude={"name", "description", "goal", "source"}) == \
         sparse.model_dump(exclude={"name", "description", "goal", "source"})
@@ -82,9 +82,9 @@ def test_dense_reward_on_positions_is_capped_at_max_distance(tmp_path):
 
 def test_a_task_extends_another_and_changes_only_what_it_gives(tmp_path):
     mine = tmp_path / "mine.toml"
-    mine.write_text('name = "mine"\nextends = "hand-egg-rotate-easy"\ndescription = "x"\n'
+    mine.write_text('name = "mine"\nextends = "hand-egg-spin-z-easy"\ndescription = "x"\n'
                     '[goal]\nthreshold = 0.2\n[presets.quick]\nepochs = 7\n')
-    task, base = load_task(mine), load_task("hand-egg-rotate-easy")
+    task, base = load_task(mine), load_task("hand-egg-spin-z-easy")
     assert (task.name, task.goal.threshold, task.presets["quick"].epochs) == ("mine", 0.2, 7)
     # tables merge key by key: the rest of goal and of presets.quick is the base's
     assert task.goal.unit == "rad" and task.presets["quick"].cycles == base.presets["quick"].cycles

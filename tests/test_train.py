@@ -140,7 +140,7 @@ def count_env_steps(monkeypatch) -> list[int]:
 
 
 @pytest.mark.parametrize("kernels", ["this machine's", "rows alike"])
-@pytest.mark.parametrize("task_name", ["fetch-reach-far", "hand-egg-rotate-easy"])
+@pytest.mark.parametrize("task_name", ["fetch-reach-far", "hand-egg-spin-z-easy"])
 def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path, monkeypatch,
                                                                        task_name, kernels):
     """Both tasks start every episode in one state: with the shortcut, evaluation simulates
@@ -256,3 +256,54 @@ def test_goal_sign_target_is_for_an_orientation_goal_with_a_target_and_old_check
     finally:
         cell.close()
     assert Config().goal_sign == "achieved"
+
+
+def test_random_replacement_resumes_to_the_same_files_and_keeps_only_held_chunks(tmp_path):
+    """The authors' buffer (a random slot once full) checkpointed per epoch: a cell stopped
+    after epoch 2 and resumed ends with the files of one that never stopped, and replay/ keeps
+    a chunk exactly while the buffer holds one of its episodes."""
+    task = load_task("fetch-reach-far")
+    T = task.env.episode_length
+    small = {"buffer_size": 6 * T, "rollouts": 2, "buffer_replacement": "random",
+             "eval_before_training": True}  # 4 episodes an epoch, 6 slots
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=5, **small), cell_dir=tmp_path / "a")
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=2, **small), cell_dir=tmp_path / "b")
+    train_cell(task, "pgg", seed=5, config=tiny(task, epochs=5, **small), cell_dir=tmp_path / "b")
+    for name in ("eval_episodes.csv", "cycles.csv", "eval_paths.csv"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    cell = Cell(task, "pgg", 5, tiny(task, epochs=5, **small))
+    try:
+        from pggbench import checkpoint
+
+        checkpoint.load(cell, tmp_path / "a")
+        held = cell.buffer.stored_index
+        # 20 episodes stored in 6 slots: the first 6 fill them in order, later ones land at
+        # random, so some old episodes outlive newer ones (a ring would hold 14-19 only)
+        assert cell.buffer.n_stored == 20 and sorted(held) != list(range(14, 20))
+        assert len(set(held.tolist())) == 6 and held.max() == 19
+        # each epoch's chunk holds its 4 episodes (epoch 1: 0-3, ...); kept where one is held
+        wanted = {f"epoch_{e:05d}.npz" for e in range(1, 6)
+                  if any(4 * (e - 1) <= s < 4 * e for s in held)}
+        for name in "ab":
+            assert {p.name for p in (tmp_path / name / "replay").iterdir()} == wanted
+    finally:
+        cell.close()
+
+
+def test_the_evaluation_before_training_is_epoch_zero(tmp_path):
+    task = load_task("fetch-reach-far")
+    train_cell(task, "her", seed=3, config=tiny(task, eval_before_training=True),
+               cell_dir=tmp_path / "a")
+    train_cell(task, "her", seed=3, config=tiny(task), cell_dir=tmp_path / "b")
+    a, b = (pd.read_csv(tmp_path / n / "metrics.csv") for n in "ab")
+    assert a["epoch"].tolist() == [0, 1, 2] and b["epoch"].tolist() == [1, 2]
+    untrained = a.iloc[0]
+    assert untrained["env_steps"] == 0 and untrained["updates"] == 0
+    # the untrained actor's episodes, 3 of them: the same policy as the cell's before training
+    # draws nothing from the cell's generators, so epochs 1 and 2 are the other cell's
+    episodes = pd.read_csv(tmp_path / "a" / "eval_episodes.csv")
+    assert (episodes["epoch"] == 0).sum() == 3
+    assert untrained["final_distance"] == pytest.approx(
+        episodes.loc[episodes["epoch"] == 0, "final_distance"].mean())
+    pd.testing.assert_frame_equal(a.iloc[1:].drop(columns=CLOCK_COLUMNS).reset_index(drop=True),
+                                  b.drop(columns=CLOCK_COLUMNS))

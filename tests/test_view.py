@@ -114,7 +114,7 @@ def test_view_never_writes_inside_the_run_folder(run_copy, tmp_path, no_display,
     scratch.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where view records stale cells
     # one cell with a current goals.rrd, one whose goals.rrd is stale, the others without one
-    hand = run_copy / "hand-egg-rotate-easy/pgg/seed_0"
+    hand = run_copy / "hand-egg-spin-z-easy/pgg/seed_0"
     write_cell_recording(hand)
     fetch = run_copy / "fetch-reach-far/pgg/seed_0"
     write_cell_recording(fetch)
@@ -206,10 +206,10 @@ def test_a_corrupt_run_beside_does_not_stop_view(run_copy, tmp_path, no_display)
     ([RUN_ID, "--method", "sac"], "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher"),
     ([RUN_ID, "--method", "pgg-noher"],
      f"no cell of run '{RUN_ID}' has --method pgg-noher; valid: her, pgg"),
-    ([RUN_ID, "--task", "hand-egg-rotate-hard"],
-     f"no cell of run '{RUN_ID}' has --task hand-egg-rotate-hard; valid: fetch-reach-far, "
-     "hand-egg-rotate-easy"),
-    ([RUN_ID, "--task", "hand-egg-rotate-easy", "--method", "her"],
+    ([RUN_ID, "--task", "hand-egg-spin-z-hard"],
+     f"no cell of run '{RUN_ID}' has --task hand-egg-spin-z-hard; valid: fetch-reach-far, "
+     "hand-egg-spin-z-easy"),
+    ([RUN_ID, "--task", "hand-egg-spin-z-easy", "--method", "her"],
      f"no cell of run '{RUN_ID}' has --method her; valid: pgg"),
     ([RUN_ID, "--seed", "3"], f"no cell of run '{RUN_ID}' has --seed 3; valid: 0"),
     ([RUN_ID, "--save", "out.txt"], "--save must name a .rrd file"),

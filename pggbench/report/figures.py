@@ -75,11 +75,23 @@ def _n_label(series: str, n: pd.Series) -> str:
     return f"{series} (n={low}-{high}; o: fewer seeds)"
 
 
-def _epoch_axis(ax, frame: pd.DataFrame) -> None:
-    """A top axis in epochs, where every series of the panel has the same env steps per epoch."""
+def _x_axis(data: Dataset, task: str, in_task: pd.DataFrame) -> tuple[pd.DataFrame, str, str]:
+    """The task's curves with the column its figures draw against, that column and its label:
+    episodes for a task trained in the authors' loop (their plots count episodes), else env
+    steps."""
+    length = data.episode_length(task)
+    if length is None:
+        return in_task, "env_steps", "env steps"
+    return in_task.assign(episodes=in_task["env_steps"] / length), "episodes", "episodes"
+
+
+def _epoch_axis(ax, frame: pd.DataFrame, x: str = "env_steps") -> None:
+    """A top axis in epochs, where every series of the panel has the same x per epoch (the
+    evaluation before training, epoch 0, aside)."""
     from matplotlib.ticker import MaxNLocator
 
-    per_epoch = frame["env_steps"] / frame["epoch"]
+    frame = frame[frame["epoch"] > 0]
+    per_epoch = frame[x] / frame["epoch"]
     if len(per_epoch) and np.allclose(per_epoch, per_epoch.iloc[0]):
         steps = float(per_epoch.iloc[0])
         top = ax.secondary_xaxis("top", functions=(lambda s: s / steps, lambda e: e * steps))
@@ -136,16 +148,17 @@ def figure_distance(data: Dataset, curves: pd.DataFrame, alone: bool = False):
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
         unit = data.unit(task)
-        _series_curves(ax, data, task, in_task, styles, "env_steps", "final_distance")
+        in_task, x, x_label = _x_axis(data, task, in_task)
+        _series_curves(ax, data, task, in_task, styles, x, "final_distance")
         _threshold_lines(ax, data.thresholds(task), unit)
         ax.set_title(task)
         ax.set_ylabel(_with_unit("final distance to target", unit) + ", mean ± std")
         ax.set_ylim(bottom=0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
-        ax.set_xlabel("env steps")
+        ax.set_xlabel(x_label)
         ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-        _epoch_axis(ax, in_task)
+        _epoch_axis(ax, in_task, x)
     return figure
 
 
@@ -163,14 +176,15 @@ def figure_success(data: Dataset, curves: pd.DataFrame):
     figure, axes = _panels(len(data.tasks))
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
+        in_task, x, x_label = _x_axis(data, task, in_task)
         # no band: a seed's success rate is mostly 0 or 1, the std says little more
-        _series_curves(ax, data, task, in_task, styles, "env_steps", "success_rate", band=False)
+        _series_curves(ax, data, task, in_task, styles, x, "success_rate", band=False)
         ax.set_title(task)
         ax.set_ylabel("success rate, mean over seeds")
         ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("env steps")
+        ax.set_xlabel(x_label)
         ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-        _epoch_axis(ax, in_task)
+        _epoch_axis(ax, in_task, x)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
     return figure

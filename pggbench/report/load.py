@@ -87,6 +87,14 @@ class Dataset:
         units = [u for u in self.cells.loc[self.cells["task"] == task, "unit"] if u]
         return units[0] if units else ""
 
+    def episode_length(self, task: str) -> float | None:
+        """Where every cell of the task ran the authors' loop (eval_before_training), its
+        episode length: the task's figures then count episodes, as the authors' plots do."""
+        lengths = self.cells.loc[self.cells["task"] == task, "episodes_axis"]
+        if "episodes_axis" not in self.cells or not len(lengths) or lengths.isna().any():
+            return None
+        return float(lengths.iloc[0]) if lengths.nunique() == 1 else None
+
     def distance_label(self, task: str) -> str:
         """'final distance (euclidean)': the task's distance, as its cells name it."""
         names = self.cells.loc[self.cells["task"] == task, "distance"]
@@ -263,6 +271,17 @@ def _threshold(cell_config: dict | None, spec: object) -> float | None:
     return None
 
 
+def _episodes_axis(cell_config: dict | None) -> float:
+    """The cell's episode length where its loop is the authors' (eval_before_training: their
+    figures count episodes), else NaN: its figures count env steps."""
+    try:
+        if cell_config["config"].get("eval_before_training") is True:  # type: ignore[index]
+            return float(cell_config["task_spec"]["env"]["episode_length"])  # type: ignore[index]
+    except (TypeError, KeyError, AttributeError, ValueError):
+        pass
+    return float("nan")
+
+
 def _distance_name(cell_config: dict | None, spec: object) -> str:
     for source in (cell_config.get("task_spec") if cell_config else None, spec):
         try:
@@ -367,7 +386,8 @@ def load_run(run_dir: Path) -> Run:
                               "task_spec.goal.threshold, so 'learned' cannot be judged")
         label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
         keys = {"run": run_id, "task": task, "method": method, "label": label, "seed": seed}
-        epochs = 0 if metrics is None else len(metrics)
+        # the last epoch, not the row count: eval_before_training adds an epoch 0
+        epochs = 0 if metrics is None or not len(metrics) else int(metrics["epoch"].max())
         # an entry is written when a cell opens, before its epoch runs: one for an epoch that
         # never finished (a resume stopped in its first epoch) is no machine the cell used
         stretches = [s for s in machines(cell_config) if s[0] <= epochs]
@@ -376,6 +396,7 @@ def load_run(run_dir: Path) -> Run:
         cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
                       "distance": _distance_name(cell_config, specs.get(task)),
                       "unit": _unit(cell_config, specs.get(task)),
+                      "episodes_axis": _episodes_axis(cell_config),
                       "folder": str(cell["folder"]), "error": str(cell.get("error") or ""),
                       "trained_on": "; ".join(label for _, label in stretches)})
         if epochs:

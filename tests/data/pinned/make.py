@@ -14,7 +14,7 @@ from pggbench.train import resolve_config, train_cell
 
 HERE = Path(__file__).resolve().parent
 CELLS = [("fetch-reach-far", "pgg"), ("fetch-reach-far", "her"),
-         ("hand-egg-rotate-easy", "pgg"), ("hand-egg-rotate-easy", "ddpg")]
+         ("hand-egg-spin-z-easy", "pgg"), ("hand-egg-spin-z-easy", "ddpg")]
 FILES = ("metrics.csv", "cycles.csv", "eval_episodes.csv")
 
 
