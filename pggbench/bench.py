@@ -41,13 +41,14 @@ SEED_BATCH_UPDATE_TARGET_MS = {"bf16": 2.5}  # a seed's share of a seed-batched 
 TRAINING_TARGET_STEPS_PER_S = 600.0
 LEARNER_SHARE_TARGET = 0.40
 
-# The paper's Figure 3 (Kuang, Vogiatzis, Faria): both hand tasks x DDPG, DDPG+HER, DDPG+HER+PGG
-# x 5 seeds, each cell at its task file's paper preset (200 epochs of 50 cycles x 2 episodes of
-# 100 steps, 40 updates a cycle, 10 test episodes).
-FIGURE3_TASKS = ("hand-egg-spin-z-easy", "hand-egg-spin-z-hard")
+# The paper's Figure 3 (Kuang, Vogiatzis, Faria) on the authors' tasks: both egg tasks x DDPG,
+# DDPG+HER, DDPG+HER+PGG x 5 seeds, each cell at the authors' preset (14 epochs of 50 cycles x
+# 40 episodes of 100 steps, 40 updates a cycle, 100 test episodes, and the evaluation before
+# training; inferred from their code, docs/tasks.md).
+FIGURE3_TASKS = ("hand-egg-rotate-fixed-easy", "hand-egg-rotate-fixed-hard")
 FIGURE3_METHODS = ("ddpg", "her", "pgg")
 FIGURE3_SEEDS = 5
-FIGURE3_PRESET = "paper"
+FIGURE3_PRESET = "authors"
 
 
 def _median_of(repeats: int, measure) -> float:
@@ -370,8 +371,11 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
         # a seed batch's cells train side by side at `rate` each, then evaluate one by one
         epoch_s = (budget.cycles * budget.rollouts * task.env.episode_length / rate
                    + per_job * result["evaluation_s"])
+        # the authors' loop evaluates once more, before training
+        before_s = (per_job * result["evaluation_s"]
+                    if budget.model_dump().get("eval_before_training") else 0.0)
         for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS // per_job):
-            cell_s.append(budget.epochs * epoch_s / efficiency)
+            cell_s.append((budget.epochs * epoch_s + before_s) / efficiency)
         for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS):
             floor_s.append(steps / result["physics_bound_steps_per_s"])
     return {

@@ -26,7 +26,7 @@ import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pandas as pd
@@ -136,6 +136,9 @@ class Relative(_Rule):
     beats: str = Field(description="method B, which method (A) must beat")
     margin: float = Field(0.0, ge=0, description="A's statistic must be better than B's by at "
                           "least this, in the metric's unit")
+    significant: bool = Field(False, description="also require the 95% bootstrap interval of "
+                              "the difference to lie above 0 (a claim of 'significantly' "
+                              "better or faster)")
 
     @model_validator(mode="after")
     def _two_methods(self) -> Relative:
@@ -167,9 +170,13 @@ class Relative(_Rule):
                   + _seeds_note(current, self.method) + _seeds_note(other, self.beats))
         difference = f"{self.method} - {self.beats}" if higher else \
             f"{self.beats} - {self.method}"
-        # NaN (neither ever learned) fails
-        return Verdict(gain, low, high, f"{difference} >= {self.margin:g}",
-                       gain >= self.margin, detail, min(len(current.seeds), len(other.seeds)))
+        bound = f"{difference} >= {self.margin:g}"
+        ok = gain >= self.margin  # NaN (neither ever learned) fails
+        if self.significant:
+            bound += ", its 95% CI above 0"
+            ok = ok and low > 0  # a CI of NaN (fewer than 2 seeds a side) fails too
+        return Verdict(gain, low, high, bound, bool(ok), detail,
+                       min(len(current.seeds), len(other.seeds)))
 
 
 class Baseline(_Rule):
@@ -242,6 +249,10 @@ class Rules(BaseModel):
     task: str | None = Field(None, description="the task of every rule that names none")
     runs: list[SuiteRun] = Field([], description="the runs of a suite: what `pggbench suite` "
                                  "runs or resumes before it checks these rules")
+    pin: dict[str, Any] = Field({}, description="settings (pggbench/config.py's names) every "
+                                "checked cell must have been trained with, e.g. what defines a "
+                                "method (pgg_distance, pgg_exclude_drops, goal_sign): a run made "
+                                "with other values is refused, not judged")
     absolute: list[Absolute] = []
     relative: list[Relative] = []
     baseline: list[Baseline] = []
@@ -498,6 +509,31 @@ def _waits_on(run: report.Run, rule: _Rule, budget: int | None) -> str | None:
     return f"run {runs} is not finished: waits for {', '.join(parts)} {target}"
 
 
+def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
+    """The first cell of run trained with a setting other than the rules file pins (one line),
+    or None. A cell whose config.json predates a setting had its default."""
+    from pggbench import config as settings
+
+    if not rules.model.pin:
+        return None
+    unknown = [key for key in rules.model.pin if key not in settings.FIELDS]
+    if unknown:
+        return (f"rules file {rules.source}: pin.{unknown[0]}: unknown setting; valid: "
+                f"{', '.join(sorted(settings.FIELDS))}")
+    for cell in run.cells.itertuples():
+        # merged runs (a suite's) are siblings in one runs folder
+        base = run.path if cell.run == run.id else run.path.parent / str(cell.run)
+        recorded = report.read_json(base / str(cell.folder) / "config.json") or {}
+        trained = recorded.get("config") if isinstance(recorded.get("config"), dict) else {}
+        for key, wanted in rules.model.pin.items():
+            value = trained.get(key, settings.default(key))
+            if value != wanted:
+                return (f"run {cell.run}: {cell.task} {cell.method} seed {cell.seed} was "
+                        f"trained with {key} = {value!r}, but rules file {rules.source} pins "
+                        f"{key} = {wanted!r}: a run made with other settings is not judged")
+    return None
+
+
 def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = None,
              reps: int = DEFAULT_REPS, budgets: dict[str, int] | None = None,
              partial: bool = False) -> list[Result]:
@@ -512,6 +548,9 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
     epochs the cells have. A baseline run is a reference, taken as it is. Nothing is written.
     """
     budgets = budgets or {}
+    problem = pin_problem(rules, run)
+    if problem is not None:
+        raise CheckError(problem)
     if baseline is not None and not rules.model.baseline:
         raise CheckError(f"--baseline {baseline.path} given, but rules file {rules.source} has "
                          "no [[baseline]] rule")

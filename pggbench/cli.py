@@ -663,9 +663,10 @@ def show(
 
 @app.command()
 def bench(
-    task: Annotated[str, typer.Option(help="Task name or task file.")] = "hand-egg-spin-z-easy",
-    preset: Annotated[str, typer.Option(
-        help="Preset whose update ratio and networks are measured.")] = "paper",
+    task: Annotated[str, typer.Option(help="Task name or task file.")] = "hand-egg-rotate-fixed-easy",
+    preset: Annotated[str | None, typer.Option(
+        help="Preset whose update ratio and networks are measured.",
+        show_default="authors where the task has it, else paper")] = None,
     precision: Annotated[str, typer.Option(help="Learner arithmetic: fp32 or bf16.")] = "fp32",
     env_threads: Annotated[int, typer.Option(help="Threads stepping the cell's envs.")] = 1,
     device: Annotated[str, typer.Option(help=DEVICE_HELP)] = "cpu",
@@ -695,7 +696,11 @@ def bench(
         fail(f"--seed-batch must be at least 2 (got {seed_batch})")
     _check_device(device)
     try:
-        name = load_task(task).name
+        loaded = load_task(task)
+        name = loaded.name
+        from pggbench.grid import default_preset
+
+        preset = preset or default_preset([loaded])
         result = run_bench(task, preset, {"precision": precision, "env_threads": env_threads,
                                           "device": device},
                            repeats, parallel, memory, seed_batch=seed_batch)

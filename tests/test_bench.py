@@ -45,19 +45,21 @@ def test_bench_writes_consistent_figures(tmp_path):
     training = re.search(r"training, end to end .*?([0-9,]+) steps/s", result.output)
     assert float(training.group(1).replace(",", "")) == \
         approx(figures["training_steps_per_s"], abs=0.5)
-    # Figure 3: 2 hand tasks x 3 methods x 5 seeds at the hand task file's paper budget, from
-    # this run's own rates: 2,000,000 training steps a cell at the end-to-end rate, plus the
-    # measured evaluation each epoch; the cells one per core, whole, with no measured scaling
-    # (--no-parallel) nothing taken off; the floor: the training steps at the physics bound
-    hand = tomllib.loads((TASKS / "hand-egg-spin-z-easy.toml").read_text())
-    paper, T = hand["presets"]["paper"], hand["env"]["episode_length"]
+    # Figure 3: the authors' 2 egg tasks x 3 methods x 5 seeds at their budget, from this run's
+    # own rates: 2,800,000 training steps a cell at the end-to-end rate, plus the measured
+    # evaluation each epoch and once before training; the cells one per core, whole, with no
+    # measured scaling (--no-parallel) nothing taken off; the floor: the training steps at the
+    # physics bound
+    hand = tomllib.loads((TASKS / "hand-egg-rotate-fixed-easy.toml").read_text())
+    paper, T = hand["presets"]["authors"], hand["env"]["episode_length"]
     cells, at_once = 2 * 3 * 5, figures["cpus"]
     rounds = -(-cells // at_once)
     steps_per_epoch = paper["cycles"] * paper["rollouts"] * T
     epoch_s = steps_per_epoch / figures["training_steps_per_s"] + figures["evaluation_s"]
     estimate = figures["figure3"]
     assert (estimate["cells"], estimate["cells_at_once"]) == (cells, at_once)
-    assert estimate["estimate_s"] == approx(rounds * paper["epochs"] * epoch_s)
+    assert estimate["estimate_s"] == approx(
+        rounds * (paper["epochs"] * epoch_s + figures["evaluation_s"]))
     assert estimate["physics_floor_s"] == approx(
         rounds * paper["epochs"] * steps_per_epoch / figures["physics_bound_steps_per_s"])
     # measured on the cheap task, and the table says so beside the figure it prints
@@ -109,26 +111,27 @@ def test_bench_refuses_bad_input_in_one_line(tmp_path):
 def test_figure3_estimate_takes_the_measured_scaling_and_whole_cells():
     from pggbench.bench import figure3_estimate, figure3_rows
 
-    measured = {"task": "hand-egg-spin-z-easy", "preset": "paper", "training_steps_per_s": 250.0,
-                "evaluation_s": 0.5, "physics_bound_steps_per_s": 1500.0,
-                "two_cells_vs_one": 1.6}
+    measured = {"task": "hand-egg-rotate-fixed-easy", "preset": "authors",
+                "training_steps_per_s": 250.0, "evaluation_s": 0.5,
+                "physics_bound_steps_per_s": 1500.0, "two_cells_vs_one": 1.6}
     estimate = figure3_estimate(measured, cells_at_once=4)
-    # 30 cells on 4 slots: 8 rounds; a cell 200 x (10,000 / 250 + 0.5) s, each at 1.6 / 2 speed
-    assert estimate["estimate_s"] == approx(8 * 200 * (10_000 / 250 + 0.5) / 0.8)
-    assert estimate["physics_floor_s"] == approx(8 * 2_000_000 / 1500)
+    # 30 cells on 4 slots: 8 rounds; a cell 14 x (200,000 / 250 + 0.5) s plus the evaluation
+    # before training, each at 1.6 / 2 speed
+    assert estimate["estimate_s"] == approx(8 * (14 * (200_000 / 250 + 0.5) + 0.5) / 0.8)
+    assert estimate["physics_floor_s"] == approx(8 * 2_800_000 / 1500)
     assert estimate["rate_is_figure3s"] and estimate["per_cell_scaling_measured"]
-    assert estimate["budgets"]["hand-egg-spin-z-hard"]["env_steps_per_cell"] == 2_000_000
+    assert estimate["budgets"]["hand-egg-rotate-fixed-hard"]["env_steps_per_cell"] == 2_800_000
     (_, value, against), _ = figure3_rows(estimate)
-    assert value == "22.5 h" and "NOT" not in against and "0.80x" in against
+    assert value == "31.1 h" and "NOT" not in against and "0.80x" in against
     # seed-batched: the 6 (task, method) pairs' 5 seeds, one process each, on 4 slots: 2
-    # rounds; an epoch is 10,000 steps at each cell's batched rate, then 5 evaluations
+    # rounds; an epoch is 200,000 steps at each cell's batched rate, then 5 evaluations
     batched = figure3_estimate({**measured, "seed_batch_training_steps_per_s": 100.0},
                                cells_at_once=4, seed_batched=True)
-    assert batched["estimate_s"] == approx(2 * 200 * (10_000 / 100 + 5 * 0.5) / 0.8)
+    assert batched["estimate_s"] == approx(2 * (14 * (200_000 / 100 + 5 * 0.5) + 5 * 0.5) / 0.8)
     assert batched["physics_floor_s"] == estimate["physics_floor_s"]
     assert batched["per_cell_scaling_of"] == "two_cells_vs_one"
     # with two seed-batch processes measured, their own scaling slows each process
     both = figure3_estimate({**measured, "seed_batch_training_steps_per_s": 100.0,
                              "seed_batch_two_vs_one": 1.5}, cells_at_once=4, seed_batched=True)
-    assert both["estimate_s"] == approx(2 * 200 * (10_000 / 100 + 5 * 0.5) / 0.75)
+    assert both["estimate_s"] == approx(2 * (14 * (200_000 / 100 + 5 * 0.5) + 5 * 0.5) / 0.75)
     assert both["per_cell_scaling_of"] == "seed_batch_two_vs_one"

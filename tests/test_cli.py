@@ -14,7 +14,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
     (["--seeds", "0"], "--seeds must be at least 1"),
     (["--epochs", "0"], "--epochs must be at least 1"),
     (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-pick-and-place-fixed, fetch-push-fixed, fetch-reach-far"),
-    (["--preset", "huge"], "no preset 'huge'; valid presets: paper, quick"),
+    (["--preset", "huge"], "no preset 'huge'; valid presets: authors, paper, quick"),
     (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
     (["--device", "tpu"], "unknown device 'tpu'"),
     (["--seed-batch", "0"], "--seed-batch must be at least 1 (got 0)"),
