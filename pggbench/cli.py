@@ -728,6 +728,17 @@ def list_methods() -> None:
     console.print(table)
 
 
+def _start_text(start) -> str:
+    """The `tasks` table's start column: what the task's [start] changes of the env's."""
+    if start is None:
+        return "the env's"
+    parts = [f"set: {', '.join(start.joints)}"] if start.joints else []
+    parts += [f"turned: {', '.join(start.orientations)}"] if start.orientations else []
+    if start.gripper_raise is not None:
+        parts.append(f"gripper {start.gripper_raise:+g} m at setup")
+    return "; ".join(parts)
+
+
 @app.command()
 def tasks(
     names: Annotated[list[str] | None, typer.Argument(
@@ -762,7 +773,7 @@ def tasks(
         unit = f" {t.goal.unit}" if t.goal.unit else ""
         table.add_row(t.name, t.env.id, t.goal.distance, t.goal.reward, target,
                       f"{t.goal.threshold:g}{unit}", str(t.env.episode_length),
-                      "set: " + ", ".join(t.start.joints) if t.start else "the env's",
+                      _start_text(t.start),
                       "" if initial is None else f"{initial:.3f}{unit}")
     console.print(table)
 

@@ -51,6 +51,7 @@ class TaskEnv:
                 raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
             self._drop_site = site_id
         self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
+        _raise_gripper(self._env, task)
         _turn_initial_state(self._env, task)
         self._start = _fixed_joints(self._env, task)  # [(qpos slice, dof slice, values)]
         self._start_state: np.ndarray | None = None  # the first reset's state, to restore
@@ -205,28 +206,60 @@ def _turn_initial_state(env, task: Task) -> None:
         env.initial_qpos[address + 3:address + 7] = orientation.quaternion()
 
 
+def _raise_gripper(env, task: Task) -> None:
+    """The task's start.gripper_raise: the Fetch env's own setup (MujocoFetchEnv._env_setup)
+    run again from fresh data and start.setup_qpos, with the gripper's target that much higher,
+    and what the constructor keeps of a setup kept again: the initial time, qpos and qvel every
+    reset starts from (RobotEnv._initialize_simulation); _env_setup itself stores
+    initial_gripper_xpos and height_offset. The authors' fix_task raises it so."""
+    if task.start is None or task.start.gripper_raise is None:
+        return
+    from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
+
+    if not isinstance(env, MujocoFetchEnv):
+        raise ValueError(f"task {task.name}: start.gripper_raise needs a gymnasium-robotics "
+                         f"Fetch env (MujocoFetchEnv); {task.env.id} is none")
+    _joint_values(env, task, task.start.setup_qpos, "start.setup_qpos")  # names and sizes
+    mujoco.mj_resetData(env.model, env.data)  # what a new MjData is, as the constructor's setup
+    height = env.gripper_extra_height
+    env.gripper_extra_height = height + task.start.gripper_raise
+    try:
+        env._env_setup(initial_qpos={name: np.atleast_1d(np.asarray(value, dtype=np.float64))
+                                     for name, value in task.start.setup_qpos.items()})
+    finally:
+        env.gripper_extra_height = height  # the env's own constant; only the setup reads it
+    env.initial_time = env.data.time
+    env.initial_qpos = np.copy(env.data.qpos)
+    env.initial_qvel = np.copy(env.data.qvel)
+
+
 def _fixed_joints(env, task: Task) -> list[tuple[slice, slice, np.ndarray]]:
-    """The task's [start] as (qpos slice, qvel slice, values) of the env's model; a joint name
-    not in the model, or values of the wrong size for the joint, is a ValueError of one line."""
+    """The task's [start] joints as (qpos slice, qvel slice, values) of the env's model."""
     if task.start is None or not task.start.joints:
         return []
+    return _joint_values(env, task, task.start.joints, "start.joints")
+
+
+def _joint_values(env, task: Task, joints: dict, field: str) -> list[tuple[slice, slice, np.ndarray]]:
+    """joint name -> qpos as (qpos slice, qvel slice, values) of the env's model; a joint name
+    not in the model, or values of the wrong size for the joint, is a ValueError of one line."""
     model = env.model
     sizes = {mujoco.mjtJoint.mjJNT_FREE: (7, 6), mujoco.mjtJoint.mjJNT_BALL: (4, 3),
              mujoco.mjtJoint.mjJNT_SLIDE: (1, 1), mujoco.mjtJoint.mjJNT_HINGE: (1, 1)}
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
     fixed = []
-    for name, values in task.start.joints.items():
+    for name, values in joints.items():
+        values = np.atleast_1d(np.asarray(values, dtype=np.float64))
         if name not in names:
-            raise ValueError(f"task {task.name}: start.joints '{name}' is not a joint of "
+            raise ValueError(f"task {task.name}: {field} '{name}' is not a joint of "
                              f"{task.env.id}; its joints: {', '.join(n for n in names if n)}")
         joint = names.index(name)
         n_qpos, n_dof = sizes[mujoco.mjtJoint(model.jnt_type[joint])]
         if len(values) != n_qpos:
-            raise ValueError(f"task {task.name}: start.joints '{name}' takes {n_qpos} values "
+            raise ValueError(f"task {task.name}: {field} '{name}' takes {n_qpos} values "
                              f"(its qpos), not {len(values)}")
         qpos, dof = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
-        fixed.append((slice(qpos, qpos + n_qpos), slice(dof, dof + n_dof),
-                      np.asarray(values, dtype=np.float64)))
+        fixed.append((slice(qpos, qpos + n_qpos), slice(dof, dof + n_dof), values))
     return fixed
 
 

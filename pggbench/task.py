@@ -145,8 +145,9 @@ class StartSpec(_Strict):
     sets one joint's qpos by the model's joint name, with its velocity zeroed: 7 values (x, y,
     z, then the quaternion w, x, y, z) for a free joint, 4 for a ball joint, 1 for a hinge or
     slide. `orientations` turn free joints in the env's initial state, before its reset lets the
-    hand settle (the authors' egg XML turns its bodies so). Names and sizes are checked against
-    the env's model before a run writes anything."""
+    hand settle (the authors' egg XML turns its bodies so). `gripper_raise` runs a Fetch env's
+    setup again with the gripper's target that much higher (the authors' fix_task). Names and
+    sizes are checked against the env's model before a run writes anything."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     joints: dict[str, tuple[float, ...]] = Field(
@@ -156,6 +157,24 @@ class StartSpec(_Strict):
         default_factory=dict,
         description='free joint name -> its initial orientation before the reset, e.g. '
         '"object:joint" = { euler = [-1, 1, 0] }')
+    gripper_raise: float | None = Field(
+        None, description="Fetch envs: metres added to the height the env's setup moves the "
+        "gripper to (its _env_setup: gripper_extra_height). The setup is run again from fresh "
+        "data and setup_qpos, and the env's initial state, initial_gripper_xpos and "
+        "height_offset are those it leaves: the authors' fix_task adds 0.15 (gym_fixed_tasks "
+        "fetch_env.py, extra_height)")
+    setup_qpos: dict[str, float | tuple[float, ...]] = Field(
+        default_factory=dict,
+        description="with gripper_raise: joint name -> qpos, the initial_qpos the env's "
+        "constructor hands its setup (gymnasium-robotics keeps only the state after the setup), "
+        'e.g. FetchPush-v4\'s "robot0:slide0" = 0.405')
+
+    @model_validator(mode="after")
+    def _raise_with_setup(self) -> StartSpec:
+        if (self.gripper_raise is None) != (not self.setup_qpos):
+            raise ValueError("gripper_raise and setup_qpos go together (the setup needs the "
+                             "constructor's initial_qpos)")
+        return self
 
 
 class Preset(BaseModel):

@@ -135,3 +135,106 @@ def test_the_authors_dense_reward_is_minus_their_distance():
     achieved = np.stack([_axis_angle([0, 0, 1], a) for a in (0.0, 1.0, 3.0)] + [-goal])
     np.testing.assert_allclose(task.reward(achieved, goal), [0.0, -1.0, -3.0, -2 * math.pi],
                                atol=1e-6)
+
+
+# The authors' fixed Fetch tasks (gym_fixed_tasks/envs/fetch_env.py with fix_task=True, and
+# fetch/push.py, pick_and_place.py, slide.py): their obj_range, target_range, target_offset and
+# target_in_the_air, which gymnasium-robotics' envs hard-code alike; and how much higher the
+# gripper starts than in gymnasium-robotics' own env (measured, below).
+AUTHORS_FETCH = [
+    ("fetch-push-fixed-task", 0.15, 0.15, (0.0, 0.0, 0.0), False),
+    ("fetch-pick-and-place-fixed-task", 0.15, 0.15, (0.0, 0.0, 0.0), True),
+    ("fetch-slide-fixed-task", 0.1, 0.3, (0.4, 0.0, 0.0), False),
+]
+
+
+def _authors_fetch(env_class):
+    """gymnasium-robotics' own env, built as the authors' FetchEnv(fix_task=True) builds theirs:
+    the constructor's own setup with the gripper's target 0.15 m higher (_env_setup's
+    extra_height), nothing of pggbench's."""
+
+    class FixedTask(env_class):
+        def _env_setup(self, initial_qpos):
+            self.gripper_extra_height += 0.15
+            super()._env_setup(initial_qpos)
+
+    return FixedTask()
+
+
+@pytest.mark.parametrize("name, obj_range, target_range, target_offset, in_the_air", AUTHORS_FETCH)
+def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range, target_range,
+                                                                 target_offset, in_the_air):
+    import gymnasium
+
+    task = load_task(name)
+    assert task.goal.threshold == 0.02 and task.goal.reward == "sparse"
+    assert task.env.episode_length == 50 and task.start.gripper_raise == 0.15
+    env = TaskEnv(task, seed=0)
+    stock = gymnasium.make(task.env.id).unwrapped
+    authors = _authors_fetch(type(stock))
+    try:
+        assert (authors.obj_range, authors.target_range, authors.target_in_the_air) == (
+            obj_range, target_range, in_the_air)
+        np.testing.assert_array_equal(np.broadcast_to(authors.target_offset, 3), target_offset)
+        # the raised setup's target is 0.15 m above the stock setup's
+        np.testing.assert_allclose(authors.data.mocap_pos - stock.data.mocap_pos,
+                                   [[0.0, 0.0, 0.15]], atol=1e-12)
+        # pggbench's setup run again is the constructor's: the same initial state to the bit,
+        # so setup_qpos is the constructor's initial_qpos
+        raw = env.raw
+        assert raw.initial_time == authors.initial_time
+        np.testing.assert_array_equal(raw.initial_qpos, authors.initial_qpos)
+        np.testing.assert_array_equal(raw.initial_qvel, authors.initial_qvel)
+        np.testing.assert_array_equal(raw.initial_gripper_xpos, authors.initial_gripper_xpos)
+        assert raw.height_offset == authors.height_offset
+        assert raw.gripper_extra_height == stock.gripper_extra_height  # only the setup's is raised
+
+        first = env.reset()
+        grip = authors.initial_gripper_xpos
+        # the gripper after a reset is where the raised setup left it (float32 observation;
+        # _env_setup reads the site before the last substep's integration: 1.1e-6 m measured)
+        np.testing.assert_allclose(first.observation[:3], grip, atol=3e-6)
+        # In free air the mocap pulls the grip site to 0.0203 m below its target (measured:
+        # 0.02025 to 0.02028 m in the four free-air setups). Every raised gripper hangs there; so
+        # does the stock
+        # FetchPickAndPlace-v4's, 0.15 m lower, while the stock FetchPush-v4's and FetchSlide-v4's
+        # targets lie below the table top, so their grippers rest on it and the raised ones start
+        # only 0.069 and 0.049 m higher.
+        lag = authors.data.mocap_pos[0, 2] - grip[2]
+        assert lag == pytest.approx(0.0203, abs=1e-4)
+        rise = grip[2] - stock.initial_gripper_xpos[2]
+        assert rise == pytest.approx({"fetch-push-fixed-task": 0.0687, "fetch-slide-fixed-task": 0.0492,
+                                      "fetch-pick-and-place-fixed-task": 0.15}[name], abs=1e-4)
+
+        # _reset_sim, fix_task: the object at initial_gripper_xpos[:2] + [0, -obj_range/2], its
+        # height as the setup left it
+        obj = authors.model.joint("object0:joint").qposadr[0]
+        expected_start = np.append(grip[:2] + [0.0, -obj_range / 2], authors.initial_qpos[obj + 2])
+        np.testing.assert_allclose(first.achieved_goal, expected_start, atol=1e-8)
+        # _sample_goal, fix_task: initial_gripper_xpos + [0, target_range, 0] + target_offset at
+        # the table's height, + target_range/2 in the air
+        expected_goal = grip + [0.0, target_range, 0.0] + np.asarray(target_offset)
+        expected_goal[2] = authors.height_offset + (target_range / 2 if in_the_air else 0.0)
+        np.testing.assert_allclose(original_target(task, first), expected_goal, atol=1e-8)
+
+        # what the authors' reset observes: their env's reset, the object's x, y set as theirs
+        authors.reset(seed=0)
+        authors.data.qpos[obj:obj + 2] = expected_start[:2]
+        mujoco.mj_forward(authors.model, authors.data)
+        # the file rounds to 1e-8 m, and writes the object unturned and at rest, where the setup
+        # leaves it turned by up to 1e-5 rad and moving by up to 4e-5 rad/s (FetchSlide-v4)
+        np.testing.assert_allclose(first.observation, authors._get_obs()["observation"], atol=3e-5)
+
+        # every reset starts in that same state, whatever came before and whatever the seed
+        assert env.fixed_start
+        rng = np.random.default_rng(0)
+        for _ in range(2):
+            for _ in range(20):
+                env.step(rng.uniform(-1, 1, env.action_dim))
+            np.testing.assert_array_equal(env.reset().observation, first.observation)
+        other = TaskEnv(task, seed=7)
+        np.testing.assert_array_equal(other.reset().observation, first.observation)
+        other.close()
+    finally:
+        for e in (env, stock, authors):
+            e.close()

@@ -13,7 +13,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
     (["--methods", "her,her"], "lists a method twice"),
     (["--seeds", "0"], "--seeds must be at least 1"),
     (["--epochs", "0"], "--epochs must be at least 1"),
-    (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-pick-and-place-fixed, fetch-push-fixed, fetch-reach-far"),
+    (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-pick-and-place-fixed, fetch-pick-and-place-fixed-task, fetch-push-fixed"),
     (["--preset", "huge"], "no preset 'huge'; valid presets: paper, quick"),
     (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
     (["--device", "tpu"], "unknown device 'tpu'"),

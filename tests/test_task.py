@@ -124,3 +124,32 @@ def test_a_bad_start_is_one_line_before_a_run_writes_anything(tmp_path, joints, 
     assert result.exit_code == 2
     assert re.search(message, error_line(result)), error_line(result)
     assert not runs.exists()
+
+
+SETUP = '{ "robot0:slide0" = 0.405, "robot0:slide1" = 0.48, "robot0:slide2" = 0.0 }'
+
+
+@pytest.mark.parametrize("base, start, message", [
+    ("hand-egg-rotate-easy", f"gripper_raise = 0.15\nsetup_qpos = {SETUP}",
+     "task raised: start.gripper_raise needs a gymnasium-robotics Fetch env \\(MujocoFetchEnv\\); "
+     "HandManipulateEggRotate-v1 is none"),
+    ("fetch-push-fixed-task", 'setup_qpos = { "robot0:slide9" = 0.405 }',
+     "start.setup_qpos 'robot0:slide9' is not a joint of FetchPush-v4; its joints: robot0:slide0"),
+    ("fetch-push-fixed-task", 'setup_qpos = { "object0:joint" = [1.25, 0.53, 0.4] }',
+     "start.setup_qpos 'object0:joint' takes 7 values \\(its qpos\\), not 3"),
+])
+def test_a_bad_gripper_raise_is_one_line(tmp_path, base, start, message):
+    from pggbench.env import probe
+
+    bad = tmp_path / "raised.toml"
+    bad.write_text(f'extends = "{base}"\nname = "raised"\n[start]\n{start}\n')
+    with pytest.raises(TaskError, match=message) as info:
+        probe(load_task(bad))
+    assert "\n" not in str(info.value)
+
+
+def test_gripper_raise_needs_the_setup_qpos(tmp_path):
+    bad = tmp_path / "raised.toml"
+    bad.write_text('extends = "fetch-push-fixed"\nname = "raised"\n[start]\ngripper_raise = 0.15\n')
+    with pytest.raises(TaskError, match="field 'start': Value error, gripper_raise and setup_qpos go together"):
+        load_task(bad)
