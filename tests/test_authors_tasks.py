@@ -203,8 +203,9 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range
         lag = authors.data.mocap_pos[0, 2] - grip[2]
         assert lag == pytest.approx(0.0203, abs=1e-4)
         rise = grip[2] - stock.initial_gripper_xpos[2]
-        assert rise == pytest.approx({"fetch-push-fixed-task": 0.0687, "fetch-slide-fixed-task": 0.0492,
-                                      "fetch-pick-and-place-fixed-task": 0.15}[name], abs=1e-4)
+        rises = {"fetch-push-fixed-task": 0.0687, "fetch-pick-and-place-fixed-task": 0.15,
+                 "fetch-slide-fixed-task": 0.0492}
+        assert rise == pytest.approx(rises[name], abs=1e-4)
 
         # _reset_sim, fix_task: the object at initial_gripper_xpos[:2] + [0, -obj_range/2], its
         # height as the setup left it

@@ -151,5 +151,6 @@ def test_a_bad_gripper_raise_is_one_line(tmp_path, base, start, message):
 def test_gripper_raise_needs_the_setup_qpos(tmp_path):
     bad = tmp_path / "raised.toml"
     bad.write_text('extends = "fetch-push-fixed"\nname = "raised"\n[start]\ngripper_raise = 0.15\n')
-    with pytest.raises(TaskError, match="field 'start': Value error, gripper_raise and setup_qpos go together"):
+    with pytest.raises(TaskError, match="field 'start': Value error, gripper_raise and "
+                                        "setup_qpos go together"):
         load_task(bad)
