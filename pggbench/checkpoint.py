@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pggbench.rundir import replacing
+from pggbench.rundir import LinkRefused, replacing
 
 CHECKPOINT = "checkpoint.pt"
 REPLAY_DIR = "replay"
@@ -34,6 +34,14 @@ class CheckpointError(ValueError):
     """A checkpoint that is not plain data, or belongs to another cell or config."""
 
 
+def _refuse_links(cell_dir: Path) -> None:
+    """A linked checkpoint.pt or replay/ would have save() delete chunk files, and load() read
+    them, in a folder that is not the cell's: refused (LinkRefused) before either."""
+    for name in (CHECKPOINT, REPLAY_DIR):
+        if (cell_dir / name).is_symlink():
+            raise LinkRefused(cell_dir / name)
+
+
 def exists(cell_dir: Path) -> bool:
     return (cell_dir / CHECKPOINT).is_file()
 
@@ -44,6 +52,7 @@ def save(cell, cell_dir: Path) -> None:
     and chunk files whose episodes have all left the buffer are removed once the checkpoint that
     no longer needs them is in place. A full hand buffer is 370 MB; an epoch's new episodes are
     1% of that."""
+    _refuse_links(cell_dir)
     replay = cell_dir / REPLAY_DIR
     replay.mkdir(exist_ok=True)
     buffer = cell.buffer
@@ -71,6 +80,7 @@ def save(cell, cell_dir: Path) -> None:
 def load(cell, cell_dir: Path) -> None:
     """Restore cell (a train.Cell) from its folder's checkpoint; CheckpointError (one line) for
     a file that is not plain data, another format, or another cell's."""
+    _refuse_links(cell_dir)
     path = cell_dir / CHECKPOINT
     try:
         with torch.serialization.safe_globals(SAFE_GLOBALS):

@@ -296,7 +296,7 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
     """The run's record, locked for this process, grown by --seeds and --epochs; None when
     every cell is done."""
     from pggbench import grid
-    from pggbench.rundir import RunFileError, RunLocked, read_run, run_lock
+    from pggbench.rundir import RunFileError, RunLocked, read_run, refuse_links_in, run_lock
 
     if refused:
         fail(f"--resume continues a run with its own config; {', '.join(refused)} cannot "
@@ -305,6 +305,7 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
         fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` lists runs")
     try:
         read_run(run_dir, complete=True)  # refused before anything (the lock) is written
+        refuse_links_in(run_dir)  # a planted link would have training write through it
         held.enter_context(run_lock(run_dir))
         record = grid.load_for_resume(run_dir, seeds, epochs)
     except (RunFileError, RunLocked, grid.RunError) as err:

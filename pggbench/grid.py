@@ -30,6 +30,7 @@ from typing import Callable
 from pggbench.rundir import (
     RUN_FORMAT,
     RunFileError,
+    append_text,
     cell_folder,
     claim_run_dir,
     git_state,
@@ -130,8 +131,8 @@ def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> di
 def _log_started(job: dict, on_change: Callable[[], None] | None) -> None:
     cell_dir = Path(job["cell_dir"])
     cell_dir.mkdir(parents=True, exist_ok=True)
-    with (cell_dir / "log.txt").open("a") as log:  # the driver reads it as "it has started"
-        log.write(f"{now()} started {job['attempt']}\n")
+    # the driver reads it as "it has started"
+    append_text(cell_dir / "log.txt", f"{now()} started {job['attempt']}\n")
     if on_change is not None:
         on_change()
 
@@ -152,9 +153,9 @@ def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict
         if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
             write_cell_recording(cell_dir)
             recorded[0] = time.monotonic()
-        with (cell_dir / "log.txt").open("a") as log:
-            log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
-                      f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
+        append_text(cell_dir / "log.txt",
+                    f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
+                    f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
         if on_change is not None:
             on_change()
         if parent is not None and os.getppid() != parent:
@@ -174,8 +175,7 @@ def _failed(jobs: list[dict], err: BaseException) -> dict:
         error += f" (in the seed batch of seeds {', '.join(str(j['seed']) for j in jobs)})"
     for job in jobs:
         Path(job["cell_dir"]).mkdir(parents=True, exist_ok=True)
-        with (Path(job["cell_dir"]) / "log.txt").open("a") as log:
-            log.write(f"{now()} failed\n{trace}")
+        append_text(Path(job["cell_dir"]) / "log.txt", f"{now()} failed\n{trace}")
     return {"status": "failed", "error": error, "traceback": trace}
 
 

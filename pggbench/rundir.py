@@ -342,6 +342,61 @@ def _config_problem(record: dict) -> str | None:
     return None
 
 
+# -- links: pggbench writes, reads back and deletes only its own files -----------------------------
+# pggbench never makes a link inside a run or report folder, so a link there was planted (or
+# copied in by hand): a file written, appended to or deleted through it could be anyone's. Every
+# writer opens its files with O_NOFOLLOW, and whoever trains a run first refuses one that holds
+# a link anywhere, before anything is written.
+
+class LinkRefused(RunFileError):
+    """A symbolic link where pggbench keeps a file or folder of its own."""
+
+    def __init__(self, link: Path):
+        try:
+            target = os.readlink(link)
+        except OSError:
+            target = "?"
+        super().__init__(f"{link} is a symbolic link (to {target}) where pggbench keeps a file "
+                         "of its own, and pggbench never writes or deletes through a link; "
+                         "replace it with the file itself or remove it")
+
+
+def link_on_the_way(root: Path, path: Path) -> Path | None:
+    """The first symbolic link among path's components below root (path included), None when
+    each is a plain file or folder or does not exist yet."""
+    current = root
+    for part in path.relative_to(root).parts:
+        current = current / part
+        if current.is_symlink():
+            return current
+    return None
+
+
+def refuse_links_in(folder: Path) -> None:
+    """LinkRefused for the first link anywhere inside folder (it walks without following)."""
+    for parent, dirs, files in os.walk(folder):
+        for name in sorted(dirs + files):
+            if (Path(parent) / name).is_symlink():
+                raise LinkRefused(Path(parent) / name)
+
+
+def open_own(path: Path, flags: int) -> int:
+    """os.open of one of pggbench's own files, never through a link (LinkRefused)."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW, 0o666 & ~UMASK)
+    except OSError:
+        if path.is_symlink():  # ELOOP
+            raise LinkRefused(path) from None
+        raise
+
+
+def append_text(path: Path, text: str) -> None:
+    """Append to one of pggbench's own text files (a cell's log.txt), creating it."""
+    fd = open_own(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+    with open(fd, "a", encoding="utf-8") as file:
+        file.write(text)
+
+
 # -- who is training a run -----------------------------------------------------------------------
 
 LOCK = ".lock"
@@ -358,7 +413,7 @@ def run_lock(run_dir: Path, wait_s: float = 2.0) -> Iterator[None]:
     import fcntl
     import time
 
-    fd = os.open(run_dir / LOCK, os.O_RDWR | os.O_CREAT, 0o666 & ~UMASK)
+    fd = open_own(run_dir / LOCK, os.O_RDWR | os.O_CREAT)  # a planted link: LinkRefused
     try:
         deadline = time.monotonic() + wait_s  # `ls` and `show` take it shared for a moment
         while True:
@@ -383,7 +438,7 @@ def run_is_active(run_dir: Path) -> bool:
     import fcntl
 
     try:
-        fd = os.open(run_dir / LOCK, os.O_RDONLY)
+        fd = os.open(run_dir / LOCK, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:
         return False
     try:

@@ -461,3 +461,52 @@ def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numb
         pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
         pd.read_csv(straight / "tiny" / "her" / "seed_0" / "metrics.csv")
         .drop(columns=["wall_time_s"]))
+
+
+# -- hostile folders: links planted in a run -----------------------------------------------------
+
+def checksums(folder: Path) -> dict:
+    """Every file under folder (links as links) with its bytes' hash: a tree outside the run that
+    an attack must leave as it was."""
+    import hashlib
+
+    return {str(p.relative_to(folder)): (os.readlink(p) if p.is_symlink()
+                                         else hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(folder.rglob("*")) if p.is_symlink() or p.is_file()}
+
+
+def decoy_tree(tmp_path: Path) -> Path:
+    """A user's files beside the run: a thesis, and a folder of numpy archives."""
+    decoy = tmp_path / "home"
+    (decoy / "data").mkdir(parents=True)
+    (decoy / "thesis.tex").write_text("\\documentclass{article} % years of work\n")
+    np.savez(decoy / "data" / "epoch_00001.npz", x=np.arange(3))
+    np.savez(decoy / "data" / "results.npz", x=np.arange(5))
+    (decoy / "notes.txt").write_text("keep me\n")
+    return decoy
+
+
+@pytest.mark.parametrize("planted, target", [
+    (".lock", "thesis.tex"),  # the lock's pid went into the file
+    ("tiny/ddpg/seed_0/replay", "data"),  # save() removed every chunk it did not list
+    ("tiny/ddpg/seed_0/log.txt", "notes.txt"),  # appended to
+    ("tiny/ddpg/seed_0/checkpoint.pt", "thesis.tex"),  # read as the cell's state
+    ("tiny/ddpg", "data"),  # a whole method's folder elsewhere
+])
+def test_a_planted_link_in_a_run_is_refused_on_resume_and_nothing_changes(tmp_path, tiny_task,
+                                                                          planted, target):
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    decoy = decoy_tree(tmp_path)
+    link = run_dir / planted
+    if link.is_dir():  # the attacker copies the run's own files there, so that training goes on
+        shutil.copytree(link, decoy / target, dirs_exist_ok=True)
+        shutil.rmtree(link)
+    else:
+        link.unlink()
+    link.symlink_to(decoy / target)
+    outside, inside = checksums(decoy), checksums(run_dir)
+    result = invoke("run", "--resume", run_dir, "--epochs", 3, "--quiet")
+    assert result.exit_code == 2, result.output
+    assert f"{link} is a symbolic link (to {decoy / target})" in error_line(result)
+    assert checksums(decoy) == outside
+    assert checksums(run_dir) == inside

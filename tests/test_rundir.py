@@ -113,3 +113,14 @@ def test_the_lock_is_exclusive_and_dies_with_its_process(tmp_path):
     assert not run_is_active(tmp_path)  # kill -9 released it
     with run_lock(tmp_path, wait_s=0.2):
         assert (tmp_path / ".lock").read_text().strip() == str(os.getpid())
+
+
+def test_the_lock_never_opens_a_link_nor_makes_its_target(tmp_path):
+    from pggbench.rundir import LinkRefused
+
+    (tmp_path / ".lock").symlink_to(tmp_path / "made-through-the-link")
+    with pytest.raises(LinkRefused, match=r"\.lock is a symbolic link \(to "):
+        with run_lock(tmp_path, wait_s=0.2):
+            pass
+    assert not (tmp_path / "made-through-the-link").exists()
+    assert not run_is_active(tmp_path)
