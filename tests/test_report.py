@@ -772,3 +772,22 @@ def test_goals_pursued_on_the_other_side_of_the_target_are_noted(tmp_path):
                            "the target") and "in 75%, 100% of their cycles" in note
     assert not report.load_run(run("signed", [[-1] * 4] * 3, "target")).notes
     assert not report.load_run(run("same", [[1] * 4] * 3)).notes
+
+
+def test_a_manifest_naming_a_file_through_a_link_is_refused_and_nothing_outside_changes(tmp_path):
+    out = tmp_path / "out"
+    assert invoke(full_run(tmp_path / "runs"), "--out", out).exit_code == 0
+    outside = tmp_path / "home"
+    outside.mkdir()
+    (outside / "x").write_text("the user's\n")
+    (out / "sub").symlink_to(outside)
+    manifest = json.loads((out / report.MANIFEST).read_text())
+    (out / report.MANIFEST).write_text(json.dumps({**manifest,
+                                                   "files": manifest["files"] + ["sub/x"]}))
+    before = _listing(out)
+    result = invoke(full_run(tmp_path / "runs2"), "--out", out)
+    assert result.exit_code == 2, result.output
+    assert (f"lists sub/x, reached through a link: {out / 'sub'} is a symbolic link (to "
+            f"{outside})") in error_line(result)
+    assert (outside / "x").read_text() == "the user's\n"
+    assert _listing(out) == before

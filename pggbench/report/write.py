@@ -20,7 +20,7 @@ import pandas as pd
 from pggbench.report.assemble import TITLE, build_report, report_files
 from pggbench.report.figures import FIGURES, FORMATS
 from pggbench.report.load import CorruptFile, Dataset, ReportError
-from pggbench.rundir import one_line, replacing, write_atomic
+from pggbench.rundir import LinkRefused, link_on_the_way, one_line, replacing, write_atomic
 from pggbench.stats import DEFAULT_REPS
 
 MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench report wrote
@@ -80,7 +80,12 @@ def earlier_report_files(out: Path) -> set[str]:
     if not out.is_dir():
         raise ReportError(f"{out} exists and is not a folder; choose another --out")
     if (out / MANIFEST).exists():
-        return _manifest_files(out / MANIFEST)
+        files = _manifest_files(out / MANIFEST)
+        for name in sorted(files):  # a report never makes a link: one on the way was planted
+            if (link := link_on_the_way(out, out / name)) is not None:
+                raise ReportError(f"{out / MANIFEST} lists {name}, reached through a link: "
+                                  f"{LinkRefused(link)}")
+        return files
     if _is_legacy_report(out):
         return {name for name in LEGACY_FILES if (out / name).is_file()}
     others = sorted(p.name for p in out.iterdir() if p.name not in OTHER_PGGBENCH_FILES)
@@ -113,9 +118,12 @@ def _is_there(path: Path) -> bool:
     return path.exists() or path.is_symlink()
 
 
-def _real(path: Path, kind: str) -> bool:
-    """path is a plain file (kind 'file') or folder ('dir'), not a link to one."""
-    return not path.is_symlink() and (path.is_file() if kind == "file" else path.is_dir())
+def _real(out: Path, name: str, kind: str) -> bool:
+    """out/name is a plain file (kind 'file') or folder ('dir') inside out: neither it nor a
+    folder on the way to it is a link (a manifest's sub/x, with sub a link, is outside)."""
+    path = out / name
+    return link_on_the_way(out, path) is None and (path.is_file() if kind == "file"
+                                                   else path.is_dir())
 
 
 def _write_file(path: Path, content: str | bytes) -> None:
@@ -138,10 +146,10 @@ def _check_writable(out: Path, names: list[str], earlier: set[str]) -> None:
     folders, and where it exists, an earlier report wrote it as a plain file."""
     for name in names:
         for folder in reversed(Path(name).parents[:-1]):  # figures/ of figures/x.png
-            if _is_there(out / folder) and not _real(out / folder, "dir"):
+            if _is_there(out / folder) and not _real(out, str(folder), "dir"):
                 raise ReportError(f"{out / folder} is not a folder pggbench report made; "
                                   "move it away or choose another --out")
-        if _is_there(out / name) and not (name in earlier and _real(out / name, "file")):
+        if _is_there(out / name) and not (name in earlier and _real(out, name, "file")):
             raise ReportError(f"{out / name} was not written by pggbench report; move "
                               "it away or choose another --out")
 
@@ -158,7 +166,7 @@ def _replace_files(out: Path, contents: dict[str, str | bytes]) -> None:
         for name in sorted(contents):
             _write_file(out / name, contents[name])
         for name in sorted(earlier - set(contents)):
-            if _real(out / name, "file"):
+            if _real(out, name, "file"):
                 (out / name).unlink()
             for parent in Path(name).parents[:-1]:
                 try:
