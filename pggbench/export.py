@@ -36,7 +36,14 @@ import pandas as pd
 
 # the contract's strict CSV readers; a damaged file is a CorruptFile, itself a RunFileError
 from pggbench.report import CorruptFile, numeric_column, read_csv_strict, read_json
-from pggbench.rundir import RunFileError, created_at, read_run, resolve_run, run_is_active
+from pggbench.rundir import (
+    RunFileError,
+    created_at,
+    read_run,
+    refuse_links_in,
+    resolve_run,
+    run_is_active,
+)
 
 TARGETS = ("mlflow", "tensorboard")
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"  # MLflow's own default: what `mlflow ui` opens
@@ -222,6 +229,7 @@ def export(run_name: str, runs_dir: Path, to: str | None, dest: Path | None = No
         raise ExportError("--tracking-uri is for --to mlflow")
     try:
         run_dir = resolve_run(run_name, runs_dir)
+        refuse_links_in(run_dir)  # a linked goals.rrd would upload the file it points at
     except RunFileError as err:
         raise ExportError(str(err)) from None
     data = read_export_run(run_dir)
@@ -502,7 +510,7 @@ def _cell_run(client, data: RunData, cell: CellData, experiment_id: str, parent_
 def _cell_end(client, child_id: str, cell: CellData) -> None:
     """The cell's artifacts (uploaded over earlier copies) and its status."""
     for name in ("config.json", "goals.rrd"):
-        if (cell.path / name).is_file():
+        if (cell.path / name).is_file() and not (cell.path / name).is_symlink():
             client.log_artifact(child_id, str(cell.path / name))
     _set_status(client, client.get_run(child_id), cell.status, cell.finished_ms)
 

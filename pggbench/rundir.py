@@ -357,8 +357,8 @@ class LinkRefused(RunFileError):
         except OSError:
             target = "?"
         super().__init__(f"{link} is a symbolic link (to {target}) where pggbench keeps a file "
-                         "of its own, and pggbench never writes or deletes through a link; "
-                         "replace it with the file itself or remove it")
+                         "of its own, and pggbench never follows a link in a run or report "
+                         "folder; replace it with the file itself or remove it")
 
 
 def link_on_the_way(root: Path, path: Path) -> Path | None:

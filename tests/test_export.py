@@ -316,3 +316,26 @@ def test_a_missing_extra_names_its_install_command(made, tmp_path, monkeypatch, 
     line = error_line(result)
     assert f"pip install 'pggbench[{to}]'" in line and module in line
     assert not (tmp_path / "tb").exists() and not (tmp_path / "mlflow.db").exists()
+
+
+@pytest.mark.parametrize("to", ["mlflow", "tensorboard"])
+def test_a_linked_goals_rrd_is_refused_and_nothing_is_uploaded(made, tmp_path, monkeypatch, to):
+    """A shared run whose goals.rrd links to a local file would upload that file as an
+    artifact: refused in one line before any tracker is opened."""
+    _, run_dir = made
+    monkeypatch.chdir(tmp_path)
+    copy = tmp_path / "shared"
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("checkpoint.pt", "replay"))
+    secret = tmp_path / "id_ed25519"
+    secret.write_text("a private key\n")
+    recording = copy / "tiny" / "pgg" / "seed_0" / "goals.rrd"
+    recording.unlink(missing_ok=True)
+    recording.symlink_to(secret)
+    result = invoke("export", copy, "--to", to, *([tmp_path / "tb"] if to == "tensorboard"
+                                                  else []))
+    assert result.exit_code == 2, result.output
+    assert error_line(result) == (f"error: {recording} is a symbolic link (to {secret}) where "
+                                  "pggbench keeps a file of its own, and pggbench never "
+                                  "follows a link in a run or report folder; replace it with "
+                                  "the file itself or remove it")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["id_ed25519", "shared"]
