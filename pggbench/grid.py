@@ -27,6 +27,8 @@ from multiprocessing import get_context, resource_tracker
 from pathlib import Path
 from typing import Callable
 
+from pydantic import ValidationError
+
 from pggbench.rundir import (
     RUN_FORMAT,
     RunFileError,
@@ -206,7 +208,12 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
         tasks = [Task.model_validate(spec) for spec in config["task_specs"].values()]
     except RunFileError as err:
         raise RunError(str(err)) from None
-    except ValueError as err:  # a task spec that no longer validates
+    except ValidationError as err:  # a task spec that no longer validates (or was edited)
+        first = err.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise RunError(f"run {run_dir} has a corrupt run.json: config.task_specs: {where}: "
+                       f"{first['msg']}") from None
+    except ValueError as err:
         raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
             from None
     record["format"] = RUN_FORMAT  # the cells rewrite their files in this format when resumed

@@ -6,12 +6,13 @@ stage asks of a task: the distance between goals and the sparse reward built on 
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pggbench.quaternion import rotation_distance
 
@@ -20,6 +21,11 @@ from pggbench.quaternion import rotation_distance
 _PACKAGED_TASKS = Path(__file__).resolve().parent / "tasks"
 TASKS_DIR = (_PACKAGED_TASKS if _PACKAGED_TASKS.is_dir()
              else Path(__file__).resolve().parent.parent / "tasks")
+
+
+# gymnasium reads an env id "module:Name" as "import module, then make Name": the modules a task
+# may name so, comma-separated (docs/tasks.md). A task file is data and is shared with run.json.
+ENV_MODULES = "PGGBENCH_ENV_MODULES"
 
 
 class TaskError(ValueError):
@@ -35,6 +41,18 @@ class EnvSpec(_Strict):
     kwargs: dict[str, Any] = Field(default_factory=dict, description="passed to gymnasium.make")
     reset_options: dict[str, Any] = Field(default_factory=dict, description="passed to env.reset")
     episode_length: int = Field(gt=0, description="time steps per episode (T)")
+
+    @field_validator("id")
+    @classmethod
+    def _imports_nothing(cls, value: str) -> str:
+        module, colon, _ = value.rpartition(":")
+        allowed = {m.strip() for m in os.environ.get(ENV_MODULES, "").split(",")}
+        if colon and module not in allowed - {""}:
+            raise ValueError(f"'{value}' would have gymnasium import the module '{module}', and "
+                             "a task names an env, it never runs code: use an id that "
+                             "gymnasium-robotics registers, or allow that module with "
+                             f"{ENV_MODULES}={module} (docs/tasks.md)")
+        return value
 
 
 class GoalSpec(_Strict):

@@ -510,3 +510,48 @@ def test_a_planted_link_in_a_run_is_refused_on_resume_and_nothing_changes(tmp_pa
     assert f"{link} is a symbolic link (to {decoy / target})" in error_line(result)
     assert checksums(decoy) == outside
     assert checksums(run_dir) == inside
+
+
+# -- a task is data: it never imports code -----------------------------------------------------
+
+_PLANTED_MODULE = "from pathlib import Path\nPath('imported').write_text('ran')\n"
+
+
+def _pggbench_in(folder: Path, *args, **env) -> subprocess.CompletedProcess:
+    """`python -m pggbench ...` started in folder, so a module planted there is importable."""
+    return subprocess.run([sys.executable, "-m", "pggbench", *map(str, args)], cwd=folder,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **env})
+
+
+def test_a_task_naming_a_module_imports_nothing_unless_allowed(tmp_path, tiny_task):
+    (tmp_path / "planted.py").write_text(_PLANTED_MODULE)
+    task_file = tiny_task()
+    task_file.write_text(task_file.read_text().replace('id = "FetchReach-v4"',
+                                                       'id = "planted:FetchReach-v4"'))
+    refused = _pggbench_in(tmp_path, "tasks", task_file)
+    assert refused.returncode == 2, refused.stderr
+    assert not (tmp_path / "imported").exists()
+    [line] = [line for line in refused.stderr.splitlines() if line.strip()]
+    assert "env.id" in line and "would have gymnasium import the module 'planted'" in line
+    assert "PGGBENCH_ENV_MODULES=planted" in line
+    allowed = _pggbench_in(tmp_path, "tasks", task_file, PGGBENCH_ENV_MODULES="planted")
+    assert allowed.returncode == 0, allowed.stderr
+    assert (tmp_path / "imported").read_text() == "ran"
+
+
+def test_a_run_json_naming_a_module_imports_nothing_on_resume(tmp_path, tiny_task):
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    (tmp_path / "planted.py").write_text(_PLANTED_MODULE)
+    record = json.loads((run_dir / "run.json").read_text())
+    record["config"]["task_specs"]["tiny"]["env"]["id"] = "planted:FetchReach-v4"
+    (run_dir / "run.json").write_text(json.dumps(record))
+    (run_dir / ".lock").unlink()  # taken before run.json is read under it: not the point here
+    inside = checksums(run_dir)
+    resumed = _pggbench_in(tmp_path, "run", "--resume", run_dir, "--epochs", 3, "--quiet")
+    assert resumed.returncode == 2, resumed.stdout + resumed.stderr
+    assert not (tmp_path / "imported").exists()
+    [line] = [line for line in resumed.stderr.splitlines() if line.strip()]
+    assert "config.task_specs: env.id" in line and "PGGBENCH_ENV_MODULES=planted" in line
+    (run_dir / ".lock").unlink()
+    assert checksums(run_dir) == inside
