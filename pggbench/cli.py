@@ -16,6 +16,7 @@ from rich.table import Table
 
 from pggbench import config as settings  # pydantic only: keeps --help fast
 from pggbench import is_ctrl_c
+from pggbench.rundir import shown
 
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
@@ -36,7 +37,7 @@ def fail(message: str, code: int = 2) -> NoReturn:
     """One clear line on stderr and a non-zero exit: the way every bad input ends."""
     err = Console(stderr=True, soft_wrap=True, highlight=False)
     err.print("[bold red]error:[/] ", end="")
-    err.print(message, markup=False)
+    err.print(shown(message))  # it may quote a file's text: no markup, no control characters
     raise typer.Exit(code)
 
 
@@ -410,8 +411,8 @@ def _summarise(final: dict, run_dir: Path) -> None:
     console.print(f"run {run_dir}: {statuses.count('done')}/{len(statuses)} cells done"
                   + (f", [red]{len(failed)} failed[/]" if failed else ""), highlight=False)
     for cell in failed:
-        console.print(f"  [red]failed[/] {cell['folder']}: {cell['error']} "
-                      f"(log: {run_dir / cell['folder'] / 'log.txt'})", highlight=False)
+        console.print(f"  [red]failed[/] {shown(cell['folder'])}: {shown(cell['error'])} "
+                      f"(log: {shown(run_dir / cell['folder'] / 'log.txt')})", highlight=False)
     if failed:
         console.print(f"after fixing the cause, rerun them with\n  {_resume_command(run_dir)}",
                       highlight=False)
@@ -538,7 +539,7 @@ class _Reporter:
             self.progress.stop()
 
     def on_event(self, kind: str, cell: dict) -> None:
-        label = f"{cell['task']} {cell['method']} seed {cell['seed']}"
+        label = shown(f"{cell['task']} {cell['method']} seed {cell['seed']}")
         total = self.epochs[cell["task"]]
         latest = cell.get("latest")
         if self.quiet:
@@ -548,7 +549,7 @@ class _Reporter:
                               f"{latest['success_rate']:.2f}", highlight=False)
             elif kind == "end":
                 console.print(f"{label}: {cell['status']}"
-                              + (f" ({cell['error']})" if cell.get("error") else ""),
+                              + (f" ({shown(cell['error'])})" if cell.get("error") else ""),
                               highlight=False)
             return
         progress = self.progress
@@ -568,7 +569,7 @@ class _Reporter:
             progress.remove_task(bar)
             console.print(f"{label}: {cell['status']}"
                           + (f", final distance {latest['final_distance']:.3f}" if latest else "")
-                          + (f" ({cell['error']})" if cell.get("error") else ""),
+                          + (f" ({shown(cell['error'])})" if cell.get("error") else ""),
                           highlight=False)
 
 
@@ -588,15 +589,16 @@ def list_runs(
         try:
             record = read_run(run_dir, complete=True)
         except RunFileError:
-            table.add_row(run_dir.name, "[red]corrupt run.json[/]", "", "", "", "", "")
+            table.add_row(shown(run_dir.name), "[red]corrupt run.json[/]", "", "", "", "", "")
             continue
         config = record["config"]
         counts = Counter(_status(c, run_dir) for c in record["cells"])
         git = record.get("git") if isinstance(record.get("git"), dict) else {}
         commit = str(git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
-        table.add_row(record["id"], record["created"], ", ".join(config["tasks"]),
-                      ", ".join(map(str, config["methods"])), str(len(config["seeds"])),
-                      ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)
+        table.add_row(*map(shown, (
+            record["id"], record["created"], ", ".join(config["tasks"]),
+            ", ".join(map(str, config["methods"])), len(config["seeds"]),
+            ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)))
     if not found:
         console.print(f"no runs in {runs_dir}", highlight=False)
         return
@@ -638,15 +640,16 @@ def show(
     except RunFileError as err:
         fail(str(err))
     command = record.get("command")
-    console.print(f"run {record['id']}, created {record['created']}"
-                  + (f", command: {' '.join(map(str, command))}" if isinstance(command, list)
-                     else ""), highlight=False)
+    console.print(shown(f"run {record['id']}, created {record['created']}"
+                        + (f", command: {' '.join(map(str, command))}"
+                           if isinstance(command, list) else "")), highlight=False)
     table = Table("task", "method", "seed", "status", "epoch", "env steps", "final distance",
                   "success rate", "wall time")
     active = {run_dir: run_is_active(run_dir)}
     statuses = [_status(cell, run_dir, active) for cell in cells]
     for cell, status, row in zip(cells, statuses, latest):
-        table.add_row(cell["task"], cell["method"], str(cell["seed"]), status,
+        table.add_row(shown(cell["task"]), shown(cell["method"]), str(cell["seed"]),
+                      shown(status),
                       f"{row['epoch'] if row else 0}/{epochs[cell['task']]}",
                       str(row["env_steps"]) if row else "",
                       f"{row['final_distance']:.4f}" if row else "",
@@ -655,7 +658,8 @@ def show(
     console.print(table)
     for cell in cells:
         if cell.get("error"):
-            console.print(f"[red]{cell['folder']}[/]: {cell['error']}", highlight=False)
+            console.print(f"[red]{shown(cell['folder'])}[/]: {shown(cell['error'])}",
+                          highlight=False)
     if active[run_dir]:
         console.print("being trained now", highlight=False)
     elif any(s not in ("done",) for s in statuses):
@@ -724,8 +728,8 @@ def list_methods() -> None:
     table = Table("method", "label", "relabelling", "goals", "what")
     table.columns[0].no_wrap = True
     for m in known.values():
-        table.add_row(m.name, m.label, "HER future" if m.her else "none",
-                      "strategy" if m.strategy is not None else "the target", m.summary)
+        table.add_row(shown(m.name), shown(m.label), "HER future" if m.her else "none",
+                      "strategy" if m.strategy is not None else "the target", shown(m.summary))
     console.print(table)
 
 
@@ -752,7 +756,7 @@ def tasks(
         except TaskError as err:
             if names:  # asked for by name: a bad one is bad input
                 fail(str(err))
-            table.add_row(name, f"[red]{err}[/]", *[""] * 7)
+            table.add_row(shown(name), f"[red]{shown(err)}[/]", *[""] * 7)
             continue
         if t.target.from_env:
             target = "sampled by the env"
@@ -761,10 +765,11 @@ def tasks(
         else:
             target = f"initial turned {t.target.angle:.4f} rad about {list(t.target.axis)}"
         unit = f" {t.goal.unit}" if t.goal.unit else ""
-        table.add_row(t.name, t.env.id, t.goal.distance, t.goal.reward, target,
-                      f"{t.goal.threshold:g}{unit}", str(t.env.episode_length),
-                      "set: " + ", ".join(t.start.joints) if t.start else "the env's",
-                      "" if initial is None else f"{initial:.3f}{unit}")
+        table.add_row(*map(shown, (
+            t.name, t.env.id, t.goal.distance, t.goal.reward, target,
+            f"{t.goal.threshold:g}{unit}", t.env.episode_length,
+            "set: " + ", ".join(t.start.joints) if t.start else "the env's",
+            "" if initial is None else f"{initial:.3f}{unit}")))
     console.print(table)
 
 

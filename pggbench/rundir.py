@@ -264,6 +264,21 @@ def latest_run(runs_dir: Path) -> Path:
     return runs_dir / max(candidates)[1]
 
 
+def printable(value: object) -> str:
+    """Text from a run file with its control characters written out ("\\x1b"): an ESC[2J in a
+    run id or a command must not clear the terminal of whoever lists the runs."""
+    return "".join(c if c.isprintable() or c == "\n" else ascii(c)[1:-1] for c in str(value))
+
+
+def shown(value: object) -> str:
+    """Text from a run file (a run id, a task name, an error, the command) to print as rich
+    markup: printable(), with markup escaped (a "[/]" must not stop a reader with a
+    MarkupError)."""
+    from rich.markup import escape
+
+    return escape(printable(value))
+
+
 def one_line(err: BaseException) -> str:
     text = str(err).strip()
     return text.splitlines()[0] if text else type(err).__name__

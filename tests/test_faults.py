@@ -555,3 +555,32 @@ def test_a_run_json_naming_a_module_imports_nothing_on_resume(tmp_path, tiny_tas
     assert "config.task_specs: env.id" in line and "PGGBENCH_ENV_MODULES=planted" in line
     (run_dir / ".lock").unlink()
     assert checksums(run_dir) == inside
+
+
+# -- text from run files is shown as text ---------------------------------------------------------
+
+def test_markup_and_control_characters_in_run_files_are_shown_as_text(tmp_path, tiny_task,
+                                                                      monkeypatch):
+    """A '[/]' in a run id, a task name, an error or the command, and an ESC[2J (clear the
+    screen), printed by ls, show and report as the characters they are."""
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    record = json.loads((run_dir / "run.json").read_text())
+    hostile = "t[/]\x1b[2J"
+    record["id"] = f"run {hostile}"
+    record["command"] = ["pggbench", f"--x={hostile}"]
+    record["config"]["tasks"] = {hostile: record["config"]["tasks"]["tiny"]}
+    record["config"]["task_specs"] = {hostile: record["config"]["task_specs"]["tiny"]}
+    record["cells"][0].update(task=hostile, status="failed", error=f"[/]boom {hostile}")
+    (run_dir / "run.json").write_text(json.dumps(record))
+    written = hostile.replace("\x1b", "\\x1b")  # as the reader prints it
+    monkeypatch.chdir(tmp_path)
+    for args in (["ls", "--runs-dir", tmp_path / "runs"], ["show", run_dir],
+                 ["report", run_dir, "--reps", 100]):
+        result = invoke(*args)
+        assert result.exception is None or isinstance(result.exception, SystemExit), \
+            (args, result.exception)
+        assert result.exit_code == 0, (args, result.output)
+        assert "\x1b" not in result.output, args
+        assert written in " ".join(result.output.split()), (args, result.output)
+    shown = invoke("show", run_dir).output
+    assert f"[/]boom {written}" in shown and f"command: pggbench --x={written}" in shown

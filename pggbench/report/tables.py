@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from pggbench.report.load import Dataset, status_counts
+from pggbench.rundir import printable, shown
 from pggbench.stats import (
     DEFAULT_REPS,
     iqm,
@@ -353,20 +354,20 @@ def summary_table(summary: pd.DataFrame):
 
     if not len(summary):
         return Group()
-    shown = summary_display(summary).set_axis(summary.index)
-    shown["learned"] = [f"{'yes' if learned else 'no'} ({below})" for learned, below in
-                        zip(summary["learned"], shown["seeds ever below threshold"])]
+    display = summary_display(summary).set_axis(summary.index)
+    display["learned"] = [f"{'yes' if learned else 'no'} ({below})" for learned, below in
+                          zip(summary["learned"], display["seeds ever below threshold"])]
     tables = []
     for task, rows in summary.groupby("task", sort=False):
         thresholds = ", ".join(f"{t:g}" for t in rows["threshold"].dropna().unique())
-        table = Table(title=f"{task} (threshold {thresholds}): final epoch, mean +- std "
+        table = Table(title=f"{shown(task)} (threshold {thresholds}): final epoch, mean +- std "
                       "(ddof=1) over n seeds", title_justify="left")
         for _, column in TERMINAL_COLUMNS:
             # Text, not str: '[0.01, 0.04]' and the like must never be read as rich markup
             table.add_column(Text(column), no_wrap=column in ("method", "cells", "final distance"))
-        for values in shown.loc[rows.index, [c for c, _ in TERMINAL_COLUMNS]].itertuples(
+        for values in display.loc[rows.index, [c for c, _ in TERMINAL_COLUMNS]].itertuples(
                 index=False):
-            table.add_row(*(Text(v) for v in values))
+            table.add_row(*(Text(printable(v)) for v in values))
         tables.append(table)
     return Group(*tables)
 
