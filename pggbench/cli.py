@@ -6,7 +6,9 @@ import dataclasses
 import os
 import re
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -132,6 +134,7 @@ def run(
 ) -> None:
     """Train every (task, method, seed) cell into a new run directory, or resume one."""
     stage: dict = {"run": None, "training": False}
+    before = _sigterm_as_ctrl_c()
     try:
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
@@ -140,22 +143,44 @@ def run(
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
-        _interrupted_run(stage)
-    except KeyboardInterrupt:  # Ctrl-C at any moment: one message, the state it left, exit 130
-        _interrupted_run(stage)
+        _interrupted_run(stage, err)
+    except KeyboardInterrupt as err:  # Ctrl-C at any moment: one message, the state it left
+        _interrupted_run(stage, err)
+    finally:
+        if before is not None:
+            signal.signal(signal.SIGTERM, before)
 
 
-def _interrupted_run(stage: dict) -> NoReturn:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (kill, `timeout`, Slurm's scancel or preemption) as the driver's Ctrl-C: its
+    workers are stopped, checkpoints kept and the run marked interrupted."""
+
+
+def _sigterm_as_ctrl_c():
+    """Raise Terminated on SIGTERM from now on; returns the handler it replaced (None off the
+    main thread, where no handler can be set)."""
+    def terminated(signum, frame):
+        raise Terminated
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, terminated)
+
+
+def _interrupted_run(stage: dict, err: BaseException | None = None) -> NoReturn:
+    by_sigterm = isinstance(err, Terminated) or isinstance(getattr(err, "__context__", None),
+                                                            Terminated)
+    what = "terminated (SIGTERM)" if by_sigterm else "interrupted"
     if stage["run"] is None:
-        message = "interrupted before the run started: nothing was written"
+        message = f"{what} before the run started: nothing was written"
     elif stage["training"]:
-        message = (f"interrupted: finished cells and checkpoints are kept; resume with\n"
+        message = (f"{what}: finished cells and checkpoints are kept; resume with\n"
                    f"  {_resume_command(stage['run'])}")
     else:
-        message = (f"interrupted before training; the run is unchanged. Resume it with\n"
+        message = (f"{what} before training; the run is unchanged. Resume it with\n"
                    f"  {_resume_command(stage['run'])}")
     console.print(message, highlight=False)
-    raise typer.Exit(130) from None
+    raise typer.Exit(128 + signal.SIGTERM if by_sigterm else 130) from None
 
 
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,

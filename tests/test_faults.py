@@ -584,3 +584,35 @@ def test_markup_and_control_characters_in_run_files_are_shown_as_text(tmp_path, 
         assert written in " ".join(result.output.split()), (args, result.output)
     shown = invoke("show", run_dir).output
     assert f"[/]boom {written}" in shown and f"command: pggbench --x={written}" in shown
+
+
+def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
+    """kill (SIGTERM) of the driver alone, as `timeout` or Slurm's scancel sends it: its worker
+    is stopped before it exits, the run is marked interrupted, one message gives the resume
+    command, and the run resumes to the end."""
+    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
+                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
+                    "--run-id", "r", "--quiet")
+    cell = tmp_path / "r" / "tiny" / "her" / "seed_0"
+    try:
+        wait_for_rows(cell / "metrics.csv", 1, process)
+        os.kill(process.pid, signal.SIGTERM)
+        output, _ = process.communicate(timeout=120)
+        left = session_members(process.pid)  # the driver has exited: its worker must be gone
+    finally:
+        for pid in session_members(process.pid):
+            os.kill(pid, signal.SIGKILL)
+    assert process.returncode == 143, output
+    assert left == []
+    assert "Traceback" not in output
+    assert (f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"
+            f"  {Path(sys.executable).name} -m pggbench.cli run --resume {tmp_path / 'r'}"
+            in output.replace(sys.executable, Path(sys.executable).name)), output
+    [row] = json.loads((tmp_path / "r" / "run.json").read_text())["cells"]
+    assert row["status"] == "interrupted"
+    rows = len(pd.read_csv(cell / "metrics.csv"))
+    assert 1 <= rows < 12 and (cell / "checkpoint.pt").is_file()
+    time.sleep(2)
+    assert len(pd.read_csv(cell / "metrics.csv")) == rows  # nobody trains it any more
+    assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
+    assert list(pd.read_csv(cell / "metrics.csv")["epoch"]) == list(range(1, 13))
