@@ -993,6 +993,9 @@ def suite(
         fail(f"suite {file} names no runs: add [[runs]] tables (id, task, methods, seeds, "
              "preset, epochs), or use `pggbench check` for a plain rules file")
     paths = [runs_dir / entry.id for entry in rules.model.runs]
+    for entry, run_dir in zip(rules.model.runs, paths):  # all checked before any is trained
+        if not check_only and (run_dir / "run.json").is_file():
+            _check_suite_run(entry, run_dir)
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
@@ -1023,6 +1026,27 @@ def suite(
     _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     _exit_of(checked)
+
+
+def _check_suite_run(entry, run_dir: Path) -> None:
+    """Refuse (one line) a run of the suite's id whose tasks, methods or preset are not the
+    suite's: resuming it would never make the cells the suite's rules wait for."""
+    from pggbench.rundir import RunFileError, read_run
+    from pggbench.task import TaskError, load_task
+
+    try:
+        config = read_run(run_dir, complete=True)["config"]
+        tasks = [load_task(name).name for name in _split(entry.task)]
+    except (RunFileError, TaskError) as err:
+        fail(str(err))
+    for what, theirs, ours in (("tasks", sorted(config["tasks"]), sorted(tasks)),
+                               ("methods", sorted(config["methods"]),
+                                sorted(_split(entry.methods))),
+                               ("preset", [config.get("preset")], [entry.preset])):
+        if theirs != ours:
+            fail(f"{run_dir} is not the suite's run {entry.id}: it has {what} "
+                 f"{', '.join(map(str, theirs))}, the suite's [[runs]] table asks for "
+                 f"{', '.join(ours)}; move it away or give the suite another --runs-dir")
 
 
 @app.command()
