@@ -6,7 +6,9 @@ import dataclasses
 import os
 import re
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -16,6 +18,7 @@ from rich.table import Table
 
 from pggbench import config as settings  # pydantic only: keeps --help fast
 from pggbench import is_ctrl_c
+from pggbench.rundir import shown
 
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
@@ -36,7 +39,7 @@ def fail(message: str, code: int = 2) -> NoReturn:
     """One clear line on stderr and a non-zero exit: the way every bad input ends."""
     err = Console(stderr=True, soft_wrap=True, highlight=False)
     err.print("[bold red]error:[/] ", end="")
-    err.print(message, markup=False)
+    err.print(shown(message))  # it may quote a file's text: no markup, no control characters
     raise typer.Exit(code)
 
 
@@ -131,6 +134,7 @@ def run(
 ) -> None:
     """Train every (task, method, seed) cell into a new run directory, or resume one."""
     stage: dict = {"run": None, "training": False}
+    before = _sigterm_as_ctrl_c()
     try:
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
@@ -139,22 +143,44 @@ def run(
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
-        _interrupted_run(stage)
-    except KeyboardInterrupt:  # Ctrl-C at any moment: one message, the state it left, exit 130
-        _interrupted_run(stage)
+        _interrupted_run(stage, err)
+    except KeyboardInterrupt as err:  # Ctrl-C at any moment: one message, the state it left
+        _interrupted_run(stage, err)
+    finally:
+        if before is not None:
+            signal.signal(signal.SIGTERM, before)
 
 
-def _interrupted_run(stage: dict) -> NoReturn:
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (kill, `timeout`, Slurm's scancel or preemption) as the driver's Ctrl-C: its
+    workers are stopped, checkpoints kept and the run marked interrupted."""
+
+
+def _sigterm_as_ctrl_c():
+    """Raise Terminated on SIGTERM from now on; returns the handler it replaced (None off the
+    main thread, where no handler can be set)."""
+    def terminated(signum, frame):
+        raise Terminated
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, terminated)
+
+
+def _interrupted_run(stage: dict, err: BaseException | None = None) -> NoReturn:
+    by_sigterm = isinstance(err, Terminated) or isinstance(getattr(err, "__context__", None),
+                                                            Terminated)
+    what = "terminated (SIGTERM)" if by_sigterm else "interrupted"
     if stage["run"] is None:
-        message = "interrupted before the run started: nothing was written"
+        message = f"{what} before the run started: nothing was written"
     elif stage["training"]:
-        message = (f"interrupted: finished cells and checkpoints are kept; resume with\n"
+        message = (f"{what}: finished cells and checkpoints are kept; resume with\n"
                    f"  {_resume_command(stage['run'])}")
     else:
-        message = (f"interrupted before training; the run is unchanged. Resume it with\n"
+        message = (f"{what} before training; the run is unchanged. Resume it with\n"
                    f"  {_resume_command(stage['run'])}")
     console.print(message, highlight=False)
-    raise typer.Exit(130) from None
+    raise typer.Exit(128 + signal.SIGTERM if by_sigterm else 130) from None
 
 
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
@@ -296,7 +322,7 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
     """The run's record, locked for this process, grown by --seeds and --epochs; None when
     every cell is done."""
     from pggbench import grid
-    from pggbench.rundir import RunFileError, RunLocked, read_run, run_lock
+    from pggbench.rundir import RunFileError, RunLocked, read_run, refuse_links_in, run_lock
 
     if refused:
         fail(f"--resume continues a run with its own config; {', '.join(refused)} cannot "
@@ -305,6 +331,7 @@ def _open_resume(run_dir: Path, runs_dir: Path, refused: list[str], seeds, epoch
         fail(f"no run at {run_dir} (no run.json); `pggbench ls --runs-dir {runs_dir}` lists runs")
     try:
         read_run(run_dir, complete=True)  # refused before anything (the lock) is written
+        refuse_links_in(run_dir)  # a planted link would have training write through it
         held.enter_context(run_lock(run_dir))
         record = grid.load_for_resume(run_dir, seeds, epochs)
     except (RunFileError, RunLocked, grid.RunError) as err:
@@ -408,8 +435,8 @@ def _summarise(final: dict, run_dir: Path) -> None:
     console.print(f"run {run_dir}: {statuses.count('done')}/{len(statuses)} cells done"
                   + (f", [red]{len(failed)} failed[/]" if failed else ""), highlight=False)
     for cell in failed:
-        console.print(f"  [red]failed[/] {cell['folder']}: {cell['error']} "
-                      f"(log: {run_dir / cell['folder'] / 'log.txt'})", highlight=False)
+        console.print(f"  [red]failed[/] {shown(cell['folder'])}: {shown(cell['error'])} "
+                      f"(log: {shown(run_dir / cell['folder'] / 'log.txt')})", highlight=False)
     if failed:
         console.print(f"after fixing the cause, rerun them with\n  {_resume_command(run_dir)}",
                       highlight=False)
@@ -536,7 +563,7 @@ class _Reporter:
             self.progress.stop()
 
     def on_event(self, kind: str, cell: dict) -> None:
-        label = f"{cell['task']} {cell['method']} seed {cell['seed']}"
+        label = shown(f"{cell['task']} {cell['method']} seed {cell['seed']}")
         total = self.epochs[cell["task"]]
         latest = cell.get("latest")
         if self.quiet:
@@ -546,7 +573,7 @@ class _Reporter:
                               f"{latest['success_rate']:.2f}", highlight=False)
             elif kind == "end":
                 console.print(f"{label}: {cell['status']}"
-                              + (f" ({cell['error']})" if cell.get("error") else ""),
+                              + (f" ({shown(cell['error'])})" if cell.get("error") else ""),
                               highlight=False)
             return
         progress = self.progress
@@ -566,7 +593,7 @@ class _Reporter:
             progress.remove_task(bar)
             console.print(f"{label}: {cell['status']}"
                           + (f", final distance {latest['final_distance']:.3f}" if latest else "")
-                          + (f" ({cell['error']})" if cell.get("error") else ""),
+                          + (f" ({shown(cell['error'])})" if cell.get("error") else ""),
                           highlight=False)
 
 
@@ -586,15 +613,16 @@ def list_runs(
         try:
             record = read_run(run_dir, complete=True)
         except RunFileError:
-            table.add_row(run_dir.name, "[red]corrupt run.json[/]", "", "", "", "", "")
+            table.add_row(shown(run_dir.name), "[red]corrupt run.json[/]", "", "", "", "", "")
             continue
         config = record["config"]
         counts = Counter(_status(c, run_dir) for c in record["cells"])
         git = record.get("git") if isinstance(record.get("git"), dict) else {}
         commit = str(git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
-        table.add_row(record["id"], record["created"], ", ".join(config["tasks"]),
-                      ", ".join(map(str, config["methods"])), str(len(config["seeds"])),
-                      ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)
+        table.add_row(*map(shown, (
+            record["id"], record["created"], ", ".join(config["tasks"]),
+            ", ".join(map(str, config["methods"])), len(config["seeds"]),
+            ", ".join(f"{n} {s}" for s, n in sorted(counts.items())), commit)))
     if not found:
         console.print(f"no runs in {runs_dir}", highlight=False)
         return
@@ -636,15 +664,16 @@ def show(
     except RunFileError as err:
         fail(str(err))
     command = record.get("command")
-    console.print(f"run {record['id']}, created {record['created']}"
-                  + (f", command: {' '.join(map(str, command))}" if isinstance(command, list)
-                     else ""), highlight=False)
+    console.print(shown(f"run {record['id']}, created {record['created']}"
+                        + (f", command: {' '.join(map(str, command))}"
+                           if isinstance(command, list) else "")), highlight=False)
     table = Table("task", "method", "seed", "status", "epoch", "env steps", "final distance",
                   "success rate", "wall time")
     active = {run_dir: run_is_active(run_dir)}
     statuses = [_status(cell, run_dir, active) for cell in cells]
     for cell, status, row in zip(cells, statuses, latest):
-        table.add_row(cell["task"], cell["method"], str(cell["seed"]), status,
+        table.add_row(shown(cell["task"]), shown(cell["method"]), str(cell["seed"]),
+                      shown(status),
                       f"{row['epoch'] if row else 0}/{epochs[cell['task']]}",
                       str(row["env_steps"]) if row else "",
                       f"{row['final_distance']:.4f}" if row else "",
@@ -653,7 +682,8 @@ def show(
     console.print(table)
     for cell in cells:
         if cell.get("error"):
-            console.print(f"[red]{cell['folder']}[/]: {cell['error']}", highlight=False)
+            console.print(f"[red]{shown(cell['folder'])}[/]: {shown(cell['error'])}",
+                          highlight=False)
     if active[run_dir]:
         console.print("being trained now", highlight=False)
     elif any(s not in ("done",) for s in statuses):
@@ -727,8 +757,8 @@ def list_methods() -> None:
     table = Table("method", "label", "relabelling", "goals", "what")
     table.columns[0].no_wrap = True
     for m in known.values():
-        table.add_row(m.name, m.label, "HER future" if m.her else "none",
-                      "strategy" if m.strategy is not None else "the target", m.summary)
+        table.add_row(shown(m.name), shown(m.label), "HER future" if m.her else "none",
+                      "strategy" if m.strategy is not None else "the target", shown(m.summary))
     console.print(table)
 
 
@@ -766,7 +796,7 @@ def tasks(
         except TaskError as err:
             if names:  # asked for by name: a bad one is bad input
                 fail(str(err))
-            table.add_row(name, f"[red]{err}[/]", *[""] * 7)
+            table.add_row(shown(name), f"[red]{shown(err)}[/]", *[""] * 7)
             continue
         if t.target.from_env:
             target = "sampled by the env"
@@ -775,10 +805,10 @@ def tasks(
         else:
             target = f"initial turned {t.target.angle:.4f} rad about {list(t.target.axis)}"
         unit = f" {t.goal.unit}" if t.goal.unit else ""
-        table.add_row(t.name, t.env.id, t.goal.distance, t.goal.reward, target,
-                      f"{t.goal.threshold:g}{unit}", str(t.env.episode_length),
-                      _start_text(t.start),
-                      "" if initial is None else f"{initial:.3f}{unit}")
+        table.add_row(*map(shown, (
+            t.name, t.env.id, t.goal.distance, t.goal.reward, target,
+            f"{t.goal.threshold:g}{unit}", t.env.episode_length, _start_text(t.start),
+            "" if initial is None else f"{initial:.3f}{unit}")))
     console.print(table)
 
 
@@ -977,6 +1007,9 @@ def suite(
         fail(f"suite {file} names no runs: add [[runs]] tables (id, task, methods, seeds, "
              "preset, epochs), or use `pggbench check` for a plain rules file")
     paths = [runs_dir / entry.id for entry in rules.model.runs]
+    for entry, run_dir in zip(rules.model.runs, paths):  # all checked before any is trained
+        if not check_only and (run_dir / "run.json").is_file():
+            _check_suite_run(entry, run_dir)
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
@@ -1007,6 +1040,27 @@ def suite(
     _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     _exit_of(checked)
+
+
+def _check_suite_run(entry, run_dir: Path) -> None:
+    """Refuse (one line) a run of the suite's id whose tasks, methods or preset are not the
+    suite's: resuming it would never make the cells the suite's rules wait for."""
+    from pggbench.rundir import RunFileError, read_run
+    from pggbench.task import TaskError, load_task
+
+    try:
+        config = read_run(run_dir, complete=True)["config"]
+        tasks = [load_task(name).name for name in _split(entry.task)]
+    except (RunFileError, TaskError) as err:
+        fail(str(err))
+    for what, theirs, ours in (("tasks", sorted(config["tasks"]), sorted(tasks)),
+                               ("methods", sorted(config["methods"]),
+                                sorted(_split(entry.methods))),
+                               ("preset", [config.get("preset")], [entry.preset])):
+        if theirs != ours:
+            fail(f"{run_dir} is not the suite's run {entry.id}: it has {what} "
+                 f"{', '.join(map(str, theirs))}, the suite's [[runs]] table asks for "
+                 f"{', '.join(ours)}; move it away or give the suite another --runs-dir")
 
 
 @app.command()

@@ -27,9 +27,12 @@ from multiprocessing import get_context, resource_tracker
 from pathlib import Path
 from typing import Callable
 
+from pydantic import ValidationError
+
 from pggbench.rundir import (
     RUN_FORMAT,
     RunFileError,
+    append_text,
     cell_folder,
     claim_run_dir,
     git_state,
@@ -130,8 +133,8 @@ def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> di
 def _log_started(job: dict, on_change: Callable[[], None] | None) -> None:
     cell_dir = Path(job["cell_dir"])
     cell_dir.mkdir(parents=True, exist_ok=True)
-    with (cell_dir / "log.txt").open("a") as log:  # the driver reads it as "it has started"
-        log.write(f"{now()} started {job['attempt']}\n")
+    # the driver reads it as "it has started"
+    append_text(cell_dir / "log.txt", f"{now()} started {job['attempt']}\n")
     if on_change is not None:
         on_change()
 
@@ -152,9 +155,9 @@ def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict
         if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
             write_cell_recording(cell_dir)
             recorded[0] = time.monotonic()
-        with (cell_dir / "log.txt").open("a") as log:
-            log.write(f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
-                      f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
+        append_text(cell_dir / "log.txt",
+                    f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
+                    f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
         if on_change is not None:
             on_change()
         if parent is not None and os.getppid() != parent:
@@ -174,8 +177,7 @@ def _failed(jobs: list[dict], err: BaseException) -> dict:
         error += f" (in the seed batch of seeds {', '.join(str(j['seed']) for j in jobs)})"
     for job in jobs:
         Path(job["cell_dir"]).mkdir(parents=True, exist_ok=True)
-        with (Path(job["cell_dir"]) / "log.txt").open("a") as log:
-            log.write(f"{now()} failed\n{trace}")
+        append_text(Path(job["cell_dir"]) / "log.txt", f"{now()} failed\n{trace}")
     return {"status": "failed", "error": error, "traceback": trace}
 
 
@@ -206,7 +208,12 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
         tasks = [Task.model_validate(spec) for spec in config["task_specs"].values()]
     except RunFileError as err:
         raise RunError(str(err)) from None
-    except ValueError as err:  # a task spec that no longer validates
+    except ValidationError as err:  # a task spec that no longer validates (or was edited)
+        first = err.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        raise RunError(f"run {run_dir} has a corrupt run.json: config.task_specs: {where}: "
+                       f"{first['msg']}") from None
+    except ValueError as err:
         raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
             from None
     record["format"] = RUN_FORMAT  # the cells rewrite their files in this format when resumed

@@ -461,3 +461,158 @@ def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numb
         pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
         pd.read_csv(straight / "tiny" / "her" / "seed_0" / "metrics.csv")
         .drop(columns=["wall_time_s"]))
+
+
+# -- hostile folders: links planted in a run -----------------------------------------------------
+
+def checksums(folder: Path) -> dict:
+    """Every file under folder (links as links) with its bytes' hash: a tree outside the run that
+    an attack must leave as it was."""
+    import hashlib
+
+    return {str(p.relative_to(folder)): (os.readlink(p) if p.is_symlink()
+                                         else hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(folder.rglob("*")) if p.is_symlink() or p.is_file()}
+
+
+def decoy_tree(tmp_path: Path) -> Path:
+    """A user's files beside the run: a thesis, and a folder of numpy archives."""
+    decoy = tmp_path / "home"
+    (decoy / "data").mkdir(parents=True)
+    (decoy / "thesis.tex").write_text("\\documentclass{article} % years of work\n")
+    np.savez(decoy / "data" / "epoch_00001.npz", x=np.arange(3))
+    np.savez(decoy / "data" / "results.npz", x=np.arange(5))
+    (decoy / "notes.txt").write_text("keep me\n")
+    return decoy
+
+
+@pytest.mark.parametrize("planted, target", [
+    (".lock", "thesis.tex"),  # the lock's pid went into the file
+    ("tiny/ddpg/seed_0/replay", "data"),  # save() removed every chunk it did not list
+    ("tiny/ddpg/seed_0/log.txt", "notes.txt"),  # appended to
+    ("tiny/ddpg/seed_0/checkpoint.pt", "thesis.tex"),  # read as the cell's state
+    ("tiny/ddpg", "data"),  # a whole method's folder elsewhere
+])
+def test_a_planted_link_in_a_run_is_refused_on_resume_and_nothing_changes(tmp_path, tiny_task,
+                                                                          planted, target):
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    decoy = decoy_tree(tmp_path)
+    link = run_dir / planted
+    if link.is_dir():  # the attacker copies the run's own files there, so that training goes on
+        shutil.copytree(link, decoy / target, dirs_exist_ok=True)
+        shutil.rmtree(link)
+    else:
+        link.unlink()
+    link.symlink_to(decoy / target)
+    outside, inside = checksums(decoy), checksums(run_dir)
+    result = invoke("run", "--resume", run_dir, "--epochs", 3, "--quiet")
+    assert result.exit_code == 2, result.output
+    assert f"{link} is a symbolic link (to {decoy / target})" in error_line(result)
+    assert checksums(decoy) == outside
+    assert checksums(run_dir) == inside
+
+
+# -- a task is data: it never imports code -----------------------------------------------------
+
+_PLANTED_MODULE = "from pathlib import Path\nPath('imported').write_text('ran')\n"
+
+
+def _pggbench_in(folder: Path, *args, **env) -> subprocess.CompletedProcess:
+    """`python -m pggbench ...` started in folder, so a module planted there is importable."""
+    return subprocess.run([sys.executable, "-m", "pggbench", *map(str, args)], cwd=folder,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **env})
+
+
+def test_a_task_naming_a_module_imports_nothing_unless_allowed(tmp_path, tiny_task):
+    (tmp_path / "planted.py").write_text(_PLANTED_MODULE)
+    task_file = tiny_task()
+    task_file.write_text(task_file.read_text().replace('id = "FetchReach-v4"',
+                                                       'id = "planted:FetchReach-v4"'))
+    refused = _pggbench_in(tmp_path, "tasks", task_file)
+    assert refused.returncode == 2, refused.stderr
+    assert not (tmp_path / "imported").exists()
+    [line] = [line for line in refused.stderr.splitlines() if line.strip()]
+    assert "env.id" in line and "would have gymnasium import the module 'planted'" in line
+    assert "PGGBENCH_ENV_MODULES=planted" in line
+    allowed = _pggbench_in(tmp_path, "tasks", task_file, PGGBENCH_ENV_MODULES="planted")
+    assert allowed.returncode == 0, allowed.stderr
+    assert (tmp_path / "imported").read_text() == "ran"
+
+
+def test_a_run_json_naming_a_module_imports_nothing_on_resume(tmp_path, tiny_task):
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    (tmp_path / "planted.py").write_text(_PLANTED_MODULE)
+    record = json.loads((run_dir / "run.json").read_text())
+    record["config"]["task_specs"]["tiny"]["env"]["id"] = "planted:FetchReach-v4"
+    (run_dir / "run.json").write_text(json.dumps(record))
+    (run_dir / ".lock").unlink()  # taken before run.json is read under it: not the point here
+    inside = checksums(run_dir)
+    resumed = _pggbench_in(tmp_path, "run", "--resume", run_dir, "--epochs", 3, "--quiet")
+    assert resumed.returncode == 2, resumed.stdout + resumed.stderr
+    assert not (tmp_path / "imported").exists()
+    [line] = [line for line in resumed.stderr.splitlines() if line.strip()]
+    assert "config.task_specs: env.id" in line and "PGGBENCH_ENV_MODULES=planted" in line
+    (run_dir / ".lock").unlink()
+    assert checksums(run_dir) == inside
+
+
+# -- text from run files is shown as text ---------------------------------------------------------
+
+def test_markup_and_control_characters_in_run_files_are_shown_as_text(tmp_path, tiny_task,
+                                                                      monkeypatch):
+    """A '[/]' in a run id, a task name, an error or the command, and an ESC[2J (clear the
+    screen), printed by ls, show and report as the characters they are."""
+    run_dir = tiny_run(tmp_path / "runs", tiny_task())
+    record = json.loads((run_dir / "run.json").read_text())
+    hostile = "t[/]\x1b[2J"
+    record["id"] = f"run {hostile}"
+    record["command"] = ["pggbench", f"--x={hostile}"]
+    record["config"]["tasks"] = {hostile: record["config"]["tasks"]["tiny"]}
+    record["config"]["task_specs"] = {hostile: record["config"]["task_specs"]["tiny"]}
+    record["cells"][0].update(task=hostile, status="failed", error=f"[/]boom {hostile}")
+    (run_dir / "run.json").write_text(json.dumps(record))
+    written = hostile.replace("\x1b", "\\x1b")  # as the reader prints it
+    monkeypatch.chdir(tmp_path)
+    for args in (["ls", "--runs-dir", tmp_path / "runs"], ["show", run_dir],
+                 ["report", run_dir, "--reps", 100]):
+        result = invoke(*args)
+        assert result.exception is None or isinstance(result.exception, SystemExit), \
+            (args, result.exception)
+        assert result.exit_code == 0, (args, result.output)
+        assert "\x1b" not in result.output, args
+        assert written in " ".join(result.output.split()), (args, result.output)
+    shown = invoke("show", run_dir).output
+    assert f"[/]boom {written}" in shown and f"command: pggbench --x={written}" in shown
+
+
+def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
+    """kill (SIGTERM) of the driver alone, as `timeout` or Slurm's scancel sends it: its worker
+    is stopped before it exits, the run is marked interrupted, one message gives the resume
+    command, and the run resumes to the end."""
+    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
+                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
+                    "--run-id", "r", "--quiet")
+    cell = tmp_path / "r" / "tiny" / "her" / "seed_0"
+    try:
+        wait_for_rows(cell / "metrics.csv", 1, process)
+        os.kill(process.pid, signal.SIGTERM)
+        output, _ = process.communicate(timeout=120)
+        left = session_members(process.pid)  # the driver has exited: its worker must be gone
+    finally:
+        for pid in session_members(process.pid):
+            os.kill(pid, signal.SIGKILL)
+    assert process.returncode == 143, output
+    assert left == []
+    assert "Traceback" not in output
+    assert (f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"
+            f"  {Path(sys.executable).name} -m pggbench.cli run --resume {tmp_path / 'r'}"
+            in output.replace(sys.executable, Path(sys.executable).name)), output
+    [row] = json.loads((tmp_path / "r" / "run.json").read_text())["cells"]
+    assert row["status"] == "interrupted"
+    rows = len(pd.read_csv(cell / "metrics.csv"))
+    assert 1 <= rows < 12 and (cell / "checkpoint.pt").is_file()
+    time.sleep(2)
+    assert len(pd.read_csv(cell / "metrics.csv")) == rows  # nobody trains it any more
+    assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
+    assert list(pd.read_csv(cell / "metrics.csv")["epoch"]) == list(range(1, 13))

@@ -130,7 +130,7 @@ SETUP = '{ "robot0:slide0" = 0.405, "robot0:slide1" = 0.48, "robot0:slide2" = 0.
 
 
 @pytest.mark.parametrize("base, start, message", [
-    ("hand-egg-rotate-easy", f"gripper_raise = 0.15\nsetup_qpos = {SETUP}",
+    ("hand-egg-spin-z-easy", f"gripper_raise = 0.15\nsetup_qpos = {SETUP}",
      "task raised: start.gripper_raise needs a gymnasium-robotics Fetch env \\(MujocoFetchEnv\\); "
      "HandManipulateEggRotate-v1 is none"),
     ("fetch-push-fixed-task", 'setup_qpos = { "robot0:slide9" = 0.405 }',
