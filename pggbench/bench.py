@@ -278,7 +278,7 @@ def _fill(cell: Cell) -> Episode:
                       rng.normal(size=(T, spec.action_dim)).astype(np.float32),
                       rng.normal(size=spec.goal_dim), np.ones(T + 1, bool))
     for _ in range(cell.buffer.capacity):
-        cell.buffer.add(episode)
+        cell.buffer.add(episode, cell.rng)
     return episode
 
 
@@ -320,7 +320,7 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
             checkpoint.save(cell, Path(folder))
             whole = time.perf_counter() - start
             for _ in range(config.cycles * config.rollouts):
-                buffer.add(episode)
+                buffer.add(episode, cell.rng)  # a random-replacement buffer draws its slot
             cell.epoch += 1
             start = time.perf_counter()
             checkpoint.save(cell, Path(folder))
