@@ -40,6 +40,7 @@ from pydantic import (
 )
 
 from pggbench import report
+from pggbench.rundir import IN_PROGRESS, latest_run, read_json, resolve_run
 from pggbench.stats import (
     DEFAULT_REPS,
     STATISTICS,
@@ -57,7 +58,6 @@ STATUSES = (PASS, FAIL, SKIP, PENDING)
 # run.json's statuses of cells that have not finished: the rules that read them wait. A failed
 # cell has ended (a resume would start it again, a new attempt): its rules are judged on the
 # other seeds, and their detail says how many cells reached the epoch.
-UNFINISHED = ("running", "pending", "interrupted")
 
 
 class CheckError(ValueError):
@@ -494,7 +494,7 @@ def _waits_on(run: report.Run, rule: _Rule, budget: int | None) -> str | None:
     run can answer it now, or never will (an epoch beyond the task's budget of `budget`
     epochs: then it is judged now, which stops with bad input)."""
     cells = run.cells[(run.cells["task"] == rule.task) & run.cells["method"].isin(rule.methods())
-                      & run.cells["status"].isin(UNFINISHED)]
+                      & run.cells["status"].isin(IN_PROGRESS)]
     if rule.where != "last":
         if budget is not None and int(rule.where) > budget:
             return None
@@ -523,7 +523,7 @@ def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
     for cell in run.cells.itertuples():
         # merged runs (a suite's) are siblings in one runs folder
         base = run.path if cell.run == run.id else run.path.parent / str(cell.run)
-        recorded = report.read_json(base / str(cell.folder) / "config.json") or {}
+        recorded = read_json(base / str(cell.folder) / "config.json") or {}
         trained = recorded.get("config") if isinstance(recorded.get("config"), dict) else {}
         for key, wanted in rules.model.pin.items():
             value = trained.get(key, settings.default(key))
@@ -611,8 +611,7 @@ def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path
     (with_plan). CheckError or report.ReportError (one line) on bad input."""
     rules = load_rules(rules_path)
     names = [run_name] if isinstance(run_name, str) else list(run_name or [])
-    paths = [report.resolve_run(name, runs_dir) for name in names] or \
-        [report.latest_run(runs_dir)]
+    paths = [resolve_run(name, runs_dir) for name in names] or [latest_run(runs_dir)]
     loaded = [_as_seen(report.load_run(p)) for p in paths]
     budgets = {task: spec["epochs"] for r in loaded
                for task, spec in _task_configs(r.record).items()
@@ -625,7 +624,7 @@ def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path
     path = paths[0]
     baseline = None
     if baseline_name is not None:
-        base_path = report.resolve_run(baseline_name, runs_dir)
+        base_path = resolve_run(baseline_name, runs_dir)
         if base_path.resolve() == path.resolve():
             raise CheckError(f"--baseline {baseline_name} is the run being checked")
         baseline = report.load_run(base_path)

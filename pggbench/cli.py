@@ -18,7 +18,7 @@ from rich.table import Table
 
 from pggbench import config as settings  # pydantic only: keeps --help fast
 from pggbench import is_ctrl_c
-from pggbench.rundir import shown
+from pggbench.rundir import CellStatus, shown
 
 app = typer.Typer(
     help="Benchmark DDPG, DDPG+HER and DDPG+HER+PGG (Progressive Goal Generation) on "
@@ -431,7 +431,7 @@ def _new_run_dir(plan, runs_dir: Path, run_id) -> Path:
 
 def _summarise(final: dict, run_dir: Path) -> None:
     statuses = [c["status"] for c in final["cells"]]
-    failed = [c for c in final["cells"] if c["status"] == "failed"]
+    failed = [c for c in final["cells"] if c["status"] == CellStatus.FAILED]
     console.print(f"run {run_dir}: {statuses.count('done')}/{len(statuses)} cells done"
                   + (f", [red]{len(failed)} failed[/]" if failed else ""), highlight=False)
     for cell in failed:
@@ -543,7 +543,7 @@ class _Reporter:
 
         self.quiet = quiet
         self.epochs = {name: c["epochs"] for name, c in record["config"]["tasks"].items()}
-        todo = [c for c in record["cells"] if c["status"] != "done"]
+        todo = [c for c in record["cells"] if c["status"] != CellStatus.DONE]
         self.progress = None if quiet else Progress(
             TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[info]}"), TimeRemainingColumn(), console=console)
@@ -884,14 +884,15 @@ def report(
     from pggbench import (
         report as reporting,  # reads run files only, never the training code
     )
+    from pggbench.rundir import latest_run, resolve_run
 
     if reps < 100:
         fail(f"--reps must be at least 100 (got {reps})")
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
     try:
-        paths = ([reporting.resolve_run(name, runs_dir) for name in runs] if runs
-                 else [reporting.latest_run(runs_dir)])
+        paths = ([resolve_run(name, runs_dir) for name in runs] if runs
+                 else [latest_run(runs_dir)])
         data = reporting.load_runs(paths, epochs)
         name = reporting.report_name(data) + (f"@epoch{epochs}" if epochs is not None else "")
         written = reporting.write_report(data, out if out is not None else Path("reports") / name,

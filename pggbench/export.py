@@ -34,11 +34,13 @@ from pathlib import Path
 
 import pandas as pd
 
-# the contract's strict CSV readers; a damaged file is a CorruptFile, itself a RunFileError
-from pggbench.report import CorruptFile, numeric_column, read_csv_strict, read_json
 from pggbench.rundir import (
+    CorruptFile,
     RunFileError,
     created_at,
+    numeric_column,
+    read_csv_strict,
+    read_json,
     read_run,
     refuse_links_in,
     resolve_run,

@@ -31,8 +31,8 @@ from pydantic import ValidationError
 
 from pggbench.rundir import (
     RUN_FORMAT,
+    CellStatus,
     RunFileError,
-    append_text,
     cell_folder,
     claim_run_dir,
     git_state,
@@ -44,12 +44,10 @@ from pggbench.rundir import (
 )
 from pggbench.task import Task
 from pggbench.methods import methods as known_methods
-from pggbench.train import Cell, Config, goal_sign_problem, train_cell, train_cells
+from pggbench.train import Cell, Config, goal_sign_problem
+from pggbench.worker import run_job
 
-FINISHED = "done"
-RECORD_EVERY_S = 30.0  # how often a training cell rebuilds its goals.rrd
-DRIVER_GONE_EXIT = 3  # a local worker's exit status when it finds its driver gone
-UNFINISHED = ("pending", "running", "failed", "interrupted")
+FINISHED = CellStatus.DONE
 
 
 class RunError(ValueError):
@@ -66,7 +64,7 @@ class GridPlan:
 
     def cells(self) -> list[dict]:
         return [
-            {"task": task.name, "method": method, "seed": seed, "status": "pending",
+            {"task": task.name, "method": method, "seed": seed, "status": CellStatus.PENDING,
              "folder": cell_folder(task.name, method, seed)}
             for task in self.tasks for method in self.methods for seed in self.seeds
         ]
@@ -94,91 +92,6 @@ class Backend:
     ray_files: str = "copy"  # ray: "copy" (through Ray, node scratch) or "shared" (docs/ray.md)
     ray_scratch: str | None = None  # ray copy: the nodes' scratch root (None: Ray's temp dir)
     seed_batch: int = 1  # up to this many seeds of a (task, method) in one process or Ray task
-
-
-# -- one cell, in whatever process runs it -------------------------------------------------------
-
-def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> dict:
-    """Train one cell, or the cells of one seed batch (seeds of one task and method, trained in
-    this process with their updates batched: train.train_cells). Never raises for a failing
-    cell: returns {"status": "done" or "failed", "cells": [each cell's status, and a failed
-    one's error and traceback]}.
-
-    Runs in a worker process (or Ray worker). It stops by itself if its driver dies, so a killed
-    run never leaves cells training in the background. on_change() is called whenever a
-    cell's folder is complete: after its "started" line and after each epoch's files.
-    """
-    try:
-        task = Task.model_validate(jobs[0]["task_spec"])
-        config = Config(**jobs[0]["config"])
-        for job in jobs:
-            _log_started(job, on_change)
-        progress = [_progress(job, on_change) for job in jobs]
-        if len(jobs) == 1:
-            train_cell(task, jobs[0]["method"], jobs[0]["seed"], config,
-                       Path(jobs[0]["cell_dir"]), progress[0])
-            failed = {}
-        else:
-            failed = train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs], config,
-                                 [Path(job["cell_dir"]) for job in jobs],
-                                 lambda i, row: progress[i](row))
-        cells = [_failed([job], failed[i]) if i in failed else {"status": FINISHED}
-                 for i, job in enumerate(jobs)]
-    except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
-        cells = [_failed(jobs, err)] * len(jobs)
-    status = FINISHED if all(cell["status"] == FINISHED for cell in cells) else "failed"
-    return {"status": status, "cells": cells}
-
-
-def _log_started(job: dict, on_change: Callable[[], None] | None) -> None:
-    cell_dir = Path(job["cell_dir"])
-    cell_dir.mkdir(parents=True, exist_ok=True)
-    # the driver reads it as "it has started"
-    append_text(cell_dir / "log.txt", f"{now()} started {job['attempt']}\n")
-    if on_change is not None:
-        on_change()
-
-
-def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict], None]:
-    """What a cell does after each epoch's files: its log line, its recording now and then,
-    on_change(), and stopping if its driver is gone."""
-    from pggbench.recording import write_cell_recording
-
-    cell_dir = Path(job["cell_dir"])
-    parent = job.get("driver_pid")
-    epochs = job["config"]["epochs"]
-    recorded = [time.monotonic()]
-
-    def on_epoch(row: dict) -> None:
-        # the Rerun recording is rebuilt from the cell's files (0.1-0.4 s): at most every
-        # RECORD_EVERY_S while training, always at the end
-        if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
-            write_cell_recording(cell_dir)
-            recorded[0] = time.monotonic()
-        append_text(cell_dir / "log.txt",
-                    f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
-                    f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
-        if on_change is not None:
-            on_change()
-        if parent is not None and os.getppid() != parent:
-            # the driver is gone, and this epoch's files and checkpoint are written: leave at
-            # once (a SystemExit goes back to the worker pool, whose process then waits for
-            # the dead driver's next job for ever)
-            os._exit(DRIVER_GONE_EXIT)
-
-    return on_epoch
-
-
-def _failed(jobs: list[dict], err: BaseException) -> dict:
-    """The failure of these cells (one, or a whole seed batch), written into each one's log."""
-    trace = "".join(traceback.format_exception(err))
-    error = f"{type(err).__name__}: {err}"
-    if len(jobs) > 1:
-        error += f" (in the seed batch of seeds {', '.join(str(j['seed']) for j in jobs)})"
-    for job in jobs:
-        Path(job["cell_dir"]).mkdir(parents=True, exist_ok=True)
-        append_text(Path(job["cell_dir"]) / "log.txt", f"{now()} failed\n{trace}")
-    return {"status": "failed", "error": error, "traceback": trace}
 
 
 # -- the driver ---------------------------------------------------------------------------------
@@ -236,7 +149,7 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
             # without them) trains again from the start, to the same numbers: cells are
             # deterministic
             if cell["status"] == FINISHED and epochs > config["tasks"][cell["task"]]["epochs"]:
-                cell["status"] = "pending"
+                cell["status"] = CellStatus.PENDING
         for task_config in config["tasks"].values():
             task_config["epochs"] = epochs
     return record
@@ -275,7 +188,7 @@ def run_cells(run_dir: Path, backend: Backend,
             on_event(kind, cell)
 
     for cell in todo:
-        cell["status"] = "pending"
+        cell["status"] = CellStatus.PENDING
         for key in ("error", "traceback", "started", "finished"):
             cell.pop(key, None)
     # every training session of the run, with the code it ran (a resumed run may mix commits)
@@ -297,11 +210,11 @@ def run_cells(run_dir: Path, backend: Backend,
             done, _ = wait(list(running), timeout=poll_s, return_when=FIRST_COMPLETED)
             for cell in (cell for group in running.values() for cell in group):
                 folder = run_dir / cell["folder"]
-                if cell["status"] == "pending" and _started(folder, attempts[id(cell)]):
-                    cell.update(status="running", started=now())
+                if cell["status"] == CellStatus.PENDING and _started(folder, attempts[id(cell)]):
+                    cell.update(status=CellStatus.RUNNING, started=now())
                     save()
                     emit("start", cell)
-                if cell["status"] == "running":
+                if cell["status"] == CellStatus.RUNNING:
                     latest = latest_metrics(folder / "metrics.csv")
                     if latest is not None and latest["epoch"] != seen_epochs.get(id(cell)):
                         seen_epochs[id(cell)] = latest["epoch"]
@@ -312,10 +225,10 @@ def run_cells(run_dir: Path, backend: Backend,
                 try:
                     result = future.result()
                 except Exception as err:  # noqa: BLE001 - e.g. a worker process killed by the OS
-                    result = {"status": "failed", "error": f"{type(err).__name__}: {err}",
+                    result = {"status": CellStatus.FAILED, "error": f"{type(err).__name__}: {err}",
                               "traceback": traceback.format_exc()}
                 for k, cell in enumerate(group):
-                    if cell["status"] == "pending":
+                    if cell["status"] == CellStatus.PENDING:
                         emit("start", cell)
                     own = result["cells"][k] if "cells" in result else result
                     cell.update(status=own["status"], finished=now())
@@ -331,8 +244,8 @@ def run_cells(run_dir: Path, backend: Backend,
             child.terminate()
         cancel(list(running))
         for cell in (cell for group in running.values() for cell in group):
-            if cell["status"] == "running":
-                cell["status"] = "interrupted"
+            if cell["status"] == CellStatus.RUNNING:
+                cell["status"] = CellStatus.INTERRUPTED
             cell.pop("latest", None)
         save()
         raise

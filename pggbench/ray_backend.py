@@ -28,7 +28,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from pathlib import Path, PurePosixPath
 
-from pggbench.rundir import replacing
+from pggbench.rundir import CellStatus, replacing
 
 COPY, SHARED = "copy", "shared"
 FILE_MODES = (COPY, SHARED)
@@ -153,13 +153,13 @@ def cell_stream(jobs: list[dict], folders):
     """The Ray generator task of a cell in copy mode, or of a seed batch's cells (grid's jobs):
     trains in this node's scratch and yields each cell's folder changes (FolderChanges.take,
     with "cell": its index in jobs) after it starts and after each epoch; the last item also
-    has "result" (grid.run_job's) and "bytes_sent". `folders` (a
+    has "result" (worker.run_job's) and "bytes_sent". `folders` (a
     DriverFolders actor) gives the driver's copy of each cell folder (a resumed cell's),
     fetched when the task starts and written into scratch first. The scratch folders are
     removed at the end: the driver has everything by then."""
     import ray
 
-    from pggbench.grid import run_job
+    from pggbench.worker import run_job
 
     attempt_dirs = [scratch_root(job["scratch"]) / job["run_id"] / job["attempt"] for job in jobs]
     cell_dirs = [attempt / job["folder"] for attempt, job in zip(attempt_dirs, jobs)]
@@ -181,7 +181,7 @@ def cell_stream(jobs: list[dict], folders):
                  f"({err.strerror or err})" if isinstance(err, OSError)
                  else f"{type(err).__name__}: the cell's folder did not reach its node ({err})")
         yield {"cell": 0, "files": {}, "removed": [], "bytes_sent": 0,
-               "result": {"status": "failed", "traceback": "", "error": error}}
+               "result": {"status": CellStatus.FAILED, "traceback": "", "error": error}}
         return
     remove_stale_attempts(attempt_dirs[0].parent, jobs[0]["run_key"], jobs[0]["session"])
     changes = [FolderChanges(cell_dir) for cell_dir in cell_dirs]
@@ -195,7 +195,8 @@ def cell_stream(jobs: list[dict], folders):
                 items.put({**item, "cell": i})
 
     def train() -> None:  # the training thread; pushes are taken while it waits in on_change
-        result: dict = {"status": "failed", "error": "the cell's thread stopped", "traceback": ""}
+        result: dict = {"status": CellStatus.FAILED, "error": "the cell's thread stopped",
+                        "traceback": ""}
         try:
             result = run_job([{**job, "cell_dir": str(cell_dir), "driver_pid": None}
                               for job, cell_dir in zip(jobs, cell_dirs)], on_change=push)
@@ -203,7 +204,7 @@ def cell_stream(jobs: list[dict], folders):
             try:
                 push(last=True)
             except OSError as err:  # the result must still reach the driver
-                result = {"status": "failed", "traceback": "",
+                result = {"status": CellStatus.FAILED, "traceback": "",
                           "error": f"OSError: the cell's last files could not be read ({err})"}
             items.put({"cell": 0, "files": {}, "removed": [], "result": result,
                        "bytes_sent": sum(folder.bytes_sent for folder in changes)})
@@ -326,7 +327,7 @@ def _probe_on_node(scratch: str) -> tuple[str, str]:
 class CopyBackend:
     """submit(job) -> Future and cancel(futures) of the copy mode: one Ray generator task per
     cell, and a driver thread per cell that writes what the task yields into the run directory
-    (the Future ends with grid.run_job's result, or the Ray error that ended the task)."""
+    (the Future ends with worker.run_job's result, or the Ray error that ended the task)."""
 
     def __init__(self, cpus: float, gpus: float, scratch: str | None):
         import ray
@@ -396,7 +397,7 @@ def start(cpus: float, gpus: float, files: str, scratch: str | None
     if files == COPY:
         backend = CopyBackend(cpus, gpus, scratch)
         return backend.submit, backend.cancel
-    from pggbench.grid import run_job
+    from pggbench.worker import run_job
 
     remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(run_job)
     refs: dict[Future, object] = {}

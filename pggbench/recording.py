@@ -20,15 +20,16 @@ import numpy as np
 import pandas as pd
 
 from pggbench.quaternion import rotation_matrices
-from pggbench.report import (
+from pggbench.rundir import (
+    FORMAT_1_NAMES,
     CorruptFile,
-    ReportError,
+    RunFileError,
     numeric_column,
     read_csv_strict,
     read_json,
+    read_run,
+    replacing,
 )
-from pggbench.report.load import FORMAT_1_NAMES
-from pggbench.rundir import read_run, replacing
 
 RECORDING = "goals.rrd"
 APPLICATION_ID = "pggbench"
@@ -152,7 +153,7 @@ class CellFiles:
             raise RecordingError(f"{cell_dir} is not a cell folder: it has no config.json")
         try:
             config = read_json(config_path)
-        except ReportError as err:
+        except RunFileError as err:
             raise RecordingError(str(err)) from None
         problem = _config_problem(config)
         if problem:
@@ -188,7 +189,7 @@ def _run_record_of(cell_dir: Path) -> dict | None:
         return None
     try:
         return read_run(cell_dir.parents[2])
-    except ReportError:
+    except RunFileError:
         return None
 
 

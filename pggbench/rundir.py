@@ -26,8 +26,13 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime, timezone
+from enum import StrEnum
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # 2: metrics.csv's pgg_goal_distance is pursued_goal_distance, for every goal strategy
 RUN_FORMAT = 2
@@ -203,6 +208,120 @@ def new_run_record(run_id: str, config: dict, cells: list[dict]) -> dict:
 
 class RunFileError(ValueError):
     """A run file that is missing, truncated or not what the contract says: one line, naming it."""
+
+
+class CorruptFile(RunFileError):
+    """A run file that cannot be read as the contract says: `<path> is corrupt: <problem>`."""
+
+    def __init__(self, path: Path, problem: str):
+        super().__init__(f"{path} is corrupt: {problem}")
+        self.path, self.problem = path, problem
+
+
+class CellStatus(StrEnum):
+    """A cell's status in run.json (a plain string there: these compare equal to it)."""
+
+    DONE = "done"
+    RUNNING = "running"
+    PENDING = "pending"
+    INTERRUPTED = "interrupted"
+    FAILED = "failed"
+
+
+# what a resume trains: every cell not done (a failed one is tried again)
+TO_RESUME = frozenset({CellStatus.PENDING, CellStatus.RUNNING, CellStatus.FAILED,
+                       CellStatus.INTERRUPTED})
+# whose numbers are still to come: what a rule of `check` waits for (a failed cell gets no
+# further until someone resumes it, so a rule judges it as it is)
+IN_PROGRESS = frozenset({CellStatus.RUNNING, CellStatus.PENDING, CellStatus.INTERRUPTED})
+STATUS_ORDER = tuple(CellStatus)  # done, running, pending, interrupted, failed: how tables sort
+FORMAT_1_NAMES = {"pgg_goal_distance": "pursued_goal_distance"}  # runs before 2026-12-16
+
+
+# -- strict reading of a run's files --------------------------------------------------------------------------
+
+def read_json(path: Path) -> dict | None:
+    """A run's JSON file (config.json) as an object, or None if it is absent; CorruptFile-style
+    RunFileError when it is not JSON or not an object."""
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise RunFileError(f"{path} is corrupt: {one_line(err)}") from None
+    if not isinstance(data, dict):
+        raise RunFileError(f"{path} is corrupt: not a JSON object")
+    return data
+
+
+def _csv_problem(text: str) -> str | None:
+    """What is wrong with a CSV file's structure, or None: every file of the contract is written
+    whole, so a last line without its newline, a row with more or fewer fields than the header,
+    an empty line or a repeated column name means the file is damaged."""
+    if not text.endswith("\n"):
+        return "its last line is cut short (no newline at the end)"
+    rows = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(rows)
+        if not any(header):
+            return "line 1 (the header) is empty"
+        seen: set[str] = set()
+        for name in header:
+            if name in seen:
+                return f"the header names column '{name}' twice"
+            seen.add(name)
+        for row in rows:
+            if not row:
+                return f"line {rows.line_num} is empty"
+            if len(row) != len(header):
+                return f"line {rows.line_num} has {len(row)} fields, the header has {len(header)}"
+    except csv.Error as err:
+        return f"line {rows.line_num}: {one_line(err)}"
+    return None
+
+
+def read_csv_strict(path: Path) -> pd.DataFrame | None:
+    """A CSV file of the run-directory contract: None when it does not exist, an empty frame
+    (no columns) when it is empty (a cell before its first row), CorruptFile when it cannot be
+    decoded or _csv_problem finds it damaged. Values are parsed by pandas as they always were;
+    whether a column holds numbers is for the caller (numeric_column) to check."""
+    import pandas as pd  # here, not at the top: the training side reads no CSV
+
+    if not path.is_file():
+        return None
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CorruptFile(path, one_line(err)) from None
+    if not text.strip():
+        return pd.DataFrame()
+    problem = _csv_problem(text)
+    if problem:
+        raise CorruptFile(path, problem)
+    try:
+        return pd.read_csv(io.StringIO(text))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as err:
+        raise CorruptFile(path, one_line(err)) from None
+
+
+def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool) -> pd.Series:
+    """frame[column] as floats; CorruptFile naming the line when a value is not a number, or
+    when required and a value is empty. The conversion is pandas' own (pd.to_numeric)."""
+    import numpy as np
+    import pandas as pd
+
+    values = frame[column]
+    try:
+        numbers = pd.to_numeric(values, errors="raise").astype(float)
+    except (ValueError, TypeError):
+        coerced = pd.to_numeric(values, errors="coerce")
+        bad = np.flatnonzero(coerced.isna().to_numpy() & values.notna().to_numpy())
+        where = f" (line {bad[0] + 2}: '{values.iloc[bad[0]]}')" if len(bad) else ""
+        raise CorruptFile(path, f"a value in column '{column}' is not a number{where}") from None
+    if required and numbers.isna().any():
+        row = int(np.flatnonzero(numbers.isna())[0]) + 2  # 1-based, after the header
+        raise CorruptFile(path, f"line {row} has no '{column}'")
+    return numbers
 
 
 # -- the one reader of run directories ------------------------------------------------------------

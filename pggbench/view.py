@@ -23,8 +23,7 @@ from pggbench.recording import (
     blueprint,
     write_cell_recording,
 )
-from pggbench.report import ReportError
-from pggbench.rundir import read_run, replacing
+from pggbench.rundir import RunFileError, read_run, replacing
 
 
 def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
@@ -33,7 +32,7 @@ def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int 
     RecordingError (one line, naming run.json and the problem) when run.json is corrupt."""
     try:
         record = read_run(run_dir)
-    except ReportError as err:
+    except RunFileError as err:
         raise RecordingError(str(err)) from None
     cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
              and (run_dir / c["folder"] / "metrics.csv").is_file()]

@@ -17,7 +17,7 @@ import pytest
 from helpers import error_line
 from typer.testing import CliRunner
 
-from pggbench import report
+from pggbench import report, rundir, stats
 from pggbench.cli import app
 
 THRESHOLD = 0.1
@@ -207,20 +207,20 @@ def test_comparison_probability_of_improvement_and_exact_p(full):
 
 
 def test_statistics_functions_by_hand():
-    assert report.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 8])) == pytest.approx(4.5)  # mean of 3..6
-    assert report.iqm(np.array([1, 2, 3, 4, 100])) == pytest.approx(3.0)  # cut one each end
-    assert report.iqm(np.array([1.0, 2.0, 6.0])) == pytest.approx(3.0)
-    assert report.probability_of_improvement([1, 2], [2, 3]) == pytest.approx(3.5 / 4)
-    assert report.first_learned([1, 2, 3], [0.3, 0.05, 0.2], 0.1) == 1
-    assert report.first_learned([1, 2], [0.3, 0.2], 0.1) is None
-    assert report.distance_auc([0.4, 0.2, 0.0]) == pytest.approx(0.2)
+    assert stats.iqm(np.array([1, 2, 3, 4, 5, 6, 7, 8])) == pytest.approx(4.5)  # mean of 3..6
+    assert stats.iqm(np.array([1, 2, 3, 4, 100])) == pytest.approx(3.0)  # cut one each end
+    assert stats.iqm(np.array([1.0, 2.0, 6.0])) == pytest.approx(3.0)
+    assert stats.probability_of_improvement([1, 2], [2, 3]) == pytest.approx(3.5 / 4)
+    assert stats.first_learned([1, 2, 3], [0.3, 0.05, 0.2], 0.1) == 1
+    assert stats.first_learned([1, 2], [0.3, 0.2], 0.1) is None
+    assert stats.distance_auc([0.4, 0.2, 0.0]) == pytest.approx(0.2)
     # stratified: each task keeps its seed count, so with constant strata of 2 and 3 seeds
     # every resampled mean is (0 + 0 + 10 + 10 + 10) / 5 = 6
-    assert report.stratified_bootstrap_ci([[0, 0], [10, 10, 10]], lambda x: x.mean(axis=1),
+    assert stats.stratified_bootstrap_ci([[0, 0], [10, 10, 10]], lambda x: x.mean(axis=1),
                                           reps=500) == (6.0, 6.0)
-    low, high = report.stratified_bootstrap_ci([[0.0, 1.0]], lambda x: x.mean(axis=1), reps=2000)
+    low, high = stats.stratified_bootstrap_ci([[0.0, 1.0]], lambda x: x.mean(axis=1), reps=2000)
     assert low == 0.0 and high == 1.0
-    assert math.isnan(report.stratified_bootstrap_ci([[0.3]], lambda x: x.mean(axis=1))[0])
+    assert math.isnan(stats.stratified_bootstrap_ci([[0.3]], lambda x: x.mean(axis=1))[0])
 
 
 # -- partial runs and unequal seed counts -------------------------------------------------------
@@ -281,9 +281,9 @@ def test_latest_run_is_by_created_then_name(tmp_path):
     full_run(runs, "a-newer", created="2026-02-01T00:00:00+00:00")
     (runs / "z-corrupt").mkdir()
     (runs / "z-corrupt" / "run.json").write_text("{not json")
-    assert report.latest_run(runs).name == "a-newer"
+    assert rundir.latest_run(runs).name == "a-newer"
     full_run(runs, "c-same", created="2026-02-01T00:00:00+00:00")
-    assert report.latest_run(runs).name == "c-same"
+    assert rundir.latest_run(runs).name == "c-same"
 
 
 # -- the files ----------------------------------------------------------------------------------

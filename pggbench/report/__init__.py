@@ -27,15 +27,11 @@ from pggbench.report.figures import (
     series_styles,
 )
 from pggbench.report.load import (
-    CorruptFile,
     Dataset,
     ReportError,
     Run,
     load_run,
     load_runs,
-    numeric_column,
-    read_csv_strict,
-    read_json,
     report_name,
     status_counts,
 )
@@ -56,23 +52,13 @@ from pggbench.report.write import (
     earlier_report_files,
     write_report,
 )
-from pggbench.rundir import latest_run, resolve_run  # report.<name> as before rundir held them
-from pggbench.stats import (  # report.<name> as before stats held them
-    DEFAULT_REPS,
-    distance_auc,
-    first_learned,
-    iqm,
-    probability_of_improvement,
-    stratified_bootstrap_ci,
-)
 
 __all__ = [
-    "DEFAULT_REPS", "MANIFEST", "OTHER_PGGBENCH_FILES", "Block", "CorruptFile", "Dataset",
-    "Report", "ReportError", "Run", "Written", "aggregate_across_tasks", "aggregate_curves",
-    "build_report", "compare_series", "distance_auc", "earlier_report_files", "figure_distance",
-    "figure_improvement", "figure_intervals", "figure_pursued", "figure_success", "first_learned",
-    "iqm", "latest_run", "load_run", "load_runs", "numeric_column", "pursued_goal_curves",
-    "probability_of_improvement", "read_csv_strict", "read_json", "render_html", "render_markdown",
-    "report_blocks", "report_files", "report_name", "resolve_run", "series_styles",
-    "stratified_bootstrap_ci", "summarise", "summary_display", "summary_table", "write_report",
+    "MANIFEST", "OTHER_PGGBENCH_FILES", "Block", "Dataset", "Report", "ReportError", "Run",
+    "Written", "aggregate_across_tasks", "aggregate_curves", "build_report", "compare_series",
+    "earlier_report_files", "figure_distance", "figure_improvement", "figure_intervals",
+    "figure_pursued", "figure_success", "load_run", "load_runs", "pursued_goal_curves",
+    "render_html", "render_markdown", "report_blocks", "report_files", "report_name",
+    "series_styles", "status_counts", "summarise", "summary_display", "summary_table",
+    "write_report",
 ]

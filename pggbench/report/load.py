@@ -10,9 +10,6 @@ can do without, is left out with a note instead.
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,28 +17,27 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pggbench.rundir import RunFileError, one_line, read_run
+from pggbench.rundir import (
+    FORMAT_1_NAMES,
+    STATUS_ORDER,
+    CorruptFile,
+    RunFileError,
+    numeric_column,
+    read_csv_strict,
+    read_json,
+    read_run,
+)
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
 # may be absent: pursued_goal_distance in cells of methods without a goal strategy in runs of
 # format 1; wall_time_s (the report's wall time per cell) in files written by hand
 OPTIONAL_METRICS = ("pursued_goal_distance", "wall_time_s")
-FORMAT_1_NAMES = {"pgg_goal_distance": "pursued_goal_distance"}  # runs before 2026-12-16
 CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
-STATUS_ORDER = ("done", "running", "pending", "interrupted", "failed")
 
 
 # A run that cannot be reported (missing, empty or corrupt), one line: the run directory
 # reader's error, so one `except` catches whatever a file of the run says is wrong.
 ReportError = RunFileError
-
-
-class CorruptFile(ReportError):
-    """A run file that cannot be read as the contract says: `<path> is corrupt: <problem>`."""
-
-    def __init__(self, path: Path, problem: str):
-        super().__init__(f"{path} is corrupt: {problem}")
-        self.path, self.problem = path, problem
 
 
 @dataclass
@@ -100,87 +96,6 @@ class Dataset:
         names = self.cells.loc[self.cells["task"] == task, "distance"]
         names = [n for n in dict.fromkeys(names) if n]
         return "final distance" + (f" ({', '.join(names)})" if names else "")
-
-
-# -- strict file reading --------------------------------------------------------------------------
-
-def read_json(path: Path) -> dict | None:
-    """A run's JSON file (config.json) as an object, or None if it is absent; CorruptFile-style
-    ReportError when it is not JSON or not an object."""
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ReportError(f"{path} is corrupt: {one_line(err)}") from None
-    if not isinstance(data, dict):
-        raise ReportError(f"{path} is corrupt: not a JSON object")
-    return data
-
-
-def _csv_problem(text: str) -> str | None:
-    """What is wrong with a CSV file's structure, or None: every file of the contract is written
-    whole, so a last line without its newline, a row with more or fewer fields than the header,
-    an empty line or a repeated column name means the file is damaged."""
-    if not text.endswith("\n"):
-        return "its last line is cut short (no newline at the end)"
-    rows = csv.reader(io.StringIO(text, newline=""))
-    try:
-        header = next(rows)
-        if not any(header):
-            return "line 1 (the header) is empty"
-        seen: set[str] = set()
-        for name in header:
-            if name in seen:
-                return f"the header names column '{name}' twice"
-            seen.add(name)
-        for row in rows:
-            if not row:
-                return f"line {rows.line_num} is empty"
-            if len(row) != len(header):
-                return f"line {rows.line_num} has {len(row)} fields, the header has {len(header)}"
-    except csv.Error as err:
-        return f"line {rows.line_num}: {one_line(err)}"
-    return None
-
-
-def read_csv_strict(path: Path) -> pd.DataFrame | None:
-    """A CSV file of the run-directory contract: None when it does not exist, an empty frame
-    (no columns) when it is empty (a cell before its first row), CorruptFile when it cannot be
-    decoded or _csv_problem finds it damaged. Values are parsed by pandas as they always were;
-    whether a column holds numbers is for the caller (numeric_column) to check."""
-    if not path.is_file():
-        return None
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except (OSError, UnicodeDecodeError) as err:
-        raise CorruptFile(path, one_line(err)) from None
-    if not text.strip():
-        return pd.DataFrame()
-    problem = _csv_problem(text)
-    if problem:
-        raise CorruptFile(path, problem)
-    try:
-        return pd.read_csv(io.StringIO(text))
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as err:
-        raise CorruptFile(path, one_line(err)) from None
-
-
-def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool) -> pd.Series:
-    """frame[column] as floats; CorruptFile naming the line when a value is not a number, or
-    when required and a value is empty. The conversion is pandas' own (pd.to_numeric)."""
-    values = frame[column]
-    try:
-        numbers = pd.to_numeric(values, errors="raise").astype(float)
-    except (ValueError, TypeError):
-        coerced = pd.to_numeric(values, errors="coerce")
-        bad = np.flatnonzero(coerced.isna().to_numpy() & values.notna().to_numpy())
-        where = f" (line {bad[0] + 2}: '{values.iloc[bad[0]]}')" if len(bad) else ""
-        raise CorruptFile(path, f"a value in column '{column}' is not a number{where}") from None
-    if required and numbers.isna().any():
-        row = int(np.flatnonzero(numbers.isna())[0]) + 2  # 1-based, after the header
-        raise CorruptFile(path, f"line {row} has no '{column}'")
-    return numbers
 
 
 # -- one cell's files -----------------------------------------------------------------------------

@@ -19,8 +19,15 @@ import pandas as pd
 
 from pggbench.report.assemble import TITLE, build_report, report_files
 from pggbench.report.figures import FIGURES, FORMATS
-from pggbench.report.load import CorruptFile, Dataset, ReportError
-from pggbench.rundir import LinkRefused, link_on_the_way, one_line, replacing, write_atomic
+from pggbench.report.load import Dataset, ReportError
+from pggbench.rundir import (
+    CorruptFile,
+    LinkRefused,
+    link_on_the_way,
+    one_line,
+    replacing,
+    write_atomic,
+)
 from pggbench.stats import DEFAULT_REPS
 
 MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench report wrote
