@@ -91,6 +91,10 @@ def run(
         "batched: the same numbers and files as one cell a process (checked on the CPU), "
         "faster per core with "
         "--precision bf16 (README, Performance). With --backend ray: one Ray task a batch.")] = 1,
+    drop_replay: Annotated[bool, typer.Option(
+        "--drop-replay", help="Remove a cell's checkpoint and replay chunks once it is done, "
+        "keeping its contract files only (a hand cell at the authors' budget holds about 1 GB "
+        "of replay); --epochs then retrains a done cell from the start.")] = False,
     backend: Annotated[str, typer.Option(
         help="local (worker processes on this machine) or ray (Ray tasks; needs "
         "pip install 'pggbench[ray]'; see docs/ray.md).")] = "local",
@@ -139,7 +143,7 @@ def run(
         _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
              precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
              run_id, resume, yes, quiet, (track, tracking_uri, experiment), stage,
-             (ray_files, ray_scratch), seed_batch)
+             (ray_files, ray_scratch), seed_batch, drop_replay)
     except Exception as err:  # noqa: BLE001 - only a Ctrl-C in disguise is handled here
         if not is_ctrl_c(err):
             raise
@@ -186,7 +190,8 @@ def _interrupted_run(stage: dict, err: BaseException | None = None) -> NoReturn:
 def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_drops, device,
          precision, env_threads, workers, backend, address, ray_cpus, ray_gpus, runs_dir,
          run_id, resume, yes, quiet, tracking: tuple, stage: dict,
-         ray_storage: tuple = (None, None), seed_batch: int = 1) -> None:
+         ray_storage: tuple = (None, None), seed_batch: int = 1,
+         drop_replay: bool = False) -> None:
     """`run` in its steps: check the flags, open the run to resume or plan a new one, show the
     plan (and ask, on a terminal, if it is long), write the run, train it (with --track, the
     driver logs each epoch into the tracker), summarise."""
@@ -222,7 +227,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
             config, todo = plan.record_config(), plan.cells()
         chosen = dataclasses.replace(
             _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage),
-            seed_batch=seed_batch)
+            seed_batch=seed_batch, keep_replay=not drop_replay)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:

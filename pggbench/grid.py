@@ -27,6 +27,7 @@ from multiprocessing import get_context, resource_tracker
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 from pydantic import ValidationError
 
 from pggbench.rundir import (
@@ -44,7 +45,7 @@ from pggbench.rundir import (
 )
 from pggbench.task import Task
 from pggbench.methods import methods as known_methods
-from pggbench.train import Cell, Config, goal_sign_problem
+from pggbench.train import Config, goal_sign_problem
 from pggbench.worker import run_job
 
 FINISHED = CellStatus.DONE
@@ -92,6 +93,7 @@ class Backend:
     ray_files: str = "copy"  # ray: "copy" (through Ray, node scratch) or "shared" (docs/ray.md)
     ray_scratch: str | None = None  # ray copy: the nodes' scratch root (None: Ray's temp dir)
     seed_batch: int = 1  # up to this many seeds of a (task, method) in one process or Ray task
+    keep_replay: bool = True  # a done cell keeps its checkpoint and replay/ (for --epochs)
 
 
 # -- the driver ---------------------------------------------------------------------------------
@@ -201,7 +203,8 @@ def run_cells(run_dir: Path, backend: Backend,
     attempts: dict[int, str] = {}
     try:
         for group in seed_batches(todo, backend.seed_batch):
-            jobs = [job_for(run_dir, record, cell) for cell in group]
+            jobs = [{**job_for(run_dir, record, cell), "keep_checkpoint": backend.keep_replay}
+                    for cell in group]
             for cell, job in zip(group, jobs):
                 attempts[id(cell)] = job["attempt"]
             running[submit(jobs)] = group
@@ -394,21 +397,56 @@ def _check_reachable(host: str, port: int, timeout_s: float) -> None:
 
 
 def estimate_cell_seconds(task: Task, config: Config) -> float:
-    """Seconds one cell of this task and config should take, from a short calibration here:
-    two real training cycles (after one to warm up) and one evaluation, timed."""
-    cell = Cell(task, "pgg" if task.single_goal else "her", 0, config)
+    """Seconds one cell of this task and config should take, from its parts timed here,
+    without training a cell: one env's steps (an episode of random actions), the actor on a
+    batch of `rollouts` observations, and learner updates on a batch of made-up transitions.
+    An epoch is cycles x (rollouts x T env steps + T actor calls + batches updates), then the
+    evaluation: one episode where every test episode is the same (TaskEnv.fixed_start and one
+    target), else test_rollouts of them. Replay sampling and checkpoints are not counted."""
+    from pggbench.env import TaskEnv, original_target
+    from pggbench.replay import Batch
+    from pggbench.train import make_agent
+
+    T = task.env.episode_length
+    rng = np.random.default_rng(0)
+    env = TaskEnv(task, seed=0)
     try:
-        cell.run_cycle(0)
+        first = env.reset()
+        target = original_target(task, first)
+        actions = rng.uniform(-env.action_max, env.action_max, (T, env.action_dim))
         start = time.perf_counter()
-        for c in (1, 2):
-            cell.run_cycle(c)
-        cycle_s = (time.perf_counter() - start) / 2
-        start = time.perf_counter()
-        cell.evaluate()
-        evaluation_s = time.perf_counter() - start
+        for action in actions:
+            env.step(action)
+        step_s = (time.perf_counter() - start) / T
+        fixed = env.fixed_start and target is not None
+        agent = make_agent(env, config, target)
     finally:
-        cell.close()
-    return config.epochs * (config.cycles * cycle_s + evaluation_s)
+        env.close()
+    goal = target if target is not None else first.env_goal
+    act = agent.policy(np.repeat(goal[None], config.rollouts, axis=0))
+    observations = np.repeat(first.observation[None], config.rollouts, axis=0)
+    act(observations)  # warm up
+    start = time.perf_counter()
+    for _ in range(10):
+        act(observations)
+    act_s = (time.perf_counter() - start) / 10
+    n = config.batch_size
+    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+                  -np.ones(n, np.float32),
+                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+                  np.repeat(goal[None], n, axis=0), np.zeros(n, bool))
+    updates = 3 if config.batches else 0
+    if updates:
+        agent.update(batch)  # warm up
+    start = time.perf_counter()
+    for _ in range(updates):
+        agent.update(batch)
+    update_s = (time.perf_counter() - start) / max(updates, 1)
+    cycle_s = config.rollouts * T * step_s + T * act_s + config.batches * update_s
+    evaluation_s = (1 if fixed else config.test_rollouts) * T * (step_s + act_s)
+    evaluations = config.epochs + (1 if config.eval_before_training else 0)
+    return config.epochs * config.cycles * cycle_s + evaluations * evaluation_s
 
 
 def makespan(cell_seconds: list[float], workers: int) -> float:

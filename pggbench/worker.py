@@ -38,14 +38,15 @@ def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> di
         for job in jobs:
             _log_started(job, on_change)
         progress = [_progress(job, on_change) for job in jobs]
+        keep = jobs[0].get("keep_checkpoint", True)
         if len(jobs) == 1:
             train_cell(task, jobs[0]["method"], jobs[0]["seed"], config,
-                       Path(jobs[0]["cell_dir"]), progress[0])
+                       Path(jobs[0]["cell_dir"]), progress[0], keep_checkpoint=keep)
             failed = {}
         else:
             failed = train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs], config,
                                  [Path(job["cell_dir"]) for job in jobs],
-                                 lambda i, row: progress[i](row))
+                                 lambda i, row: progress[i](row), keep_checkpoint=keep)
         cells = [_failed([job], failed[i]) if i in failed else {"status": FINISHED}
                  for i, job in enumerate(jobs)]
     except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash

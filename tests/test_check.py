@@ -396,6 +396,51 @@ def test_relative_rules_are_direction_aware(tmp_path, run_dir):
     assert first["ci_low"] <= first["observed"] <= first["ci_high"]
 
 
+def test_a_significant_claim_needs_the_bootstrap_interval_of_the_difference_above_zero(tmp_path):
+    """Two runs whose means differ the same way: with seeds far apart the 95% interval of the
+    difference excludes 0 and the claim passes; with seeds that overlap it does not."""
+    apart = {"her": {s: [0.5 + 0.01 * s] for s in range(5)},
+             "pgg": {s: [0.1 + 0.01 * s] for s in range(5)}}
+    mixed = {"her": {0: [0.9], 1: [0.1], 2: [0.5], 3: [0.2], 4: [0.8]},
+             "pgg": {0: [0.8], 1: [0.05], 2: [0.4], 3: [0.1], 4: [0.6]}}
+    rule = ('[[relative]]\ntask = "reach"\nmethod = "pgg"\nbeats = "her"\n'
+            'significant = true\n')
+    rules = rules_file(tmp_path / "r.toml", rule)
+    for name, series, status in (("apart", apart, "PASS"), ("mixed", mixed, "FAIL")):
+        run = write_run(tmp_path / "runs", name, series)
+        code, out = check_json(run, rules)
+        result = out["results"][0]
+        gap = np.mean([v[-1] for v in series["her"].values()]) - \
+            np.mean([v[-1] for v in series["pgg"].values()])
+        assert result["observed"] == pytest.approx(gap) and gap > 0
+        assert result["status"] == status and (result["ci_low"] > 0) == (status == "PASS")
+        assert "its 95% CI above 0" in result["bound"]
+
+
+def test_a_pinned_setting_refuses_a_run_trained_with_another_value(tmp_path, run_dir):
+    def train_with(cell: Path, settings: dict | None) -> None:
+        data = {k: v for k, v in json.loads(cell.read_text()).items() if k != "config"}
+        cell.write_text(json.dumps({**data, **({"config": settings} if settings else {})}))
+
+    cells = sorted(run_dir.glob("reach/*/seed_*/config.json"))
+    for cell in cells:
+        train_with(cell, {"pgg_exclude_drops": False})
+    pinned = rules_file(tmp_path / "r.toml", '[pin]\npgg_exclude_drops = false\n'
+                        '[[absolute]]\ntask = "reach"\nmethod = "pgg"\nmax = 1.0\n')
+    assert invoke(run_dir, "--rules", pinned).exit_code == 0
+    odd = run_dir / "reach" / "pgg" / "seed_2" / "config.json"
+    train_with(odd, {"pgg_exclude_drops": True})
+    result = invoke(run_dir, "--rules", pinned)
+    assert result.exit_code == 2
+    line = error_line(result)
+    assert "reach pgg seed 2 was trained with pgg_exclude_drops = True" in line
+    assert "pins pgg_exclude_drops = False" in line
+    # a cell whose config.json predates the setting had its default (True): refused too
+    train_with(odd, None)
+    assert "pgg seed 2 was trained with pgg_exclude_drops = True" in error_line(
+        invoke(run_dir, "--rules", pinned))
+
+
 # -- baseline rules -------------------------------------------------------------------------------
 
 BASE_HER = {0: [0.3, 0.05], 1: [0.3, 0.07], 2: [0.3, 0.09]}  # mean 0.07, 95% CI [0.05, 0.09]

@@ -70,6 +70,21 @@ def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
     assert not list(run_dir.rglob("*.tmp"))
 
 
+def test_drop_replay_leaves_a_done_cell_its_contract_files_only(tmp_path, tiny_task):
+    task = tiny_task()
+    for run_id, flags in (("kept", []), ("dropped", ["--drop-replay"])):
+        result = invoke("run", "--task", task, "--methods", "her", "--seeds", "1", "--preset",
+                        "quick", "--runs-dir", tmp_path / "runs", "--run-id", run_id, "--quiet",
+                        *flags)
+        assert result.exit_code == 0, result.output
+    kept, dropped = (tmp_path / "runs" / r / "tiny" / "her" / "seed_0" for r in ("kept", "dropped"))
+    assert (kept / "checkpoint.pt").is_file() and list((kept / "replay").glob("*.npz"))
+    assert not (dropped / "checkpoint.pt").exists() and not (dropped / "replay").exists()
+    # the same numbers either way
+    for name in ("eval_episodes.csv", "cycles.csv"):
+        assert (kept / name).read_bytes() == (dropped / name).read_bytes()
+
+
 def test_tasks_lists_every_task_with_initial_distance():
     result = invoke("tasks")
     assert result.exit_code == 0
