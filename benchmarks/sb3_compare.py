@@ -8,7 +8,7 @@ in turn, as `pggbench bench` takes its figures), so a slow spell of a shared mac
 SB3's figure and pggbench's alike. Prints env steps/s of each and the ratio.
 
     pip install -e '.[bench]' && python benchmarks/sb3_compare.py [--steps 2000] [--repeats 5] \\
-        [--precisions fp32,bf16] [--seed-batch 5] [--out reports/measurements/sb3-compare.json]
+        [--precisions fp32,bf16] [--seed-batch 5] [--out benchmarks/measurements/sb3-compare.json]
 
 --seed-batch N also times N pggbench cells trained in one process with their updates batched
 (`pggbench run --seed-batch N`), as env steps/s of the process: what one core makes.
