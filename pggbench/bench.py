@@ -429,7 +429,7 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
                    if k in ("hidden", "batch_size", "rollouts", "batches", "test_rollouts",
                             "precision", "env_threads", "torch_threads", "device")},
         "cpus": os.cpu_count(),
-        # figures from another kind of CPU are other figures (README, Test: Machines)
+        # figures from another kind of CPU are other figures (docs/reproducibility.md)
         "cpu": cpu_name(), "cpu_generation": cpu_generation(),
         "torch_cpu": torch.backends.cpu.get_cpu_capability(),
         "gpu": gpu_name(config.device),

@@ -90,7 +90,7 @@ def run(
         help="Train up to N seeds of a (task, method) in one worker process, their updates "
         "batched: the same numbers and files as one cell a process (checked on the CPU), "
         "faster per core with "
-        "--precision bf16 (README, Performance). With --backend ray: one Ray task a batch.")] = 1,
+        "--precision bf16 (benchmarks/LOG.md). With --backend ray: one Ray task a batch.")] = 1,
     backend: Annotated[str, typer.Option(
         help="local (worker processes on this machine) or ray (Ray tasks; needs "
         "pip install 'pggbench[ray]'; see docs/ray.md).")] = "local",

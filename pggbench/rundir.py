@@ -160,7 +160,7 @@ def cpu_generation() -> str:
     """The x86 CPU's family and model numbers ("family 25, model 17"), "" where the OS gives
     none. A cloud VM's model name often leaves the generation out ("AMD EPYC" for a Zen 4
     and a Zen 5 alike), and speed figures differ by generation (bf16's products ran 2x
-    slower on the Zen 4 than on the Zen 5: README, Performance), so `pggbench bench` records
+    slower on the Zen 4 than on the Zen 5: benchmarks/LOG.md), so `pggbench bench` records
     it beside cpu_name(). Run records keep cpu_name() alone: the two gave the same numbers."""
     fields = _cpuinfo()
     if "cpu family" not in fields or "model" not in fields:

@@ -107,7 +107,7 @@ def files_under(path: Path) -> dict[str, int]:
 
 def rows_alike(policy):
     """policy (goals -> act(observations)), as on a CPU whose matrix kernels round identical rows
-    of a batch alike (the Intel Xeon of the sessions through 2026-12-17 did; the AMD EPYC of
+    of a batch alike (the Intel Xeon, the machine until 2026-12-17, did; the AMD EPYC of
     2026-12-19 does not: its kernels take a batch's last rows by another path): a row with row
     0's goal and observation gets row 0's action. Tests of the collector's replicas use it to
     count steps the same way on every machine."""

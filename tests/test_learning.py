@@ -1,6 +1,6 @@
 """The learning gate: on fetch-reach-far, DDPG+HER learns the far fixed target and DDPG does not.
 
-Margins from measured runs (README, "Measured", and benchmarks/gate.toml's draw C): with the
+Margins from measured runs (docs/results/early.md and benchmarks/gate.toml's draw C): with the
 quick preset (20 epochs), DDPG's mean final distance over its last 3 epochs was 0.315, 0.284,
 0.307 (seeds 0-2) and it never came below the 0.05 threshold; DDPG+HER's was 0.023, 0.037,
 0.037, below the threshold from epochs 15, 15, 12. (An earlier build, another floating-point

@@ -233,8 +233,8 @@ def _read_cycles(path: Path, last_epoch: float, target: list | None = None
 def other_side(cycles: pd.DataFrame, target: list | None) -> float | None:
     """Of the cycles whose pursued goal (cycles.csv's pursued_goal_i) is a quaternion, the share
     with <goal, target> < 0: q and -q are one orientation but two inputs to the networks, so a
-    strategy that walked to -target learned to reach a goal the evaluation never names (README:
-    goal_sign). None without a target or those columns."""
+    strategy that walked to -target learned to reach a goal the evaluation never names
+    (docs/tasks.md: goal_sign). None without a target or those columns."""
     if not isinstance(target, list) or len(target) != 4:
         return None
     columns = [f"pursued_goal_{i}" for i in range(4)]
@@ -416,7 +416,7 @@ def load_run(run_dir: Path) -> Run:
                      f"the target (q against -q: one orientation, two inputs to the networks) in "
                      f"{', '.join(f'{share:.0%}' for _, share in seeds)} of their cycles, and "
                      "the evaluation tells the target with its own sign, a goal they did not "
-                     "train for; see goal_sign in pggbench's README")
+                     "train for; see goal_sign in pggbench's docs/tasks.md")
     notes.extend(_machine_notes(run_id, trained_on))
     if not metric_frames:
         counts = status_counts(pd.Series([c["status"] for c in cells], dtype=object))
