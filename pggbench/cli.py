@@ -90,7 +90,7 @@ def run(
         help="Train up to N seeds of a (task, method) in one worker process, their updates "
         "batched: the same numbers and files as one cell a process (checked on the CPU), "
         "faster per core with "
-        "--precision bf16 (README, Performance). With --backend ray: one Ray task a batch.")] = 1,
+        "--precision bf16 (benchmarks/LOG.md). With --backend ray: one Ray task a batch.")] = 1,
     drop_replay: Annotated[bool, typer.Option(
         "--drop-replay", help="Remove a cell's checkpoint and replay chunks once it is done, "
         "keeping its contract files only (a hand cell at the authors' budget holds about 1 GB "
