@@ -31,8 +31,7 @@ def main() -> None:
     cell = Cell(task, "her", 0, config)
     rng = np.random.default_rng(0)
     T = task.env.episode_length
-    obs_dim, goal_dim, action_dim = (cell.train_envs[0].observation_dim, 4,
-                                     cell.train_envs[0].action_dim)
+    obs_dim, action_dim = cell.train_envs[0].observation_dim, cell.train_envs[0].action_dim
     for _ in range(cell.buffer.capacity):
         quats = rng.normal(size=(T + 1, 4))
         quats /= np.linalg.norm(quats, axis=1, keepdims=True)

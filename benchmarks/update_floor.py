@@ -48,8 +48,8 @@ import sys
 import tempfile
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from contextlib import ExitStack
-from typing import Callable
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode

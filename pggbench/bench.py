@@ -16,22 +16,22 @@ import json
 import os
 import statistics
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import ExitStack
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from pggbench import checkpoint
 from pggbench.collector import collect
+from pggbench.ddpg import DDPG, SeedBatch
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Batch, Episode
 from pggbench.rundir import cpu_generation, cpu_name, gpu_name
 from pggbench.task import Task, load_task
-from pggbench.ddpg import DDPG, SeedBatch
 from pggbench.train import Cell, Config, make_agent, resolve_config, run_cycle_together
 
 # Issue 18's targets, for the hand task's paper preset on one core: the update (bf16 is the fast

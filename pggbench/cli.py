@@ -553,7 +553,7 @@ class _Reporter:
             self.overall = self.progress.add_task(
                 "all cells", total=sum(self.epochs[c["task"]] for c in todo), info="")
 
-    def __enter__(self) -> "_Reporter":
+    def __enter__(self) -> _Reporter:
         if self.progress is not None:
             self.progress.start()
         return self

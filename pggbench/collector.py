@@ -75,7 +75,7 @@ def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T:
         if threads is None or len(stepping) == 1:
             steps = [envs[i].step(u[i]) for i in stepping]
         else:
-            steps = list(threads.map(lambda i: envs[i].step(u[i]), stepping))
+            steps = list(threads.map(lambda i, u=u: envs[i].step(u[i]), stepping))
         for i, s in zip(stepping, steps):
             obs[i, t + 1], achieved[i, t + 1], on_palm[i, t + 1] = (
                 s.observation, s.achieved_goal, s.on_palm)

@@ -7,8 +7,8 @@ r + gamma * Q'(o', g, pi'(o', g)), clipped to [-1/(1-gamma), 0], the range of re
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -17,7 +17,6 @@ from pggbench.networks import MLP
 from pggbench.normalizer import Normalizer
 from pggbench.quaternion import in_hemisphere_of
 from pggbench.replay import Batch
-
 
 PRECISIONS = ("fp32", "bf16")  # the learner's compute dtype; weights and Adam stay fp32
 NETWORKS = ("actor", "critic", "actor_target", "critic_target")

@@ -21,14 +21,15 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context, resource_tracker
 from pathlib import Path
-from typing import Callable
 
 from pydantic import ValidationError
 
+from pggbench.methods import methods as known_methods
 from pggbench.rundir import (
     RUN_FORMAT,
     RunFileError,
@@ -43,7 +44,6 @@ from pggbench.rundir import (
     write_json,
 )
 from pggbench.task import Task
-from pggbench.methods import methods as known_methods
 from pggbench.train import Cell, Config, goal_sign_problem, train_cell, train_cells
 
 FINISHED = "done"

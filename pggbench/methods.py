@@ -14,9 +14,10 @@ A package of yours adds a method without editing pggbench, through the entry poi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 # what a strategy sees and returns, here too for plug-ins: from pggbench.methods import ...
 from pggbench.goals import GoalContext, GoalStrategy, Pursued, Stateless  # noqa: F401

@@ -18,8 +18,8 @@ difference of the two goal vectors").
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

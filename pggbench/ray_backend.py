@@ -330,7 +330,6 @@ class CopyBackend:
 
     def __init__(self, cpus: float, gpus: float, scratch: str | None):
         import ray
-
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         self.ray = ray

@@ -15,7 +15,6 @@ import numpy as np
 
 from pggbench.task import Task
 
-
 REPLACEMENTS = ("oldest", "random")
 
 

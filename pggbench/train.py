@@ -11,16 +11,16 @@ from __future__ import annotations
 import os
 import random
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from pggbench import checkpoint, metrics
-from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.collector import Exploration, collect
+from pggbench.config import Config, as_dict, resolve_config  # noqa: F401 (resolve_config: API)
 from pggbench.ddpg import DDPG, SeedBatch, UpdateStats
 from pggbench.env import TaskEnv, original_target
 from pggbench.goals import GoalContext, Pursued
@@ -461,7 +461,7 @@ def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
                         default=config.epochs)
             try:
                 _train_together([cells[i] for i in group], [cell_dirs[i] for i in group],
-                                until, lambda k, row: on_epoch and on_epoch(group[k], row))
+                                until, lambda k, row, group=group: on_epoch and on_epoch(group[k], row))
             except Diverged as err:
                 for k, i in enumerate(group):
                     cells.pop(i).close()

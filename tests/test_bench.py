@@ -6,10 +6,8 @@ import tomllib
 from pathlib import Path
 
 import torch
-
-from pytest import approx
-
 from helpers import error_line, invoke
+from pytest import approx
 
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 

@@ -4,11 +4,11 @@ import io
 
 import numpy as np
 import torch
+from test_networks import autograd_twin
 from torch import nn
 
 from pggbench.ddpg import DDPG
 from pggbench.replay import Batch
-from test_networks import autograd_twin
 
 OBS, GOAL, ACT, N = 7, 3, 2, 64
 GAMMA, POLYAK, L2, LR = 0.98, 0.95, 1.0, 0.05

@@ -72,7 +72,7 @@ def test_fast_hand_step_equals_gymnasium_robotics_step():
     assert fast._fast is not None
     reference._fast = None  # the env's own public reset and step
     rng = np.random.default_rng(0)
-    for episode in range(3):  # the first reset is the env's; later ones restore its state
+    for _episode in range(3):  # the first reset is the env's; later ones restore its state
         a, b = fast.reset(), reference.reset()
         reference._start_state = None  # the reference resets through the env every time
         assert fast._start_state is not None

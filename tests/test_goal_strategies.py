@@ -50,7 +50,7 @@ def test_hgg_cost_is_the_formula_goal_by_goal(world):
     weight = (1 - context.config.gamma) * max_dis / hgg.L
     for slot, step, cost in zip(slots, best, costs):
         per_step = []
-        for t, goal in enumerate(context.buffer.achieved_goals[slot]):
+        for goal in context.buffer.achieved_goals[slot]:
             v = context.agent.value(context.start.observation[None], goal[None])[0]
             per_step.append(task.distance(goal, context.target) - weight * v)
         assert step == int(np.argmin(per_step))

@@ -2,7 +2,6 @@
 report, check and view like a built-in method's."""
 
 import json
-import sys
 import textwrap
 
 import pandas as pd

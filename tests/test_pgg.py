@@ -3,8 +3,8 @@ import pytest
 
 from pggbench.normalizer import Normalizer
 from pggbench.pgg import choose_goal
-from pggbench.replay import Episode, ReplayBuffer
 from pggbench.quaternion import rotation_distance
+from pggbench.replay import Episode, ReplayBuffer
 from pggbench.task import load_task
 
 

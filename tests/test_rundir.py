@@ -12,12 +12,12 @@ from helpers import invoke
 
 from pggbench.rundir import (
     RunFileError,
+    RunLocked,
     latest_run,
     read_run,
     resolve_run,
     run_is_active,
     run_lock,
-    RunLocked,
 )
 
 

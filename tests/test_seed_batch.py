@@ -9,7 +9,6 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-
 from helpers import invoke
 
 from pggbench.ddpg import DDPG, SeedBatch

@@ -74,5 +74,5 @@ __all__ = [
     "iqm", "latest_run", "load_run", "load_runs", "numeric_column", "pursued_goal_curves",
     "probability_of_improvement", "read_csv_strict", "read_json", "render_html", "render_markdown",
     "report_blocks", "report_files", "report_name", "resolve_run", "series_styles",
-    "stratified_bootstrap_ci", "summarise", "summary_display", "summary_table", "write_report",
+    "status_counts", "stratified_bootstrap_ci", "summarise", "summary_display", "summary_table", "write_report",
 ]

@@ -43,7 +43,6 @@ from pggbench.stats import (
     stratified_bootstrap_ci,
 )
 
-
 # -- aggregation over seeds (the statistics themselves: pggbench/stats.py) ------------------------
 
 def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:

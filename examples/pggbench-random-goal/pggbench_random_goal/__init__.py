@@ -6,8 +6,6 @@ method like the built-in ones: `pggbench run --methods her,pgg,random-goal`, the
 and view.
 """
 
-import numpy as np
-
 from pggbench.methods import GoalContext, Method, Pursued, Stateless
 
 
