@@ -524,7 +524,7 @@ def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
         # merged runs (a suite's) are siblings in one runs folder
         base = run.path if cell.run == run.id else run.path.parent / str(cell.run)
         recorded = report.read_json(base / str(cell.folder) / "config.json") or {}
-        trained = recorded.get("config") if isinstance(recorded.get("config"), dict) else {}
+        trained = got if isinstance(got := recorded.get("config"), dict) else {}
         for key, wanted in rules.model.pin.items():
             value = trained.get(key, settings.default(key))
             if value != wanted:

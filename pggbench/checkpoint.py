@@ -27,7 +27,8 @@ REPLAY_DIR = "replay"
 FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
 # what a weights-only load may build besides tensors and builtins: the numpy arrays in the
 # normalisers of checkpoints written before they were stored as tensors (same format)
-SAFE_GLOBALS = [np._core.multiarray._reconstruct, np.ndarray, np.dtype, np.dtypes.Float64DType]
+SAFE_GLOBALS = [np._core.multiarray._reconstruct,  # type: ignore[attr-defined]  # private: not in numpy's stubs
+                np.ndarray, np.dtype, np.dtypes.Float64DType]
 
 
 class CheckpointError(ValueError):

@@ -617,7 +617,7 @@ def list_runs(
             continue
         config = record["config"]
         counts = Counter(_status(c, run_dir) for c in record["cells"])
-        git = record.get("git") if isinstance(record.get("git"), dict) else {}
+        git = got if isinstance(got := record.get("git"), dict) else {}
         commit = str(git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
         table.add_row(*map(shown, (
             record["id"], record["created"], ", ".join(config["tasks"]),

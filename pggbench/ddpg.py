@@ -113,7 +113,7 @@ class DDPG:
         return UpdateStats(*_update(self, x, x_next, actions, rewards))
 
     @torch.no_grad()
-    def update_targets(self) -> None:
+    def update_targets(self: DDPG | SeedBatch) -> None:
         self.actor_target.soft_update(self.actor, self.polyak)
         self.critic_target.soft_update(self.critic, self.polyak)
 
@@ -152,6 +152,7 @@ def _update(learner: DDPG | SeedBatch, x: torch.Tensor, x_next: torch.Tensor,
     dq = torch.full_like(q_pi, -1.0 / n)
     d_pi = learner.critic.backward(dq, pi_inputs, weights=False,
                                    input_columns=learner.action_columns)
+    assert d_pi is not None  # returned whenever input_columns is given
     d_pi += pi * (2.0 * learner.action_l2 / (n * pi.shape[-1]))
     learner.actor.backward(d_pi, actor_inputs)
     learner.actor_optimizer.step()
@@ -178,6 +179,14 @@ class SeedBatch:
     rests on are in networks._linear and below). On CUDA, where cuBLAS may pick other kernels
     for batched matmuls, that is not checked.
     """
+
+    # set by name in __init__ (NETWORKS, OPTIMIZERS): DDPG's four networks stacked, two optimisers
+    actor: MLP
+    actor_target: MLP
+    critic: MLP
+    critic_target: MLP
+    actor_optimizer: torch.optim.Adam
+    critic_optimizer: torch.optim.Adam
 
     def __init__(self, agents: list[DDPG]):
         first = agents[0]

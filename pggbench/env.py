@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import io
 from dataclasses import dataclass
+from typing import Any, cast
 
 import gymnasium as gym
 import mujoco
@@ -42,7 +43,8 @@ class TaskEnv:
     def __init__(self, task: Task, seed: int):
         self.task = task
         # unwrapped: episodes have the task's own fixed length, and the wrappers' checks cost time.
-        self._env = gym.make(task.env.id, **task.env.kwargs).unwrapped
+        # Any: its model, data and _get_obs are gymnasium-robotics' MujocoEnv's, not gym.Env's
+        self._env: Any = cast(Any, gym.make(task.env.id, **task.env.kwargs).unwrapped)
         self._seed: int | None = seed
         self._drop_site = None
         if task.drop is not None:
@@ -97,6 +99,7 @@ class TaskEnv:
     def _on_palm(self) -> bool:
         if self._drop_site is None:
             return True
+        assert self.task.drop is not None  # _drop_site is set from it
         return bool(self._env.data.site_xpos[self._drop_site][2] > self.task.drop.min_height)
 
     def _step_of(self, obs: dict) -> Step:
@@ -276,6 +279,7 @@ def original_target(task: Task, initial: Step) -> np.ndarray | None:
     if turned is None:
         raise ValueError(f"task {task.name}: target.relative_to needs the joint's quaternion "
                          "after a reset (TaskEnv.reset)")
+    assert spec.axis is not None and spec.angle is not None  # the task's one other way
     turn = about_axis(spec.axis, spec.angle)
     target = multiply(turn, turned) if spec.frame == "world" else multiply(turned, turn)
     return target / np.linalg.norm(target)

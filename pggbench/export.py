@@ -151,9 +151,9 @@ def read_export_run(run_dir: Path, active: bool | None = None) -> RunData:
 def read_export_cell(run_dir: Path, record: dict, cell: dict, created_ms: int,
                      active: bool) -> CellData:
     """One cell of run.json (`cell`, its entry there) with its config.json and metrics.csv."""
-    config = record.get("config") if isinstance(record.get("config"), dict) else {}
-    labels = config.get("method_labels") if isinstance(config.get("method_labels"), dict) else {}
-    tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
+    config = got if isinstance(got := record.get("config"), dict) else {}
+    labels = got if isinstance(got := config.get("method_labels"), dict) else {}
+    tasks = got if isinstance(got := config.get("tasks"), dict) else {}
     folder = run_dir / cell["folder"]
     try:
         cell_config = read_json(folder / "config.json")
@@ -382,9 +382,9 @@ def _tracked_runs(client, experiment_id: str, run_id: str) -> list:
 
 def _run_tags(data: RunData) -> dict[str, str]:
     record = data.record
-    config = record.get("config") if isinstance(record.get("config"), dict) else {}
-    git = record.get("git") if isinstance(record.get("git"), dict) else {}
-    versions = record.get("versions") if isinstance(record.get("versions"), dict) else {}
+    config = got if isinstance(got := record.get("config"), dict) else {}
+    git = got if isinstance(got := record.get("git"), dict) else {}
+    versions = got if isinstance(got := record.get("versions"), dict) else {}
     tags = {RUN_TAG: data.id, "pggbench_run_dir": str(data.path.resolve()),
             "created": str(record.get("created")), "git_commit": str(git.get("commit")),
             "git_dirty": str(git.get("dirty")), "status": data.status}

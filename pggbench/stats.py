@@ -21,15 +21,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import TypeAlias
 
 import numpy as np
 import pandas as pd
 
 CONFIDENCE = 0.95
 DEFAULT_REPS = 10_000
+# seeds' values: a list from a table, or an array
+Values: TypeAlias = Sequence[float] | np.ndarray
 
 
-def percentiles(values: np.ndarray, qs: Sequence[float]) -> np.ndarray:
+def percentiles(values: np.ndarray | float, qs: Sequence[float]) -> np.ndarray:
     """np.quantile (linear interpolation) of values at qs, where an order statistic next to an
     infinite one is infinite (np.quantile gives NaN for inf - inf), and a NaN makes NaN."""
     values = np.asarray(values, float).ravel()
@@ -74,15 +77,15 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray | float:
     return np.take(values, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
 
 
-def bootstrap_resamples(values: Sequence[float], reps: int, rng: np.random.Generator
+def bootstrap_resamples(values: Values, reps: int, rng: np.random.Generator
                         ) -> np.ndarray:
     """reps resamples of values with replacement, shape (reps, n)."""
     values = np.asarray(values, float)
     return values[rng.integers(0, values.size, size=(reps, values.size))]
 
 
-def stratified_bootstrap_ci(strata: Sequence[Sequence[float]],
-                            statistic: Callable[[np.ndarray], np.ndarray],
+def stratified_bootstrap_ci(strata: Sequence[Values],
+                            statistic: Callable[[np.ndarray], np.ndarray | float],
                             reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
                             seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap confidence interval of statistic.
@@ -100,7 +103,7 @@ def stratified_bootstrap_ci(strata: Sequence[Sequence[float]],
     return float(low), float(high)
 
 
-def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
+def probability_of_improvement(a: Values, b: Values) -> float:
     """P(a < b): a random seed of A ends nearer the target than a random seed of B; ties count
     half (lower distance is better)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -109,7 +112,7 @@ def probability_of_improvement(a: Sequence[float], b: Sequence[float]) -> float:
     return float(np.mean((a[:, None] < b[None, :]) + 0.5 * (a[:, None] == b[None, :])))
 
 
-def probability_of_improvement_ci(a: Sequence[float], b: Sequence[float],
+def probability_of_improvement_ci(a: Values, b: Values,
                                   reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
                                   seed: int = 0) -> tuple[float, float]:
     """Bootstrap CI of probability_of_improvement, resampling A's and B's seeds separately."""
@@ -122,7 +125,7 @@ def probability_of_improvement_ci(a: Sequence[float], b: Sequence[float],
     return float(low), float(high)
 
 
-def mann_whitney(a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
+def mann_whitney(a: Values, b: Values) -> tuple[float, float]:
     """(U of A, two-sided p) of the Mann-Whitney U test (scipy; exact for small samples without
     ties). U of A counts the pairs in which A's value is the larger (ties half): for distances,
     A worse. NaN where a side is empty or every value is the same."""
@@ -183,7 +186,7 @@ def seed_results(metrics: pd.DataFrame, cells: pd.DataFrame | None = None) -> pd
     return frame
 
 
-STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray | float]] = {
     # over the last axis (the seeds), so that one call serves a sample and its bootstrap resamples
     "mean": lambda x: np.mean(x, axis=-1),
     "median": lambda x: np.median(x, axis=-1),
@@ -193,8 +196,8 @@ STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 }
 
 
-def bootstrap_difference_ci(a: Sequence[float], b: Sequence[float],
-                            statistic: Callable[[np.ndarray], np.ndarray],
+def bootstrap_difference_ci(a: Values, b: Values,
+                            statistic: Callable[[np.ndarray], np.ndarray | float],
                             reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
                             seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap CI of statistic(a) - statistic(b), A's and B's seeds resampled

@@ -128,8 +128,8 @@ def _threshold_text(data: Dataset, task: str) -> str:
 def _task_config(data: Dataset, task: str, key: str):
     """A setting of the task's resolved config in run.json (the first run that has it)."""
     for run in data.runs:
-        config = run.record.get("config") if isinstance(run.record.get("config"), dict) else {}
-        tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
+        config = got if isinstance(got := run.record.get("config"), dict) else {}
+        tasks = got if isinstance(got := config.get("tasks"), dict) else {}
         if isinstance(tasks.get(task), dict) and key in tasks[task]:
             return tasks[task][key]
     return None

@@ -255,7 +255,7 @@ def _unsigned_target(cell_config: dict | None) -> list | None:
         kind = cell_config["task_spec"]["goal"]["kind"]
     except (TypeError, KeyError):
         return None
-    settings = cell_config.get("config") if isinstance(cell_config.get("config"), dict) else {}
+    settings = got if isinstance(got := cell_config.get("config"), dict) else {}
     target = cell_config.get("target")
     if kind != "orientation" or settings.get("goal_sign", "achieved") != "achieved":
         return None
@@ -365,9 +365,9 @@ def load_run(run_dir: Path) -> Run:
     # the folder's name, which the contract makes the id too, and which is what the user sees
     # and types (a copied or renamed run keeps its old id inside run.json)
     run_id = run_dir.resolve().name
-    config = record.get("config") if isinstance(record.get("config"), dict) else {}
-    labels = config.get("method_labels") if isinstance(config.get("method_labels"), dict) else {}
-    specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
+    config = got if isinstance(got := record.get("config"), dict) else {}
+    labels = got if isinstance(got := config.get("method_labels"), dict) else {}
+    specs = got if isinstance(got := config.get("task_specs"), dict) else {}
     cells, metric_frames, cycle_frames, notes = [], [], [], []
     other_sides: dict[tuple[str, str], list[tuple]] = {}
     trained_on: dict[str, list[tuple[int, str]]] = {}
@@ -442,7 +442,9 @@ def _series_names(runs: list[Run]) -> tuple[list[str], dict, dict, dict[tuple[st
     its plain label. Runs sharing a task are put side by side, each method named with its run."""
     task_sets = [set(r.cells["task"]) for r in runs]
     several = any(a & b for i, a in enumerate(task_sets) for b in task_sets[i + 1:])
-    series, series_method, series_run = [], {}, {}
+    series: list[str] = []
+    series_method: dict[str, str] = {}
+    series_run: dict[str, str] = {}
     lookup: dict[tuple[str, str], str] = {}
     for run in runs:
         methods = list(dict.fromkeys(run.cells["method"]))

@@ -568,7 +568,7 @@ def _config_value(value: object) -> str:
 
 
 def _record_config(run) -> dict:
-    return run.record.get("config") if isinstance(run.record.get("config"), dict) else {}
+    return got if isinstance(got := run.record.get("config"), dict) else {}
 
 
 def budget_display(data: Dataset) -> pd.DataFrame:
@@ -577,10 +577,10 @@ def budget_display(data: Dataset) -> pd.DataFrame:
     rows = []
     for run in data.runs:
         config = _record_config(run)
-        tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
-        specs = config.get("task_specs") if isinstance(config.get("task_specs"), dict) else {}
+        tasks = got if isinstance(got := config.get("tasks"), dict) else {}
+        specs = got if isinstance(got := config.get("task_specs"), dict) else {}
         for task in dict.fromkeys(run.cells["task"]):
-            c = tasks.get(task) if isinstance(tasks.get(task), dict) else {}
+            c = got if isinstance(got := tasks.get(task), dict) else {}
             try:
                 epochs, cycles, rollouts, batches, tests = (
                     int(c[k]) for k in ("epochs", "cycles", "rollouts", "batches",
@@ -614,7 +614,7 @@ def config_display(data: Dataset) -> pd.DataFrame:
     columns: dict[str, dict] = {}
     for run in data.runs:
         config = _record_config(run)
-        tasks = config.get("tasks") if isinstance(config.get("tasks"), dict) else {}
+        tasks = got if isinstance(got := config.get("tasks"), dict) else {}
         for task in dict.fromkeys(run.cells["task"]):
             if isinstance(tasks.get(task), dict):
                 name = task if len(data.runs) == 1 else f"{run.id}: {task}"
@@ -640,15 +640,15 @@ def versions_display(data: Dataset) -> pd.DataFrame:
 
     for run in data.runs:
         r = run.record
-        git = r.get("git") if isinstance(r.get("git"), dict) else {}
+        git = got if isinstance(got := r.get("git"), dict) else {}
         put("created", run.id, str(r.get("created", "")))
         put("git commit", run.id, str(git.get("commit") or "not recorded")
             + (" (dirty: uncommitted changes)" if git.get("dirty") else ""))
-        versions = r.get("versions") if isinstance(r.get("versions"), dict) else {}
+        versions = got if isinstance(got := r.get("versions"), dict) else {}
         for name in [v for v in VERSION_ORDER if v in versions] + \
                 [v for v in versions if v not in VERSION_ORDER]:
             put(name, run.id, str(versions[name]))
-        host = r.get("host") if isinstance(r.get("host"), dict) else {}
+        host = got if isinstance(got := r.get("host"), dict) else {}
         if host:
             put("host", run.id, ", ".join(f"{k} {v}" for k, v in host.items()))
         trained = run.cells.loc[run.cells["epochs"] > 0, "trained_on"].replace("", "not recorded")
@@ -685,7 +685,7 @@ def run_commands(data: Dataset) -> list[tuple[str, str]]:
             else []
         if segments:
             for i, s in enumerate(segments):
-                git = s.get("git") if isinstance(s.get("git"), dict) else {}
+                git = got if isinstance(got := s.get("git"), dict) else {}
                 commit = str(git.get("commit") or "unknown")[:10] + \
                     (" (dirty)" if git.get("dirty") else "")
                 what = "trained" if i == 0 else "resumed"
@@ -694,7 +694,7 @@ def run_commands(data: Dataset) -> list[tuple[str, str]]:
                             + (f" ({len(cells)} cells)" if cells else "") + ":",
                             text(s.get("command"))))
         elif run.record.get("command"):
-            git = run.record.get("git") if isinstance(run.record.get("git"), dict) else {}
+            git = got if isinstance(got := run.record.get("git"), dict) else {}
             commit = str(git.get("commit") or "unknown")[:10]
             out.append((f"Run {run.id}, created {run.record.get('created', '')} on commit "
                         f"{commit}:", text(run.record.get("command"))))
