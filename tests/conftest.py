@@ -14,6 +14,14 @@ warnings.filterwarnings("ignore", message=".*Adroit.*")
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
+def pytest_collection_modifyitems(items):
+    # trained_run trains three cells once a session, about a minute on 2 busy cores: whichever
+    # test asks for it first pays that, so every test that uses it is slow
+    for item in items:
+        if "trained_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def tiny_task(tmp_path):
     """Write fetch-reach-far as a task file named 'tiny' with a small quick preset."""

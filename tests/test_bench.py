@@ -5,6 +5,7 @@ import re
 import tomllib
 from pathlib import Path
 
+import pytest
 import torch
 from helpers import error_line, invoke
 from pytest import approx
@@ -12,6 +13,7 @@ from pytest import approx
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
+@pytest.mark.slow
 def test_bench_writes_consistent_figures(tmp_path):
     out = tmp_path / "bench.json"
     result = invoke("bench", "--task", "fetch-reach-far", "--preset", "quick", "--repeats", "2",

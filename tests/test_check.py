@@ -124,6 +124,7 @@ CASES = [(method, metric, stat, where)
          for where in ("last", 2)]
 
 
+@pytest.mark.slow
 def test_absolute_rules_observe_the_statistic_and_judge_max_and_min(tmp_path, run_dir):
     data = {"her": HER, "pgg": PGG}
     expected = [statistic(per_seed(data[m], metric, None if where == "last" else where), s)

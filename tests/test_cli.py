@@ -46,6 +46,7 @@ def test_existing_run_id_is_refused_and_untouched(tmp_path):
     assert (existing / "run.json").read_text() == "{}"
 
 
+@pytest.mark.slow
 def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
     result = invoke("run", "--task", tiny_task(), "--methods", "ddpg,pgg-noher", "--seeds", "2",
                     "--preset", "quick", "--runs-dir", tmp_path / "runs", "--run-id", "r1",

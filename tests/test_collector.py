@@ -3,6 +3,7 @@
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 from helpers import rows_alike
 
 from pggbench.collector import Exploration, collect
@@ -19,6 +20,7 @@ def setup(n: int = 2):
     return task, envs, make_agent(envs[0], config), target
 
 
+@pytest.mark.slow
 def test_episodes_replay_on_a_fresh_env_step_for_step():
     task, envs, agent, target = setup()
     episodes = collect(envs, agent, [target] * 2, 10, np.random.default_rng(0),

@@ -12,6 +12,8 @@ from helpers import invoke
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 CONTRACT = ["run.json", "tiny/her/seed_0/config.json", "tiny/her/seed_0/metrics.csv",
             "tiny/her/seed_0/cycles.csv", "tiny/her/seed_0/eval_episodes.csv",
             "tiny/her/seed_0/eval_paths.csv", "tiny/ddpg/seed_0/metrics.csv"]

@@ -3,6 +3,7 @@
 import io
 
 import numpy as np
+import pytest
 import torch
 from test_networks import autograd_twin
 from torch import nn
@@ -26,6 +27,7 @@ def flat(net: nn.Sequential) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in net.parameters()])
 
 
+@pytest.mark.slow
 def test_update_follows_the_ddpg_losses():
     torch.manual_seed(0)
     agent = DDPG(OBS, GOAL, ACT, action_max=2.0, hidden=[16, 16], lr_actor=LR, lr_critic=LR,

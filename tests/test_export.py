@@ -86,6 +86,7 @@ def histories(client, by_cell: dict, run_dir: Path) -> dict:
             for column in pd.read_csv(run_dir / folder / "metrics.csv").columns}
 
 
+@pytest.mark.slow
 def test_mlflow_export_reads_back_and_twice_adds_nothing(made, monkeypatch):
     pytest.importorskip("mlflow")
     from mlflow.tracking import MlflowClient

@@ -22,6 +22,8 @@ import pytest
 import torch
 from helpers import error_line, invoke, session_members, start, wait_for_rows
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 REPO = Path(__file__).resolve().parent.parent
 CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
 
@@ -263,6 +265,7 @@ class SwallowsTheInterrupt:
 sys.meta_path.insert(0, SwallowsTheInterrupt())
 sys.argv = ["pggbench", "--help"]
 from pggbench.__main__ import main
+
 main()
 """
 

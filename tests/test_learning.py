@@ -22,6 +22,8 @@ import pytest
 from pggbench.task import load_task
 from pggbench.train import resolve_config, train_cell
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 SEEDS = (0, 1)
 
 

@@ -13,6 +13,8 @@ import pytest
 from pggbench.task import load_task
 from pggbench.train import train_cell
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 PINNED = Path(__file__).resolve().parent / "data" / "pinned"
 _spec = importlib.util.spec_from_file_location("pinned_make", PINNED / "make.py")
 make = importlib.util.module_from_spec(_spec)

@@ -23,6 +23,8 @@ import pandas as pd
 import pytest
 from helpers import error_line, invoke, session_members
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 ray = pytest.importorskip("ray", reason="the ray extra is not installed: pip install 'pggbench[ray]'")
 RAY = str(Path(sys.executable).with_name("ray"))
 AUTH_VARS = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_ADDRESS")

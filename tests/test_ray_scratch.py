@@ -35,6 +35,8 @@ from test_ray import (
     use_token,
 )
 
+pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
+
 ray = pytest.importorskip("ray")
 
 # the head notices a dead node in about 3 s, not Ray's default 30 s or so

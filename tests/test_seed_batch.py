@@ -106,6 +106,7 @@ def test_a_seed_that_diverges_fails_alone_and_its_batch_mates_end_as_alone(tmp_p
     assert (dirs[1] / "checkpoint.pt").exists()
 
 
+@pytest.mark.slow
 def test_run_with_seed_batches_writes_the_run_of_one_cell_a_process(tmp_path, tiny_task):
     """`pggbench run --seed-batch 2` on 3 seeds: a batch of two and one of one; every file
     equals the same run's without it, and run.json records every cell done."""

@@ -37,12 +37,19 @@ def test_mann_whitney_is_scipys_and_the_smallest_p_is_exact():
     assert stats.smallest_p(5, 5) == pytest.approx(2 / math.comb(10, 5))
 
 
-def test_bootstrap_ci_covers_the_sample_and_is_reproducible():
+def test_bootstrap_ci_is_the_resampled_means_quantiles_stratum_by_stratum():
+    mean = lambda x: x.mean(axis=-1)  # noqa: E731
+    # [0, 0, 0, 1] resampled: k ones of 4, k ~ Binomial(4, 1/4), P(k = 0) = 0.32,
+    # P(k <= 2) = 0.949 < 0.975 < P(k <= 3) = 0.996: the 95% interval of the mean is [0, 3/4]
+    low, high = stats.stratified_bootstrap_ci([[0.0, 0.0, 0.0, 1.0]], mean, reps=2000)
+    assert (low, high) == (0.0, 0.75)
+    # with a second stratum [5, 5], always resampled on its own, the mean of all 6 is
+    # (k + 10) / 6; pooled, a resample could hold fewer 5s and fall below 10 / 6
+    low, high = stats.stratified_bootstrap_ci([[0.0, 0.0, 0.0, 1.0], [5.0, 5.0]], mean, reps=2000)
+    assert (low, high) == (pytest.approx(10 / 6), pytest.approx(13 / 6))
     values = [0.1, 0.4, 0.2, 0.9, 0.3]
-    low, high = stats.stratified_bootstrap_ci([values], lambda x: x.mean(axis=-1), reps=2000)
-    assert min(values) <= low <= np.mean(values) <= high <= max(values)
-    assert (low, high) == stats.stratified_bootstrap_ci([values], lambda x: x.mean(axis=-1),
-                                                        reps=2000)
+    assert (stats.stratified_bootstrap_ci([values], mean, reps=2000)
+            == stats.stratified_bootstrap_ci([values], mean, reps=2000))  # a fixed seed
     assert all(math.isnan(v) for v in stats.stratified_bootstrap_ci([[1.0]], np.mean))
 
 
@@ -50,7 +57,8 @@ def test_first_learned_and_auc_by_hand():
     distances = [1.0, 0.5, 0.05, 0.2, 0.01]
     assert stats.first_learned(range(1, 6), distances, 0.1) == 2  # index of epoch 3
     assert stats.first_learned(range(1, 6), distances, 0.001) is None
-    assert stats.distance_auc(distances) == pytest.approx(sum(distances) / 5)
+    # (1.0 + 0.5 + 0.05 + 0.2 + 0.01) / 5, added by hand
+    assert stats.distance_auc(distances) == pytest.approx(0.352)
 
 
 def test_seed_results_per_seed():
