@@ -15,10 +15,11 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
 def pytest_collection_modifyitems(items):
-    # trained_run trains three cells once a session, about a minute on 2 busy cores: whichever
-    # test asks for it first pays that, so every test that uses it is slow
+    # trained_run (three cells, once a session) and test_export's made (a real run, once a module)
+    # train for about a minute on 2 busy cores: whichever test asks first pays that, so every test
+    # that uses one is slow
     for item in items:
-        if "trained_run" in getattr(item, "fixturenames", ()):
+        if {"trained_run", "made"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
 
 

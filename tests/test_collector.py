@@ -42,6 +42,7 @@ def test_episodes_replay_on_a_fresh_env_step_for_step():
         fresh.close()
 
 
+@pytest.mark.slow
 def test_threads_change_nothing_and_evaluation_is_deterministic():
     _, envs, agent, target = setup()
     plain = collect(envs, agent, [target] * 2, 10, np.random.default_rng(3),

@@ -30,6 +30,7 @@ def start_tiny_run(tmp_path: Path, task_file: Path, method: str) -> subprocess.P
                  "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
     task = tiny_task()
     for workers in (1, 2):
@@ -47,6 +48,7 @@ def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
                     (tmp_path / "w2" / folder / name).read_bytes()
 
 
+@pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_cell(tmp_path, tiny_task):
     task_file = tiny_task(epochs=6, cycles=6)
     process = start_tiny_run(tmp_path, task_file, "pgg")
@@ -73,6 +75,7 @@ def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_cell(tmp_path, ti
         assert (cell / name).read_bytes() == (tmp_path / "straight" / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_resume_with_more_seeds_runs_only_the_new_ones(tmp_path, tiny_task):
     task = tiny_task()
     assert invoke("run", "--task", task, "--methods", "ddpg", "--seeds", 1, "--preset", "quick",
