@@ -558,7 +558,7 @@ class _Reporter:
             self.overall = self.progress.add_task(
                 "all cells", total=sum(self.epochs[c["task"]] for c in todo), info="")
 
-    def __enter__(self) -> "_Reporter":
+    def __enter__(self) -> _Reporter:
         if self.progress is not None:
             self.progress.start()
         return self
@@ -622,7 +622,7 @@ def list_runs(
             continue
         config = record["config"]
         counts = Counter(_status(c, run_dir) for c in record["cells"])
-        git = record.get("git") if isinstance(record.get("git"), dict) else {}
+        git = got if isinstance(got := record.get("git"), dict) else {}
         commit = str(git.get("commit") or "?")[:8] + ("+dirty" if git.get("dirty") else "")
         table.add_row(*map(shown, (
             record["id"], record["created"], ", ".join(config["tasks"]),

@@ -21,15 +21,16 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context, resource_tracker
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from pydantic import ValidationError
 
+from pggbench.methods import methods as known_methods
 from pggbench.rundir import (
     RUN_FORMAT,
     CellStatus,
@@ -44,7 +45,6 @@ from pggbench.rundir import (
     write_json,
 )
 from pggbench.task import Task
-from pggbench.methods import methods as known_methods
 from pggbench.train import Config, goal_sign_problem
 from pggbench.worker import run_job
 

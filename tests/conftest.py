@@ -14,6 +14,15 @@ warnings.filterwarnings("ignore", message=".*Adroit.*")
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
+def pytest_collection_modifyitems(items):
+    # trained_run (three cells, once a session) and test_export's made (a real run, once a module)
+    # train for about a minute on 2 busy cores: whichever test asks first pays that, so every test
+    # that uses one is slow
+    for item in items:
+        if {"trained_run", "made"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def tiny_task(tmp_path):
     """Write fetch-reach-far as a task file named 'tiny' with a small quick preset."""

@@ -3,12 +3,13 @@
 import io
 
 import numpy as np
+import pytest
 import torch
+from test_networks import autograd_twin
 from torch import nn
 
 from pggbench.ddpg import DDPG
 from pggbench.replay import Batch
-from test_networks import autograd_twin
 
 OBS, GOAL, ACT, N = 7, 3, 2, 64
 GAMMA, POLYAK, L2, LR = 0.98, 0.95, 1.0, 0.05
@@ -26,6 +27,7 @@ def flat(net: nn.Sequential) -> torch.Tensor:
     return torch.cat([p.detach().flatten() for p in net.parameters()])
 
 
+@pytest.mark.slow
 def test_update_follows_the_ddpg_losses():
     torch.manual_seed(0)
     agent = DDPG(OBS, GOAL, ACT, action_max=2.0, hidden=[16, 16], lr_actor=LR, lr_critic=LR,
