@@ -33,7 +33,9 @@ class TaskError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: a NaN or an infinity in a target, a threshold or a distance is
+    # refused (an infinite threshold made every episode a success)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class EnvSpec(_Strict):
