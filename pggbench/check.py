@@ -317,6 +317,9 @@ def load_rules(path: Path) -> RulesFile:
         raise CheckError(f"rules file {path} cannot be read: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise CheckError(f"rules file {path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise CheckError(f"rules file {path}: its arrays or inline tables are nested too deeply "
+                         "to read (a rules file needs a few levels)") from None
     for kind in KINDS:  # the top-level task is each rule's default
         rules = data.get(kind)
         if isinstance(rules, list) and isinstance(data.get("task"), str):

@@ -299,6 +299,9 @@ def _task_data(path: Path, seen: tuple[Path, ...] = ()) -> dict:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise TaskError(f"task file {path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise TaskError(f"task file {path}: its arrays or inline tables are nested too deeply "
+                        "to read (a task file needs a few levels)") from None
     base = data.pop("extends", None)
     if base is None:
         return data

@@ -34,3 +34,36 @@ def test_a_task_with_nan_or_inf_is_refused_and_writes_nothing(tmp_path, base, ed
     assert error_line(result) == \
         f"error: task file {task_file}: field '{field}': Input should be a finite number"
     assert not runs.exists()
+
+
+# -- a file nested too deeply for the TOML parser -----------------------------------------------
+
+DEEP = "[" * 5000 + "]" * 5000  # tomllib parses nesting recursively: a RecursionError
+
+
+def test_a_task_file_nested_5000_deep_is_one_line(tmp_path):
+    task_file = tmp_path / "deep.toml"
+    task_file.write_text((TASKS / "fetch-reach-far.toml").read_text().replace(
+        'id = "FetchReach-v4"', f'id = "FetchReach-v4"\nkwargs = {{ a = {DEEP} }}', 1))
+    runs = tmp_path / "runs"
+    expected = (f"error: task file {task_file}: its arrays or inline tables are nested too "
+                "deeply to read (a task file needs a few levels)")
+    result = invoke("run", "--task", task_file, "--preset", "quick", "--runs-dir", runs)
+    assert result.exit_code == 2 and error_line(result) == expected
+    assert not runs.exists()
+    result = invoke("tasks", task_file, "--no-measure")
+    assert result.exit_code == 2 and error_line(result) == expected
+
+
+@pytest.mark.parametrize("command", ["check", "suite"])
+def test_a_rules_or_suite_file_nested_5000_deep_is_one_line(tmp_path, command):
+    rules = tmp_path / "deep.toml"
+    rules.write_text(f'task = "tiny"\npin = {{ a = {DEEP} }}\n'
+                     '[[absolute]]\nmethod = "her"\nmax = 1.0\n')
+    runs = tmp_path / "runs"
+    args = ["--rules", rules] if command == "check" else [rules]
+    result = invoke(command, *args, "--runs-dir", runs)
+    assert result.exit_code == 2, result.output
+    assert error_line(result) == (f"error: rules file {rules}: its arrays or inline tables are "
+                                  "nested too deeply to read (a rules file needs a few levels)")
+    assert not runs.exists()
