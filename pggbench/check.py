@@ -68,7 +68,8 @@ class CheckError(ValueError):
 # -- the rules file -------------------------------------------------------------------------------
 
 class _Rule(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # a bound of NaN or infinity judges nothing (every comparison with NaN is false)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     name: str | None = Field(None, description="shown in the table and as the JUnit test name; "
                              "default: made from the fields")

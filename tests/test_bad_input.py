@@ -67,3 +67,20 @@ def test_a_rules_or_suite_file_nested_5000_deep_is_one_line(tmp_path, command):
     assert error_line(result) == (f"error: rules file {rules}: its arrays or inline tables are "
                                   "nested too deeply to read (a rules file needs a few levels)")
     assert not runs.exists()
+
+
+# -- a rule's bounds are finite -----------------------------------------------------------------
+
+@pytest.mark.parametrize("kind, bound, field", [
+    ("absolute", "max = nan", "max"),
+    ("absolute", "min = -inf", "min"),
+    ("relative", 'beats = "ddpg"\nmargin = inf', "margin"),
+    ("baseline", "tolerance = nan", "tolerance"),
+])
+def test_a_rule_bound_of_nan_or_inf_is_refused(tmp_path, kind, bound, field):
+    rules = tmp_path / "rules.toml"
+    rules.write_text(f'task = "tiny"\n[[{kind}]]\nmethod = "her"\n{bound}\n')
+    result = invoke("check", tmp_path / "no-run", "--rules", rules)
+    assert result.exit_code == 2, result.output
+    assert error_line(result) == (f"error: rules file {rules}: [[{kind}]] #1, field '{field}': "
+                                  "Input should be a finite number")
