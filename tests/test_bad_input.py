@@ -1,6 +1,7 @@
 """Bad input refused before anything is written (docs/faults.md, Validation): one line on
 stderr naming the problem and what is valid, exit 2, and no run folder."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,45 @@ def test_a_rule_bound_of_nan_or_inf_is_refused(tmp_path, kind, bound, field):
     assert result.exit_code == 2, result.output
     assert error_line(result) == (f"error: rules file {rules}: [[{kind}]] #1, field '{field}': "
                                   "Input should be a finite number")
+
+
+# -- a run's numbers out of the contract's range -----------------------------------------------
+
+def write_run(root: Path, rows: list[str]) -> Path:
+    """A run of one done cell whose metrics.csv holds rows (epoch,env_steps,final_distance,
+    success_rate), by the contract (runs/README.md)."""
+    run_dir, folder = root / "r", "reach/her/seed_0"
+    (run_dir / folder).mkdir(parents=True)
+    (run_dir / folder / "config.json").write_text(json.dumps({
+        "task": "reach", "method": "her", "seed": 0, "task_spec": {
+            "name": "reach", "goal": {"kind": "position", "distance": "euclidean",
+                                      "threshold": 0.1}}}))
+    (run_dir / folder / "metrics.csv").write_text(
+        "\n".join(["epoch,env_steps,final_distance,success_rate", *rows]) + "\n")
+    (run_dir / "run.json").write_text(json.dumps({
+        "format": 1, "id": "r", "created": "2026-01-01T00:00:00+00:00",
+        "config": {"preset": "quick", "methods": ["her"]},
+        "cells": [{"task": "reach", "method": "her", "seed": 0, "status": "done",
+                   "folder": folder}]}))
+    return run_dir
+
+
+@pytest.mark.parametrize("row, problem", [
+    ("2,200,-5,0.0", "line 3: final_distance -5 is out of range (a distance is at least 0)"),
+    ("2,200,0.05,7", "line 3: success_rate 7 is out of range (a rate is in [0, 1])"),
+    ("2,200,0.05,-0.5", "line 3: success_rate -0.5 is out of range (a rate is in [0, 1])"),
+])
+def test_out_of_range_metrics_are_a_corrupt_file_for_report_and_check(tmp_path, row, problem):
+    run_dir = write_run(tmp_path, ["1,100,0.2,0.0", row])
+    metrics = run_dir / "reach/her/seed_0/metrics.csv"
+    rules = tmp_path / "rules.toml"
+    rules.write_text('task = "reach"\n[[absolute]]\nmethod = "her"\nmetric = "success_rate"\n'
+                     "min = 0.5\n")
+    out = tmp_path / "report"
+    for args in (["report", run_dir, "--out", out, "--reps", 100],
+                 ["check", run_dir, "--rules", rules, "--reps", 100]):
+        result = invoke(*args)
+        assert result.exit_code == 2, result.output
+        assert error_line(result) == f"error: {metrics} is corrupt: {problem}"
+    assert not out.exists()
+

@@ -113,6 +113,8 @@ def read_json(path: Path) -> dict | None:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise ReportError(f"{path} is corrupt: {one_line(err)}") from None
+    except RecursionError:
+        raise ReportError(f"{path} is corrupt: nested too deeply to read") from None
     if not isinstance(data, dict):
         raise ReportError(f"{path} is corrupt: not a JSON object")
     return data
@@ -206,7 +208,20 @@ def _read_metrics(path: Path) -> pd.DataFrame | None:
         frame[column] = numeric_column(frame, column, path, column in REQUIRED_METRICS)
     if len(frame) and not (np.diff(frame["epoch"].to_numpy()) > 0).all():
         raise CorruptFile(path, "its epochs do not increase")
+    for column, low, high, valid in RANGES:
+        values = frame[column].to_numpy(float)
+        outside = np.flatnonzero((values < low) | (values > high))  # NaN (absent) is neither
+        if len(outside):
+            row = int(outside[0])
+            raise CorruptFile(path, f"line {row + 2}: {column} {values[row]:g} is out of range "
+                              f"({valid})")
     return frame
+
+
+# the contract's ranges of metrics.csv's values: (column, lowest, highest, as a message says it)
+RANGES = (("final_distance", 0.0, np.inf, "a distance is at least 0"),
+          ("pursued_goal_distance", 0.0, np.inf, "a distance is at least 0"),
+          ("success_rate", 0.0, 1.0, "a rate is in [0, 1]"))
 
 
 def _read_cycles(path: Path, last_epoch: float, target: list | None = None
