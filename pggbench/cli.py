@@ -214,6 +214,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                 return
             config = record["config"]
             todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+            _check_plugins(sorted({c["method"] for c in todo}))
         else:
             overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
                          "pgg_exclude_drops": not pgg_allow_drops, "device": device,
@@ -247,6 +248,16 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     for line in tracker.lines if tracker is not None else []:
         console.print(line, highlight=False, markup=False)
     _summarise(final, run_dir)
+
+
+def _check_plugins(names: list[str]) -> None:
+    """A broken method plug-in is refused where it is asked for, and only there."""
+    from pggbench.methods import MethodError, check_methods
+
+    try:
+        check_methods(names)
+    except MethodError as err:
+        fail(str(err))
 
 
 def _check_track_flags(track, tracking_uri, experiment) -> None:
@@ -364,7 +375,7 @@ def _note_other_machine(run_dir: Path, record: dict) -> None:
 
 def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
     from pggbench import grid
-    from pggbench.methods import MethodError
+    from pggbench.methods import MethodError, check_methods
     from pggbench.task import TaskError
 
     if run_id is not None:
@@ -373,6 +384,7 @@ def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
         if (runs_dir / run_id).exists():
             fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
     try:
+        check_methods(_split(methods or "ddpg,her,pgg"))  # a broken plug-in asked for by name
         return grid.plan_run(_split(task or grid.DEFAULT_TASK),
                              _split(methods or "ddpg,her,pgg"), seeds or 5, preset, overrides)
     except (grid.PlanError, TaskError, MethodError) as err:
@@ -748,18 +760,20 @@ def bench(
 @app.command(name="methods")
 def list_methods() -> None:
     """List the methods: built-in and installed plug-ins (entry point group pggbench.methods)."""
-    from pggbench.methods import MethodError, methods
+    from pggbench.methods import broken_methods, methods
 
-    try:
-        known = methods()
-    except MethodError as err:
-        fail(str(err))
     table = Table("method", "label", "relabelling", "goals", "what")
     table.columns[0].no_wrap = True
-    for m in known.values():
+    for m in methods().values():
         table.add_row(shown(m.name), shown(m.label), "HER future" if m.her else "none",
                       "strategy" if m.strategy is not None else "the target", shown(m.summary))
+    broken = broken_methods()
+    for name in broken:
+        table.add_row(shown(name), "[red]broken[/]", "", "", "does not load (below); refused "
+                      "where asked for")
     console.print(table)
+    for why in broken.values():
+        console.print(f"broken: {why}", highlight=False, markup=False)
 
 
 def _start_text(start) -> str:

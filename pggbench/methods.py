@@ -74,39 +74,61 @@ class MethodError(ValueError):
     """A plug-in method that cannot be loaded or clashes with another: one line."""
 
 
-def _load() -> dict[str, Method]:
+def _load() -> tuple[dict[str, Method], dict[str, str]]:
+    """The methods that load, and the plug-ins that do not: entry point name -> why (one
+    line). A broken plug-in is refused only where it is asked for (resolve)."""
     found = {m.name: m for m in BUILTIN}
+    broken: dict[str, str] = {}
     for entry in metadata.entry_points(group=ENTRY_POINTS):
         try:
             method = entry.load()
         except Exception as err:  # noqa: BLE001 - a broken plug-in must not break pggbench
-            raise MethodError(f"method plug-in '{entry.name}' ({entry.value}) cannot be "
-                              f"loaded: {type(err).__name__}: {err}") from None
+            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) cannot be "
+                                  f"loaded: {type(err).__name__}: {err}")
+            continue
         if not isinstance(method, Method):
-            raise MethodError(f"method plug-in '{entry.name}' ({entry.value}) is a "
-                              f"{type(method).__name__}, not a pggbench.methods.Method")
-        if method.name != entry.name:
-            raise MethodError(f"method plug-in '{entry.name}' names itself '{method.name}'")
-        if method.name in found:
-            raise MethodError(f"method plug-in '{entry.name}' ({entry.value}) clashes with "
-                              "a method of that name")
-        found[method.name] = method
-    return found
+            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) is a "
+                                  f"{type(method).__name__}, not a pggbench.methods.Method")
+        elif method.name != entry.name:
+            broken[entry.name] = f"method plug-in '{entry.name}' names itself '{method.name}'"
+        elif method.name in found:
+            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) clashes "
+                                  "with a method of that name, which is used instead")
+        else:
+            found[method.name] = method
+    return found, {name: " ".join(why.split()) for name, why in broken.items()}
 
 
 _REGISTRY: dict[str, Method] | None = None
+_BROKEN: dict[str, str] = {}
 
 
 def methods() -> dict[str, Method]:
-    """Every method: the built-in ones, then the plug-ins' (entry points), by name."""
-    global _REGISTRY
+    """Every method that loads: the built-in ones, then the plug-ins' (entry points), by name."""
+    global _REGISTRY, _BROKEN
     if _REGISTRY is None:
-        _REGISTRY = _load()
+        _REGISTRY, _BROKEN = _load()
     return _REGISTRY
+
+
+def broken_methods() -> dict[str, str]:
+    """The plug-ins that do not load, by entry point name: why, in one line."""
+    methods()
+    return dict(_BROKEN)
+
+
+def check_methods(names: list[str]) -> None:
+    """MethodError (one line) when a name asked for is a broken plug-in (and no other
+    method has that name)."""
+    known, broken = methods(), broken_methods()
+    for name in names:
+        if name in broken and name not in known:
+            raise MethodError(broken[name])
 
 
 def resolve(name: str) -> Method:
     known = methods()
+    check_methods([name])
     if name not in known:
         raise MethodError(f"unknown method '{name}'; valid methods: {', '.join(known)}")
     return known[name]

@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 from helpers import error_line, invoke
 
+from pggbench import methods as registry
+
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
@@ -127,3 +129,41 @@ def test_out_of_range_metrics_are_a_corrupt_file_for_report_and_check(tmp_path, 
         assert error_line(result) == f"error: {metrics} is corrupt: {problem}"
     assert not out.exists()
 
+
+# -- a broken method plug-in ---------------------------------------------------------------------
+
+@pytest.fixture
+def broken_plugin(tmp_path, monkeypatch):
+    """A real installed plug-in (a dist-info on sys.path, found by importlib.metadata as pip's
+    would be) whose module raises on import."""
+    site = tmp_path / "site"
+    (site / "flaky_method").mkdir(parents=True)
+    (site / "flaky_method" / "__init__.py").write_text(
+        'raise ImportError("flaky_method needs libflaky.so")\n')
+    dist = site / "flaky_method-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: flaky-method\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[pggbench.methods]\nflaky = flaky_method:METHOD\n")
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setattr(registry, "_REGISTRY", None)
+    yield ("method plug-in 'flaky' (flaky_method:METHOD) cannot be loaded: ImportError: "
+           "flaky_method needs libflaky.so")
+    monkeypatch.setattr(registry, "_REGISTRY", None)
+
+
+def test_a_broken_plugin_blocks_only_the_runs_that_ask_for_it(tmp_path, tiny_task,
+                                                                broken_plugin):
+    runs = tmp_path / "runs"
+    result = invoke("run", "--task", tiny_task(), "--methods", "her,flaky", "--runs-dir", runs)
+    assert result.exit_code == 2 and error_line(result) == f"error: {broken_plugin}"
+    # --methods her goes past the methods: the next check (the preset) is what stops it here
+    result = invoke("run", "--task", tiny_task(), "--methods", "her", "--preset", "huge",
+                    "--runs-dir", runs)
+    assert result.exit_code == 2
+    assert error_line(result).startswith("error: task tiny has no preset 'huge'")
+    assert not runs.exists()
+    listed = invoke("methods")
+    assert listed.exit_code == 0, listed.output
+    assert "flaky" in listed.output and "broken" in listed.output
+    assert f"broken: {broken_plugin}" in listed.output.splitlines()
+    assert "pgg-noher" in listed.output  # the others are listed as ever

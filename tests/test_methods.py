@@ -34,7 +34,7 @@ def test_hgg_and_mega_run_report_and_record_their_goals(tmp_path, tiny_task, met
     assert (tmp_path / "report" / "figures" / "pursued_goals.svg").is_file()
 
 
-def test_a_plugin_that_is_not_a_method_is_one_line(tmp_path, monkeypatch):
+def test_a_plugin_that_is_not_a_method_is_listed_as_broken(tmp_path, monkeypatch):
     package = tmp_path / "site" / "broken_plugin"
     package.mkdir(parents=True)
     (package / "__init__.py").write_text("METHOD = 42\n")
@@ -47,9 +47,9 @@ def test_a_plugin_that_is_not_a_method_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(registry, "_REGISTRY", None)
     result = invoke("methods")
     monkeypatch.setattr(registry, "_REGISTRY", None)
-    assert result.exit_code == 2
-    assert "method plug-in 'broken' (broken_plugin:METHOD) is a int, not a " \
-        "pggbench.methods.Method" in error_line(result)
+    assert result.exit_code == 0, result.output
+    assert "broken: method plug-in 'broken' (broken_plugin:METHOD) is a int, not a " \
+        "pggbench.methods.Method" in result.output
 
 
 @pytest.mark.skipif("random-goal" not in registry.methods(),
