@@ -43,6 +43,24 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code)
 
 
+# The count flags' upper bounds: far above any real use, low enough that a typo (--reps 1e12
+# typed as 1000000000000) is one line, not a MemoryError or a plan that never ends.
+MAX_REPS = 1_000_000  # bootstrap resamples: a 95% interval needs about 10,000
+MAX_SEEDS = 10_000    # seeds of a run, and of a seed batch
+MAX_WORKERS = 1_024   # worker processes on this machine
+MAX_REPEATS = 1_000   # bench's timed runs per figure
+
+
+def _count(flag: str, value: int | None, low: int, high: int, why: str = "") -> None:
+    """One line and exit 2 when a count flag is outside [low, high] (None: not given)."""
+    if value is None:
+        return
+    if value < low:
+        fail(f"{flag} must be at least {low} (got {value})")
+    if value > high:
+        fail(f"{flag} must be at most {high:,} (got {value:,})" + (f": {why}" if why else ""))
+
+
 def _split(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
@@ -196,8 +214,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     from pggbench.rundir import read_run, run_lock, write_json
 
     _check_run_flags(workers, backend, device, seeds, epochs)
-    if seed_batch < 1:
-        fail(f"--seed-batch must be at least 1 (got {seed_batch})")
+    _count("--seed-batch", seed_batch, 1, MAX_SEEDS)
     _check_track_flags(*tracking)
     with ExitStack() as held:
         initial: dict[str, float | None] = {}
@@ -317,13 +334,11 @@ def _check_device(device: str) -> None:
 
 
 def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
-    if workers is not None and workers < 1:
-        fail(f"--workers must be at least 1 (got {workers})")
+    _count("--workers", workers, 1, MAX_WORKERS, "worker processes on this machine")
     if backend not in ("local", "ray"):
         fail(f"unknown backend '{backend}'; valid backends: local, ray")
     _check_device(device)
-    if seeds is not None and seeds < 1:
-        fail(f"--seeds must be at least 1 (got {seeds})")
+    _count("--seeds", seeds, 1, MAX_SEEDS)
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
 
@@ -373,6 +388,21 @@ def _note_other_machine(run_dir: Path, record: dict) -> None:
                       "records, in trained_on, where its epochs were computed)", highlight=False)
 
 
+MAX_RUN_ID = 200  # bytes: a folder name (NAME_MAX is 255 on most file systems), with room
+
+
+def _longest_name(runs_dir: Path) -> int:
+    """The longest run id: MAX_RUN_ID, or less where the file system of runs_dir (or of the
+    nearest folder above it that exists) takes shorter names."""
+    folder = runs_dir.absolute()
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        return min(MAX_RUN_ID, os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return MAX_RUN_ID
+
+
 def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
     from pggbench import grid
     from pggbench.methods import MethodError, check_methods
@@ -381,6 +411,10 @@ def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
     if run_id is not None:
         if not run_id or "/" in run_id or run_id.startswith("."):
             fail(f"--run-id '{run_id}' is not a plain folder name")
+        longest = _longest_name(runs_dir)
+        if len(run_id.encode()) > longest:
+            fail(f"--run-id is {len(run_id.encode())} bytes long; a run id is at most "
+                 f"{longest} (a folder name, and part of its report's)")
         if (runs_dir / run_id).exists():
             fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
     try:
@@ -728,14 +762,11 @@ def bench(
     from pggbench.bench import describe, run_bench, write_bench
     from pggbench.task import TaskError, load_task
 
-    if repeats < 1:
-        fail(f"--repeats must be at least 1 (got {repeats})")
+    _count("--repeats", repeats, 1, MAX_REPEATS)
     if precision not in ("fp32", "bf16"):
         fail(f"unknown precision '{precision}'; valid: fp32, bf16")
-    if env_threads < 1:
-        fail(f"--env-threads must be at least 1 (got {env_threads})")
-    if seed_batch is not None and seed_batch < 2:
-        fail(f"--seed-batch must be at least 2 (got {seed_batch})")
+    _count("--env-threads", env_threads, 1, 1024)
+    _count("--seed-batch", seed_batch, 2, MAX_SEEDS)
     _check_device(device)
     try:
         loaded = load_task(task)
@@ -899,8 +930,7 @@ def report(
         report as reporting,  # reads run files only, never the training code
     )
 
-    if reps < 100:
-        fail(f"--reps must be at least 100 (got {reps})")
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
     try:
@@ -950,8 +980,7 @@ def check(
 
     if rules is None:
         fail("--rules FILE is required: the thresholds file (see docs/ci.md)")
-    if reps < 100:
-        fail(f"--reps must be at least 100 (got {reps})")
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
     if junit is not None and junit.is_dir():
         fail(f"--junit {junit} is a directory; give a file name")
     try:
@@ -1013,6 +1042,9 @@ def suite(
     from pggbench import check as checking
     from pggbench import report as reporting
 
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
+    _count("--workers", workers, 1, MAX_WORKERS, "worker processes on this machine")
+    _count("--seed-batch", seed_batch, 1, MAX_SEEDS)
     try:
         rules = checking.load_rules(file)
     except checking.CheckError as err:

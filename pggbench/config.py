@@ -61,13 +61,13 @@ class Config:
         "one orientation) as the networks see it: achieved (as the simulator gives it, and the "
         "target as the task file makes it), or target (every goal, pursued, relabelled or "
         "evaluated, on the target's side: q or -q, whichever has <q, target> >= 0)")
-    torch_threads: int = Field(1, ge=1, description="torch threads of a cell")
+    torch_threads: int = Field(1, ge=1, le=1024, description="torch threads of a cell")
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$",
                         description="torch device of the learner: cpu, cuda or cuda:N")
     precision: Literal["fp32", "bf16"] = Field(
         "fp32", description="learner arithmetic: fp32, or bf16 (every layer in bf16 but the "
         "critic's last; weights, Adam and the networks' outputs fp32)")
-    env_threads: int = Field(1, ge=1, description="threads stepping a cell's envs (MuJoCo "
+    env_threads: int = Field(1, ge=1, le=1024, description="threads stepping a cell's envs (MuJoCo "
                              "releases the GIL); 2 puts one cell's physics on two cores")
 
     @field_validator("hidden")

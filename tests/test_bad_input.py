@@ -167,3 +167,33 @@ def test_a_broken_plugin_blocks_only_the_runs_that_ask_for_it(tmp_path, tiny_tas
     assert "flaky" in listed.output and "broken" in listed.output
     assert f"broken: {broken_plugin}" in listed.output.splitlines()
     assert "pgg-noher" in listed.output  # the others are listed as ever
+
+
+# -- count flags and names within bounds --------------------------------------------------------
+
+@pytest.mark.parametrize("args, expected", [
+    (["report", "--reps", 10**12],
+     "--reps must be at most 1,000,000 (got 1,000,000,000,000): a 95% interval needs about "
+     "10,000"),
+    (["check", "--rules", "r.toml", "--reps", 10**12],
+     "--reps must be at most 1,000,000 (got 1,000,000,000,000): a 95% interval needs about "
+     "10,000"),
+    (["suite", "s.toml", "--reps", 10**9],
+     "--reps must be at most 1,000,000 (got 1,000,000,000): a 95% interval needs about 10,000"),
+    (["run", "--seeds", 10**12], "--seeds must be at most 10,000 (got 1,000,000,000,000)"),
+    (["run", "--workers", 10**12],
+     "--workers must be at most 1,024 (got 1,000,000,000,000): worker processes on this machine"),
+    (["run", "--seed-batch", 10**12],
+     "--seed-batch must be at most 10,000 (got 1,000,000,000,000)"),
+    (["run", "--env-threads", 10**12, "--task", "fetch-reach-far"],
+     "--env-threads 1000000000000: Input should be less than or equal to 1024"),
+    (["bench", "--repeats", 10**12], "--repeats must be at most 1,000 (got 1,000,000,000,000)"),
+    (["run", "--run-id", "r" * 300], "--run-id is 300 bytes long; a run id is at most 200 (a "
+     "folder name, and part of its report's)"),
+])
+def test_huge_counts_and_a_long_run_id_are_one_line(tmp_path, monkeypatch, args, expected):
+    monkeypatch.chdir(tmp_path)
+    result = invoke(*args, *(["--runs-dir", tmp_path / "runs"] if args[0] != "bench" else []))
+    assert result.exit_code == 2, result.output
+    assert error_line(result) == f"error: {expected}"
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "reports").exists()
