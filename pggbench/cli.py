@@ -241,6 +241,8 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
         chosen = dataclasses.replace(
             _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage),
             seed_batch=seed_batch)
+        if chosen.name == "local":  # a Ray cell's buffer is in its node's memory
+            _check_memory(config, todo, chosen)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:
@@ -265,6 +267,39 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     for line in tracker.lines if tracker is not None else []:
         console.print(line, highlight=False, markup=False)
     _summarise(final, run_dir)
+
+
+def _check_memory(config: dict, todo: list[dict], backend) -> None:
+    """Refuse (one line, both figures) a plan whose replay buffers, of the cells that run at
+    once, need more memory than this machine has available: before the calibration, which
+    builds a cell, and before anything is written."""
+    from pggbench import memory
+    from pggbench.env import dimensions
+    from pggbench.grid import seed_batches
+    from pggbench.replay import buffer_bytes
+    from pggbench.task import Task, TaskError
+
+    per_cell: dict[str, int] = {}
+    for name, spec in config["task_specs"].items():
+        if not any(cell["task"] == name for cell in todo):
+            continue
+        task = Task.model_validate(spec)
+        try:
+            sizes = dimensions(task)
+        except TaskError:
+            continue  # the plan says the env fails
+        per_cell[name] = buffer_bytes(task.env.episode_length, *sizes,
+                                      config["tasks"][name]["buffer_size"])
+    if not per_cell:
+        return
+    jobs = [[per_cell.get(cell["task"], 0) for cell in job]
+            for job in seed_batches(todo, backend.seed_batch)]
+    needed, cells = memory.buffers_at_once(jobs, backend.workers)
+    biggest = max(per_cell, key=per_cell.get)
+    problem = memory.shortfall(needed, memory.available_bytes(), cells,
+                               (biggest, config["tasks"][biggest]["buffer_size"]))
+    if problem:
+        fail(problem)
 
 
 def _check_plugins(names: list[str]) -> None:

@@ -343,6 +343,18 @@ class _HandStepper:
         return self.observe()
 
 
+_DIMENSIONS: dict[str, tuple[int, int, int]] = {}  # a task's JSON -> its env's sizes
+
+
+def dimensions(task: Task) -> tuple[int, int, int]:
+    """(observation, goal, action) sizes of the task's env: probe's, or the env built once
+    here; the errors are probe's."""
+    key = task.model_dump_json()
+    if key not in _DIMENSIONS:
+        probe(task)
+    return _DIMENSIONS[key]
+
+
 def probe(task: Task) -> float | None:
     """Build the task's env and reset it once (seed 0): the distance from the initial achieved
     goal to the original target (None for multi-goal tasks). Whatever the env refuses (an id
@@ -357,6 +369,7 @@ def probe(task: Task) -> float | None:
                         f"{task.env.id}: {err}") from None
     except ValueError as err:
         raise TaskError(str(err)) from None
+    _DIMENSIONS[task.model_dump_json()] = (env.observation_dim, env.goal_dim, env.action_dim)
     try:
         first = env.reset()
         target = original_target(task, first)

@@ -40,6 +40,15 @@ class Batch:
     relabelled: np.ndarray  # bool: the goal came from the episode's future (HER)
 
 
+def buffer_bytes(T: int, obs_dim: int, goal_dim: int, action_dim: int, size: int) -> int:
+    """The memory a full ReplayBuffer of these sizes holds: per episode slot, T+1 float32
+    observations, T+1 float64 achieved goals, T float32 actions, the pursued goal (float64),
+    T+1 on-palm flags, T+1 float64 target distances and its index; max(1, size // T) slots."""
+    slot = ((T + 1) * obs_dim * 4 + (T + 1) * goal_dim * 8 + T * action_dim * 4 + goal_dim * 8
+            + (T + 1) * 1 + (T + 1) * 8 + 8)
+    return max(1, size // T) * slot
+
+
 class ReplayBuffer:
     def __init__(self, task: Task, obs_dim: int, goal_dim: int, action_dim: int, size: int,
                  target: np.ndarray | None, replacement: str = "oldest"):

@@ -2,8 +2,10 @@
 stderr naming the problem and what is valid, exit 2, and no run folder."""
 
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import error_line, invoke
 
@@ -197,3 +199,37 @@ def test_huge_counts_and_a_long_run_id_are_one_line(tmp_path, monkeypatch, args,
     assert result.exit_code == 2, result.output
     assert error_line(result) == f"error: {expected}"
     assert not (tmp_path / "runs").exists() and not (tmp_path / "reports").exists()
+
+
+# -- replay buffers larger than the machine's memory -------------------------------------------
+
+def test_buffer_bytes_is_what_a_replay_buffer_allocates():
+    from pggbench.replay import ReplayBuffer, buffer_bytes
+    from pggbench.task import load_task
+
+    task = load_task("fetch-reach-far")
+    buffer = ReplayBuffer(task, 10, 3, 4, 5_000, np.zeros(3))
+    held = sum(a.nbytes for name, a in vars(buffer).items()
+               if isinstance(a, np.ndarray) and name != "target")  # the target is not per slot
+    assert buffer_bytes(50, 10, 3, 4, 5_000) == held
+
+
+def test_a_buffer_larger_than_the_available_memory_is_one_line_before_anything(tmp_path,
+                                                                                 tiny_task):
+    task_file = tiny_task(learner="buffer_size = 1_000_000_000_000")
+    runs = tmp_path / "runs"
+    result = invoke("run", "--task", task_file, "--methods", "ddpg", "--seeds", 3, "--preset",
+                    "quick", "--workers", 2, "--runs-dir", runs)
+    assert result.exit_code == 2, result.output
+    # 2 cells at once x 2e10 slots x (51 x 10 x 4 + 51 x 3 x 8 + 50 x 4 x 4 + 3 x 8 + 51 + 51 x 8
+    # + 8) bytes
+    needed = 2 * 20_000_000_000 * (2040 + 1224 + 800 + 24 + 51 + 408 + 8) / 2**30
+    line = error_line(result)
+    match = re.fullmatch(
+        r"error: the replay buffers need ([\d,.]+) GiB \(2 cells at once; task tiny: "
+        r"buffer_size 1,000,000,000,000\), but this machine has [\d,.]+ GiB available "
+        r"\(MemAvailable\); lower buffer_size in the task file's \[learner\] or its preset, or "
+        r"run fewer cells at once with --workers", line)
+    assert match, line
+    assert float(match.group(1).replace(",", "")) == pytest.approx(needed, abs=0.1)
+    assert not runs.exists()
