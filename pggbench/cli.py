@@ -1068,6 +1068,9 @@ def suite(
     reps: Annotated[int, typer.Option(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
     quiet: Annotated[bool, typer.Option("--quiet", help="Plain log lines (CI).")] = False,
+    yes: Annotated[bool, typer.Option(
+        "--yes", "-y", help="Start without asking, even a suite estimated at over an hour (a "
+        "terminal asks once, for the whole suite; a script or CI never does).")] = False,
 ) -> None:
     """Reproduce a benchmark with one command: run every run the suite names (or resume it, or
     extend it to the suite's epochs and seeds), then check the suite's rules and write its
@@ -1091,13 +1094,16 @@ def suite(
     for entry, run_dir in zip(rules.model.runs, paths):  # all checked before any is trained
         if not check_only and (run_dir / "run.json").is_file():
             _check_suite_run(entry, run_dir)
+    if not check_only and not yes and sys.stdin.isatty() and sys.stdout.isatty():
+        _confirm_suite(file, rules.model.runs, paths, workers, seed_batch)
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
         budget = ["--seeds", str(entry.seeds)] + (
             ["--epochs", str(entry.epochs)] if entry.epochs is not None else [])
+        # asked once above for the whole suite (or --yes, or no terminal): never again per run
         if (run_dir / "run.json").is_file():
-            args = ["run", "--resume", str(run_dir), *budget]
+            args = ["run", "--resume", str(run_dir), "--yes", *budget]
         else:
             args = ["run", "--task", entry.task, "--methods", entry.methods, "--preset",
                     entry.preset, "--runs-dir", str(runs_dir), "--run-id", entry.id, "--yes",
@@ -1121,6 +1127,41 @@ def suite(
     _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     _exit_of(checked)
+
+
+def _confirm_suite(file: Path, entries, paths: list[Path], workers, seed_batch: int) -> None:
+    """On a terminal, the suite's plan (each run's, as `run` prints it) and its total estimate,
+    and one question when it is over an hour, as `run` asks; nothing is written before."""
+    from pggbench import grid
+    from pggbench.methods import MethodError
+    from pggbench.task import TaskError
+
+    backend = grid.Backend("local", workers or os.cpu_count() or 1, seed_batch=seed_batch)
+    total = 0.0
+    for entry, run_dir in zip(entries, paths):
+        try:
+            if (run_dir / "run.json").is_file():
+                record = grid.load_for_resume(run_dir, entry.seeds, entry.epochs)
+                config, initial = record["config"], {}
+                todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+            else:
+                plan, initial = grid.plan_run(_split(entry.task), _split(entry.methods),
+                                              entry.seeds, entry.preset,
+                                              {"epochs": entry.epochs})
+                config, todo = plan.record_config(), plan.cells()
+        except (grid.PlanError, grid.RunError, TaskError, MethodError) as err:
+            fail(f"suite {file}, run {entry.id}: {err}")
+        console.print(f"suite {file.stem}, run {entry.id}:", highlight=False)
+        if todo:
+            total += _print_plan(config, todo, backend, initial)
+        else:
+            console.print("every cell is done", highlight=False)
+    console.print(f"suite {file.stem}: {len(entries)} run{'s' if len(entries) != 1 else ''}, one "
+                  f"after another: about {_duration(total)} in all", highlight=False)
+    if total > 3600 and not typer.confirm(f"This suite takes about {_duration(total)}. Start it?",
+                                          default=False):
+        console.print("nothing was started", highlight=False)
+        raise typer.Exit(1)
 
 
 def _check_suite_run(entry, run_dir: Path) -> None:

@@ -2,6 +2,12 @@
 stderr naming the problem and what is valid, exit 2, and no run folder."""
 
 import json
+import os
+import pty
+import select
+import signal
+import sys
+import time
 import re
 from pathlib import Path
 
@@ -233,3 +239,72 @@ def test_a_buffer_larger_than_the_available_memory_is_one_line_before_anything(t
     assert match, line
     assert float(match.group(1).replace(",", "")) == pytest.approx(needed, abs=0.1)
     assert not runs.exists()
+
+
+# -- a long suite asks once on a terminal -------------------------------------------------------
+
+CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
+
+
+def in_a_terminal(args: list[str], answer: bytes, question: bytes, cwd: Path,
+                  timeout: float = 240) -> tuple[int, str]:
+    """pggbench on a pseudo-terminal: answer its question, return the exit code and what it
+    printed; killed (and the test failed) if it runs past the timeout."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: a terminal session of its own
+        os.chdir(cwd)
+        os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *map(str, args)])
+    output, asked, deadline = b"", 0, time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            output += chunk
+            if output.count(question) > asked:
+                asked += 1
+                os.write(fd, answer)
+    else:
+        os.killpg(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    text = output.decode(errors="replace").replace("\r", "")
+    assert time.monotonic() < deadline, f"still running after {timeout} s:\n{text}"
+    return os.waitstatus_to_exitcode(status), text
+
+
+def test_a_long_suite_asks_once_on_a_terminal_and_no_writes_nothing(tmp_path, tiny_task):
+    suite = tmp_path / "long.toml"
+    suite.write_text(f"""
+[[runs]]
+id = "a"
+task = "{tiny_task()}"
+methods = "her"
+seeds = 2
+preset = "quick"
+epochs = 200000
+
+[[runs]]
+id = "b"
+task = "{tiny_task()}"
+methods = "ddpg"
+seeds = 1
+preset = "quick"
+
+[[absolute]]
+task = "tiny"
+method = "her"
+max = 10.0
+""")
+    runs = tmp_path / "runs"
+    code, output = in_a_terminal(["suite", suite, "--runs-dir", runs, "--quiet"], b"n\n",
+                                 b"Start it?", tmp_path)
+    assert output.count("Start it? [y/N]") == 1, output
+    assert "suite long, run a:" in output and "suite long, run b:" in output
+    assert re.search(r"suite long: 2 runs, one after another: about [\d.]+ h in all", output)
+    assert code == 1 and "nothing was started" in output
+    assert not runs.exists() and not (tmp_path / "reports").exists()
+
