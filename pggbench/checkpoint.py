@@ -15,6 +15,7 @@ import os
 import pickle
 import re
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +85,11 @@ def load(cell, cell_dir: Path) -> None:
     _refuse_links(cell_dir)
     path = cell_dir / CHECKPOINT
     try:
-        with torch.serialization.safe_globals(SAFE_GLOBALS):
+        # torch warns about a plain pickle's protocol before it refuses the file: pggbench's one
+        # line says why it is refused, the warning would only come before it
+        with torch.serialization.safe_globals(SAFE_GLOBALS), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Detected pickle protocol",
+                                    category=UserWarning)
             state = torch.load(path, weights_only=True)
     except pickle.UnpicklingError as err:
         found = re.search(r"GLOBAL ([\w.]+)", str(err))

@@ -308,3 +308,25 @@ max = 10.0
     assert code == 1 and "nothing was started" in output
     assert not runs.exists() and not (tmp_path / "reports").exists()
 
+
+# -- a refused checkpoint is one line, with no warning of torch's before it -----------------------
+
+def test_a_refused_plain_pickle_checkpoint_prints_no_torch_warning(tmp_path):
+    import pickle
+    import subprocess
+
+    cell = tmp_path / "cell"
+    cell.mkdir()
+    # a plain pickle (not torch.save's zip): torch's weights-only unpickler warns about its
+    # protocol, then refuses it
+    (cell / "checkpoint.pt").write_bytes(pickle.dumps({"format": 2, "payload": {1, 2}}))
+    code = ("from pathlib import Path\nfrom pggbench import checkpoint\n"
+            f"try:\n    checkpoint.load(None, Path({str(cell)!r}))\n"
+            "except checkpoint.CheckpointError as err:\n    print(err)\n")
+    done = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True,
+                          text=True, timeout=120)
+    assert done.stdout.strip() == (
+        f"{cell / 'checkpoint.pt'} is not a pggbench checkpoint of plain data (it holds other "
+        "objects); refusing to load it. Delete it (and replay/) to retrain the cell from the "
+        "start.")
+    assert "Warning" not in done.stderr, done.stderr
