@@ -330,3 +330,22 @@ def test_a_refused_plain_pickle_checkpoint_prints_no_torch_warning(tmp_path):
         "objects); refusing to load it. Delete it (and replay/) to retrain the cell from the "
         "start.")
     assert "Warning" not in done.stderr, done.stderr
+
+
+# -- the terminal's summary: ± and one n/a -------------------------------------------------------
+
+def test_the_terminal_summary_prints_plus_minus_and_one_na_per_value(tmp_path):
+    run_dir = write_run(tmp_path, ["1,100,0.2,0.0", "2,200,0.05,1.0"])
+    record = json.loads((run_dir / "run.json").read_text())
+    record["config"]["methods"] = ["her", "ddpg"]
+    record["cells"].append({"task": "reach", "method": "ddpg", "seed": 0, "status": "pending",
+                            "folder": "reach/ddpg/seed_0"})  # no epoch yet
+    (run_dir / "run.json").write_text(json.dumps(record))
+    result = invoke("report", run_dir, "--out", tmp_path / "out", "--reps", 100)
+    assert result.exit_code == 0, result.output
+    rows = {line.split("│")[1].strip(): [c.strip() for c in line.split("│")[1:-1]]
+            for line in result.stdout.splitlines() if line.count("│") > 5}
+    assert "mean ± std (ddof=1)" in result.stdout and "+-" not in result.stdout
+    assert rows["her"][3] == "0.050 (one seed)" and rows["her"][4] == "0.050 (one seed)"
+    assert rows["ddpg"][3] == "n/a (no seed yet)" and rows["ddpg"][4] == "n/a"
+    assert "n/a n/a" not in result.stdout and "(n<2)" not in result.stdout

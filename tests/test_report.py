@@ -179,7 +179,7 @@ def test_summary_table_by_hand(full):
     # quantiles of the resampled means are the smallest and the largest seed
     assert (her["final_distance_ci_low"], her["final_distance_ci_high"]) == \
         pytest.approx((0.05, 0.09))
-    assert "0.070 +- 0.020" in result.stdout and "3, 4, 2 (3)" in result.stdout
+    assert "0.070 ± 0.020" in result.stdout and "3, 4, 2 (3)" in result.stdout
 
 
 def test_seed_table_by_hand(full):

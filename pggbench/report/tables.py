@@ -294,7 +294,14 @@ def _never(value: object) -> str:
 def _pm(mean: float, std: float) -> str:
     if math.isnan(mean):
         return "n/a (no seed yet)"  # a method none of whose cells finished an epoch
-    return f"{_fmt(mean)} +- {_fmt(std)}" if not math.isnan(std) else f"{_fmt(mean)} (one seed)"
+    return f"{_fmt(mean)} ± {_fmt(std)}" if not math.isnan(std) else f"{_fmt(mean)} (one seed)"
+
+
+def _with_ci(value: float, low: float, high: float) -> str:
+    """'0.070 [0.050, 0.090]'; one 'n/a' without a seed, '0.070 (one seed)' with one."""
+    if math.isnan(value):
+        return "n/a"
+    return f"{_fmt(value)} " + ("(one seed)" if math.isnan(low) else _ci(low, high))
 
 
 def _ci(low: float, high: float, digits: int = 3) -> str:
@@ -325,8 +332,8 @@ def summary_display(summary: pd.DataFrame) -> pd.DataFrame:
             "final epoch (n)": f"{r.final_epoch} ({r.n})",
             "final distance": _pm(r.final_distance_mean, r.final_distance_std),
             "95% CI": _ci(r.final_distance_ci_low, r.final_distance_ci_high),
-            "IQM [95% CI]": f"{_fmt(r.final_distance_iqm)} "
-                            f"{_ci(r.final_distance_iqm_ci_low, r.final_distance_iqm_ci_high)}",
+            "IQM [95% CI]": _with_ci(r.final_distance_iqm, r.final_distance_iqm_ci_low,
+                                     r.final_distance_iqm_ci_high),
             "success": _fmt(r.success_rate_mean, 2),
             "learned": ("yes" if r.learned else "no") + f" (< {r.threshold:g})",
             "epochs to learned (median)":
@@ -360,7 +367,7 @@ def summary_table(summary: pd.DataFrame):
     tables = []
     for task, rows in summary.groupby("task", sort=False):
         thresholds = ", ".join(f"{t:g}" for t in rows["threshold"].dropna().unique())
-        table = Table(title=f"{shown(task)} (threshold {thresholds}): final epoch, mean +- std "
+        table = Table(title=f"{shown(task)} (threshold {thresholds}): final epoch, mean ± std "
                       "(ddof=1) over n seeds", title_justify="left")
         for _, column in TERMINAL_COLUMNS:
             # Text, not str: '[0.01, 0.04]' and the like must never be read as rich markup
