@@ -29,6 +29,7 @@ from pggbench import checkpoint
 from pggbench.collector import collect
 from pggbench.env import TaskEnv, original_target
 from pggbench.replay import Batch, Episode
+from pggbench.cpu import BF16_FLAGS, native_precisions
 from pggbench.rundir import cpu_generation, cpu_name, gpu_name
 from pggbench.task import Task, load_task
 from pggbench.ddpg import DDPG, SeedBatch
@@ -432,6 +433,8 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         # figures from another kind of CPU are other figures (README, Test: Machines)
         "cpu": cpu_name(), "cpu_generation": cpu_generation(),
         "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+        # the learner precisions this CPU computes natively (bf16: AVX512_BF16 or AMX_BF16)
+        "cpu_native_precisions": native_precisions(),
         "gpu": gpu_name(config.device),
         "physics_bound_steps_per_s": 1.0 / physics,
         "env_path_steps_per_s": 1.0 / env_path,
@@ -507,6 +510,8 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
     rows = [
         ("machine", f"{machine_words(result)}, {result['cpus']} cores"
          + (f"; the learner on {result['gpu']}" if result.get("gpu") else ""), ""),
+        ("precisions this CPU runs natively", _native_text(result.get("cpu_native_precisions")),
+         ""),
         ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
         ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
          f"{result['env_path_vs_physics']:.0%} of physics"),
@@ -575,6 +580,14 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
                      + (", slowed as two seed batches measured" if estimate["per_cell_scaling_of"]
                         == "seed_batch_two_vs_one" else "")))
     return rows
+
+
+def _native_text(native: list[str] | None) -> str:
+    if native is None:
+        return "not known (no CPU flags in /proc/cpuinfo)"
+    if "bf16" in native:
+        return ", ".join(native)
+    return f"{', '.join(native)}; bf16 emulated (no {' or '.join(BF16_FLAGS)})"
 
 
 def _against(target: str, met: bool) -> str:

@@ -243,6 +243,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
             seed_batch=seed_batch)
         if chosen.name == "local":  # a Ray cell's buffer is in its node's memory
             _check_memory(config, todo, chosen)
+            _warn_emulated_bf16(config, todo)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:
@@ -300,6 +301,21 @@ def _check_memory(config: dict, todo: list[dict], backend) -> None:
                                (biggest, config["tasks"][biggest]["buffer_size"]))
     if problem:
         fail(problem)
+
+
+def _warn_emulated_bf16(config: dict, todo: list[dict]) -> None:
+    """One line on stderr, before training, when a CPU cell trains in bf16 on a CPU without
+    bf16 instructions (not refused: it trains, slowly)."""
+    from pggbench.cpu import bf16_warning
+
+    cells = [config["tasks"][cell["task"]] for cell in todo]
+    for device in {c.get("device", "cpu") for c in cells}:
+        line = bf16_warning({c.get("precision") for c in cells if c.get("device", "cpu")
+                             == device}, device)
+        if line:
+            err = Console(stderr=True, soft_wrap=True, highlight=False)
+            err.print("[bold yellow]warning:[/] ", end="")
+            err.print(line, markup=False)
 
 
 def _check_plugins(names: list[str]) -> None:

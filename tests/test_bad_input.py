@@ -309,6 +309,27 @@ max = 10.0
     assert not runs.exists() and not (tmp_path / "reports").exists()
 
 
+# -- bf16 on a CPU without bf16 instructions ----------------------------------------------------
+
+def test_bf16_on_a_cpu_that_emulates_it_warns_once_before_training(tmp_path, tiny_task):
+    from pggbench.cpu import native_precisions
+
+    runs = tmp_path / "runs"
+    result = invoke("run", "--task", tiny_task(epochs=1, cycles=1), "--methods", "ddpg",
+                    "--seeds", 1, "--preset", "quick", "--precision", "bf16", "--runs-dir", runs,
+                    "--run-id", "r", "--quiet")
+    assert result.exit_code == 0, result.output  # a warning, never a refusal
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    if "bf16" in (native_precisions() or ["bf16"]):
+        assert warnings == []
+        return
+    assert warnings == [
+        "warning: --precision bf16 is emulated on this CPU (no avx512_bf16 or amx_bf16 in "
+        "/proc/cpuinfo): its cells train about 10-16x slower than in fp32 (`pggbench bench "
+        "--precision bf16` measures it here); --precision fp32 is the fast one on this machine"]
+    assert (runs / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv").is_file()
+
+
 # -- a refused checkpoint is one line, with no warning of torch's before it -----------------------
 
 def test_a_refused_plain_pickle_checkpoint_prints_no_torch_warning(tmp_path):

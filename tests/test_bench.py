@@ -37,6 +37,13 @@ def test_bench_writes_consistent_figures(tmp_path):
         generation = f"family {fields['cpu family']}, model {fields['model']}"
         assert figures["cpu_generation"] == generation and generation in result.output
     assert figures["config"]["device"] == "cpu" and figures["gpu"] is None  # --device's default
+    # the precisions this CPU computes natively: bf16 needs avx512_bf16 or amx_bf16
+    flags = set(fields.get("flags", "").split())
+    native = ["fp32"] + (["bf16"] if flags & {"avx512_bf16", "amx_bf16"} else [])
+    assert figures["cpu_native_precisions"] == (native if "flags" in fields else None)
+    row = re.search(r"precisions this CPU runs natively\s*│\s*([^│]*?)\s*│", result.output)
+    assert row and row.group(1).startswith(", ".join(native)), result.output
+    assert ("bf16 emulated" in row.group(1)) == ("bf16" not in native)
     # the terminal table shows the file's figures
     printed = re.search(r"learner update .*?([0-9.]+) ms \(([0-9,]+)/s\)", result.output)
     assert printed, result.output
