@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import os
 
-from pggbench.replay import buffer_bytes
-
 
 def available_bytes() -> int | None:
     """Memory available for new allocations without swapping: /proc/meminfo's MemAvailable
@@ -41,7 +39,8 @@ def buffers_at_once(cell_bytes: list[list[int]], workers: int) -> tuple[int, int
     return sum(map(sum, jobs)), sum(map(len, jobs))
 
 
-def shortfall(needed: int, available: int | None, cells: int, biggest: tuple[str, int]) -> str | None:
+def shortfall(needed: int, available: int | None, cells: int, biggest: tuple[str, int]
+              ) -> str | None:
     """The one line that says the buffers do not fit, or None when they do (or when this
     machine's available memory is not known)."""
     if available is None or needed <= available:

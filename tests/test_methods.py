@@ -7,7 +7,7 @@ import textwrap
 
 import pandas as pd
 import pytest
-from helpers import error_line, invoke
+from helpers import invoke
 
 from pggbench import methods as registry
 
