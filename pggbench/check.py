@@ -68,7 +68,8 @@ class CheckError(ValueError):
 # -- the rules file -------------------------------------------------------------------------------
 
 class _Rule(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # a bound of NaN or infinity judges nothing (every comparison with NaN is false)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     name: str | None = Field(None, description="shown in the table and as the JUnit test name; "
                              "default: made from the fields")
@@ -317,6 +318,9 @@ def load_rules(path: Path) -> RulesFile:
         raise CheckError(f"rules file {path} cannot be read: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise CheckError(f"rules file {path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise CheckError(f"rules file {path}: its arrays or inline tables are nested too deeply "
+                         "to read (a rules file needs a few levels)") from None
     for kind in KINDS:  # the top-level task is each rule's default
         rules = data.get(kind)
         if isinstance(rules, list) and isinstance(data.get("task"), str):

@@ -43,6 +43,24 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code)
 
 
+# The count flags' upper bounds: far above any real use, low enough that a typo (--reps 1e12
+# typed as 1000000000000) is one line, not a MemoryError or a plan that never ends.
+MAX_REPS = 1_000_000  # bootstrap resamples: a 95% interval needs about 10,000
+MAX_SEEDS = 10_000    # seeds of a run, and of a seed batch
+MAX_WORKERS = 1_024   # worker processes on this machine
+MAX_REPEATS = 1_000   # bench's timed runs per figure
+
+
+def _count(flag: str, value: int | None, low: int, high: int, why: str = "") -> None:
+    """One line and exit 2 when a count flag is outside [low, high] (None: not given)."""
+    if value is None:
+        return
+    if value < low:
+        fail(f"{flag} must be at least {low} (got {value})")
+    if value > high:
+        fail(f"{flag} must be at most {high:,} (got {value:,})" + (f": {why}" if why else ""))
+
+
 def _split(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
@@ -201,8 +219,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     from pggbench.rundir import read_run, run_lock, write_json
 
     _check_run_flags(workers, backend, device, seeds, epochs)
-    if seed_batch < 1:
-        fail(f"--seed-batch must be at least 1 (got {seed_batch})")
+    _count("--seed-batch", seed_batch, 1, MAX_SEEDS)
     _check_track_flags(*tracking)
     with ExitStack() as held:
         initial: dict[str, float | None] = {}
@@ -219,6 +236,7 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
                 return
             config = record["config"]
             todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+            _check_plugins(sorted({c["method"] for c in todo}))
         else:
             overrides = {"epochs": epochs, "gamma": gamma, "pgg_distance": pgg_distance,
                          "pgg_exclude_drops": not pgg_allow_drops, "device": device,
@@ -228,6 +246,9 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
         chosen = dataclasses.replace(
             _backend(backend, address, workers, ray_cpus, ray_gpus, device, *ray_storage),
             seed_batch=seed_batch, keep_replay=not drop_replay)
+        if chosen.name == "local":  # a Ray cell's buffer is in its node's memory
+            _check_memory(config, todo, chosen)
+            _warn_emulated_bf16(config, todo)
         _confirm(_print_plan(config, todo, chosen, initial), yes, resume is not None)
         try:
             if resume is None:
@@ -252,6 +273,64 @@ def _run(task, methods, seeds, preset, epochs, gamma, pgg_distance, pgg_allow_dr
     for line in tracker.lines if tracker is not None else []:
         console.print(line, highlight=False, markup=False)
     _summarise(final, run_dir)
+
+
+def _check_memory(config: dict, todo: list[dict], backend) -> None:
+    """Refuse (one line, both figures) a plan whose replay buffers, of the cells that run at
+    once, need more memory than this machine has available: before the calibration, which
+    builds a cell, and before anything is written."""
+    from pggbench import memory
+    from pggbench.env import dimensions
+    from pggbench.grid import seed_batches
+    from pggbench.replay import buffer_bytes
+    from pggbench.task import Task, TaskError
+
+    per_cell: dict[str, int] = {}
+    for name, spec in config["task_specs"].items():
+        if not any(cell["task"] == name for cell in todo):
+            continue
+        task = Task.model_validate(spec)
+        try:
+            sizes = dimensions(task)
+        except TaskError:
+            continue  # the plan says the env fails
+        per_cell[name] = buffer_bytes(task.env.episode_length, *sizes,
+                                      config["tasks"][name]["buffer_size"])
+    if not per_cell:
+        return
+    jobs = [[per_cell.get(cell["task"], 0) for cell in job]
+            for job in seed_batches(todo, backend.seed_batch)]
+    needed, cells = memory.buffers_at_once(jobs, backend.workers)
+    biggest = max(per_cell, key=per_cell.get)
+    problem = memory.shortfall(needed, memory.available_bytes(), cells,
+                               (biggest, config["tasks"][biggest]["buffer_size"]))
+    if problem:
+        fail(problem)
+
+
+def _warn_emulated_bf16(config: dict, todo: list[dict]) -> None:
+    """One line on stderr, before training, when a CPU cell trains in bf16 on a CPU without
+    bf16 instructions (not refused: it trains, slowly)."""
+    from pggbench.cpu import bf16_warning
+
+    cells = [config["tasks"][cell["task"]] for cell in todo]
+    for device in {c.get("device", "cpu") for c in cells}:
+        line = bf16_warning({c.get("precision") for c in cells if c.get("device", "cpu")
+                             == device}, device)
+        if line:
+            err = Console(stderr=True, soft_wrap=True, highlight=False)
+            err.print("[bold yellow]warning:[/] ", end="")
+            err.print(line, markup=False)
+
+
+def _check_plugins(names: list[str]) -> None:
+    """A broken method plug-in is refused where it is asked for, and only there."""
+    from pggbench.methods import MethodError, check_methods
+
+    try:
+        check_methods(names)
+    except MethodError as err:
+        fail(str(err))
 
 
 def _check_track_flags(track, tracking_uri, experiment) -> None:
@@ -311,13 +390,11 @@ def _check_device(device: str) -> None:
 
 
 def _check_run_flags(workers, backend, device, seeds, epochs) -> None:
-    if workers is not None and workers < 1:
-        fail(f"--workers must be at least 1 (got {workers})")
+    _count("--workers", workers, 1, MAX_WORKERS, "worker processes on this machine")
     if backend not in ("local", "ray"):
         fail(f"unknown backend '{backend}'; valid backends: local, ray")
     _check_device(device)
-    if seeds is not None and seeds < 1:
-        fail(f"--seeds must be at least 1 (got {seeds})")
+    _count("--seeds", seeds, 1, MAX_SEEDS)
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
 
@@ -367,17 +444,37 @@ def _note_other_machine(run_dir: Path, record: dict) -> None:
                       "records, in trained_on, where its epochs were computed)", highlight=False)
 
 
+MAX_RUN_ID = 200  # bytes: a folder name (NAME_MAX is 255 on most file systems), with room
+
+
+def _longest_name(runs_dir: Path) -> int:
+    """The longest run id: MAX_RUN_ID, or less where the file system of runs_dir (or of the
+    nearest folder above it that exists) takes shorter names."""
+    folder = runs_dir.absolute()
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        return min(MAX_RUN_ID, os.pathconf(folder, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return MAX_RUN_ID
+
+
 def _plan_new(task, methods, seeds, preset, overrides, runs_dir: Path, run_id):
     from pggbench import grid
-    from pggbench.methods import MethodError
+    from pggbench.methods import MethodError, check_methods
     from pggbench.task import TaskError
 
     if run_id is not None:
         if not run_id or "/" in run_id or run_id.startswith("."):
             fail(f"--run-id '{run_id}' is not a plain folder name")
+        longest = _longest_name(runs_dir)
+        if len(run_id.encode()) > longest:
+            fail(f"--run-id is {len(run_id.encode())} bytes long; a run id is at most "
+                 f"{longest} (a folder name, and part of its report's)")
         if (runs_dir / run_id).exists():
             fail(f"run '{run_id}' already exists in {runs_dir}; choose another --run-id")
     try:
+        check_methods(_split(methods or "ddpg,her,pgg"))  # a broken plug-in asked for by name
         return grid.plan_run(_split(task or grid.DEFAULT_TASK),
                              _split(methods or "ddpg,her,pgg"), seeds or 5, preset, overrides)
     except (grid.PlanError, TaskError, MethodError) as err:
@@ -721,14 +818,11 @@ def bench(
     from pggbench.bench import describe, run_bench, write_bench
     from pggbench.task import TaskError, load_task
 
-    if repeats < 1:
-        fail(f"--repeats must be at least 1 (got {repeats})")
+    _count("--repeats", repeats, 1, MAX_REPEATS)
     if precision not in ("fp32", "bf16"):
         fail(f"unknown precision '{precision}'; valid: fp32, bf16")
-    if env_threads < 1:
-        fail(f"--env-threads must be at least 1 (got {env_threads})")
-    if seed_batch is not None and seed_batch < 2:
-        fail(f"--seed-batch must be at least 2 (got {seed_batch})")
+    _count("--env-threads", env_threads, 1, 1024)
+    _count("--seed-batch", seed_batch, 2, MAX_SEEDS)
     _check_device(device)
     try:
         loaded = load_task(task)
@@ -753,18 +847,20 @@ def bench(
 @app.command(name="methods")
 def list_methods() -> None:
     """List the methods: built-in and installed plug-ins (entry point group pggbench.methods)."""
-    from pggbench.methods import MethodError, methods
+    from pggbench.methods import broken_methods, methods
 
-    try:
-        known = methods()
-    except MethodError as err:
-        fail(str(err))
     table = Table("method", "label", "relabelling", "goals", "what")
     table.columns[0].no_wrap = True
-    for m in known.values():
+    for m in methods().values():
         table.add_row(shown(m.name), shown(m.label), "HER future" if m.her else "none",
                       "strategy" if m.strategy is not None else "the target", shown(m.summary))
+    broken = broken_methods()
+    for name in broken:
+        table.add_row(shown(name), "[red]broken[/]", "", "", "does not load (below); refused "
+                      "where asked for")
     console.print(table)
+    for why in broken.values():
+        console.print(f"broken: {why}", highlight=False, markup=False)
 
 
 def _start_text(start) -> str:
@@ -891,8 +987,7 @@ def report(
     )
     from pggbench.rundir import latest_run, resolve_run
 
-    if reps < 100:
-        fail(f"--reps must be at least 100 (got {reps})")
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
     if epochs is not None and epochs < 1:
         fail(f"--epochs must be at least 1 (got {epochs})")
     try:
@@ -942,8 +1037,7 @@ def check(
 
     if rules is None:
         fail("--rules FILE is required: the thresholds file (see docs/ci.md)")
-    if reps < 100:
-        fail(f"--reps must be at least 100 (got {reps})")
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
     if junit is not None and junit.is_dir():
         fail(f"--junit {junit} is a directory; give a file name")
     try:
@@ -996,6 +1090,9 @@ def suite(
     reps: Annotated[int, typer.Option(
         help="Bootstrap resamples for the 95% confidence intervals.")] = 10_000,
     quiet: Annotated[bool, typer.Option("--quiet", help="Plain log lines (CI).")] = False,
+    yes: Annotated[bool, typer.Option(
+        "--yes", "-y", help="Start without asking, even a suite estimated at over an hour (a "
+        "terminal asks once, for the whole suite; a script or CI never does).")] = False,
 ) -> None:
     """Reproduce a benchmark with one command: run every run the suite names (or resume it, or
     extend it to the suite's epochs and seeds), then check the suite's rules and write its
@@ -1005,6 +1102,9 @@ def suite(
     from pggbench import check as checking
     from pggbench import report as reporting
 
+    _count("--reps", reps, 100, MAX_REPS, "a 95% interval needs about 10,000")
+    _count("--workers", workers, 1, MAX_WORKERS, "worker processes on this machine")
+    _count("--seed-batch", seed_batch, 1, MAX_SEEDS)
     try:
         rules = checking.load_rules(file)
     except checking.CheckError as err:
@@ -1016,13 +1116,16 @@ def suite(
     for entry, run_dir in zip(rules.model.runs, paths):  # all checked before any is trained
         if not check_only and (run_dir / "run.json").is_file():
             _check_suite_run(entry, run_dir)
+    if not check_only and not yes and sys.stdin.isatty() and sys.stdout.isatty():
+        _confirm_suite(file, rules.model.runs, paths, workers, seed_batch)
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
         budget = ["--seeds", str(entry.seeds)] + (
             ["--epochs", str(entry.epochs)] if entry.epochs is not None else [])
+        # asked once above for the whole suite (or --yes, or no terminal): never again per run
         if (run_dir / "run.json").is_file():
-            args = ["run", "--resume", str(run_dir), *budget]
+            args = ["run", "--resume", str(run_dir), "--yes", *budget]
         else:
             args = ["run", "--task", entry.task, "--methods", entry.methods, "--preset",
                     entry.preset, "--runs-dir", str(runs_dir), "--run-id", entry.id, "--yes",
@@ -1046,6 +1149,41 @@ def suite(
     _print_check(checked)
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
     _exit_of(checked)
+
+
+def _confirm_suite(file: Path, entries, paths: list[Path], workers, seed_batch: int) -> None:
+    """On a terminal, the suite's plan (each run's, as `run` prints it) and its total estimate,
+    and one question when it is over an hour, as `run` asks; nothing is written before."""
+    from pggbench import grid
+    from pggbench.methods import MethodError
+    from pggbench.task import TaskError
+
+    backend = grid.Backend("local", workers or os.cpu_count() or 1, seed_batch=seed_batch)
+    total = 0.0
+    for entry, run_dir in zip(entries, paths):
+        try:
+            if (run_dir / "run.json").is_file():
+                record = grid.load_for_resume(run_dir, entry.seeds, entry.epochs)
+                config, initial = record["config"], {}
+                todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
+            else:
+                plan, initial = grid.plan_run(_split(entry.task), _split(entry.methods),
+                                              entry.seeds, entry.preset,
+                                              {"epochs": entry.epochs})
+                config, todo = plan.record_config(), plan.cells()
+        except (grid.PlanError, grid.RunError, TaskError, MethodError) as err:
+            fail(f"suite {file}, run {entry.id}: {err}")
+        console.print(f"suite {file.stem}, run {entry.id}:", highlight=False)
+        if todo:
+            total += _print_plan(config, todo, backend, initial)
+        else:
+            console.print("every cell is done", highlight=False)
+    console.print(f"suite {file.stem}: {len(entries)} run{'s' if len(entries) != 1 else ''}, one "
+                  f"after another: about {_duration(total)} in all", highlight=False)
+    if total > 3600 and not typer.confirm(f"This suite takes about {_duration(total)}. Start it?",
+                                          default=False):
+        console.print("nothing was started", highlight=False)
+        raise typer.Exit(1)
 
 
 def _check_suite_run(entry, run_dir: Path) -> None:

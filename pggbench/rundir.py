@@ -249,6 +249,8 @@ def read_json(path: Path) -> dict | None:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise RunFileError(f"{path} is corrupt: {one_line(err)}") from None
+    except RecursionError:
+        raise RunFileError(f"{path} is corrupt: nested too deeply to read") from None
     if not isinstance(data, dict):
         raise RunFileError(f"{path} is corrupt: not a JSON object")
     return data
