@@ -50,21 +50,30 @@ def main() -> None:
         times: dict[bool, list[list[float]]] = {False: [], True: []}
         rows = {}
         for repeat in range(args.repeats):
-            for shortcut in ((False, True) if repeat % 2 == 0 else (True, False)):
+            for shortcut in (False, True) if repeat % 2 == 0 else (True, False):
                 figures, row = one_epoch(task, preset, shortcut)
                 times[shortcut].append(figures)
                 rows[shortcut] = {k: v for k, v in row.items() if k != "wall_time_s"}
-                print(f"  {name} {preset} repeat {repeat} shortcut {'on ' if shortcut else 'off'}: "
-                      "epoch {:.2f} s (cpu {:.2f} s), evaluation {:.3f} s (cpu {:.3f} s)"
-                      .format(*figures), flush=True)
+                print(
+                    f"  {name} {preset} repeat {repeat} shortcut {'on ' if shortcut else 'off'}: "
+                    "epoch {:.2f} s (cpu {:.2f} s), evaluation {:.3f} s (cpu {:.3f} s)".format(
+                        *figures
+                    ),
+                    flush=True,
+                )
         assert rows[False] == rows[True], "the shortcut changed a number"
-        off, on = ([statistics.median(t[i] for t in times[k]) for i in range(4)]
-                   for k in (False, True))
+        off, on = (
+            [statistics.median(t[i] for t in times[k]) for i in range(4)] for k in (False, True)
+        )
         print(f"{name} {preset}, median of {args.repeats}, shortcut off -> on:")
-        for i, what in enumerate(("epoch, wall", "epoch, cpu", "evaluation, wall",
-                                  "evaluation, cpu")):
-            print(f"  {what}: {off[i]:.3f} s -> {on[i]:.3f} s, on/off {on[i] / off[i]:.3f} "
-                  f"(saves {1 - on[i] / off[i]:.1%})", flush=True)
+        for i, what in enumerate(
+            ("epoch, wall", "epoch, cpu", "evaluation, wall", "evaluation, cpu")
+        ):
+            print(
+                f"  {what}: {off[i]:.3f} s -> {on[i]:.3f} s, on/off {on[i] / off[i]:.3f} "
+                f"(saves {1 - on[i] / off[i]:.1%})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -29,14 +29,24 @@ def main() -> int:
     task = load_task(TASK_FILE)
     config = resolve_config(task, "paper", {"epochs": args.epochs})
     with tempfile.TemporaryDirectory() as folder:
-        metrics = train_cell(task, "her", args.seed, config, Path(folder), on_epoch=lambda row: print(
-            f"epoch {row['epoch']}: success_rate {row['success_rate']:.2f}, final_distance "
-            f"{row['final_distance']:.3f}, {row['env_steps']} env steps, {row['wall_time_s']:.0f} s",
-            flush=True))
+        metrics = train_cell(
+            task,
+            "her",
+            args.seed,
+            config,
+            Path(folder),
+            on_epoch=lambda row: print(
+                f"epoch {row['epoch']}: success_rate {row['success_rate']:.2f}, final_distance "
+                f"{row['final_distance']:.3f}, {row['env_steps']} env steps, {row['wall_time_s']:.0f} s",
+                flush=True,
+            ),
+        )
     best = max(row["success_rate"] for row in metrics)
     first = next((row["epoch"] for row in metrics if row["success_rate"] >= args.bar), None)
-    print(f"FetchReach-v4 DDPG+HER seed {args.seed}: best success rate {best:.2f}; "
-          f"first epoch at >= {args.bar}: {first}")
+    print(
+        f"FetchReach-v4 DDPG+HER seed {args.seed}: best success rate {best:.2f}; "
+        f"first epoch at >= {args.bar}: {first}"
+    )
     return 0 if first is not None else 1
 
 

@@ -27,15 +27,23 @@ import numpy as np
 def pggbench(cwd: Path, *args: object) -> tuple[int, str]:
     """Exit code and the line pggbench printed: its error (the last line), or on success its
     first line."""
-    done = subprocess.run([sys.executable, "-m", "pggbench", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "-m", "pggbench", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     lines = [line for line in (done.stdout + done.stderr).splitlines() if line.strip()]
     return done.returncode, (lines[-1] if done.returncode else lines[0]) if lines else ""
 
 
 def checksums(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file() and not p.is_symlink()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and not p.is_symlink()
+    }
 
 
 def decoy(home: Path) -> Path:
@@ -71,6 +79,7 @@ def attacks(work: Path, home: Path):
         def planted(run: Path) -> list:
             plant(run)
             return ["run", "--resume", run, "--epochs", 2, "--quiet"]
+
         return planted
 
     def report_manifest(run: Path) -> list:
@@ -90,16 +99,21 @@ def attacks(work: Path, home: Path):
 
     def task_module(run: Path) -> list:
         (work / "planted.py").write_text("open('imported-planted', 'w').write('ran')\n")
-        text = (Path(__file__).resolve().parent.parent / "tasks" / "fetch-reach-far.toml")
+        text = Path(__file__).resolve().parent.parent / "tasks" / "fetch-reach-far.toml"
         evil = work / "evil.toml"
-        evil.write_text(text.read_text().replace('id = "FetchReach-v4"',
-                                                 'id = "planted:FetchReach-v4"'))
+        evil.write_text(
+            text.read_text().replace('id = "FetchReach-v4"', 'id = "planted:FetchReach-v4"')
+        )
         return ["tasks", evil]
 
     def run_json_module(run: Path) -> list:
         (work / "planted.py").write_text("open('imported-planted', 'w').write('ran')\n")
-        edit_run_json(run, lambda r: r["config"]["task_specs"]["fetch-reach-far"]["env"]
-                      .update(id="planted:FetchReach-v4"))
+        edit_run_json(
+            run,
+            lambda r: r["config"]["task_specs"]["fetch-reach-far"]["env"].update(
+                id="planted:FetchReach-v4"
+            ),
+        )
         return ["run", "--resume", run, "--epochs", 2, "--quiet"]
 
     def markup_id(run: Path) -> list:
@@ -107,14 +121,22 @@ def attacks(work: Path, home: Path):
         return ["show", run]
 
     return [
-        ("linked .lock -> thesis.tex, run --resume",
-         resume_after(lambda run: link(run / ".lock", home / "thesis.tex"))),
-        ("linked replay/ -> data/, run --resume --epochs 2",
-         resume_after(lambda run: link(run / cell / "replay", home / "data"))),
-        ("linked log.txt -> notes.txt, run --resume --epochs 2",
-         resume_after(lambda run: link(run / cell / "log.txt", home / "notes.txt"))),
-        ("linked checkpoint.pt -> thesis.tex, run --resume --epochs 2",
-         resume_after(lambda run: link(run / cell / "checkpoint.pt", home / "thesis.tex"))),
+        (
+            "linked .lock -> thesis.tex, run --resume",
+            resume_after(lambda run: link(run / ".lock", home / "thesis.tex")),
+        ),
+        (
+            "linked replay/ -> data/, run --resume --epochs 2",
+            resume_after(lambda run: link(run / cell / "replay", home / "data")),
+        ),
+        (
+            "linked log.txt -> notes.txt, run --resume --epochs 2",
+            resume_after(lambda run: link(run / cell / "log.txt", home / "notes.txt")),
+        ),
+        (
+            "linked checkpoint.pt -> thesis.tex, run --resume --epochs 2",
+            resume_after(lambda run: link(run / cell / "checkpoint.pt", home / "thesis.tex")),
+        ),
         ("report manifest lists sub/x, sub -> outside, report --out", report_manifest),
         ("linked goals.rrd -> notes.txt, export --to mlflow", linked_recording),
         ("task env.id planted:FetchReach-v4, tasks evil.toml", task_module),
@@ -129,9 +151,26 @@ def main() -> None:
     keep = parser.parse_args().keep
     work = Path(tempfile.mkdtemp(prefix="hostile-"))
     home = decoy(work / "home")
-    code, line = pggbench(work, "run", "--task", "fetch-reach-far", "--methods", "ddpg",
-                          "--seeds", 1, "--preset", "quick", "--epochs", 1, "--runs-dir",
-                          work / "runs", "--run-id", "base", "--quiet", "--yes")
+    code, line = pggbench(
+        work,
+        "run",
+        "--task",
+        "fetch-reach-far",
+        "--methods",
+        "ddpg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--epochs",
+        1,
+        "--runs-dir",
+        work / "runs",
+        "--run-id",
+        "base",
+        "--quiet",
+        "--yes",
+    )
     if code != 0:
         sys.exit(f"the tiny run failed ({code}): {line}")
     for name, plant in attacks(work, home):
@@ -143,8 +182,7 @@ def main() -> None:
         before = checksums(home)
         code, line = pggbench(work, *args)
         changed = checksums(home) != before or (work / "imported-planted").exists()
-        print(f"{name}\n  exit {code}, outside changed: {'YES' if changed else 'no'}\n"
-              f"  {line}")
+        print(f"{name}\n  exit {code}, outside changed: {'YES' if changed else 'no'}\n  {line}")
         (work / "planted.py").unlink(missing_ok=True)
     if keep:
         print(f"kept {work}")

@@ -33,9 +33,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--noise", type=float, nargs="+", default=[0.05, 0.1, 0.2])
     parser.add_argument("--seed", type=int, default=0, help="of the noise")
-    parser.add_argument("--negate-target", action="store_true",
-                        help="pursue -target: for an orientation goal the same orientation, "
-                        "told with the other sign (q and -q are one rotation)")
+    parser.add_argument(
+        "--negate-target",
+        action="store_true",
+        help="pursue -target: for an orientation goal the same orientation, "
+        "told with the other sign (q and -q are one rotation)",
+    )
     args = parser.parse_args()
     spec = json.loads((args.cell_dir / "config.json").read_text())
     task = load_task(spec["task"])
@@ -53,22 +56,30 @@ def main() -> None:
         pursued = -cell.target if args.negate_target else cell.target
         envs = cell.test_envs
         settings = [("deterministic", None, 1)]
-        settings += [(f"noise {sigma:g}", Exploration(sigma, 0.0), args.episodes)
-                     for sigma in args.noise]
-        settings.append((f"training exploration (noise {config.noise_eps:g}, random "
-                         f"{config.random_eps:g})",
-                         Exploration(config.noise_eps, config.random_eps), args.episodes))
-        print(f"{args.cell_dir}: epoch {cell.epoch}, threshold {threshold:g}, pursuing "
-              f"{'-' if args.negate_target else ''}target; distances to the target")
+        settings += [
+            (f"noise {sigma:g}", Exploration(sigma, 0.0), args.episodes) for sigma in args.noise
+        ]
+        settings.append(
+            (
+                f"training exploration (noise {config.noise_eps:g}, random {config.random_eps:g})",
+                Exploration(config.noise_eps, config.random_eps),
+                args.episodes,
+            )
+        )
+        print(
+            f"{args.cell_dir}: epoch {cell.epoch}, threshold {threshold:g}, pursuing "
+            f"{'-' if args.negate_target else ''}target; distances to the target"
+        )
         for name, exploration, episodes in settings:
             finals = []
             while len(finals) < episodes:
-                batch = collect(envs, cell.agent, [pursued] * len(envs), cell.T, rng,
-                                exploration)
+                batch = collect(envs, cell.agent, [pursued] * len(envs), cell.T, rng, exploration)
                 finals += [task.distance(e.achieved_goals[-1], cell.target) for e in batch]
             finals = np.array(finals[:episodes])
-            print(f"  {name}: final distance {finals.mean():.3f} (min {finals.min():.3f}), "
-                  f"{(finals < threshold).mean():.0%} of {episodes} below {threshold:g}")
+            print(
+                f"  {name}: final distance {finals.mean():.3f} (min {finals.min():.3f}), "
+                f"{(finals < threshold).mean():.0%} of {episodes} below {threshold:g}"
+            )
     finally:
         cell.close()
 

@@ -40,13 +40,19 @@ def main() -> None:
             appended = item_bytes(item) - whole
             total += whole + appended
             # what sending the grown files whole would have cost
-            as_whole += whole + sum(offset + len(tail) for offset, tail in item["appended"].values())
-            print(f"epoch {row['epoch']:3d}: {whole / 1e6:6.3f} MB whole "
-                  f"({', '.join(sorted(item['files']))}), {appended / 1e3:7.1f} kB appended")
+            as_whole += whole + sum(
+                offset + len(tail) for offset, tail in item["appended"].values()
+            )
+            print(
+                f"epoch {row['epoch']:3d}: {whole / 1e6:6.3f} MB whole "
+                f"({', '.join(sorted(item['files']))}), {appended / 1e3:7.1f} kB appended"
+            )
 
         train_cell(task, "pgg", 0, config, cell_dir, on_epoch)
-        print(f"{args.epochs} epochs of {task.name} {args.preset}: {total / 1e6:.2f} MB in all; "
-              f"{as_whole / 1e6:.2f} MB with the grown files sent whole")
+        print(
+            f"{args.epochs} epochs of {task.name} {args.preset}: {total / 1e6:.2f} MB in all; "
+            f"{as_whole / 1e6:.2f} MB with the grown files sent whole"
+        )
 
 
 if __name__ == "__main__":

@@ -48,13 +48,24 @@ def sb3_model():
     env = gym.make(task.env.id, **task.env.kwargs)
     T = task.env.episode_length
     model = DDPG(
-        "MultiInputPolicy", env, learning_rate=1e-3, buffer_size=1_000_000,
-        learning_starts=2 * T, batch_size=256, tau=0.05, gamma=0.98,
-        train_freq=(2 * T, "step"), gradient_steps=40,
+        "MultiInputPolicy",
+        env,
+        learning_rate=1e-3,
+        buffer_size=1_000_000,
+        learning_starts=2 * T,
+        batch_size=256,
+        tau=0.05,
+        gamma=0.98,
+        train_freq=(2 * T, "step"),
+        gradient_steps=40,
         action_noise=NormalActionNoise(mean=[0.0] * 20, sigma=[0.2] * 20),
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
-        policy_kwargs={"net_arch": [256, 256, 256]}, verbose=0, seed=0, device="cpu")
+        policy_kwargs={"net_arch": [256, 256, 256]},
+        verbose=0,
+        seed=0,
+        device="cpu",
+    )
     return model, T
 
 
@@ -76,24 +87,40 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timed SB3 run")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--precisions", default="fp32,bf16",
-                        help="pggbench learner precisions to measure (SB3 is fp32)")
-    parser.add_argument("--seed-batch", type=int, metavar="N",
-                        help="also time N seeds trained in one process, updates batched")
+    parser.add_argument(
+        "--precisions",
+        default="fp32,bf16",
+        help="pggbench learner precisions to measure (SB3 is fp32)",
+    )
+    parser.add_argument(
+        "--seed-batch",
+        type=int,
+        metavar="N",
+        help="also time N seeds trained in one process, updates batched",
+    )
     parser.add_argument("--out", type=Path, help="also write the figures to this JSON file")
-    parser.add_argument("--sb3-train", type=int, metavar="STEPS",
-                        help="only train SB3 for STEPS env steps from scratch and exit, for timing "
-                             "whole processes against `pggbench run ... --epochs 1`")
+    parser.add_argument(
+        "--sb3-train",
+        type=int,
+        metavar="STEPS",
+        help="only train SB3 for STEPS env steps from scratch and exit, for timing "
+        "whole processes against `pggbench run ... --epochs 1`",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.sb3_train:  # one training from scratch, untimed here
         sb3_model()[0].learn(total_timesteps=args.sb3_train)
         return
     task = load_task("hand-egg-spin-z-easy")
-    figures: dict = {"task": task.name, "steps": args.steps, "repeats": args.repeats,
-                     "seed_batch": args.seed_batch, "cpu": cpu_name(),
-                     "cpu_generation": cpu_generation(),
-                     "torch_cpu": torch.backends.cpu.get_cpu_capability()}
+    figures: dict = {
+        "task": task.name,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "seed_batch": args.seed_batch,
+        "cpu": cpu_name(),
+        "cpu_generation": cpu_generation(),
+        "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+    }
     print(f"machine: {machine_words(figures)}")
     with ExitStack() as stack:
         meters: dict[str, Callable[[], float]] = {}
@@ -101,11 +128,13 @@ def main() -> None:
             config = resolve_config(task, "paper", {"precision": precision})
             cycles = max(1, args.steps // (config.rollouts * task.env.episode_length))
             meters[f"pggbench_{precision}_steps_per_s"] = training_meter(
-                task, config, stack, cycles)
+                task, config, stack, cycles
+            )
             if args.seed_batch:  # the meter gives one cell's rate; the process makes N times it
                 one = training_meter(task, config, stack, cycles, args.seed_batch)
-                meters[f"pggbench_{precision}_seed_batch_steps_per_s"] = \
-                    lambda one=one: args.seed_batch * one()
+                meters[f"pggbench_{precision}_seed_batch_steps_per_s"] = lambda one=one: (
+                    args.seed_batch * one()
+                )
         meters["sb3_steps_per_s"] = sb3_meter(args.steps)
         figures.update(interleaved(meters, args.repeats))
     sb3 = figures["sb3_steps_per_s"]
@@ -113,13 +142,17 @@ def main() -> None:
     for precision in args.precisions.split(","):
         ours = figures[f"pggbench_{precision}_steps_per_s"]
         figures[f"ratio_{precision}"] = ours / sb3
-        print(f"pggbench DDPG+HER+PGG ({precision}): {ours:,.0f} env steps/s, "
-              f"{ours / sb3:.2f}x SB3 (target 3x)")
+        print(
+            f"pggbench DDPG+HER+PGG ({precision}): {ours:,.0f} env steps/s, "
+            f"{ours / sb3:.2f}x SB3 (target 3x)"
+        )
         if args.seed_batch:
             batched = figures[f"pggbench_{precision}_seed_batch_steps_per_s"]
             figures[f"ratio_{precision}_seed_batch"] = batched / sb3
-            print(f"pggbench, {args.seed_batch} seeds in one process ({precision}): "
-                  f"{batched:,.0f} env steps/s, {batched / sb3:.2f}x SB3 (target 3x)")
+            print(
+                f"pggbench, {args.seed_batch} seeds in one process ({precision}): "
+                f"{batched:,.0f} env steps/s, {batched / sb3:.2f}x SB3 (target 3x)"
+            )
     if args.out:
         write_json(args.out, figures)
 

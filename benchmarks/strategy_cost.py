@@ -35,13 +35,18 @@ def main() -> None:
     for _ in range(cell.buffer.capacity):
         quats = rng.normal(size=(T + 1, 4))
         quats /= np.linalg.norm(quats, axis=1, keepdims=True)
-        cell.buffer.add(Episode(rng.normal(size=(T + 1, obs_dim)).astype(np.float32), quats,
-                                np.zeros((T, action_dim), np.float32), cell.target,
-                                np.ones(T + 1, bool)))
+        cell.buffer.add(
+            Episode(
+                rng.normal(size=(T + 1, obs_dim)).astype(np.float32),
+                quats,
+                np.zeros((T, action_dim), np.float32),
+                cell.target,
+                np.ones(T + 1, bool),
+            )
+        )
     cell.agent.goal_normalizer.update(cell.buffer.achieved_goals[:100].reshape(-1, 4))
     cell.agent.obs_normalizer.update(cell.buffer.observations[:100].reshape(-1, obs_dim))
-    print(f"buffer: {cell.buffer.n_episodes} episodes, "
-          f"{cell.buffer.n_episodes * T:,} transitions")
+    print(f"buffer: {cell.buffer.n_episodes} episodes, {cell.buffer.n_episodes * T:,} transitions")
     for name in ("pgg", "hgg", "mega"):
         cell.method = resolve(name)
         cell.strategy = cell.method.strategy(task, config)
@@ -51,8 +56,10 @@ def main() -> None:
             start = time.perf_counter()
             cell.choose_goals()
             times.append((time.perf_counter() - start) * 1e3)
-        print(f"{name}: {statistics.median(times):.1f} ms a cycle (min {min(times):.1f}, "
-              f"max {max(times):.1f}, {args.repeats} repeats)")
+        print(
+            f"{name}: {statistics.median(times):.1f} ms a cycle (min {min(times):.1f}, "
+            f"max {max(times):.1f}, {args.repeats} repeats)"
+        )
     cell.close()
 
 

@@ -23,14 +23,20 @@ EXPERIMENT = "pggbench"  # export's default experiment
 
 
 def expected(metrics: pd.DataFrame, column: str) -> list[tuple[int, float]]:
-    return [(int(step), float(value)) for step, value in zip(metrics["env_steps"], metrics[column])
-            if not math.isnan(value)]
+    return [
+        (int(step), float(value))
+        for step, value in zip(metrics["env_steps"], metrics[column])
+        if not math.isnan(value)
+    ]
 
 
 def cells(run_dir: Path) -> list[tuple[str, pd.DataFrame]]:
     record = json.loads((run_dir / "run.json").read_text())
-    return [(c["folder"], pd.read_csv(run_dir / c["folder"] / "metrics.csv"))
-            for c in record["cells"] if (run_dir / c["folder"] / "metrics.csv").is_file()]
+    return [
+        (c["folder"], pd.read_csv(run_dir / c["folder"] / "metrics.csv"))
+        for c in record["cells"]
+        if (run_dir / c["folder"] / "metrics.csv").is_file()
+    ]
 
 
 def check_mlflow(run_dir: Path, uri: str) -> int:
@@ -38,14 +44,16 @@ def check_mlflow(run_dir: Path, uri: str) -> int:
 
     client = MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name(EXPERIMENT)
-    runs = client.search_runs([experiment.experiment_id],
-                              f"tags.pggbench_run_id = '{run_dir.name}'")
+    runs = client.search_runs(
+        [experiment.experiment_id], f"tags.pggbench_run_id = '{run_dir.name}'"
+    )
     by_cell = {r.data.tags["pggbench_cell"]: r for r in runs if "pggbench_cell" in r.data.tags}
     points = 0
     for folder, metrics in cells(run_dir):
         for column in metrics.columns:
-            history = sorted(client.get_metric_history(by_cell[folder].info.run_id, column),
-                             key=lambda m: m.step)
+            history = sorted(
+                client.get_metric_history(by_cell[folder].info.run_id, column), key=lambda m: m.step
+            )
             got = [(m.step, m.value) for m in history]
             if got != expected(metrics, column):
                 sys.exit(f"mlflow: {folder} {column}: {got[:3]}... != metrics.csv")
@@ -77,11 +85,15 @@ def main() -> None:
     args = parser.parse_args()
     n = len(cells(args.run_dir))
     if args.mlflow:
-        print(f"mlflow: {check_mlflow(args.run_dir, args.mlflow)} points of {n} cells equal "
-              "metrics.csv")
+        print(
+            f"mlflow: {check_mlflow(args.run_dir, args.mlflow)} points of {n} cells equal "
+            "metrics.csv"
+        )
     if args.tensorboard:
-        print(f"tensorboard: {check_tensorboard(args.run_dir, args.tensorboard)} points of {n} "
-              "cells equal metrics.csv (float32)")
+        print(
+            f"tensorboard: {check_tensorboard(args.run_dir, args.tensorboard)} points of {n} "
+            "cells equal metrics.csv (float32)"
+        )
 
 
 if __name__ == "__main__":

@@ -58,8 +58,14 @@ from pggbench.bench import learner_on_a_random_batch, update_meter
 from pggbench.task import load_task
 from pggbench.train import resolve_config
 
-PRODUCTS = {torch.ops.aten.mm.default, torch.ops.aten.mm.out, torch.ops.aten.bmm.default,
-            torch.ops.aten.bmm.out, torch.ops.aten.baddbmm.default, torch.ops.aten.addmm.default}
+PRODUCTS = {
+    torch.ops.aten.mm.default,
+    torch.ops.aten.mm.out,
+    torch.ops.aten.bmm.default,
+    torch.ops.aten.bmm.out,
+    torch.ops.aten.baddbmm.default,
+    torch.ops.aten.addmm.default,
+}
 
 
 class _Recorder(TorchDispatchMode):
@@ -112,8 +118,11 @@ def _onednn_exec_seconds(calls: list, times: int) -> tuple[float, int]:
             os.dup2(saved, 1)
             os.close(saved)
         log.seek(0)
-        lines = [line for line in log.read().decode().splitlines()
-                 if line.startswith("onednn_verbose") and ",exec," in line]
+        lines = [
+            line
+            for line in log.read().decode().splitlines()
+            if line.startswith("onednn_verbose") and ",exec," in line
+        ]
     return sum(float(line.rsplit(",", 1)[1]) for line in lines) * 1e-3, len(lines)
 
 
@@ -129,9 +138,17 @@ def _like(value):
 
 def _flops(func, args) -> int:
     """2 * m * n * k of one product (times the batch for bmm / baddbmm)."""
-    a, b = (args[0], args[1]) if func in (torch.ops.aten.mm.default, torch.ops.aten.mm.out,
-                                           torch.ops.aten.bmm.default,
-                                           torch.ops.aten.bmm.out) else (args[1], args[2])
+    a, b = (
+        (args[0], args[1])
+        if func
+        in (
+            torch.ops.aten.mm.default,
+            torch.ops.aten.mm.out,
+            torch.ops.aten.bmm.default,
+            torch.ops.aten.bmm.out,
+        )
+        else (args[1], args[2])
+    )
     batch = a.shape[0] if a.dim() == 3 else 1
     return 2 * batch * a.shape[-2] * a.shape[-1] * b.shape[-1]
 
@@ -147,8 +164,10 @@ def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20)
     recorder = _Recorder()
     with recorder:
         learner.update(batches)
-    calls = [(func, [_like(a) for a in args], {k: _like(v) for k, v in kwargs.items()})
-             for func, args, kwargs in recorder.calls]
+    calls = [
+        (func, [_like(a) for a in args], {k: _like(v) for k, v in kwargs.items()})
+        for func, args, kwargs in recorder.calls
+    ]
     flops = sum(_flops(func, args) for func, args, _ in calls)
 
     def replay(chosen) -> Callable[[], float]:
@@ -158,6 +177,7 @@ def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20)
                 for func, args, kwargs in chosen:
                     func(*args, **kwargs)
             return (time.perf_counter() - start) / updates / count
+
         return measure
 
     def dtype(call) -> torch.dtype:  # of the product's operands
@@ -173,8 +193,14 @@ def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20)
             learner.actor_optimizer.step()
         return (time.perf_counter() - start) / updates / count
 
-    timers = {"update": update, "matmuls": replay(calls), "matmuls_bf16": replay(in_bf16),
-              "matmuls_fp32": replay(in_fp32), "adam": adam, "fixed": fixed}
+    timers = {
+        "update": update,
+        "matmuls": replay(calls),
+        "matmuls_bf16": replay(in_bf16),
+        "matmuls_fp32": replay(in_fp32),
+        "adam": adam,
+        "fixed": fixed,
+    }
 
     def breakdown(rounds: int = 5) -> dict:
         """Where the products' and the rest's time goes (the module's docstring), a seed. The
@@ -192,16 +218,23 @@ def meters(task, config, stack: ExitStack, seeds: int | None, updates: int = 20)
             with timer:
                 for _ in range(updates):
                     one.update(its_batches)
-            return ({str(op): t / per * 1e3 for op, t in timer.seconds.items()},
-                    {str(op): n / updates for op, n in timer.calls.items()})
+            return (
+                {str(op): t / per * 1e3 for op, t in timer.seconds.items()},
+                {str(op): n / updates for op, n in timer.calls.items()},
+            )
 
         ops_ms, ops_calls = by_op(learner, batches)
         tiny_ms, _ = by_op(tiny_learner, tiny_batches)
-        return {"bf16_products_ms": statistics.median(through_torch) * 1e3,
-                "onednn_exec_ms": statistics.median(executing) * 1e3,
-                "onednn_executions_per_update": executions / updates,
-                "bf16_products_per_update": len(in_bf16), "seeds": count,
-                "ops_ms": ops_ms, "ops_calls_per_update": ops_calls, "ops_ms_8_units": tiny_ms}
+        return {
+            "bf16_products_ms": statistics.median(through_torch) * 1e3,
+            "onednn_exec_ms": statistics.median(executing) * 1e3,
+            "onednn_executions_per_update": executions / updates,
+            "bf16_products_per_update": len(in_bf16),
+            "seeds": count,
+            "ops_ms": ops_ms,
+            "ops_calls_per_update": ops_calls,
+            "ops_ms_8_units": tiny_ms,
+        }
 
     return timers, len(calls), flops / count, breakdown
 
@@ -215,36 +248,50 @@ def _print_breakdown(part: dict, med: dict) -> None:
     grown = at_size - sum(ms for op, ms in part["ops_ms_8_units"].items() if op not in names)
     if products:
         side = part["bf16_products_ms"] - part["onednn_exec_ms"]
-        print(f"  the bf16 products, timed in turn: {part['bf16_products_ms']:.2f} ms through "
-              f"torch, of which oneDNN's own execution {part['onednn_exec_ms']:.2f} ms; torch's "
-              f"side {side:.2f} ms, {side * part['seeds'] / products * 1e3:.0f} us a call "
-              f"({products} calls an update)")
-    print(f"  by op, under a dispatch mode ({sum(ops.values()):.2f} ms a seed, against "
-          f"{med['update']:.2f} without it; {sum(calls.values()):.0f} aten calls an update): "
-          f"products {sum(ops.values()) - at_size:.2f} ms; the rest {at_size:.2f} ms in "
-          f"{sum(n for op, n in calls.items() if op not in names):.0f} calls, "
-          f"{at_size - grown:.2f} of it as much with 8-unit layers, most:")
+        print(
+            f"  the bf16 products, timed in turn: {part['bf16_products_ms']:.2f} ms through "
+            f"torch, of which oneDNN's own execution {part['onednn_exec_ms']:.2f} ms; torch's "
+            f"side {side:.2f} ms, {side * part['seeds'] / products * 1e3:.0f} us a call "
+            f"({products} calls an update)"
+        )
+    print(
+        f"  by op, under a dispatch mode ({sum(ops.values()):.2f} ms a seed, against "
+        f"{med['update']:.2f} without it; {sum(calls.values()):.0f} aten calls an update): "
+        f"products {sum(ops.values()) - at_size:.2f} ms; the rest {at_size:.2f} ms in "
+        f"{sum(n for op, n in calls.items() if op not in names):.0f} calls, "
+        f"{at_size - grown:.2f} of it as much with 8-unit layers, most:"
+    )
     for op, ms in sorted(rest.items(), key=lambda item: -item[1])[:10]:
         print(f"    {ms:.3f} ms  {calls[op]:4.0f} calls  {op}")
     if products:
         total = med["fixed"] + part["onednn_exec_ms"] + grown
-        print(f"  so: fixed cost {med['fixed']:.2f} + oneDNN's execution of the bf16 products "
-              f"{part['onednn_exec_ms']:.2f} + what the other ops take more at full size "
-              f"{grown:.2f} (Adam's kernel included) = {total:.2f} ms, against the update's "
-              f"{med['update']:.2f}")
+        print(
+            f"  so: fixed cost {med['fixed']:.2f} + oneDNN's execution of the bf16 products "
+            f"{part['onednn_exec_ms']:.2f} + what the other ops take more at full size "
+            f"{grown:.2f} (Adam's kernel included) = {total:.2f} ms, against the update's "
+            f"{med['update']:.2f}"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="hand-egg-spin-z-easy")
     parser.add_argument("--precision", default="bf16", choices=["fp32", "bf16"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[5],
-                        help="seed-batch sizes; 1 is the unbatched learner. Each size's "
-                        "tensors stay in the process, so sizes measured together slow each "
-                        "other down: measure one size a run for figures to quote")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[5],
+        help="seed-batch sizes; 1 is the unbatched learner. Each size's "
+        "tensors stay in the process, so sizes measured together slow each "
+        "other down: measure one size a run for figures to quote",
+    )
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--breakdown", action="store_true",
-                        help="also say where the products' and the rest's time goes")
+    parser.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also say where the products' and the rest's time goes",
+    )
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
     task = load_task(args.task)
@@ -254,8 +301,9 @@ def main() -> None:
     with ExitStack() as stack:
         timers, shapes, breakdowns = {}, {}, {}
         for n in args.seeds:
-            timers[n], calls, flops, breakdowns[n] = meters(task, config, stack,
-                                                            None if n == 1 else n)
+            timers[n], calls, flops, breakdowns[n] = meters(
+                task, config, stack, None if n == 1 else n
+            )
             shapes[n] = (calls, flops)
         samples = {n: {name: [] for name in timers[n]} for n in args.seeds}
         for _ in range(args.repeats):  # round-robin: a slow spell touches every figure
@@ -267,24 +315,38 @@ def main() -> None:
         med = {name: statistics.median(values) * 1e3 for name, values in samples[n].items()}
         calls, flops = shapes[n]
         rest = med["update"] - med["matmuls"] - med["adam"]
-        results[n] = {**{f"{k}_ms": v for k, v in med.items()}, "rest_ms": rest,
-                      "floor_ms": med["matmuls"] + med["adam"], "products": calls,
-                      "matmul_gflops": flops / (med["matmuls"] * 1e-3) / 1e9}
-        print(f"{args.precision}, {'unbatched' if n == 1 else f'{n} seeds batched'} "
-              f"(a seed's share, medians of {args.repeats}): update {med['update']:.2f} ms = "
-              f"matmuls {med['matmuls']:.2f} ({calls} products, "
-              f"{results[n]['matmul_gflops']:.0f} GFLOP/s over both dtypes) + Adam "
-              f"{med['adam']:.2f} + the rest {rest:.2f}; floor (matmuls + Adam) "
-              f"{results[n]['floor_ms']:.2f} ms. Replayed apart: the bf16 products "
-              f"{med['matmuls_bf16']:.2f} ms, the fp32 ones {med['matmuls_fp32']:.2f}. "
-              f"Fixed cost (8-unit layers, batch 8): {med['fixed']:.2f} ms")
+        results[n] = {
+            **{f"{k}_ms": v for k, v in med.items()},
+            "rest_ms": rest,
+            "floor_ms": med["matmuls"] + med["adam"],
+            "products": calls,
+            "matmul_gflops": flops / (med["matmuls"] * 1e-3) / 1e9,
+        }
+        print(
+            f"{args.precision}, {'unbatched' if n == 1 else f'{n} seeds batched'} "
+            f"(a seed's share, medians of {args.repeats}): update {med['update']:.2f} ms = "
+            f"matmuls {med['matmuls']:.2f} ({calls} products, "
+            f"{results[n]['matmul_gflops']:.0f} GFLOP/s over both dtypes) + Adam "
+            f"{med['adam']:.2f} + the rest {rest:.2f}; floor (matmuls + Adam) "
+            f"{results[n]['floor_ms']:.2f} ms. Replayed apart: the bf16 products "
+            f"{med['matmuls_bf16']:.2f} ms, the fp32 ones {med['matmuls_fp32']:.2f}. "
+            f"Fixed cost (8-unit layers, batch 8): {med['fixed']:.2f} ms"
+        )
         if n in parts:
             results[n]["breakdown"] = parts[n]
             _print_breakdown(parts[n], med)
     if args.json:
         with open(args.json, "w") as out:
-            json.dump({"task": args.task, "precision": args.precision,
-                       "repeats": args.repeats, "figures": results}, out, indent=2)
+            json.dump(
+                {
+                    "task": args.task,
+                    "precision": args.precision,
+                    "repeats": args.repeats,
+                    "figures": results,
+                },
+                out,
+                indent=2,
+            )
 
 
 if __name__ == "__main__":

@@ -62,9 +62,21 @@ def recorded_actions(task: Task, config: Config, collections: int = 2) -> np.nda
     cell = Cell(task, "her", 0, config)
     try:
         goals = [cell.target] * len(cell.train_envs)
-        return np.stack([episode.actions for _ in range(collections)
-                         for episode in collect(cell.train_envs, cell.agent, goals, cell.T,
-                                                cell.rng, cell.exploration, cell.threads)])
+        return np.stack(
+            [
+                episode.actions
+                for _ in range(collections)
+                for episode in collect(
+                    cell.train_envs,
+                    cell.agent,
+                    goals,
+                    cell.T,
+                    cell.rng,
+                    cell.exploration,
+                    cell.threads,
+                )
+            ]
+        )
     finally:
         cell.close()
 
@@ -134,15 +146,17 @@ def collection_meter(task: Task, config: Config, stack: ExitStack) -> Callable[[
 
     def measure() -> float:
         start = time.perf_counter()
-        collect(cell.train_envs, cell.agent, goals, cell.T, cell.rng, cell.exploration,
-                cell.threads)
+        collect(
+            cell.train_envs, cell.agent, goals, cell.T, cell.rng, cell.exploration, cell.threads
+        )
         return len(cell.train_envs) * cell.T / (time.perf_counter() - start)
 
     return measure
 
 
-def learner_on_a_random_batch(task: Task, config: Config, seeds: int | None = None
-                              ) -> tuple[DDPG | SeedBatch, Batch | list[Batch], int]:
+def learner_on_a_random_batch(
+    task: Task, config: Config, seeds: int | None = None
+) -> tuple[DDPG | SeedBatch, Batch | list[Batch], int]:
     """A learner of config's networks and its update's argument: one random batch of config's
     size (for `seeds`, a SeedBatch of that many learners, each given the batch); and how
     many seeds it updates."""
@@ -151,19 +165,23 @@ def learner_on_a_random_batch(task: Task, config: Config, seeds: int | None = No
     target = original_target(task, env.reset())  # goal_sign 'target' takes it
     agents = [make_agent(env, config, target) for _ in range(seeds or 1)]
     rng, n = np.random.default_rng(0), config.batch_size
-    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
-                  -np.ones(n, np.float32),
-                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  rng.normal(size=(n, env.goal_dim)), np.zeros(n, bool))
+    batch = Batch(
+        rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+        rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+        -np.ones(n, np.float32),
+        rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+        rng.normal(size=(n, env.goal_dim)),
+        np.zeros(n, bool),
+    )
     env.close()
     if seeds is None:
         return agents[0], batch, 1
     return SeedBatch(agents), [batch] * seeds, seeds
 
 
-def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50,
-                 seeds: int | None = None) -> Callable[[], float]:
+def update_meter(
+    task: Task, config: Config, stack: ExitStack, updates: int = 50, seeds: int | None = None
+) -> Callable[[], float]:
     """Seconds of one learner update (config's networks and batch size) on a random batch;
     with `seeds`, of one seed's share of a seed-batched update of that many seeds."""
     learner, batches, count = learner_on_a_random_batch(task, config, seeds)
@@ -179,8 +197,9 @@ def update_meter(task: Task, config: Config, stack: ExitStack, updates: int = 50
     return measure
 
 
-def training_meter(task: Task, config: Config, stack: ExitStack, cycles: int = 5,
-                   seeds: int | None = None) -> Callable[[], float]:
+def training_meter(
+    task: Task, config: Config, stack: ExitStack, cycles: int = 5, seeds: int | None = None
+) -> Callable[[], float]:
     """End-to-end training env steps/s of one cell (PGG goal choice, collection, normaliser,
     replay sampling, the task's updates per cycle), after a warm-up that fills the buffer.
     With `seeds`: of one of that many cells training as a seed batch in one process
@@ -196,6 +215,7 @@ def training_meter(task: Task, config: Config, stack: ExitStack, cycles: int = 5
 
         def run_cycle(c: int) -> None:
             run_cycle_together(cells, learner, c)
+
     for c in range(3):
         run_cycle(c)
 
@@ -238,8 +258,9 @@ def training_steps_per_s(task: Task, config: Config, cycles: int = 5, repeats: i
         return _median_of(repeats, training_meter(task, config, stack, cycles))
 
 
-def seed_batch_steps_per_s(task: Task, config: Config, seeds: int, cycles: int = 3,
-                           repeats: int = 5) -> float:
+def seed_batch_steps_per_s(
+    task: Task, config: Config, seeds: int, cycles: int = 3, repeats: int = 5
+) -> float:
     """Env steps/s of one process training a seed batch of `seeds` cells (all its cells')."""
     with ExitStack() as stack:
         return seeds * _median_of(repeats, training_meter(task, config, stack, cycles, seeds))
@@ -262,8 +283,9 @@ def _seed_batch_job(args: tuple) -> float:
     return seed_batch_steps_per_s(task, config, seeds, cycles, repeats)
 
 
-def two_seed_batches_steps_per_s(task: Task, config: Config, seeds: int, cycles: int = 3,
-                                 repeats: int = 5) -> float:
+def two_seed_batches_steps_per_s(
+    task: Task, config: Config, seeds: int, cycles: int = 3, repeats: int = 5
+) -> float:
     """Combined env steps/s of two processes at once, each training a seed batch of `seeds`."""
     with ProcessPoolExecutor(2, mp_context=get_context("spawn")) as pool:
         rates = list(pool.map(_seed_batch_job, [(task, config, seeds, cycles, repeats)] * 2))
@@ -274,10 +296,13 @@ def _fill(cell: Cell) -> Episode:
     """The cell's replay buffer filled to capacity with one made-up episode (returned), touched."""
     spec, T = cell.train_envs[0], cell.T
     rng = np.random.default_rng(0)
-    episode = Episode(rng.normal(size=(T + 1, spec.observation_dim)).astype(np.float32),
-                      rng.normal(size=(T + 1, spec.goal_dim)),
-                      rng.normal(size=(T, spec.action_dim)).astype(np.float32),
-                      rng.normal(size=spec.goal_dim), np.ones(T + 1, bool))
+    episode = Episode(
+        rng.normal(size=(T + 1, spec.observation_dim)).astype(np.float32),
+        rng.normal(size=(T + 1, spec.goal_dim)),
+        rng.normal(size=(T, spec.action_dim)).astype(np.float32),
+        rng.normal(size=spec.goal_dim),
+        np.ones(T + 1, bool),
+    )
     for _ in range(cell.buffer.capacity):
         cell.buffer.add(episode, cell.rng)
     return episode
@@ -298,8 +323,10 @@ def seed_batch_rss_figures(task: Task, config: Config, seeds: int) -> dict[str, 
         learner = SeedBatch([cell.agent for cell in cells])
         learner.update([cell.sample_batch() for cell in cells])
         rss = _rss_mb()
-        return {"seed_batch_full_buffer_rss_mb": rss,
-                "seed_batch_full_buffer_rss_mb_per_cell": rss / seeds}
+        return {
+            "seed_batch_full_buffer_rss_mb": rss,
+            "seed_batch_full_buffer_rss_mb_per_cell": rss / seeds,
+        }
     finally:
         for cell in cells:
             cell.close()
@@ -326,9 +353,12 @@ def full_buffer_figures(task: Task, config: Config) -> dict[str, float]:
             start = time.perf_counter()
             checkpoint.save(cell, Path(folder))
             epoch = time.perf_counter() - start
-        return {"full_buffer_transitions": buffer.capacity * T, "full_buffer_rss_mb": rss,
-                "checkpoint_whole_buffer_s": whole,
-                "checkpoint_one_epoch_s": epoch}
+        return {
+            "full_buffer_transitions": buffer.capacity * T,
+            "full_buffer_rss_mb": rss,
+            "checkpoint_whole_buffer_s": whole,
+            "checkpoint_one_epoch_s": epoch,
+        }
     finally:
         cell.close()
 
@@ -364,25 +394,36 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
         task = load_task(name)
         budget = task.presets[FIGURE3_PRESET]
         steps = budget.epochs * budget.cycles * budget.rollouts * task.env.episode_length
-        budgets[name] = {**budget.model_dump(), "episode_length": task.env.episode_length,
-                         "env_steps_per_cell": steps}
+        budgets[name] = {
+            **budget.model_dump(),
+            "episode_length": task.env.episode_length,
+            "env_steps_per_cell": steps,
+        }
         per_job = FIGURE3_SEEDS if seed_batched else 1
-        rate = result["seed_batch_training_steps_per_s" if seed_batched
-                      else "training_steps_per_s"]
+        rate = result["seed_batch_training_steps_per_s" if seed_batched else "training_steps_per_s"]
         # a seed batch's cells train side by side at `rate` each, then evaluate one by one
-        epoch_s = (budget.cycles * budget.rollouts * task.env.episode_length / rate
-                   + per_job * result["evaluation_s"])
+        epoch_s = (
+            budget.cycles * budget.rollouts * task.env.episode_length / rate
+            + per_job * result["evaluation_s"]
+        )
         # the authors' loop evaluates once more, before training
-        before_s = (per_job * result["evaluation_s"]
-                    if budget.model_dump().get("eval_before_training") else 0.0)
+        before_s = (
+            per_job * result["evaluation_s"]
+            if budget.model_dump().get("eval_before_training")
+            else 0.0
+        )
         for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS // per_job):
             cell_s.append((budget.epochs * epoch_s + before_s) / efficiency)
         for _ in range(len(FIGURE3_METHODS) * FIGURE3_SEEDS):
             floor_s.append(steps / result["physics_bound_steps_per_s"])
     return {
-        "tasks": list(FIGURE3_TASKS), "methods": list(FIGURE3_METHODS),
-        "seeds": FIGURE3_SEEDS, "preset": FIGURE3_PRESET, "budgets": budgets,
-        "cells": len(cell_s), "cells_at_once": cells_at_once,
+        "tasks": list(FIGURE3_TASKS),
+        "methods": list(FIGURE3_METHODS),
+        "seeds": FIGURE3_SEEDS,
+        "preset": FIGURE3_PRESET,
+        "budgets": budgets,
+        "cells": len(cell_s),
+        "cells_at_once": cells_at_once,
         "rate_of": {"task": result["task"], "preset": result["preset"]},
         "rate_is_figure3s": result["task"] in FIGURE3_TASKS and result["preset"] == FIGURE3_PRESET,
         "per_cell_scaling": efficiency,
@@ -394,9 +435,16 @@ def figure3_estimate(result: dict, cells_at_once: int, seed_batched: bool = Fals
     }
 
 
-def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = None,
-              repeats: int = 5, parallel: bool = True, memory: bool = True,
-              cells_at_once: int | None = None, seed_batch: int | None = None) -> dict:
+def run_bench(
+    task_name: str,
+    preset: str = "paper",
+    overrides: dict | None = None,
+    repeats: int = 5,
+    parallel: bool = True,
+    memory: bool = True,
+    cells_at_once: int | None = None,
+    seed_batch: int | None = None,
+) -> dict:
     """All figures for one task; see the module docstring. cells_at_once: how many cells the
     Figure 3 estimate runs side by side (default: the machine's cores). seed_batch: also
     measure the update and the training of that many seeds batched in one process."""
@@ -414,24 +462,42 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         }
         if seed_batch:
             meters["seed_batch_update"] = update_meter(task, config, stack, seeds=seed_batch)
-            meters["seed_batch_training"] = training_meter(task, config, stack, cycles=3,
-                                                           seeds=seed_batch)
+            meters["seed_batch_training"] = training_meter(
+                task, config, stack, cycles=3, seeds=seed_batch
+            )
         figures = interleaved(meters, repeats)
     T = task.env.episode_length
     physics, env_path, collection, update, training, evaluation = (
-        figures[k] for k in ("physics", "env_path", "collection", "update", "training",
-                             "evaluation"))
+        figures[k]
+        for k in ("physics", "env_path", "collection", "update", "training", "evaluation")
+    )
     steps_per_update = config.rollouts * T / max(config.batches, 1)
     # what the end-to-end rate would be if each part ran at its measured speed, back to back
     bound = 1.0 / (1.0 / collection + update / steps_per_update) if config.batches else collection
     result = {
-        "task": task.name, "preset": preset, "repeats": repeats,
-        "config": {k: v for k, v in dataclasses.asdict(config).items()
-                   if k in ("hidden", "batch_size", "rollouts", "batches", "test_rollouts",
-                            "precision", "env_threads", "torch_threads", "device")},
+        "task": task.name,
+        "preset": preset,
+        "repeats": repeats,
+        "config": {
+            k: v
+            for k, v in dataclasses.asdict(config).items()
+            if k
+            in (
+                "hidden",
+                "batch_size",
+                "rollouts",
+                "batches",
+                "test_rollouts",
+                "precision",
+                "env_threads",
+                "torch_threads",
+                "device",
+            )
+        },
         "cpus": os.cpu_count(),
         # figures from another kind of CPU are other figures (docs/reproducibility.md)
-        "cpu": cpu_name(), "cpu_generation": cpu_generation(),
+        "cpu": cpu_name(),
+        "cpu_generation": cpu_generation(),
         "torch_cpu": torch.backends.cpu.get_cpu_capability(),
         # the learner precisions this CPU computes natively (bf16: AVX512_BF16 or AMX_BF16)
         "cpu_native_precisions": native_precisions(),
@@ -455,33 +521,42 @@ def run_bench(task_name: str, preset: str = "paper", overrides: dict | None = No
         two = two_cells_steps_per_s(task, config, repeats=repeats)
         # the single-cell figure again, measured right after, so both see the same machine
         one = training_steps_per_s(task, config, repeats=repeats)
-        result.update(two_cells_steps_per_s=two, one_cell_steps_per_s=one,
-                      two_cells_vs_one=two / one)
+        result.update(
+            two_cells_steps_per_s=two, one_cell_steps_per_s=one, two_cells_vs_one=two / one
+        )
     if parallel and seed_batch:
         two = two_seed_batches_steps_per_s(task, config, seed_batch, repeats=repeats)
         one = seed_batch_steps_per_s(task, config, seed_batch, repeats=repeats)
-        result.update(seed_batch_two_processes_steps_per_s=two,
-                      seed_batch_one_process_steps_per_s=one, seed_batch_two_vs_one=two / one)
+        result.update(
+            seed_batch_two_processes_steps_per_s=two,
+            seed_batch_one_process_steps_per_s=one,
+            seed_batch_two_vs_one=two / one,
+        )
     if memory:  # in a fresh process, so the RSS is that of one cell, not of the meters before
         with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
             result.update(pool.submit(full_buffer_figures, task, config).result())
         if seed_batch:
             with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
-                result.update(pool.submit(seed_batch_rss_figures, task, config,
-                                          seed_batch).result())
+                result.update(
+                    pool.submit(seed_batch_rss_figures, task, config, seed_batch).result()
+                )
     if seed_batch:
         per_seed_update = figures["seed_batch_update"]
-        result.update({
-            "seed_batch": seed_batch,
-            "seed_batch_update_ms": per_seed_update * 1e3,
-            "seed_batch_update_target_ms": SEED_BATCH_UPDATE_TARGET_MS.get(config.precision),
-            # each cell's rate; the process makes seed_batch times as many steps a second
-            "seed_batch_training_steps_per_s": figures["seed_batch_training"],
-            "seed_batch_process_steps_per_s": seed_batch * figures["seed_batch_training"],
-            "seed_batch_learner_share": (seed_batch * figures["seed_batch_training"]
-                                         * per_seed_update / steps_per_update
-                                         if config.batches else 0.0),
-        })
+        result.update(
+            {
+                "seed_batch": seed_batch,
+                "seed_batch_update_ms": per_seed_update * 1e3,
+                "seed_batch_update_target_ms": SEED_BATCH_UPDATE_TARGET_MS.get(config.precision),
+                # each cell's rate; the process makes seed_batch times as many steps a second
+                "seed_batch_training_steps_per_s": figures["seed_batch_training"],
+                "seed_batch_process_steps_per_s": seed_batch * figures["seed_batch_training"],
+                "seed_batch_learner_share": (
+                    seed_batch * figures["seed_batch_training"] * per_seed_update / steps_per_update
+                    if config.batches
+                    else 0.0
+                ),
+            }
+        )
     slots = cells_at_once or os.cpu_count() or 1
     result["figure3"] = figure3_estimate(result, slots)
     if seed_batch == FIGURE3_SEEDS:
@@ -508,77 +583,150 @@ def describe(result: dict) -> list[tuple[str, str, str]]:
     issue 18's, set for the hand task's paper preset."""
     target = result.get("update_target_ms")
     rows = [
-        ("machine", f"{machine_words(result)}, {result['cpus']} cores"
-         + (f"; the learner on {result['gpu']}" if result.get("gpu") else ""), ""),
-        ("precisions this CPU runs natively", _native_text(result.get("cpu_native_precisions")),
-         ""),
-        ("physics bound (mj_step x substeps)", f"{result['physics_bound_steps_per_s']:,.0f} steps/s", ""),
-        ("env step, pggbench path", f"{result['env_path_steps_per_s']:,.0f} steps/s",
-         f"{result['env_path_vs_physics']:.0%} of physics"),
-        (f"collection ({result['config']['rollouts']} envs, batched actor, "
-         f"{result['config']['env_threads']} thread(s))", f"{result['collection_steps_per_s']:,.0f} steps/s",
-         f"{result['collection_vs_physics']:.0%} of one core's physics (target 85%)"),
-        (f"learner update ({'x'.join(map(str, result['config']['hidden']))}, batch "
-         f"{result['config']['batch_size']}, {result['config']['precision']})",
-         f"{result['update_ms']:.2f} ms ({result['updates_per_s']:,.0f}/s)",
-         _against(f"target {target:g} ms", result["update_ms"] <= target) if target else ""),
-        (f"training, end to end ({result['updates_per_env_step']:.2f} updates a step)",
-         f"{result['training_steps_per_s']:,.0f} steps/s",
-         f"{result['training_vs_parts']:.0%} of its parts back to back; "
-         + _against(f"target {TRAINING_TARGET_STEPS_PER_S:,.0f}",
-                    result["training_steps_per_s"] >= TRAINING_TARGET_STEPS_PER_S)),
-        ("learner's share of the training time", f"{result['learner_share']:.0%}",
-         _against(f"target at most {LEARNER_SHARE_TARGET:.0%}",
-                  result["learner_share"] <= LEARNER_SHARE_TARGET)),
+        (
+            "machine",
+            f"{machine_words(result)}, {result['cpus']} cores"
+            + (f"; the learner on {result['gpu']}" if result.get("gpu") else ""),
+            "",
+        ),
+        (
+            "precisions this CPU runs natively",
+            _native_text(result.get("cpu_native_precisions")),
+            "",
+        ),
+        (
+            "physics bound (mj_step x substeps)",
+            f"{result['physics_bound_steps_per_s']:,.0f} steps/s",
+            "",
+        ),
+        (
+            "env step, pggbench path",
+            f"{result['env_path_steps_per_s']:,.0f} steps/s",
+            f"{result['env_path_vs_physics']:.0%} of physics",
+        ),
+        (
+            f"collection ({result['config']['rollouts']} envs, batched actor, "
+            f"{result['config']['env_threads']} thread(s))",
+            f"{result['collection_steps_per_s']:,.0f} steps/s",
+            f"{result['collection_vs_physics']:.0%} of one core's physics (target 85%)",
+        ),
+        (
+            f"learner update ({'x'.join(map(str, result['config']['hidden']))}, batch "
+            f"{result['config']['batch_size']}, {result['config']['precision']})",
+            f"{result['update_ms']:.2f} ms ({result['updates_per_s']:,.0f}/s)",
+            _against(f"target {target:g} ms", result["update_ms"] <= target) if target else "",
+        ),
+        (
+            f"training, end to end ({result['updates_per_env_step']:.2f} updates a step)",
+            f"{result['training_steps_per_s']:,.0f} steps/s",
+            f"{result['training_vs_parts']:.0%} of its parts back to back; "
+            + _against(
+                f"target {TRAINING_TARGET_STEPS_PER_S:,.0f}",
+                result["training_steps_per_s"] >= TRAINING_TARGET_STEPS_PER_S,
+            ),
+        ),
+        (
+            "learner's share of the training time",
+            f"{result['learner_share']:.0%}",
+            _against(
+                f"target at most {LEARNER_SHARE_TARGET:.0%}",
+                result["learner_share"] <= LEARNER_SHARE_TARGET,
+            ),
+        ),
     ]
     if "seed_batch" in result:
         n, target = result["seed_batch"], result.get("seed_batch_update_target_ms")
         rows += [
-            (f"seed-batched update, a seed's share ({n} seeds in one update)",
-             f"{result['seed_batch_update_ms']:.2f} ms",
-             _against(f"target {target:g} ms", result["seed_batch_update_ms"] <= target)
-             if target else ""),
-            (f"seed-batched training, {n} cells in one process on one core",
-             f"{result['seed_batch_process_steps_per_s']:,.0f} steps/s",
-             f"{result['seed_batch_training_steps_per_s']:,.0f} a cell; "
-             + _against(f"target {TRAINING_TARGET_STEPS_PER_S:,.0f} a core",
-                        result["seed_batch_process_steps_per_s"]
-                        >= TRAINING_TARGET_STEPS_PER_S)),
-            ("learner's share, seed-batched", f"{result['seed_batch_learner_share']:.0%}",
-             _against(f"target at most {LEARNER_SHARE_TARGET:.0%}",
-                      result["seed_batch_learner_share"] <= LEARNER_SHARE_TARGET)),
+            (
+                f"seed-batched update, a seed's share ({n} seeds in one update)",
+                f"{result['seed_batch_update_ms']:.2f} ms",
+                _against(f"target {target:g} ms", result["seed_batch_update_ms"] <= target)
+                if target
+                else "",
+            ),
+            (
+                f"seed-batched training, {n} cells in one process on one core",
+                f"{result['seed_batch_process_steps_per_s']:,.0f} steps/s",
+                f"{result['seed_batch_training_steps_per_s']:,.0f} a cell; "
+                + _against(
+                    f"target {TRAINING_TARGET_STEPS_PER_S:,.0f} a core",
+                    result["seed_batch_process_steps_per_s"] >= TRAINING_TARGET_STEPS_PER_S,
+                ),
+            ),
+            (
+                "learner's share, seed-batched",
+                f"{result['seed_batch_learner_share']:.0%}",
+                _against(
+                    f"target at most {LEARNER_SHARE_TARGET:.0%}",
+                    result["seed_batch_learner_share"] <= LEARNER_SHARE_TARGET,
+                ),
+            ),
         ]
-    rows.append((f"evaluation ({result['config']['test_rollouts']} test episodes)",
-                 f"{result['evaluation_s']:.3f} s an epoch", ""))
+    rows.append(
+        (
+            f"evaluation ({result['config']['test_rollouts']} test episodes)",
+            f"{result['evaluation_s']:.3f} s an epoch",
+            "",
+        )
+    )
     if "two_cells_vs_one" in result:
-        rows.append(("two cells in two processes", f"{result['two_cells_steps_per_s']:,.0f} steps/s",
-                     f"{result['two_cells_vs_one']:.2f}x one cell's "
-                     f"{result['one_cell_steps_per_s']:,.0f} (target 1.8x)"))
+        rows.append(
+            (
+                "two cells in two processes",
+                f"{result['two_cells_steps_per_s']:,.0f} steps/s",
+                f"{result['two_cells_vs_one']:.2f}x one cell's "
+                f"{result['one_cell_steps_per_s']:,.0f} (target 1.8x)",
+            )
+        )
     if "seed_batch_two_vs_one" in result:
-        rows.append((f"two seed batches of {result['seed_batch']} in two processes",
-                     f"{result['seed_batch_two_processes_steps_per_s']:,.0f} steps/s",
-                     f"{result['seed_batch_two_vs_one']:.2f}x one process's "
-                     f"{result['seed_batch_one_process_steps_per_s']:,.0f}"))
+        rows.append(
+            (
+                f"two seed batches of {result['seed_batch']} in two processes",
+                f"{result['seed_batch_two_processes_steps_per_s']:,.0f} steps/s",
+                f"{result['seed_batch_two_vs_one']:.2f}x one process's "
+                f"{result['seed_batch_one_process_steps_per_s']:,.0f}",
+            )
+        )
     if "full_buffer_rss_mb" in result:
-        rows.append((f"resident memory, full buffer ({result['full_buffer_transitions']:,} "
-                     "transitions)", f"{result['full_buffer_rss_mb']:,.0f} MB",
-                     "target under 1,536 MB"))
+        rows.append(
+            (
+                f"resident memory, full buffer ({result['full_buffer_transitions']:,} transitions)",
+                f"{result['full_buffer_rss_mb']:,.0f} MB",
+                "target under 1,536 MB",
+            )
+        )
         if "seed_batch_full_buffer_rss_mb" in result:
-            rows.append((f"resident memory, a seed batch of {result['seed_batch']} full buffers",
-                         f"{result['seed_batch_full_buffer_rss_mb']:,.0f} MB",
-                         f"{result['seed_batch_full_buffer_rss_mb_per_cell']:,.0f} MB a cell "
-                         "(target under 1,536 MB a cell)"))
-        rows.append(("checkpoint with a full buffer: first / each epoch after",
-                     f"{result['checkpoint_whole_buffer_s']:.2f} s / "
-                     f"{result['checkpoint_one_epoch_s']:.2f} s", ""))
+            rows.append(
+                (
+                    f"resident memory, a seed batch of {result['seed_batch']} full buffers",
+                    f"{result['seed_batch_full_buffer_rss_mb']:,.0f} MB",
+                    f"{result['seed_batch_full_buffer_rss_mb_per_cell']:,.0f} MB a cell "
+                    "(target under 1,536 MB a cell)",
+                )
+            )
+        rows.append(
+            (
+                "checkpoint with a full buffer: first / each epoch after",
+                f"{result['checkpoint_whole_buffer_s']:.2f} s / "
+                f"{result['checkpoint_one_epoch_s']:.2f} s",
+                "",
+            )
+        )
     rows += figure3_rows(result["figure3"])
     if "figure3_seed_batched" in result:
         estimate = result["figure3_seed_batched"]
-        rows.append((f"Figure 3, each (task, method)'s {estimate['seeds']} seeds as one seed "
-                     "batch", _duration(estimate["estimate_s"]),
-                     f"{estimate['cells_at_once']} processes at once, at the seed-batched rate"
-                     + (", slowed as two seed batches measured" if estimate["per_cell_scaling_of"]
-                        == "seed_batch_two_vs_one" else "")))
+        rows.append(
+            (
+                f"Figure 3, each (task, method)'s {estimate['seeds']} seeds as one seed batch",
+                _duration(estimate["estimate_s"]),
+                f"{estimate['cells_at_once']} processes at once, at the seed-batched rate"
+                + (
+                    ", slowed as two seed batches measured"
+                    if estimate["per_cell_scaling_of"] == "seed_batch_two_vs_one"
+                    else ""
+                ),
+            )
+        )
     return rows
 
 
@@ -604,19 +752,32 @@ def figure3_rows(estimate: dict) -> list[tuple[str, str, str]]:
     rate = estimate["rate_of"]
     source = f"{rate['task']} {rate['preset']}'s measured rate"
     if not estimate["rate_is_figure3s"]:
-        source += (f", NOT the hand task's: bench --task {estimate['tasks'][0]} --preset "
-                   f"{estimate['preset']} measures that")
-    scaling = (f"a cell side by side at {estimate['per_cell_scaling']:.2f}x its lone rate "
-               "(two cells measured)" if estimate["per_cell_scaling_measured"] else
-               "side by side assumed to cost nothing (not measured; --parallel measures it)")
-    what = (f"{estimate['cells']} cells x {budget['epochs']} epochs x {budget['cycles']} cycles x "
-            f"{budget['rollouts']} x {budget['episode_length']} steps, "
-            f"{estimate['cells_at_once']} cells at once")
+        source += (
+            f", NOT the hand task's: bench --task {estimate['tasks'][0]} --preset "
+            f"{estimate['preset']} measures that"
+        )
+    scaling = (
+        f"a cell side by side at {estimate['per_cell_scaling']:.2f}x its lone rate "
+        "(two cells measured)"
+        if estimate["per_cell_scaling_measured"]
+        else "side by side assumed to cost nothing (not measured; --parallel measures it)"
+    )
+    what = (
+        f"{estimate['cells']} cells x {budget['epochs']} epochs x {budget['cycles']} cycles x "
+        f"{budget['rollouts']} x {budget['episode_length']} steps, "
+        f"{estimate['cells_at_once']} cells at once"
+    )
     return [
-        (f"Figure 3 at the paper's budget ({what})", _duration(estimate["estimate_s"]),
-         f"at {source}; {scaling}"),
-        ("Figure 3, physics-only floor (training steps at the physics bound)",
-         _duration(estimate["physics_floor_s"]), "no learner, no evaluation, perfect scaling"),
+        (
+            f"Figure 3 at the paper's budget ({what})",
+            _duration(estimate["estimate_s"]),
+            f"at {source}; {scaling}",
+        ),
+        (
+            "Figure 3, physics-only floor (training steps at the physics bound)",
+            _duration(estimate["physics_floor_s"]),
+            "no learner, no evaluation, perfect scaling",
+        ),
     ]
 
 

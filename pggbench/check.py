@@ -67,20 +67,27 @@ class CheckError(ValueError):
 
 # -- the rules file -------------------------------------------------------------------------------
 
+
 class _Rule(BaseModel):
     # a bound of NaN or infinity judges nothing (every comparison with NaN is false)
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    name: str | None = Field(None, description="shown in the table and as the JUnit test name; "
-                             "default: made from the fields")
+    name: str | None = Field(
+        None,
+        description="shown in the table and as the JUnit test name; default: made from the fields",
+    )
     task: str
     method: str
     metric: Metric = "final_distance"
-    where: Literal["last"] | int = Field("last", description="'last' (each series' last "
-                                         "epoch) or epoch N")
+    where: Literal["last"] | int = Field(
+        "last", description="'last' (each series' last epoch) or epoch N"
+    )
     statistic: Statistic = Field("mean", description="over the seeds that reached the epoch")
-    optional: bool = Field(False, description="skip the rule, instead of stopping with bad "
-                           "input, when the run (or the baseline) lacks its task or method")
+    optional: bool = Field(
+        False,
+        description="skip the rule, instead of stopping with bad "
+        "input, when the run (or the baseline) lacks its task or method",
+    )
 
     @field_validator("where", mode="before")
     @classmethod
@@ -129,17 +136,24 @@ class Absolute(_Rule):
         else:
             bound = f"<= {self.max:g}" if self.max is not None else f">= {self.min:g}"
         seeds = ", ".join(number(v, self.metric) for v in current.values)
-        return Verdict(value, low, high, bound, ok,
-                       f"seeds {seeds}{_seeds_note(current, self.method)}")
+        return Verdict(
+            value, low, high, bound, ok, f"seeds {seeds}{_seeds_note(current, self.method)}"
+        )
 
 
 class Relative(_Rule):
     beats: str = Field(description="method B, which method (A) must beat")
-    margin: float = Field(0.0, ge=0, description="A's statistic must be better than B's by at "
-                          "least this, in the metric's unit")
-    significant: bool = Field(False, description="also require the 95% bootstrap interval of "
-                              "the difference to lie above 0 (a claim of 'significantly' "
-                              "better or faster)")
+    margin: float = Field(
+        0.0,
+        ge=0,
+        description="A's statistic must be better than B's by at least this, in the metric's unit",
+    )
+    significant: bool = Field(
+        False,
+        description="also require the 95% bootstrap interval of "
+        "the difference to lie above 0 (a claim of 'significantly' "
+        "better or faster)",
+    )
 
     @model_validator(mode="after")
     def _two_methods(self) -> Relative:
@@ -159,33 +173,43 @@ class Relative(_Rule):
         # how much better A is, in the metric's unit, positive when A is better: A - B where
         # higher is better, B - A where lower is
         higher = metric in HIGHER_IS_BETTER
-        first, second = (current.values, other.values) if higher else \
-            (other.values, current.values)
+        first, second = (current.values, other.values) if higher else (other.values, current.values)
         with np.errstate(invalid="ignore"):
             gain = float(statistic(first) - statistic(second))
         low, high = bootstrap_difference_ci(first, second, statistic, reps)
-        detail = (f"{self.method} {number(float(statistic(current.values)), metric)}, "
-                  f"{self.beats} {number(float(statistic(other.values)), metric)}"
-                  + (f", at epochs {current.epoch} and {other.epoch}"
-                     if current.epoch != other.epoch else "")
-                  + _seeds_note(current, self.method) + _seeds_note(other, self.beats))
-        difference = f"{self.method} - {self.beats}" if higher else \
-            f"{self.beats} - {self.method}"
+        detail = (
+            f"{self.method} {number(float(statistic(current.values)), metric)}, "
+            f"{self.beats} {number(float(statistic(other.values)), metric)}"
+            + (
+                f", at epochs {current.epoch} and {other.epoch}"
+                if current.epoch != other.epoch
+                else ""
+            )
+            + _seeds_note(current, self.method)
+            + _seeds_note(other, self.beats)
+        )
+        difference = f"{self.method} - {self.beats}" if higher else f"{self.beats} - {self.method}"
         bound = f"{difference} >= {self.margin:g}"
         ok = gain >= self.margin  # NaN (neither ever learned) fails
         if self.significant:
             bound += ", its 95% CI above 0"
             ok = ok and low > 0  # a CI of NaN (fewer than 2 seeds a side) fails too
-        return Verdict(gain, low, high, bound, bool(ok), detail,
-                       min(len(current.seeds), len(other.seeds)))
+        return Verdict(
+            gain, low, high, bound, bool(ok), detail, min(len(current.seeds), len(other.seeds))
+        )
 
 
 class Baseline(_Rule):
-    tolerance: float | None = Field(None, ge=0, description="fail when the statistic is worse "
-                                    "than the baseline's by more than this")
+    tolerance: float | None = Field(
+        None,
+        ge=0,
+        description="fail when the statistic is worse than the baseline's by more than this",
+    )
     interval: Literal["worse", "outside"] | None = Field(
-        None, description="fail when the statistic is worse than the baseline's 95% bootstrap "
-        "interval ('worse'), or outside it on either side ('outside')")
+        None,
+        description="fail when the statistic is worse than the baseline's 95% bootstrap "
+        "interval ('worse'), or outside it on either side ('outside')",
+    )
 
     @model_validator(mode="after")
     def _one_way(self) -> Baseline:
@@ -203,21 +227,27 @@ class Baseline(_Rule):
         metric, lower = self.metric, self.metric not in HIGHER_IS_BETTER
         value, low, high = _estimate(current, self.statistic, reps)
         value_base, base_low, base_high = _estimate(other, self.statistic, reps)
-        detail = (f"baseline {other.run}: {number(value_base, metric)} "
-                  f"{_interval(base_low, base_high, metric)}, n={len(other.seeds)}"
-                  + (f", at its epoch {other.epoch}" if other.epoch != current.epoch else "")
-                  + _seeds_note(current, self.method))
+        detail = (
+            f"baseline {other.run}: {number(value_base, metric)} "
+            f"{_interval(base_low, base_high, metric)}, n={len(other.seeds)}"
+            + (f", at its epoch {other.epoch}" if other.epoch != current.epoch else "")
+            + _seeds_note(current, self.method)
+        )
         if self.tolerance is not None:
             with np.errstate(invalid="ignore"):
                 worse_by = value - value_base if lower else value_base - value
             ok = bool(worse_by <= self.tolerance) or value == value_base  # inf == inf: same
             edge = value_base + self.tolerance if lower else value_base - self.tolerance
-            bound = (f"{'<=' if lower else '>='} {number(edge, metric)} "
-                     f"(baseline {'+' if lower else '-'} {self.tolerance:g})")
+            bound = (
+                f"{'<=' if lower else '>='} {number(edge, metric)} "
+                f"(baseline {'+' if lower else '-'} {self.tolerance:g})"
+            )
         elif math.isnan(base_low):
-            raise CheckError(f"the baseline interval needs 2 or more seeds, but {self.method} "
-                             f"in run {other.run} has {len(other.seeds)} at epoch "
-                             f"{other.epoch}; use tolerance instead")
+            raise CheckError(
+                f"the baseline interval needs 2 or more seeds, but {self.method} "
+                f"in run {other.run} has {len(other.seeds)} at epoch "
+                f"{other.epoch}; use tolerance instead"
+            )
         elif self.interval == "outside":
             ok = base_low <= value <= base_high
             bound = f"in {_interval(base_low, base_high, metric)} (baseline's 95% CI)"
@@ -240,20 +270,27 @@ class SuiteRun(BaseModel):
     methods: str = Field(description="as --methods")
     seeds: int = Field(ge=1, description="as --seeds")
     preset: str = Field("paper", description="as --preset")
-    epochs: int | None = Field(None, ge=1, description="as --epochs; raising it later extends "
-                               "the run from its checkpoints")
+    epochs: int | None = Field(
+        None, ge=1, description="as --epochs; raising it later extends the run from its checkpoints"
+    )
 
 
 class Rules(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     task: str | None = Field(None, description="the task of every rule that names none")
-    runs: list[SuiteRun] = Field([], description="the runs of a suite: what `pggbench suite` "
-                                 "runs or resumes before it checks these rules")
-    pin: dict[str, Any] = Field({}, description="settings (pggbench/config.py's names) every "
-                                "checked cell must have been trained with, e.g. what defines a "
-                                "method (pgg_distance, pgg_exclude_drops, goal_sign): a run made "
-                                "with other values is refused, not judged")
+    runs: list[SuiteRun] = Field(
+        [],
+        description="the runs of a suite: what `pggbench suite` "
+        "runs or resumes before it checks these rules",
+    )
+    pin: dict[str, Any] = Field(
+        {},
+        description="settings (pggbench/config.py's names) every "
+        "checked cell must have been trained with, e.g. what defines a "
+        "method (pgg_distance, pgg_exclude_drops, goal_sign): a run made "
+        "with other values is refused, not judged",
+    )
     absolute: list[Absolute] = []
     relative: list[Relative] = []
     baseline: list[Baseline] = []
@@ -274,8 +311,11 @@ class RulesFile:
 
     def rules(self) -> list[tuple[str, _Rule]]:
         """(id, rule) in kind order, then file order; the id is e.g. 'absolute #2'."""
-        return [(f"{kind} #{i}", rule) for kind in KINDS
-                for i, rule in enumerate(getattr(self.model, kind), start=1)]
+        return [
+            (f"{kind} #{i}", rule)
+            for kind in KINDS
+            for i, rule in enumerate(getattr(self.model, kind), start=1)
+        ]
 
     def where(self, rule_id: str) -> str:
         """'rules file F: [[absolute]] #2 "its name"', the start of a message about one rule."""
@@ -309,8 +349,11 @@ def _rule_label(kind: str, number: int, rule: object) -> str:
 def load_rules(path: Path) -> RulesFile:
     """Read and validate a rules file; CheckError (one line, naming file, line and field)."""
     if not path.is_file():
-        raise CheckError(f"rules file {path} does not exist" if not path.exists()
-                         else f"rules file {path} is not a file")
+        raise CheckError(
+            f"rules file {path} does not exist"
+            if not path.exists()
+            else f"rules file {path} is not a file"
+        )
     try:
         text = path.read_text()
         data = tomllib.loads(text)
@@ -319,13 +362,14 @@ def load_rules(path: Path) -> RulesFile:
     except tomllib.TOMLDecodeError as err:
         raise CheckError(f"rules file {path}: not valid TOML: {err}") from None
     except RecursionError:  # tomllib parses nested arrays and inline tables recursively
-        raise CheckError(f"rules file {path}: its arrays or inline tables are nested too deeply "
-                         "to read (a rules file needs a few levels)") from None
+        raise CheckError(
+            f"rules file {path}: its arrays or inline tables are nested too deeply "
+            "to read (a rules file needs a few levels)"
+        ) from None
     for kind in KINDS:  # the top-level task is each rule's default
         rules = data.get(kind)
         if isinstance(rules, list) and isinstance(data.get("task"), str):
-            data[kind] = [{"task": data["task"], **r} if isinstance(r, dict) else r
-                          for r in rules]
+            data[kind] = [{"task": data["task"], **r} if isinstance(r, dict) else r for r in rules]
     try:
         model = Rules.model_validate(data)
     except ValidationError as err:
@@ -335,6 +379,7 @@ def load_rules(path: Path) -> RulesFile:
 
 # -- per-seed values ------------------------------------------------------------------------------
 
+
 @dataclass
 class SeedValues:
     """One metric of one method of one task, per seed, at one epoch."""
@@ -343,7 +388,7 @@ class SeedValues:
     seeds: list[int]
     epoch: int
     cells: int  # cells of the series in the run, however far they got
-    run: str    # the run's id
+    run: str  # the run's id
 
 
 @dataclass
@@ -367,8 +412,9 @@ def _estimate(values: SeedValues, statistic: str, reps: int) -> tuple[float, flo
     return float(function(values.values)), low, high
 
 
-def seed_values(run: report.Run, task: str, method: str, metric: str, where: str | int
-                ) -> SeedValues | None:
+def seed_values(
+    run: report.Run, task: str, method: str, metric: str, where: str | int
+) -> SeedValues | None:
     """The metric per seed at epoch `where` ('last': the last epoch any seed of the series
     reached), over the seeds that reached it; None when no seed did. The per-seed figures are
     stats.seed_results', the report's own; a seed that never learned is infinitely late."""
@@ -384,11 +430,13 @@ def seed_values(run: report.Run, task: str, method: str, metric: str, where: str
     values = per_seed[metric].astype(float)
     if metric == "epochs_to_learned":
         values = values.fillna(math.inf)
-    return SeedValues(values.to_numpy(float), [int(s) for s in per_seed["seed"]], epoch, cells,
-                      run.id)
+    return SeedValues(
+        values.to_numpy(float), [int(s) for s in per_seed["seed"]], epoch, cells, run.id
+    )
 
 
 # -- evaluation -----------------------------------------------------------------------------------
+
 
 @dataclass
 class Result:
@@ -396,19 +444,19 @@ class Result:
 
     id: str
     kind: str
-    rule: str          # the rule's name, or a description made from its fields
+    rule: str  # the rule's name, or a description made from its fields
     task: str
     method: str
     metric: str
     statistic: str
     epoch: int | None  # the epoch the values are at (None for a skipped rule)
-    n: int             # seeds behind the observed value
-    observed: float    # absolute, baseline: the statistic; relative: how much better A is
+    n: int  # seeds behind the observed value
+    observed: float  # absolute, baseline: the statistic; relative: how much better A is
     ci_low: float
     ci_high: float
-    bound: str         # as text, e.g. '<= 0.08'
-    status: str        # PASS, FAIL, SKIP or PENDING
-    detail: str        # the numbers behind it, or why the rule was skipped
+    bound: str  # as text, e.g. '<= 0.08'
+    status: str  # PASS, FAIL, SKIP or PENDING
+    detail: str  # the numbers behind it, or why the rule was skipped
 
 
 def _where_text(where: str | int) -> str:
@@ -434,8 +482,10 @@ def _interval(low: float, high: float, metric: str) -> str:
 
 def _seeds_note(values: SeedValues, method: str) -> str:
     if len(values.seeds) < values.cells:
-        return (f"; only {len(values.seeds)} of {values.cells} {method} cells reached epoch "
-                f"{values.epoch}")
+        return (
+            f"; only {len(values.seeds)} of {values.cells} {method} cells reached epoch "
+            f"{values.epoch}"
+        )
     return ""
 
 
@@ -443,32 +493,53 @@ def _lacks(run: report.Run, rule: _Rule, methods: list[str], label: str = "run")
     """Why run cannot answer rule (its task or a method absent), or None."""
     tasks = list(dict.fromkeys(run.cells["task"]))
     if rule.task not in tasks:
-        return f"names task '{rule.task}', which {label} {run.id} lacks (its tasks: " \
-               f"{', '.join(tasks)})"
+        return (
+            f"names task '{rule.task}', which {label} {run.id} lacks (its tasks: "
+            f"{', '.join(tasks)})"
+        )
     present = list(dict.fromkeys(run.cells.loc[run.cells["task"] == rule.task, "method"]))
     for method in methods:
         if method not in present:
-            return f"names method '{method}', which {label} {run.id} lacks in task " \
-                   f"{rule.task} (its methods there: {', '.join(present)})"
+            return (
+                f"names method '{method}', which {label} {run.id} lacks in task "
+                f"{rule.task} (its methods there: {', '.join(present)})"
+            )
     return None
 
 
-def _values(rules: RulesFile, rule_id: str, run: report.Run, rule: _Rule, method: str,
-            budget: int | None = None) -> SeedValues:
+def _values(
+    rules: RulesFile,
+    rule_id: str,
+    run: report.Run,
+    rule: _Rule,
+    method: str,
+    budget: int | None = None,
+) -> SeedValues:
     values = seed_values(run, rule.task, method, rule.metric, rule.where)
     if values is None:
-        reached = run.metrics.loc[(run.metrics["task"] == rule.task)
-                                  & (run.metrics["method"] == method), "epoch"]
+        reached = run.metrics.loc[
+            (run.metrics["task"] == rule.task) & (run.metrics["method"] == method), "epoch"
+        ]
         got = f"epoch {int(reached.max())} at most" if len(reached) else "no epoch yet"
         if budget is not None:
             got += f", and it trains for {budget}"
-        raise CheckError(f"{rules.where(rule_id)} asks for {_where_text(rule.where)}, but "
-                         f"{method} in task {rule.task} of run {run.id} reached {got}")
+        raise CheckError(
+            f"{rules.where(rule_id)} asks for {_where_text(rule.where)}, but "
+            f"{method} in task {rule.task} of run {run.id} reached {got}"
+        )
     return values
 
 
-def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: report.Run,
-              baseline: report.Run | None, reps: int, budget: int | None = None) -> Result:
+def _evaluate(
+    rules: RulesFile,
+    rule_id: str,
+    kind: str,
+    rule: _Rule,
+    run: report.Run,
+    baseline: report.Run | None,
+    reps: int,
+    budget: int | None = None,
+) -> Result:
     current = _values(rules, rule_id, run, rule, rule.method, budget)
     other = None
     if rule.needs_baseline:
@@ -480,16 +551,43 @@ def _evaluate(rules: RulesFile, rule_id: str, kind: str, rule: _Rule, run: repor
         verdict = rule.judge(current, other, reps)
     except CheckError as err:
         raise CheckError(f"{rules.where(rule_id)}: {err}") from None
-    return Result(rule_id, kind, rule.describe(), rule.task, rule.method, rule.metric,
-                  rule.statistic, current.epoch, verdict.n or len(current.seeds),
-                  verdict.observed, verdict.ci_low, verdict.ci_high, verdict.bound,
-                  PASS if verdict.ok else FAIL, verdict.detail)
+    return Result(
+        rule_id,
+        kind,
+        rule.describe(),
+        rule.task,
+        rule.method,
+        rule.metric,
+        rule.statistic,
+        current.epoch,
+        verdict.n or len(current.seeds),
+        verdict.observed,
+        verdict.ci_low,
+        verdict.ci_high,
+        verdict.bound,
+        PASS if verdict.ok else FAIL,
+        verdict.detail,
+    )
 
 
-def _skipped(rule_id: str, kind: str, rule: _Rule, why: str, status: str = SKIP
-             ) -> Result:
-    return Result(rule_id, kind, rule.describe(), rule.task, rule.method, rule.metric,
-                  rule.statistic, None, 0, math.nan, math.nan, math.nan, "", status, why)
+def _skipped(rule_id: str, kind: str, rule: _Rule, why: str, status: str = SKIP) -> Result:
+    return Result(
+        rule_id,
+        kind,
+        rule.describe(),
+        rule.task,
+        rule.method,
+        rule.metric,
+        rule.statistic,
+        None,
+        0,
+        math.nan,
+        math.nan,
+        math.nan,
+        "",
+        status,
+        why,
+    )
 
 
 def _waits_on(run: report.Run, rule: _Rule, budget: int | None) -> str | None:
@@ -497,17 +595,22 @@ def _waits_on(run: report.Run, rule: _Rule, budget: int | None) -> str | None:
     have not finished and have not reached its epoch ('last': not finished); None when the
     run can answer it now, or never will (an epoch beyond the task's budget of `budget`
     epochs: then it is judged now, which stops with bad input)."""
-    cells = run.cells[(run.cells["task"] == rule.task) & run.cells["method"].isin(rule.methods())
-                      & run.cells["status"].isin(IN_PROGRESS)]
+    cells = run.cells[
+        (run.cells["task"] == rule.task)
+        & run.cells["method"].isin(rule.methods())
+        & run.cells["status"].isin(IN_PROGRESS)
+    ]
     if rule.where != "last":
         if budget is not None and int(rule.where) > budget:
             return None
         cells = cells[cells["epochs"] < int(rule.where)]
     if not len(cells):
         return None
-    parts = [f"{len(group)} {method} cell{'s' if len(group) > 1 else ''} "
-             f"({report.status_counts(group['status'])})"
-             for method, group in cells.groupby("method", sort=False)]
+    parts = [
+        f"{len(group)} {method} cell{'s' if len(group) > 1 else ''} "
+        f"({report.status_counts(group['status'])})"
+        for method, group in cells.groupby("method", sort=False)
+    ]
     target = "to finish" if rule.where == "last" else f"to reach epoch {rule.where}"
     runs = ", ".join(dict.fromkeys(cells["run"]))  # of merged runs, the unfinished ones
     return f"run {runs} is not finished: waits for {', '.join(parts)} {target}"
@@ -522,8 +625,10 @@ def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
         return None
     unknown = [key for key in rules.model.pin if key not in settings.FIELDS]
     if unknown:
-        return (f"rules file {rules.source}: pin.{unknown[0]}: unknown setting; valid: "
-                f"{', '.join(sorted(settings.FIELDS))}")
+        return (
+            f"rules file {rules.source}: pin.{unknown[0]}: unknown setting; valid: "
+            f"{', '.join(sorted(settings.FIELDS))}"
+        )
     for cell in run.cells.itertuples():
         # merged runs (a suite's) are siblings in one runs folder
         base = run.path if cell.run == run.id else run.path.parent / str(cell.run)
@@ -532,15 +637,22 @@ def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
         for key, wanted in rules.model.pin.items():
             value = trained.get(key, settings.default(key))
             if value != wanted:
-                return (f"run {cell.run}: {cell.task} {cell.method} seed {cell.seed} was "
-                        f"trained with {key} = {value!r}, but rules file {rules.source} pins "
-                        f"{key} = {wanted!r}: a run made with other settings is not judged")
+                return (
+                    f"run {cell.run}: {cell.task} {cell.method} seed {cell.seed} was "
+                    f"trained with {key} = {value!r}, but rules file {rules.source} pins "
+                    f"{key} = {wanted!r}: a run made with other settings is not judged"
+                )
     return None
 
 
-def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = None,
-             reps: int = DEFAULT_REPS, budgets: dict[str, int] | None = None,
-             partial: bool = False) -> list[Result]:
+def evaluate(
+    rules: RulesFile,
+    run: report.Run,
+    baseline: report.Run | None = None,
+    reps: int = DEFAULT_REPS,
+    budgets: dict[str, int] | None = None,
+    partial: bool = False,
+) -> list[Result]:
     """Every rule against run (and baseline); CheckError when a rule does not fit the runs.
 
     A rule whose task or method is absent is bad input unless it is optional, then skipped; so
@@ -556,8 +668,10 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
     if problem is not None:
         raise CheckError(problem)
     if baseline is not None and not rules.model.baseline:
-        raise CheckError(f"--baseline {baseline.path} given, but rules file {rules.source} has "
-                         "no [[baseline]] rule")
+        raise CheckError(
+            f"--baseline {baseline.path} given, but rules file {rules.source} has "
+            "no [[baseline]] rule"
+        )
     results = []
     for rule_id, rule in rules.rules():
         kind = rule_id.split(" ")[0]
@@ -565,8 +679,10 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
             if rule.optional:
                 results.append(_skipped(rule_id, kind, rule, "no --baseline run given"))
                 continue
-            raise CheckError(f"{rules.where(rule_id)} compares with a baseline run; give "
-                             "--baseline RUN (or set optional = true to skip it without one)")
+            raise CheckError(
+                f"{rules.where(rule_id)} compares with a baseline run; give "
+                "--baseline RUN (or set optional = true to skip it without one)"
+            )
         why = _lacks(run, rule, rule.methods())
         if why is None and rule.needs_baseline:
             why = _lacks(baseline, rule, rule.methods(), "baseline run")
@@ -574,8 +690,9 @@ def evaluate(rules: RulesFile, run: report.Run, baseline: report.Run | None = No
             if rule.optional:
                 results.append(_skipped(rule_id, kind, rule, why))
                 continue
-            raise CheckError(f"{rules.where(rule_id)} {why}; set optional = true to skip it "
-                             "when absent")
+            raise CheckError(
+                f"{rules.where(rule_id)} {why}; set optional = true to skip it when absent"
+            )
         budget = budgets.get(rule.task)
         waits = None if partial else _waits_on(run, rule, budget)
         if waits is not None:
@@ -606,9 +723,15 @@ class Checked:
         return {s.lower(): sum(r.status == s for r in self.results) for s in STATUSES}
 
 
-def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path,
-              baseline_name: str | None = None, reps: int = DEFAULT_REPS,
-              partial: bool = False, plan: list[SuiteRun] | None = None) -> Checked:
+def run_check(
+    rules_path: Path,
+    run_name: str | list[str] | None,
+    runs_dir: Path,
+    baseline_name: str | None = None,
+    reps: int = DEFAULT_REPS,
+    partial: bool = False,
+    plan: list[SuiteRun] | None = None,
+) -> Checked:
     """Load the rules and the run (run_name None: the latest run in runs_dir) and evaluate.
     Several runs of different tasks (Figure 3's Easy and Hard runs) are checked as one.
     `partial`: see evaluate. `plan`: a suite's runs, whose budgets the cells are held to
@@ -617,14 +740,23 @@ def run_check(rules_path: Path, run_name: str | list[str] | None, runs_dir: Path
     names = [run_name] if isinstance(run_name, str) else list(run_name or [])
     paths = [resolve_run(name, runs_dir) for name in names] or [latest_run(runs_dir)]
     loaded = [_as_seen(report.load_run(p)) for p in paths]
-    budgets = {task: spec["epochs"] for r in loaded
-               for task, spec in _task_configs(r.record).items()
-               if type(spec.get("epochs")) is int}
+    budgets = {
+        task: spec["epochs"]
+        for r in loaded
+        for task, spec in _task_configs(r.record).items()
+        if type(spec.get("epochs")) is int
+    }
     run = merge_runs(loaded)
     if plan:
         run = with_plan(run, plan)
-        budgets.update({task: entry.epochs for entry in plan if entry.epochs is not None
-                        for task in _tasks_of(run, entry.id)})
+        budgets.update(
+            {
+                task: entry.epochs
+                for entry in plan
+                if entry.epochs is not None
+                for task in _tasks_of(run, entry.id)
+            }
+        )
     path = paths[0]
     baseline = None
     if baseline_name is not None:
@@ -651,8 +783,9 @@ def _task_configs(record: dict) -> dict[str, dict]:
     """run.json's config.tasks: task -> its resolved settings (epochs among them)."""
     config = record.get("config")
     tasks = config.get("tasks") if isinstance(config, dict) else None
-    return {k: v for k, v in tasks.items() if isinstance(v, dict)} if isinstance(tasks, dict) \
-        else {}
+    return (
+        {k: v for k, v in tasks.items() if isinstance(v, dict)} if isinstance(tasks, dict) else {}
+    )
 
 
 def _names(text: str) -> list[str]:
@@ -678,10 +811,19 @@ def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
                 short = mine & (cells["status"] == "done") & (cells["epochs"] < entry.epochs)
                 cells.loc[short, "status"] = "pending"
             have = set(zip(cells.loc[mine, "method"], cells.loc[mine, "seed"]))
-            planned += [{"run": entry.id, "task": task, "method": method, "seed": seed,
-                         "status": "pending", "epochs": 0}
-                        for method in _names(entry.methods) for seed in range(entry.seeds)
-                        if (method, seed) not in have]
+            planned += [
+                {
+                    "run": entry.id,
+                    "task": task,
+                    "method": method,
+                    "seed": seed,
+                    "status": "pending",
+                    "epochs": 0,
+                }
+                for method in _names(entry.methods)
+                for seed in range(entry.seeds)
+                if (method, seed) not in have
+            ]
     if planned:
         cells = pd.concat([cells, pd.DataFrame(planned)], ignore_index=True)
     return replace(run, cells=cells)
@@ -695,17 +837,24 @@ def merge_runs(runs: list[report.Run]) -> report.Run:
     for run in runs:
         for task in dict.fromkeys(run.cells["task"]):
             if task in seen:
-                raise CheckError(f"task {task} is in both run {seen[task]} and run {run.id}; "
-                                 "check runs of different tasks together, or one at a time")
+                raise CheckError(
+                    f"task {task} is in both run {seen[task]} and run {run.id}; "
+                    "check runs of different tasks together, or one at a time"
+                )
             seen[task] = run.id
-    return report.Run("+".join(r.id for r in runs), runs[0].path, runs[0].record,
-                      pd.concat([r.cells for r in runs], ignore_index=True),
-                      pd.concat([r.metrics for r in runs], ignore_index=True),
-                      pd.concat([r.cycles for r in runs], ignore_index=True),
-                      [n for r in runs for n in r.notes])
+    return report.Run(
+        "+".join(r.id for r in runs),
+        runs[0].path,
+        runs[0].record,
+        pd.concat([r.cells for r in runs], ignore_index=True),
+        pd.concat([r.metrics for r in runs], ignore_index=True),
+        pd.concat([r.cycles for r in runs], ignore_index=True),
+        [n for r in runs for n in r.notes],
+    )
 
 
 # -- output ---------------------------------------------------------------------------------------
+
 
 def observed_text(r: Result) -> str:
     if r.status in (SKIP, PENDING):
@@ -719,17 +868,25 @@ def results_table(checked: Checked):
     from rich.text import Text
 
     base = f", baseline {checked.baseline.id}" if checked.baseline is not None else ""
-    table = Table(title=f"pggbench check: run {checked.run.id} ({checked.run.path}) against "
-                  f"{checked.rules.source}{base}", title_justify="left")
+    table = Table(
+        title=f"pggbench check: run {checked.run.id} ({checked.run.path}) against "
+        f"{checked.rules.source}{base}",
+        title_justify="left",
+    )
     for column in ("#", "rule", "n", "observed [95% CI]", "bound", "result", "detail"):
         # Text, not str: '[0.01, 0.04]' must never be read as rich markup
         table.add_column(Text(column), no_wrap=column in ("#", "observed [95% CI]", "result"))
     style = {PASS: "bold green", FAIL: "bold red", SKIP: "yellow", PENDING: "cyan"}
     for r in checked.results:
-        table.add_row(Text(r.id), Text(r.rule),
-                      Text(str(r.n) if r.status not in (SKIP, PENDING) else ""),
-                      Text(observed_text(r)), Text(r.bound), Text(r.status, style=style[r.status]),
-                      Text(r.detail))
+        table.add_row(
+            Text(r.id),
+            Text(r.rule),
+            Text(str(r.n) if r.status not in (SKIP, PENDING) else ""),
+            Text(observed_text(r)),
+            Text(r.bound),
+            Text(r.status, style=style[r.status]),
+            Text(r.detail),
+        )
     return table
 
 
@@ -751,31 +908,48 @@ def junit_xml(checked: Checked) -> str:
     skipped element for each SKIP or PENDING rule (the format Jenkins, GitLab and GitHub test
     reporters read)."""
     counts = checked.counts()
-    totals = {"tests": str(len(checked.results)), "failures": str(counts["fail"]),
-              "errors": "0", "skipped": str(counts["skip"] + counts["pending"])}
-    suites = ET.Element("testsuites", name="pggbench check", **{k: v for k, v in totals.items()
-                                                                 if k != "skipped"})
-    suite = ET.SubElement(suites, "testsuite", name=f"pggbench check {checked.run.id}",
-                          **totals, time="0")
+    totals = {
+        "tests": str(len(checked.results)),
+        "failures": str(counts["fail"]),
+        "errors": "0",
+        "skipped": str(counts["skip"] + counts["pending"]),
+    }
+    suites = ET.Element(
+        "testsuites", name="pggbench check", **{k: v for k, v in totals.items() if k != "skipped"}
+    )
+    suite = ET.SubElement(
+        suites, "testsuite", name=f"pggbench check {checked.run.id}", **totals, time="0"
+    )
     properties = ET.SubElement(suite, "properties")
-    for name, value in (("run", str(checked.run.path)), ("rules", checked.rules.source),
-                        ("baseline", str(checked.baseline.path) if checked.baseline else "")):
+    for name, value in (
+        ("run", str(checked.run.path)),
+        ("rules", checked.rules.source),
+        ("baseline", str(checked.baseline.path) if checked.baseline else ""),
+    ):
         ET.SubElement(properties, "property", name=name, value=value)
     for r in checked.results:
-        case = ET.SubElement(suite, "testcase", classname=f"pggbench.check.{r.task}",
-                             name=f"{r.id}: {r.rule}", time="0")
+        case = ET.SubElement(
+            suite,
+            "testcase",
+            classname=f"pggbench.check.{r.task}",
+            name=f"{r.id}: {r.rule}",
+            time="0",
+        )
         summary = f"observed {observed_text(r)} (n={r.n}), bound {r.bound}; {r.detail}"
         if r.status == FAIL:
-            failure = ET.SubElement(case, "failure", type="threshold",
-                                    message=f"{r.id}: observed {number(r.observed, r.metric)}, "
-                                    f"bound {r.bound}")
+            failure = ET.SubElement(
+                case,
+                "failure",
+                type="threshold",
+                message=f"{r.id}: observed {number(r.observed, r.metric)}, bound {r.bound}",
+            )
             failure.text = summary
         elif r.status in (SKIP, PENDING):
             ET.SubElement(case, "skipped", message=r.detail)
         else:
             ET.SubElement(case, "system-out").text = summary
     ET.indent(suites)
-    return "<?xml version=\"1.0\" encoding=\"utf-8\"?>\n" + ET.tostring(suites, "unicode") + "\n"
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(suites, "unicode") + "\n"
 
 
 def _json_number(value: float) -> float | str | None:
@@ -790,10 +964,17 @@ def _json_number(value: float) -> float | str | None:
 def results_json(checked: Checked) -> str:
     """The results as one JSON object (strict JSON: NaN is null, infinity "inf")."""
     results = [{k: _json_number(v) for k, v in asdict(r).items()} for r in checked.results]
-    return json.dumps({
-        "run": checked.run.id, "run_path": str(checked.run.path),
-        "baseline": checked.baseline.id if checked.baseline else None,
-        "rules_file": checked.rules.source,
-        "passed": not checked.failed and not checked.pending,
-        "complete": not checked.pending,
-        "counts": checked.counts(), "results": results}, indent=2, allow_nan=False)
+    return json.dumps(
+        {
+            "run": checked.run.id,
+            "run_path": str(checked.run.path),
+            "baseline": checked.baseline.id if checked.baseline else None,
+            "rules_file": checked.rules.source,
+            "passed": not checked.failed and not checked.pending,
+            "complete": not checked.pending,
+            "counts": checked.counts(),
+            "results": results,
+        },
+        indent=2,
+        allow_nan=False,
+    )

@@ -28,8 +28,12 @@ REPLAY_DIR = "replay"
 FORMAT = 2  # 2: networks as flat tensors, replay episodes in replay/ chunk files
 # what a weights-only load may build besides tensors and builtins: the numpy arrays in the
 # normalisers of checkpoints written before they were stored as tensors (same format)
-SAFE_GLOBALS = [np._core.multiarray._reconstruct,  # type: ignore[attr-defined]  # private: not in numpy's stubs
-                np.ndarray, np.dtype, np.dtypes.Float64DType]
+SAFE_GLOBALS = [
+    np._core.multiarray._reconstruct,  # type: ignore[attr-defined]  # private: not in numpy's stubs
+    np.ndarray,
+    np.dtype,
+    np.dtypes.Float64DType,
+]
 
 
 class CheckpointError(ValueError):
@@ -89,18 +93,23 @@ def load(cell, cell_dir: Path) -> None:
         # torch warns about a plain pickle's protocol before it refuses the file: pggbench's one
         # line says why it is refused, the warning would only come before it
         with torch.serialization.safe_globals(SAFE_GLOBALS), warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Detected pickle protocol",
-                                    category=UserWarning)
+            warnings.filterwarnings(
+                "ignore", message="Detected pickle protocol", category=UserWarning
+            )
             state = torch.load(path, weights_only=True)
     except pickle.UnpicklingError as err:
         found = re.search(r"GLOBAL ([\w.]+)", str(err))
         reason = f"it asks for {found.group(1)}" if found else "it holds other objects"
-        raise CheckpointError(f"{path} is not a pggbench checkpoint of plain data ({reason}); "
-                              "refusing to load it. Delete it (and replay/) to retrain the "
-                              "cell from the start.") from None
+        raise CheckpointError(
+            f"{path} is not a pggbench checkpoint of plain data ({reason}); "
+            "refusing to load it. Delete it (and replay/) to retrain the "
+            "cell from the start."
+        ) from None
     if state.get("format") != FORMAT:
-        raise CheckpointError(f"the checkpoint has format {state.get('format', 1)}, this "
-                              f"pggbench reads format {FORMAT}: start a new run")
+        raise CheckpointError(
+            f"the checkpoint has format {state.get('format', 1)}, this "
+            f"pggbench reads format {FORMAT}: start a new run"
+        )
     chunks = []
     for name, _, _ in state["replay"]["chunks"]:
         with np.load(cell_dir / REPLAY_DIR / name) as chunk:

@@ -22,9 +22,16 @@ class Exploration:
     random_eps: float  # probability of a uniformly random action instead
 
 
-def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T: int,
-            rng: np.random.Generator, exploration: Exploration | None,
-            threads: ThreadPoolExecutor | None = None, replicas: bool = False) -> list[Episode]:
+def collect(
+    envs: list[TaskEnv],
+    agent: DDPG,
+    goals: list[np.ndarray | None],
+    T: int,
+    rng: np.random.Generator,
+    exploration: Exploration | None,
+    threads: ThreadPoolExecutor | None = None,
+    replicas: bool = False,
+) -> list[Episode]:
     """One episode per env, all envs in lockstep with one batched actor call a step.
 
     A goal of None pursues the goal the env sampled (multi-goal tasks). With a thread pool the
@@ -50,11 +57,16 @@ def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T:
         obs[i, 0], achieved[i, 0], on_palm[i, 0] = s.observation, s.achieved_goal, s.on_palm
     action_max = envs[0].action_max
     # the envs that are the first env's replicas so far: not stepped, their rows copied
-    followers = [i for i in range(1, n) if replicas and exploration is None
-                 and np.array_equal(desired[i], desired[0])
-                 and np.array_equal(obs[i, 0], obs[0, 0])
-                 and np.array_equal(achieved[i, 0], achieved[0, 0])
-                 and on_palm[i, 0] == on_palm[0, 0]]
+    followers = [
+        i
+        for i in range(1, n)
+        if replicas
+        and exploration is None
+        and np.array_equal(desired[i], desired[0])
+        and np.array_equal(obs[i, 0], obs[0, 0])
+        and np.array_equal(achieved[i, 0], achieved[0, 0])
+        and on_palm[i, 0] == on_palm[0, 0]
+    ]
     leader: list[np.ndarray] = []  # the first env's actions, as it was given them
     act = agent.policy(desired)
     for t in range(T):
@@ -78,8 +90,14 @@ def collect(envs: list[TaskEnv], agent: DDPG, goals: list[np.ndarray | None], T:
             steps = list(threads.map(lambda i, u=u: envs[i].step(u[i]), stepping))
         for i, s in zip(stepping, steps):
             obs[i, t + 1], achieved[i, t + 1], on_palm[i, t + 1] = (
-                s.observation, s.achieved_goal, s.on_palm)
+                s.observation,
+                s.achieved_goal,
+                s.on_palm,
+            )
         for i in followers:
             obs[i, t + 1], achieved[i, t + 1], on_palm[i, t + 1] = (
-                obs[0, t + 1], achieved[0, t + 1], on_palm[0, t + 1])
+                obs[0, t + 1],
+                achieved[0, t + 1],
+                on_palm[0, t + 1],
+            )
     return [Episode(obs[i], achieved[i], actions[i], desired[i], on_palm[i]) for i in range(n)]

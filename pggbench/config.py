@@ -28,19 +28,27 @@ class Config:
     batches: int = Field(40, ge=0, description="learner updates per cycle")
     test_rollouts: int = Field(10, ge=1, description="evaluation episodes per epoch")
     eval_before_training: bool = Field(
-        False, description="evaluate once before the first epoch too (epoch 0 in metrics.csv), "
-        "as the authors' loop does")
-    hidden: list[int] = Field(default_factory=lambda: [256, 256, 256], min_length=1,
-                              description="hidden layer widths of actor and critic")
+        False,
+        description="evaluate once before the first epoch too (epoch 0 in metrics.csv), "
+        "as the authors' loop does",
+    )
+    hidden: list[int] = Field(
+        default_factory=lambda: [256, 256, 256],
+        min_length=1,
+        description="hidden layer widths of actor and critic",
+    )
     lr_actor: float = Field(1e-3, gt=0, description="Adam step size of the actor")
     lr_critic: float = Field(1e-3, gt=0, description="Adam step size of the critic")
     batch_size: int = Field(256, ge=1, description="transitions per update")
     buffer_size: int = Field(1_000_000, ge=1, description="transitions the replay buffer keeps")
     buffer_replacement: Literal["oldest", "random"] = Field(
-        "oldest", description="which stored episode a new one replaces once the buffer is full: "
-        "the oldest (a ring, as baselines), or one at random (the authors' replay buffer)")
-    polyak: float = Field(0.95, ge=0, le=1,
-                          description="target <- polyak * target + (1 - polyak) * network")
+        "oldest",
+        description="which stored episode a new one replaces once the buffer is full: "
+        "the oldest (a ring, as baselines), or one at random (the authors' replay buffer)",
+    )
+    polyak: float = Field(
+        0.95, ge=0, le=1, description="target <- polyak * target + (1 - polyak) * network"
+    )
     # baselines uses 1 - 1/T = 0.99 for T = 100; 0.98 looks about 50 steps ahead, half an episode.
     # Returns are clipped to [-1/(1-gamma), 0], so gamma = 1 has no meaning here.
     gamma: float = Field(0.98, gt=0, lt=1, description="discount, in (0, 1)")
@@ -52,23 +60,38 @@ class Config:
     noise_eps: float = Field(0.2, ge=0, description="std of the Gaussian action noise")
     replay_k: int = Field(4, ge=0, description="HER 'future': relabelled goals per real goal")
     pgg_distance: Literal["task", "normalized"] = Field(
-        "task", description="distance PGG minimises: task (the task's metric) or normalized "
-        "(Euclidean after the goal normaliser)")
+        "task",
+        description="distance PGG minimises: task (the task's metric) or normalized "
+        "(Euclidean after the goal normaliser)",
+    )
     pgg_exclude_drops: bool = Field(
-        True, description="PGG never picks a goal achieved with the object off the palm")
+        True, description="PGG never picks a goal achieved with the object off the palm"
+    )
     goal_sign: Literal["achieved", "target"] = Field(
-        "achieved", description="the sign of an orientation goal (a quaternion: q and -q are "
+        "achieved",
+        description="the sign of an orientation goal (a quaternion: q and -q are "
         "one orientation) as the networks see it: achieved (as the simulator gives it, and the "
         "target as the task file makes it), or target (every goal, pursued, relabelled or "
-        "evaluated, on the target's side: q or -q, whichever has <q, target> >= 0)")
+        "evaluated, on the target's side: q or -q, whichever has <q, target> >= 0)",
+    )
     torch_threads: int = Field(1, ge=1, le=1024, description="torch threads of a cell")
-    device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$",
-                        description="torch device of the learner: cpu, cuda or cuda:N")
+    device: str = Field(
+        "cpu",
+        pattern=r"^(cpu|cuda(:\d+)?)$",
+        description="torch device of the learner: cpu, cuda or cuda:N",
+    )
     precision: Literal["fp32", "bf16"] = Field(
-        "fp32", description="learner arithmetic: fp32, or bf16 (every layer in bf16 but the "
-        "critic's last; weights, Adam and the networks' outputs fp32)")
-    env_threads: int = Field(1, ge=1, le=1024, description="threads stepping a cell's envs (MuJoCo "
-                             "releases the GIL); 2 puts one cell's physics on two cores")
+        "fp32",
+        description="learner arithmetic: fp32, or bf16 (every layer in bf16 but the "
+        "critic's last; weights, Adam and the networks' outputs fp32)",
+    )
+    env_threads: int = Field(
+        1,
+        ge=1,
+        le=1024,
+        description="threads stepping a cell's envs (MuJoCo "
+        "releases the GIL); 2 puts one cell's physics on two cores",
+    )
 
     @field_validator("hidden")
     @classmethod
@@ -77,8 +100,18 @@ class Config:
             raise ValueError("every hidden layer width must be at least 1")
         return widths
 
-    @field_validator("lr_actor", "lr_critic", "gamma", "polyak", "action_l2", "clip_obs",
-                     "norm_eps", "norm_clip", "random_eps", "noise_eps")
+    @field_validator(
+        "lr_actor",
+        "lr_critic",
+        "gamma",
+        "polyak",
+        "action_l2",
+        "clip_obs",
+        "norm_eps",
+        "norm_clip",
+        "random_eps",
+        "noise_eps",
+    )
     @classmethod
     def _finite(cls, value: float) -> float:
         if not math.isfinite(value):
@@ -112,14 +145,18 @@ def resolve_config(task: Task, preset: str, overrides: dict | None = None) -> Co
 
     A bad value raises TaskError with one line naming where it came from and what is valid."""
     if preset not in task.presets:
-        raise TaskError(f"task {task.name} has no preset '{preset}'; "
-                        f"valid presets: {', '.join(sorted(task.presets))}")
+        raise TaskError(
+            f"task {task.name} has no preset '{preset}'; "
+            f"valid presets: {', '.join(sorted(task.presets))}"
+        )
     preset_values = task.presets[preset].model_dump()
     for table, keys in (("learner", task.learner), (f"presets.{preset}", preset_values)):
         for key in keys:
             if key not in FIELDS:
-                raise TaskError(f"task file {task.source}: field '{table}.{key}': unknown "
-                                f"setting; valid: {', '.join(sorted(FIELDS))}")
+                raise TaskError(
+                    f"task file {task.source}: field '{table}.{key}': unknown "
+                    f"setting; valid: {', '.join(sorted(FIELDS))}"
+                )
     flags = {k: v for k, v in (overrides or {}).items() if v is not None}
     try:
         return Config(**{**task.learner, **preset_values, **flags})

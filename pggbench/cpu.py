@@ -41,7 +41,9 @@ def bf16_warning(precisions: set[str], device: str) -> str | None:
     native = native_precisions()
     if "bf16" not in precisions or device != "cpu" or native is None or "bf16" in native:
         return None
-    return (f"--precision bf16 is emulated on this CPU (no {' or '.join(BF16_FLAGS)} in "
-            f"/proc/cpuinfo): its cells train about {EMULATED_BF16_SLOWDOWN} slower than in "
-            "fp32 (`pggbench bench --precision bf16` measures it here); --precision fp32 is "
-            "the fast one on this machine")
+    return (
+        f"--precision bf16 is emulated on this CPU (no {' or '.join(BF16_FLAGS)} in "
+        f"/proc/cpuinfo): its cells train about {EMULATED_BF16_SLOWDOWN} slower than in "
+        "fp32 (`pggbench bench --precision bf16` measures it here); --precision fp32 is "
+        "the fast one on this machine"
+    )

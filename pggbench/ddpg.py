@@ -31,17 +31,36 @@ class UpdateStats:
 
 
 class DDPG:
-    def __init__(self, obs_dim: int, goal_dim: int, action_dim: int, action_max: float,
-                 hidden: list[int], lr_actor: float, lr_critic: float, gamma: float,
-                 polyak: float, action_l2: float, clip_obs: float, norm_eps: float,
-                 norm_clip: float, device: str = "cpu", precision: str = "fp32",
-                 goal_reference: np.ndarray | None = None):
+    def __init__(
+        self,
+        obs_dim: int,
+        goal_dim: int,
+        action_dim: int,
+        action_max: float,
+        hidden: list[int],
+        lr_actor: float,
+        lr_critic: float,
+        gamma: float,
+        polyak: float,
+        action_l2: float,
+        clip_obs: float,
+        norm_eps: float,
+        norm_clip: float,
+        device: str = "cpu",
+        precision: str = "fp32",
+        goal_reference: np.ndarray | None = None,
+    ):
         self.device = torch.device(device)
         # orientation goals given on this quaternion's side (config goal_sign = "target")
         self.goal_reference = goal_reference
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
-        self.action_max, self.gamma, self.polyak, self.action_l2 = action_max, gamma, polyak, action_l2
+        self.action_max, self.gamma, self.polyak, self.action_l2 = (
+            action_max,
+            gamma,
+            polyak,
+            action_l2,
+        )
         self.clip_obs, self.precision = clip_obs, precision
         self.clip_return = 1.0 / (1.0 - gamma)
         self.obs_normalizer = Normalizer(obs_dim, norm_eps, norm_clip)
@@ -128,8 +147,13 @@ class DDPG:
             getattr(self, name).load_state_dict(value)
 
 
-def _update(learner: DDPG | SeedBatch, x: torch.Tensor, x_next: torch.Tensor,
-            actions: torch.Tensor, rewards: torch.Tensor) -> list:
+def _update(
+    learner: DDPG | SeedBatch,
+    x: torch.Tensor,
+    x_next: torch.Tensor,
+    actions: torch.Tensor,
+    rewards: torch.Tensor,
+) -> list:
     """The update's arithmetic, for one learner (x is (batch, inputs)) or a SeedBatch (x is
     (seeds, batch, inputs)): one critic step, then one actor step against the updated critic.
     Returns [critic loss, actor loss, mean Q], floats, or lists of one per seed."""
@@ -150,8 +174,9 @@ def _update(learner: DDPG | SeedBatch, x: torch.Tensor, x_next: torch.Tensor,
     pi, actor_inputs = learner.actor.forward(x)
     q_pi, pi_inputs = learner.critic.forward(torch.cat([x, pi], dim=-1))
     dq = torch.full_like(q_pi, -1.0 / n)
-    d_pi = learner.critic.backward(dq, pi_inputs, weights=False,
-                                   input_columns=learner.action_columns)
+    d_pi = learner.critic.backward(
+        dq, pi_inputs, weights=False, input_columns=learner.action_columns
+    )
     assert d_pi is not None  # returned whenever input_columns is given
     d_pi += pi * (2.0 * learner.action_l2 / (n * pi.shape[-1]))
     learner.actor.backward(d_pi, actor_inputs)
@@ -199,19 +224,22 @@ class SeedBatch:
             raise ValueError(f"a seed batch needs its seeds at one update count, not {steps}")
         for name in NETWORKS:
             net = getattr(first, name)
-            setattr(self, name, MLP(net.sizes, net.tanh_out, self.device, first.precision,
-                                    seeds=len(agents)))
+            setattr(
+                self,
+                name,
+                MLP(net.sizes, net.tanh_out, self.device, first.precision, seeds=len(agents)),
+            )
         # one fused step over every seed's every layer, each (seed, layer) piece its own
         # tensor: over the stack as one tensor, a seed's rounding depended on where it sat in
         # the stack; piece by piece it is the unbatched Adam's
         for name, net in zip(OPTIMIZERS, ("actor", "critic")):
             stack = getattr(self, net)
-            group = {k: v for k, v in getattr(first, name).param_groups[0].items()
-                     if k != "params"}
+            group = {k: v for k, v in getattr(first, name).param_groups[0].items() if k != "params"}
             pieces = []
             for seed in range(len(agents)):
-                for piece, grad in zip(stack.pieces(stack.params, seed),
-                                       stack.pieces(stack.grad, seed)):
+                for piece, grad in zip(
+                    stack.pieces(stack.params, seed), stack.pieces(stack.grad, seed)
+                ):
                     piece.grad = grad
                     pieces.append(piece)
             setattr(self, name, _PieceAdam(pieces, **group))
@@ -237,21 +265,28 @@ class SeedBatch:
             for seed, agent in enumerate(self.agents):
                 optimizer = getattr(agent, name)
                 own = optimizer.state[optimizer.param_groups[0]["params"][0]]
-                mine = pieces[seed * per_seed:(seed + 1) * per_seed]
+                mine = pieces[seed * per_seed : (seed + 1) * per_seed]
                 if into_stack and own:
                     offset = 0
                     for piece in mine:
                         size = piece.numel()
                         stacked.state[piece] = {
                             "step": own["step"].clone(),
-                            **{key: own[key][offset:offset + size].view_as(piece).clone()
-                               for key in ("exp_avg", "exp_avg_sq")}}
+                            **{
+                                key: own[key][offset : offset + size].view_as(piece).clone()
+                                for key in ("exp_avg", "exp_avg_sq")
+                            },
+                        }
                         offset += size
                     stacked.lists = None  # new moment tensors: _PieceAdam gathers them again
                 elif not into_stack and stacked.state[mine[0]]:
-                    own.update(step=stacked.state[mine[0]]["step"].clone(),
-                               **{key: torch.cat([stacked.state[p][key].flatten() for p in mine])
-                                  for key in ("exp_avg", "exp_avg_sq")})
+                    own.update(
+                        step=stacked.state[mine[0]]["step"].clone(),
+                        **{
+                            key: torch.cat([stacked.state[p][key].flatten() for p in mine])
+                            for key in ("exp_avg", "exp_avg_sq")
+                        },
+                    )
 
     def _stack(self, tensors: list[np.ndarray]) -> torch.Tensor:
         return torch.from_numpy(np.stack(tensors)).to(self.device)
@@ -261,8 +296,9 @@ class SeedBatch:
         """One update of every seed, seed s on batches[s] (drawn from its own replay)."""
         agents = self.agents
         x = torch.stack([a._inputs(b.observations, b.goals) for a, b in zip(agents, batches)])
-        x_next = torch.stack([a._inputs(b.next_observations, b.goals)
-                              for a, b in zip(agents, batches)])
+        x_next = torch.stack(
+            [a._inputs(b.next_observations, b.goals) for a, b in zip(agents, batches)]
+        )
         actions = self._stack([b.actions / self.action_max for b in batches])
         rewards = self._stack([b.rewards for b in batches]).unsqueeze(-1)
         return [UpdateStats(*row) for row in zip(*_update(self, x, x_next, actions, rewards))]
@@ -285,10 +321,16 @@ class _PieceAdam(torch.optim.Adam):
 
     def __init__(self, pieces: list[torch.Tensor], **group):
         super().__init__(pieces, **group)
-        if (group.get("amsgrad") or not group.get("fused") or group.get("maximize")
-                or group.get("decoupled_weight_decay")):
-            raise ValueError("a seed batch steps a fused Adam, without amsgrad, maximize or "
-                             "decoupled weight decay")
+        if (
+            group.get("amsgrad")
+            or not group.get("fused")
+            or group.get("maximize")
+            or group.get("decoupled_weight_decay")
+        ):
+            raise ValueError(
+                "a seed batch steps a fused Adam, without amsgrad, maximize or "
+                "decoupled weight decay"
+            )
         self.lists: tuple | None = None
 
     def step(self, closure=None):
@@ -304,16 +346,33 @@ class _PieceAdam(torch.optim.Adam):
             count = states[0]["step"].clone()
             for state in states:
                 state["step"] = count  # one tensor, stepped once for all
-            self.lists = (params, [p.grad for p in params],
-                          *([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq")),
-                          count, [count] * len(params))
+            self.lists = (
+                params,
+                [p.grad for p in params],
+                *([state[key] for state in states] for key in ("exp_avg", "exp_avg_sq")),
+                count,
+                [count] * len(params),
+            )
         params, grads, exp_avgs, exp_avg_sqs, count, counts = self.lists
         count.add_(1)
         beta1, beta2 = group["betas"]
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], counts, lr=group["lr"],
-                           beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"],
-                           eps=group["eps"], amsgrad=False, maximize=False, grad_scale=None,
-                           found_inf=None)
+        torch._fused_adam_(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            counts,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            amsgrad=False,
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
 
 
 def _adam_step(optimizer: torch.optim.Optimizer) -> int:

@@ -50,7 +50,9 @@ class TaskEnv:
         if task.drop is not None:
             site_id = mujoco.mj_name2id(self._env.model, mujoco.mjtObj.mjOBJ_SITE, task.drop.site)
             if site_id < 0:
-                raise ValueError(f"task {task.name}: drop.site '{task.drop.site}' is not in the model")
+                raise ValueError(
+                    f"task {task.name}: drop.site '{task.drop.site}' is not in the model"
+                )
             self._drop_site = site_id
         self._fast = _HandStepper(self._env) if _HandStepper.fits(self._env) else None
         _raise_gripper(self._env, task)
@@ -60,7 +62,9 @@ class TaskEnv:
         self._stream_after_reset: dict | None = None  # load_state_dict's
         space = self._env.observation_space
         self.observation_dim = int(space["observation"].shape[0])
-        self.goal_dim = 4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
+        self.goal_dim = (
+            4 if task.goal.kind == "orientation" else int(space["achieved_goal"].shape[0])
+        )
         self.action_dim = int(self._env.action_space.shape[0])
         self.action_max = float(self._env.action_space.high[0])
 
@@ -145,7 +149,7 @@ class TaskEnv:
         if name is None:
             return None
         address = _free_joint_qpos(self._env.model, self.task, name, "target.relative_to")
-        return self._env.data.qpos[address + 3:address + 7].copy()
+        return self._env.data.qpos[address + 3 : address + 7].copy()
 
     def _observe(self) -> Step:
         if self._fast is not None:
@@ -188,10 +192,15 @@ def _free_joint_qpos(model, task: Task, name: str, field: str) -> int:
     """qpos address of the free joint `name`; a ValueError of one line if it is none."""
     joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
     if joint < 0 or model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_FREE:
-        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)
-                 if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-        raise ValueError(f"task {task.name}: {field} '{name}' is not a free joint of "
-                         f"{task.env.id}; its free joints: {', '.join(names)}")
+        names = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+            for j in range(model.njnt)
+            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+        ]
+        raise ValueError(
+            f"task {task.name}: {field} '{name}' is not a free joint of "
+            f"{task.env.id}; its free joints: {', '.join(names)}"
+        )
     return int(model.jnt_qposadr[joint])
 
 
@@ -202,11 +211,13 @@ def _turn_initial_state(env, task: Task) -> None:
     if task.start is None or not task.start.orientations:
         return
     if not hasattr(env, "initial_qpos"):
-        raise ValueError(f"task {task.name}: start.orientations needs a gymnasium-robotics "
-                         f"MuJoCo env with an initial state; {task.env.id} has none")
+        raise ValueError(
+            f"task {task.name}: start.orientations needs a gymnasium-robotics "
+            f"MuJoCo env with an initial state; {task.env.id} has none"
+        )
     for name, orientation in task.start.orientations.items():
         address = _free_joint_qpos(env.model, task, name, "start.orientations")
-        env.initial_qpos[address + 3:address + 7] = orientation.quaternion()
+        env.initial_qpos[address + 3 : address + 7] = orientation.quaternion()
 
 
 def _raise_gripper(env, task: Task) -> None:
@@ -220,15 +231,21 @@ def _raise_gripper(env, task: Task) -> None:
     from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv
 
     if not isinstance(env, MujocoFetchEnv):
-        raise ValueError(f"task {task.name}: start.gripper_raise needs a gymnasium-robotics "
-                         f"Fetch env (MujocoFetchEnv); {task.env.id} is none")
+        raise ValueError(
+            f"task {task.name}: start.gripper_raise needs a gymnasium-robotics "
+            f"Fetch env (MujocoFetchEnv); {task.env.id} is none"
+        )
     _joint_values(env, task, task.start.setup_qpos, "start.setup_qpos")  # names and sizes
     mujoco.mj_resetData(env.model, env.data)  # what a new MjData is, as the constructor's setup
     height = env.gripper_extra_height
     env.gripper_extra_height = height + task.start.gripper_raise
     try:
-        env._env_setup(initial_qpos={name: np.atleast_1d(np.asarray(value, dtype=np.float64))
-                                     for name, value in task.start.setup_qpos.items()})
+        env._env_setup(
+            initial_qpos={
+                name: np.atleast_1d(np.asarray(value, dtype=np.float64))
+                for name, value in task.start.setup_qpos.items()
+            }
+        )
     finally:
         env.gripper_extra_height = height  # the env's own constant; only the setup reads it
     env.initial_time = env.data.time
@@ -243,24 +260,34 @@ def _fixed_joints(env, task: Task) -> list[tuple[slice, slice, np.ndarray]]:
     return _joint_values(env, task, task.start.joints, "start.joints")
 
 
-def _joint_values(env, task: Task, joints: dict, field: str) -> list[tuple[slice, slice, np.ndarray]]:
+def _joint_values(
+    env, task: Task, joints: dict, field: str
+) -> list[tuple[slice, slice, np.ndarray]]:
     """joint name -> qpos as (qpos slice, qvel slice, values) of the env's model; a joint name
     not in the model, or values of the wrong size for the joint, is a ValueError of one line."""
     model = env.model
-    sizes = {mujoco.mjtJoint.mjJNT_FREE: (7, 6), mujoco.mjtJoint.mjJNT_BALL: (4, 3),
-             mujoco.mjtJoint.mjJNT_SLIDE: (1, 1), mujoco.mjtJoint.mjJNT_HINGE: (1, 1)}
+    sizes = {
+        mujoco.mjtJoint.mjJNT_FREE: (7, 6),
+        mujoco.mjtJoint.mjJNT_BALL: (4, 3),
+        mujoco.mjtJoint.mjJNT_SLIDE: (1, 1),
+        mujoco.mjtJoint.mjJNT_HINGE: (1, 1),
+    }
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
     fixed = []
     for name, values in joints.items():
         values = np.atleast_1d(np.asarray(values, dtype=np.float64))
         if name not in names:
-            raise ValueError(f"task {task.name}: {field} '{name}' is not a joint of "
-                             f"{task.env.id}; its joints: {', '.join(n for n in names if n)}")
+            raise ValueError(
+                f"task {task.name}: {field} '{name}' is not a joint of "
+                f"{task.env.id}; its joints: {', '.join(n for n in names if n)}"
+            )
         joint = names.index(name)
         n_qpos, n_dof = sizes[mujoco.mjtJoint(model.jnt_type[joint])]
         if len(values) != n_qpos:
-            raise ValueError(f"task {task.name}: {field} '{name}' takes {n_qpos} values "
-                             f"(its qpos), not {len(values)}")
+            raise ValueError(
+                f"task {task.name}: {field} '{name}' takes {n_qpos} values "
+                f"(its qpos), not {len(values)}"
+            )
         qpos, dof = int(model.jnt_qposadr[joint]), int(model.jnt_dofadr[joint])
         fixed.append((slice(qpos, qpos + n_qpos), slice(dof, dof + n_dof), values))
     return fixed
@@ -277,8 +304,10 @@ def original_target(task: Task, initial: Step) -> np.ndarray | None:
     # about a world axis, q(axis, angle) * q, or about the body's own axis, q * q(axis, angle)
     turned = initial.achieved_goal if spec.relative_to is None else initial.reference
     if turned is None:
-        raise ValueError(f"task {task.name}: target.relative_to needs the joint's quaternion "
-                         "after a reset (TaskEnv.reset)")
+        raise ValueError(
+            f"task {task.name}: target.relative_to needs the joint's quaternion "
+            "after a reset (TaskEnv.reset)"
+        )
     assert spec.axis is not None and spec.angle is not None  # the task's one other way
     turn = about_axis(spec.axis, spec.angle)
     target = multiply(turn, turned) if spec.frame == "world" else multiply(turned, turn)
@@ -303,7 +332,12 @@ class _HandStepper:
         return isinstance(env, MujocoManipulateEnv) and not env.relative_control
 
     def __init__(self, env):
-        self._mujoco, self.model, self.data, self.n_substeps = mujoco, env.model, env.data, env.n_substeps
+        self._mujoco, self.model, self.data, self.n_substeps = (
+            mujoco,
+            env.model,
+            env.data,
+            env.n_substeps,
+        )
         model = env.model
         ctrlrange = model.actuator_ctrlrange
         self.low, self.high = ctrlrange[:, 0].copy(), ctrlrange[:, 1].copy()
@@ -369,8 +403,9 @@ def probe(task: Task) -> float | None:
     except gym.error.Error as err:  # unknown id, unregistered namespace, deprecated version
         raise TaskError(f"task {task.name}: env.id '{task.env.id}': {err}") from None
     except TypeError as err:  # the constructor refuses a keyword
-        raise TaskError(f"task {task.name}: env.kwargs {task.env.kwargs} are refused by "
-                        f"{task.env.id}: {err}") from None
+        raise TaskError(
+            f"task {task.name}: env.kwargs {task.env.kwargs} are refused by {task.env.id}: {err}"
+        ) from None
     except ValueError as err:
         raise TaskError(str(err)) from None
     _DIMENSIONS[task.model_dump_json()] = (env.observation_dim, env.goal_dim, env.action_dim)
@@ -379,7 +414,8 @@ def probe(task: Task) -> float | None:
         target = original_target(task, first)
         return None if target is None else float(task.distance(first.achieved_goal, target))
     except (TypeError, ValueError) as err:  # e.g. reset options the env refuses
-        raise TaskError(f"task {task.name}: the env's reset fails: {type(err).__name__}: "
-                        f"{err}") from None
+        raise TaskError(
+            f"task {task.name}: the env's reset fails: {type(err).__name__}: {err}"
+        ) from None
     finally:
         env.close()

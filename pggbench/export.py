@@ -50,9 +50,9 @@ from pggbench.rundir import (
 TARGETS = ("mlflow", "tensorboard")
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"  # MLflow's own default: what `mlflow ui` opens
 DEFAULT_EXPERIMENT = "pggbench"
-RUN_TAG = "pggbench_run_id"    # on the parent and on every cell's MLflow run
-CELL_TAG = "pggbench_cell"     # on a cell's MLflow run: its folder in the run, task/method/seed_k
-KIND_TAG = "pggbench_kind"     # "run" (the parent) or "cell"
+RUN_TAG = "pggbench_run_id"  # on the parent and on every cell's MLflow run
+CELL_TAG = "pggbench_cell"  # on a cell's MLflow run: its folder in the run, task/method/seed_k
+KIND_TAG = "pggbench_kind"  # "run" (the parent) or "cell"
 TB_MARKER = ".pggbench-export.json"  # in DIR/<run-id>/: written by this module, so replaceable
 # the columns that say where a row is, not how the cell did: not hparams metrics in TensorBoard
 INDEX_COLUMNS = ("epoch", "env_steps", "updates", "wall_time_s")
@@ -65,6 +65,7 @@ class ExportError(ValueError):
 
 # -- reading the run ------------------------------------------------------------------------------
 
+
 @dataclass
 class CellData:
     folder: str
@@ -73,8 +74,8 @@ class CellData:
     method: str
     label: str
     seed: int
-    status: str          # as `ls` shows it: running/pending in a run nobody trains: interrupted
-    config: dict         # the resolved training config (config.json, else run.json's)
+    status: str  # as `ls` shows it: running/pending in a run nobody trains: interrupted
+    config: dict  # the resolved training config (config.json, else run.json's)
     metrics: pd.DataFrame  # every metrics.csv column as numbers, one row per epoch
     started_ms: int
     finished_ms: int | None
@@ -87,8 +88,10 @@ class CellData:
         """When each epoch ended: the cell's start plus wall_time_s (the start alone without)."""
         if "wall_time_s" not in self.metrics:
             return [self.started_ms] * len(self.metrics)
-        return [self.started_ms + (0 if math.isnan(s) else round(s * 1000))
-                for s in self.metrics["wall_time_s"]]
+        return [
+            self.started_ms + (0 if math.isnan(s) else round(s * 1000))
+            for s in self.metrics["wall_time_s"]
+        ]
 
 
 @dataclass
@@ -126,8 +129,9 @@ def read_metrics(path: Path) -> pd.DataFrame:
     for column in ("epoch", "env_steps"):
         if column not in frame.columns:
             raise CorruptFile(path, f"no column '{column}'")
-    frame = pd.DataFrame({c: numeric_column(frame, str(c), path, c in ("epoch", "env_steps"))
-                          for c in frame.columns})
+    frame = pd.DataFrame(
+        {c: numeric_column(frame, str(c), path, c in ("epoch", "env_steps")) for c in frame.columns}
+    )
     for column in ("epoch", "env_steps"):
         frame[column] = frame[column].astype(int)
     if len(frame) > 1 and not (frame["epoch"].diff().iloc[1:] > 0).all():
@@ -145,13 +149,15 @@ def read_export_run(run_dir: Path, active: bool | None = None) -> RunData:
     run_id = run_dir.resolve().name  # the folder's name, as report, check and view use
     created_ms = _ms(record.get("created")) or 0
     active = run_is_active(run_dir) if active is None else active
-    cells = [read_export_cell(run_dir, record, cell, created_ms, active)
-             for cell in record["cells"]]
+    cells = [
+        read_export_cell(run_dir, record, cell, created_ms, active) for cell in record["cells"]
+    ]
     return RunData(run_id, run_dir, record, created_ms, cells)
 
 
-def read_export_cell(run_dir: Path, record: dict, cell: dict, created_ms: int,
-                     active: bool) -> CellData:
+def read_export_cell(
+    run_dir: Path, record: dict, cell: dict, created_ms: int, active: bool
+) -> CellData:
     """One cell of run.json (`cell`, its entry there) with its config.json and metrics.csv."""
     config = got if isinstance(got := record.get("config"), dict) else {}
     labels = got if isinstance(got := config.get("method_labels"), dict) else {}
@@ -164,20 +170,29 @@ def read_export_cell(run_dir: Path, record: dict, cell: dict, created_ms: int,
         raise ExportError(str(err)) from None
     status = str(cell["status"])
     if status == "done" and not (folder / "metrics.csv").is_file():
-        raise ExportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "
-                          "is done")
+        raise ExportError(
+            f"{folder / 'metrics.csv'} is missing, but run.json says the cell is done"
+        )
     if status in ("running", "pending") and not active:
         status = "interrupted"
     settings = (cell_config or {}).get("config")
     if not isinstance(settings, dict):
-        settings = tasks.get(cell["task"]) if isinstance(tasks.get(cell["task"]), dict) \
-            else {}
+        settings = tasks.get(cell["task"]) if isinstance(tasks.get(cell["task"]), dict) else {}
     method = str(cell["method"])
     label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
     return CellData(
-        folder=str(cell["folder"]), path=folder, task=str(cell["task"]), method=method,
-        label=label, seed=int(cell["seed"]), status=status, config=settings, metrics=metrics,
-        started_ms=_ms(cell.get("started")) or created_ms, finished_ms=_ms(cell.get("finished")))
+        folder=str(cell["folder"]),
+        path=folder,
+        task=str(cell["task"]),
+        method=method,
+        label=label,
+        seed=int(cell["seed"]),
+        status=status,
+        config=settings,
+        metrics=metrics,
+        started_ms=_ms(cell.get("started")) or created_ms,
+        finished_ms=_ms(cell.get("finished")),
+    )
 
 
 def _flat(config: dict) -> dict[str, str]:
@@ -187,16 +202,17 @@ def _flat(config: dict) -> dict[str, str]:
 
 # -- the command ----------------------------------------------------------------------------------
 
+
 @dataclass
 class Exported:
     """What an export did, for the command to print."""
 
     target: str
-    where: str                 # the tracking URI or the folder
+    where: str  # the tracking URI or the folder
     run_id: str
     cells: int
     epochs_new: int
-    epochs_before: int         # already in the tracker (MLflow); 0 for TensorBoard's rewrite
+    epochs_before: int  # already in the tracker (MLflow); 0 for TensorBoard's rewrite
     open_command: str
     experiment: str | None = None
     parent_run: str | None = None
@@ -204,29 +220,42 @@ class Exported:
 
     def lines(self) -> list[str]:
         if self.target == "mlflow":
-            head = (f"exported run {self.run_id} to MLflow experiment '{self.experiment}' at "
-                    f"{self.where} (parent run {self.parent_run}): {self.cells} cell(s), "
-                    f"{self.epochs_new} epoch(s) new, {self.epochs_before} already there")
+            head = (
+                f"exported run {self.run_id} to MLflow experiment '{self.experiment}' at "
+                f"{self.where} (parent run {self.parent_run}): {self.cells} cell(s), "
+                f"{self.epochs_new} epoch(s) new, {self.epochs_before} already there"
+            )
         else:
-            head = (f"exported run {self.run_id} to TensorBoard event files in {self.where}: "
-                    f"{self.cells} cell(s), {self.epochs_new} epoch(s)")
+            head = (
+                f"exported run {self.run_id} to TensorBoard event files in {self.where}: "
+                f"{self.cells} cell(s), {self.epochs_new} epoch(s)"
+            )
         return [head, *self.notes, f"open it with: {self.open_command}"]
 
 
-def export(run_name: str, runs_dir: Path, to: str | None, dest: Path | None = None,
-           tracking_uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT,
-           reports_dir: Path = Path("reports")) -> Exported:
+def export(
+    run_name: str,
+    runs_dir: Path,
+    to: str | None,
+    dest: Path | None = None,
+    tracking_uri: str | None = None,
+    experiment: str = DEFAULT_EXPERIMENT,
+    reports_dir: Path = Path("reports"),
+) -> Exported:
     """`pggbench export RUN --to mlflow|tensorboard [DIR]`; ExportError (one line) on bad input."""
     if to is None:
         raise ExportError(f"--to is required: one of {', '.join(TARGETS)}")
     if to not in TARGETS:
         raise ExportError(f"unknown --to '{to}'; valid choices: {', '.join(TARGETS)}")
     if to == "mlflow" and dest is not None:
-        raise ExportError(f"DIR ({dest}) is for --to tensorboard; MLflow's destination is "
-                          "--tracking-uri")
+        raise ExportError(
+            f"DIR ({dest}) is for --to tensorboard; MLflow's destination is --tracking-uri"
+        )
     if to == "tensorboard" and dest is None:
-        raise ExportError("--to tensorboard needs DIR, the folder for the event files: "
-                          f"pggbench export {run_name} --to tensorboard DIR")
+        raise ExportError(
+            "--to tensorboard needs DIR, the folder for the event files: "
+            f"pggbench export {run_name} --to tensorboard DIR"
+        )
     if to == "tensorboard" and tracking_uri is not None:
         raise ExportError("--tracking-uri is for --to mlflow")
     try:
@@ -242,14 +271,21 @@ def export(run_name: str, runs_dir: Path, to: str | None, dest: Path | None = No
 
 def _missing_extra(extra: str, err: ImportError, flag: str = "--to") -> ExportError:
     module = getattr(err, "name", None) or extra
-    return ExportError(f"{flag} {extra} needs the {extra} extra ({module} cannot be imported): "
-                       f"pip install 'pggbench[{extra}]'")
+    return ExportError(
+        f"{flag} {extra} needs the {extra} extra ({module} cannot be imported): "
+        f"pip install 'pggbench[{extra}]'"
+    )
 
 
 # -- MLflow ---------------------------------------------------------------------------------------
 
-MLFLOW_STATUS = {"done": "FINISHED", "failed": "FAILED", "interrupted": "KILLED",
-                 "running": "RUNNING", "pending": "SCHEDULED"}
+MLFLOW_STATUS = {
+    "done": "FINISHED",
+    "failed": "FAILED",
+    "interrupted": "KILLED",
+    "running": "RUNNING",
+    "pending": "SCHEDULED",
+}
 
 
 @contextmanager
@@ -280,8 +316,10 @@ def _quote(value: str) -> str:
         return f"'{value}'"
     if '"' not in value:
         return f'"{value}"'
-    raise ExportError(f"run id {value!r} holds both kinds of quote, which an MLflow search "
-                      "cannot match; rename the run folder")
+    raise ExportError(
+        f"run id {value!r} holds both kinds of quote, which an MLflow search "
+        "cannot match; rename the run folder"
+    )
 
 
 def resolved_tracking_uri(tracking_uri: str | None) -> str:
@@ -289,8 +327,12 @@ def resolved_tracking_uri(tracking_uri: str | None) -> str:
     return tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
 
 
-def export_mlflow(data: RunData, tracking_uri: str | None = None,
-                  experiment: str = DEFAULT_EXPERIMENT, report_dir: Path | None = None) -> Exported:
+def export_mlflow(
+    data: RunData,
+    tracking_uri: str | None = None,
+    experiment: str = DEFAULT_EXPERIMENT,
+    report_dir: Path | None = None,
+) -> Exported:
     try:
         import mlflow  # noqa: F401
         from mlflow.entities import Metric, Param, RunTag
@@ -334,16 +376,18 @@ def _sqlite_file(uri: str) -> Path | None:
     """The database file of a sqlite:/// URI (None for another store, or one in memory)."""
     if not uri.startswith("sqlite:///") or uri.endswith(":memory:"):
         return None
-    return Path(uri[len("sqlite:///"):])
+    return Path(uri[len("sqlite:///") :])
 
 
 def _refuse_inside_run(uri: str, data: RunData) -> None:
     """The run folder is only read (runs/README.md): no database inside it."""
     db = _sqlite_file(uri)
     if db is not None and db.resolve().is_relative_to(data.path.resolve()):
-        raise ExportError(f"the MLflow database {db} would be inside the run folder "
-                          f"{data.path}, which export only reads; give a --tracking-uri "
-                          "outside it (or run export from another folder)")
+        raise ExportError(
+            f"the MLflow database {db} would be inside the run folder "
+            f"{data.path}, which export only reads; give a --tracking-uri "
+            "outside it (or run export from another folder)"
+        )
 
 
 def _artifact_location(uri: str, name: str) -> str | None:
@@ -363,9 +407,11 @@ def _experiment_id(client, name: str, uri: str) -> str:
     if found is None:
         return client.create_experiment(name, artifact_location=_artifact_location(uri, name))
     if found.lifecycle_stage != "active":
-        raise ExportError(f"MLflow experiment '{name}' is deleted; restore it (mlflow "
-                          f"experiments restore --experiment-id {found.experiment_id}) or give "
-                          "another --experiment")
+        raise ExportError(
+            f"MLflow experiment '{name}' is deleted; restore it (mlflow "
+            f"experiments restore --experiment-id {found.experiment_id}) or give "
+            "another --experiment"
+        )
     return found.experiment_id
 
 
@@ -373,9 +419,13 @@ def _tracked_runs(client, experiment_id: str, run_id: str) -> list:
     """Every active MLflow run of this experiment tagged with this pggbench run id."""
     found, token = [], None
     while True:
-        page = client.search_runs([experiment_id], f"tags.{RUN_TAG} = {_quote(run_id)}",
-                                  max_results=1000, order_by=["attributes.start_time ASC"],
-                                  page_token=token)
+        page = client.search_runs(
+            [experiment_id],
+            f"tags.{RUN_TAG} = {_quote(run_id)}",
+            max_results=1000,
+            order_by=["attributes.start_time ASC"],
+            page_token=token,
+        )
         found += list(page)
         token = page.token
         if not token:
@@ -387,9 +437,14 @@ def _run_tags(data: RunData) -> dict[str, str]:
     config = got if isinstance(got := record.get("config"), dict) else {}
     git = got if isinstance(got := record.get("git"), dict) else {}
     versions = got if isinstance(got := record.get("versions"), dict) else {}
-    tags = {RUN_TAG: data.id, "pggbench_run_dir": str(data.path.resolve()),
-            "created": str(record.get("created")), "git_commit": str(git.get("commit")),
-            "git_dirty": str(git.get("dirty")), "status": data.status}
+    tags = {
+        RUN_TAG: data.id,
+        "pggbench_run_dir": str(data.path.resolve()),
+        "created": str(record.get("created")),
+        "git_commit": str(git.get("commit")),
+        "git_dirty": str(git.get("dirty")),
+        "status": data.status,
+    }
     if git.get("commit"):
         tags["mlflow.source.git.commit"] = str(git["commit"])
     for key in ("preset", "methods", "seeds"):
@@ -406,18 +461,30 @@ def _run_tags(data: RunData) -> dict[str, str]:
 
 def _cell_tags(data: RunData, cell: CellData, parent_id: str) -> dict[str, str]:
     run_tags = _run_tags(data)
-    tags = {k: v for k, v in run_tags.items()
-            if k.startswith(("version.", "git_", "mlflow.source"))}
-    tags.update({RUN_TAG: data.id, CELL_TAG: cell.folder, KIND_TAG: "cell",
-                 "mlflow.parentRunId": parent_id, "task": cell.task, "method": cell.method,
-                 "method_label": cell.label, "seed": str(cell.seed), "status": cell.status})
+    tags = {
+        k: v for k, v in run_tags.items() if k.startswith(("version.", "git_", "mlflow.source"))
+    }
+    tags.update(
+        {
+            RUN_TAG: data.id,
+            CELL_TAG: cell.folder,
+            KIND_TAG: "cell",
+            "mlflow.parentRunId": parent_id,
+            "task": cell.task,
+            "method": cell.method,
+            "method_label": cell.label,
+            "seed": str(cell.seed),
+            "status": cell.status,
+        }
+    )
     return tags
 
 
 def _set_status(client, run, status: str, end_ms: int | None) -> None:
     wanted = MLFLOW_STATUS.get(status, "RUNNING")
-    if run.info.status == wanted and (wanted not in ("FINISHED", "FAILED", "KILLED")
-                                      or run.info.end_time is not None):
+    if run.info.status == wanted and (
+        wanted not in ("FINISHED", "FAILED", "KILLED") or run.info.end_time is not None
+    ):
         return
     if wanted in ("FINISHED", "FAILED", "KILLED"):
         client.set_terminated(run.info.run_id, wanted, end_time=end_ms)
@@ -427,25 +494,37 @@ def _set_status(client, run, status: str, end_ms: int | None) -> None:
 
 def _chunks(items: list, size: int) -> Iterator[list]:
     for start in range(0, len(items), size):
-        yield items[start:start + size]
+        yield items[start : start + size]
 
 
-def _export_mlflow(client, data: RunData, uri: str, experiment: str, report_dir: Path | None,
-                   Metric, Param, RunTag) -> Exported:
+def _export_mlflow(
+    client, data: RunData, uri: str, experiment: str, report_dir: Path | None, Metric, Param, RunTag
+) -> Exported:
     experiment_id = _experiment_id(client, experiment, uri)
     notes: list[str] = []
     parent_id, children = _parent_run(client, data, experiment_id, notes, RunTag)
     new = before = 0
     for cell in data.cells:
-        child_id = _cell_run(client, data, cell, experiment_id, parent_id, children, notes,
-                             Param, RunTag)
+        child_id = _cell_run(
+            client, data, cell, experiment_id, parent_id, children, notes, Param, RunTag
+        )
         added, logged = _cell_metrics(client, child_id, cell, Metric)
         new += added
         before += logged
         _cell_end(client, child_id, cell)
     _parent_end(client, data, parent_id, report_dir, notes)
-    return Exported("mlflow", uri, data.id, len(data.cells), new, before,
-                    _open_command(uri, experiment_id, parent_id), experiment, parent_id, notes)
+    return Exported(
+        "mlflow",
+        uri,
+        data.id,
+        len(data.cells),
+        new,
+        before,
+        _open_command(uri, experiment_id, parent_id),
+        experiment,
+        parent_id,
+        notes,
+    )
 
 
 def _open_command(uri: str, experiment_id: str, parent_id: str) -> str:
@@ -454,8 +533,9 @@ def _open_command(uri: str, experiment_id: str, parent_id: str) -> str:
     return f"mlflow ui --backend-store-uri {uri}"
 
 
-def _parent_run(client, data: RunData, experiment_id: str, notes: list[str], RunTag
-                ) -> tuple[str, dict]:
+def _parent_run(
+    client, data: RunData, experiment_id: str, notes: list[str], RunTag
+) -> tuple[str, dict]:
     """The pggbench run's parent MLflow run (found by its tag, else made), its tags written;
     returns its id and the nested runs it already has, by cell folder."""
     tracked = _tracked_runs(client, experiment_id, data.id)
@@ -463,32 +543,58 @@ def _parent_run(client, data: RunData, experiment_id: str, notes: list[str], Run
     if parents:
         parent = parents[0]
         if len(parents) > 1:
-            notes.append(f"note: {len(parents)} MLflow parent runs carry {RUN_TAG}={data.id}; "
-                         f"exported into the first, {parent.info.run_id}")
+            notes.append(
+                f"note: {len(parents)} MLflow parent runs carry {RUN_TAG}={data.id}; "
+                f"exported into the first, {parent.info.run_id}"
+            )
     else:
-        parent = client.create_run(experiment_id, start_time=data.created_ms, run_name=data.id,
-                                   tags={KIND_TAG: "run", RUN_TAG: data.id})
+        parent = client.create_run(
+            experiment_id,
+            start_time=data.created_ms,
+            run_name=data.id,
+            tags={KIND_TAG: "run", RUN_TAG: data.id},
+        )
     parent_id = parent.info.run_id
     for chunk in _chunks([RunTag(k, v) for k, v in _run_tags(data).items()], 100):
         client.log_batch(parent_id, tags=chunk)
     children: dict = {}
     for run in tracked:  # oldest first: a cell exported twice at once keeps the first
-        if run.data.tags.get(KIND_TAG) == "cell" and \
-                run.data.tags.get("mlflow.parentRunId") == parent_id:
+        if (
+            run.data.tags.get(KIND_TAG) == "cell"
+            and run.data.tags.get("mlflow.parentRunId") == parent_id
+        ):
             children.setdefault(run.data.tags.get(CELL_TAG), run)
     return parent_id, children
 
 
-def _cell_run(client, data: RunData, cell: CellData, experiment_id: str, parent_id: str,
-              children: dict, notes: list[str], Param, RunTag, params: bool = True) -> str:
+def _cell_run(
+    client,
+    data: RunData,
+    cell: CellData,
+    experiment_id: str,
+    parent_id: str,
+    children: dict,
+    notes: list[str],
+    Param,
+    RunTag,
+    params: bool = True,
+) -> str:
     """The cell's nested MLflow run (made when children lacks it, and added to children), its
     tags and, when `params`, its params written (the new ones: MLflow keeps a param's first
     value, and a note names any that changed); returns its MLflow run id."""
     child = children.get(cell.folder)
     if child is None:
-        child = client.create_run(experiment_id, start_time=cell.started_ms, run_name=cell.name,
-                                  tags={RUN_TAG: data.id, CELL_TAG: cell.folder,
-                                        KIND_TAG: "cell", "mlflow.parentRunId": parent_id})
+        child = client.create_run(
+            experiment_id,
+            start_time=cell.started_ms,
+            run_name=cell.name,
+            tags={
+                RUN_TAG: data.id,
+                CELL_TAG: cell.folder,
+                KIND_TAG: "cell",
+                "mlflow.parentRunId": parent_id,
+            },
+        )
         children[cell.folder] = child
     child_id = child.info.run_id
     tags = [RunTag(k, v) for k, v in _cell_tags(data, cell, parent_id).items()]
@@ -500,8 +606,10 @@ def _cell_run(client, data: RunData, cell: CellData, experiment_id: str, parent_
     have = child.data.params
     changed = sorted(k for k in wanted if k in have and have[k] != wanted[k])
     if changed:  # MLflow params are write-once; `--resume --epochs N` raises epochs
-        notes.append(f"note: {cell.folder}: MLflow keeps the first value of param(s) "
-                     + ", ".join(f"{k} ({have[k]}, now {wanted[k]})" for k in changed))
+        notes.append(
+            f"note: {cell.folder}: MLflow keeps the first value of param(s) "
+            + ", ".join(f"{k} ({have[k]}, now {wanted[k]})" for k in changed)
+        )
     fresh = [Param(k, v) for k, v in wanted.items() if k not in have]
     for chunk in _chunks(fresh, 100):
         client.log_batch(child_id, params=chunk)
@@ -517,20 +625,21 @@ def _cell_end(client, child_id: str, cell: CellData) -> None:
     _set_status(client, client.get_run(child_id), cell.status, cell.finished_ms)
 
 
-def _parent_end(client, data: RunData, parent_id: str, report_dir: Path | None,
-                notes: list[str]) -> None:
+def _parent_end(
+    client, data: RunData, parent_id: str, report_dir: Path | None, notes: list[str]
+) -> None:
     """The parent's artifacts (run.json, the report folder when there is one) and status."""
     client.log_artifact(parent_id, str(data.path / "run.json"))
     if report_dir is not None and report_dir.is_dir():
         client.log_artifacts(parent_id, str(report_dir), "report")
         notes.append(f"report folder {report_dir} logged as the parent run's artifact 'report'")
     finished = [c.finished_ms for c in data.cells if c.finished_ms]
-    _set_status(client, client.get_run(parent_id), data.status,
-                max(finished) if finished else None)
+    _set_status(client, client.get_run(parent_id), data.status, max(finished) if finished else None)
 
 
-def _cell_metrics(client, child_id: str, cell: CellData, Metric,
-                  logged: dict[str, set[int]] | None = None) -> tuple[int, int]:
+def _cell_metrics(
+    client, child_id: str, cell: CellData, Metric, logged: dict[str, set[int]] | None = None
+) -> tuple[int, int]:
     """Log the epochs of metrics.csv this MLflow run lacks, per metric by step (env_steps);
     returns (epochs with something new, epochs that were all there already). logged: the
     steps MLflow holds per metric, read from MLflow for a metric it lacks and kept up to date
@@ -559,7 +668,7 @@ def _cell_metrics(client, child_id: str, cell: CellData, Metric,
 # -- live tracking: `pggbench run --track mlflow` -------------------------------------------------
 
 TRACKERS = ("mlflow",)
-CLOSE_WAIT_S = 60.0        # at the run's end, how long the driver waits for MLflow to catch up
+CLOSE_WAIT_S = 60.0  # at the run's end, how long the driver waits for MLflow to catch up
 INTERRUPTED_WAIT_S = 10.0  # the same after Ctrl-C or a driver error
 
 
@@ -591,8 +700,14 @@ class LiveTracker:
     and ends the tracking; the run goes on.
     """
 
-    def __init__(self, run_dir: Path, tracking_uri: str | None, experiment: str,
-                 warn: Callable[[str], None], report_dir: Path | None = None):
+    def __init__(
+        self,
+        run_dir: Path,
+        tracking_uri: str | None,
+        experiment: str,
+        warn: Callable[[str], None],
+        report_dir: Path | None = None,
+    ):
         self.run_dir = Path(run_dir)
         self.uri = resolved_tracking_uri(tracking_uri)
         self.experiment = experiment
@@ -624,8 +739,9 @@ class LiveTracker:
         wait_s = CLOSE_WAIT_S if exc_type is None else INTERRUPTED_WAIT_S
         self._thread.join(wait_s)
         if self._thread.is_alive():
-            self._fail_once(f"MLflow at {self.uri} had not caught up {wait_s:.0f} s after the "
-                            "run ended")
+            self._fail_once(
+                f"MLflow at {self.uri} had not caught up {wait_s:.0f} s after the run ended"
+            )
 
     def _fail_once(self, reason: str) -> None:
         self.failed = True
@@ -648,8 +764,7 @@ class LiveTracker:
                 except MlflowException as err:
                     self._fail_once(f"MLflow at {self.uri}: {_one_line(err.message)}")
                 except Exception as err:  # noqa: BLE001 - a tracker never stops the run
-                    self._fail_once(f"MLflow at {self.uri}: {type(err).__name__}: "
-                                    f"{_one_line(err)}")
+                    self._fail_once(f"MLflow at {self.uri}: {type(err).__name__}: {_one_line(err)}")
 
     def _handle(self, kind: str, cell: dict | None) -> None:
         from mlflow.tracking import MlflowClient
@@ -662,32 +777,53 @@ class LiveTracker:
             self.client = MlflowClient(tracking_uri=self.uri)
             self.experiment_id = _experiment_id(self.client, self.experiment, self.uri)
             self.parent_id, self.children = _parent_run(
-                self.client, self.data, self.experiment_id, self._notes, RunTag)
+                self.client, self.data, self.experiment_id, self._notes, RunTag
+            )
             _set_status(self.client, self.client.get_run(self.parent_id), "running", None)
             for known in self.data.cells:  # finished ones, and those tracked before (--resume)
                 if known.status == "done" or known.folder in self.children:
                     self._sync(known, end=known.status == "done")
         elif kind == "close":
             data = read_export_run(self.run_dir, active=False)  # nobody trains it any more
-            done = _export_mlflow(self.client, data, self.uri, self.experiment, self.report_dir,
-                                  Metric, Param, RunTag)
-            head = (f"tracked run {data.id} live in MLflow experiment '{self.experiment}' at "
-                    f"{self.uri} (parent run {done.parent_run}): {done.cells} cell(s), "
-                    f"{self._epochs + done.epochs_new} epoch(s) logged")
-            self.lines = [head, *dict.fromkeys(self._notes + done.notes),
-                          f"open it with: {done.open_command}"]
+            done = _export_mlflow(
+                self.client, data, self.uri, self.experiment, self.report_dir, Metric, Param, RunTag
+            )
+            head = (
+                f"tracked run {data.id} live in MLflow experiment '{self.experiment}' at "
+                f"{self.uri} (parent run {done.parent_run}): {done.cells} cell(s), "
+                f"{self._epochs + done.epochs_new} epoch(s) logged"
+            )
+            self.lines = [
+                head,
+                *dict.fromkeys(self._notes + done.notes),
+                f"open it with: {done.open_command}",
+            ]
         else:  # start, epoch, end: the cell as the driver's record has it now
-            self._sync(read_export_cell(self.run_dir, self.data.record, cell,
-                                        self.data.created_ms, active=True), end=kind == "end")
+            self._sync(
+                read_export_cell(
+                    self.run_dir, self.data.record, cell, self.data.created_ms, active=True
+                ),
+                end=kind == "end",
+            )
 
     def _sync(self, cell: CellData, end: bool) -> None:
         Metric, Param, RunTag = self._types
         # config.json appears a moment after the cell has started: params wait for it
-        child_id = _cell_run(self.client, self.data, cell, self.experiment_id, self.parent_id,
-                             self.children, self._notes, Param, RunTag,
-                             params=(cell.path / "config.json").is_file())
-        added, _ = _cell_metrics(self.client, child_id, cell, Metric,
-                                 self._logged.setdefault(cell.folder, {}))
+        child_id = _cell_run(
+            self.client,
+            self.data,
+            cell,
+            self.experiment_id,
+            self.parent_id,
+            self.children,
+            self._notes,
+            Param,
+            RunTag,
+            params=(cell.path / "config.json").is_file(),
+        )
+        added, _ = _cell_metrics(
+            self.client, child_id, cell, Metric, self._logged.setdefault(cell.folder, {})
+        )
         self._epochs += added
         if end:
             _cell_end(self.client, child_id, cell)
@@ -698,10 +834,15 @@ class LiveTracker:
 
 # -- TensorBoard ----------------------------------------------------------------------------------
 
+
 def _hparams(cell: CellData) -> dict:
     """TensorBoard hparams take numbers, strings and booleans; anything else as its str()."""
-    values = {"task": cell.task, "method": cell.method, "method_label": cell.label,
-              "seed": cell.seed}
+    values = {
+        "task": cell.task,
+        "method": cell.method,
+        "method_label": cell.label,
+        "seed": cell.seed,
+    }
     for key, value in cell.config.items():
         values[str(key)] = value if isinstance(value, (bool, int, float, str)) else str(value)
     return values
@@ -715,14 +856,18 @@ def export_tensorboard(data: RunData, dest: Path) -> Exported:
         raise _missing_extra("tensorboard", err) from None
     dest = Path(dest)
     if dest.resolve().is_relative_to(data.path.resolve()):
-        raise ExportError(f"{dest} is inside the run folder {data.path}, which export only "
-                          "reads; give a DIR outside it")
+        raise ExportError(
+            f"{dest} is inside the run folder {data.path}, which export only "
+            "reads; give a DIR outside it"
+        )
     if dest.exists() and not dest.is_dir():
         raise ExportError(f"{dest} is not a directory")
     final = dest / data.id
     if final.exists() and not (final / TB_MARKER).is_file():
-        raise ExportError(f"{final} exists and was not written by pggbench export (no "
-                          f"{TB_MARKER}); move it away or give another DIR")
+        raise ExportError(
+            f"{final} exists and was not written by pggbench export (no "
+            f"{TB_MARKER}); move it away or give another DIR"
+        )
     try:
         dest.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(dir=dest, prefix=f".{data.id}.export-"))
@@ -732,16 +877,31 @@ def export_tensorboard(data: RunData, dest: Path) -> Exported:
     try:
         for cell in data.cells:
             epochs += _write_cell_events(SummaryWriter, hparams, cell, scratch / cell.folder)
-        (scratch / TB_MARKER).write_text(json.dumps(
-            {"run_id": data.id, "run_dir": str(data.path.resolve()),
-             "cells": [c.folder for c in data.cells]}, indent=2) + "\n")
+        (scratch / TB_MARKER).write_text(
+            json.dumps(
+                {
+                    "run_id": data.id,
+                    "run_dir": str(data.path.resolve()),
+                    "cells": [c.folder for c in data.cells],
+                },
+                indent=2,
+            )
+            + "\n"
+        )
         _swap_in(scratch, final)
     except OSError as err:
         raise ExportError(f"cannot write the event files in {dest}: {err}") from None
     finally:
         shutil.rmtree(scratch, ignore_errors=True)  # gone already when swapped in
-    return Exported("tensorboard", str(final), data.id, len(data.cells), epochs, 0,
-                    f"tensorboard --logdir {dest}")
+    return Exported(
+        "tensorboard",
+        str(final),
+        data.id,
+        len(data.cells),
+        epochs,
+        0,
+        f"tensorboard --logdir {dest}",
+    )
 
 
 def _write_cell_events(SummaryWriter, hparams, cell: CellData, logdir: Path) -> int:
@@ -754,10 +914,12 @@ def _write_cell_events(SummaryWriter, hparams, cell: CellData, logdir: Path) -> 
             for step, value, stamp in zip(steps, frame[column].tolist(), stamps):
                 if value is None or math.isnan(value):
                     continue
-                writer.add_scalar(str(column), float(value), global_step=int(step),
-                                  walltime=stamp / 1000)
-        metric_tags = {str(c): 0.0 for c in frame.columns
-                       if c not in INDEX_COLUMNS and frame[c].notna().any()}
+                writer.add_scalar(
+                    str(column), float(value), global_step=int(step), walltime=stamp / 1000
+                )
+        metric_tags = {
+            str(c): 0.0 for c in frame.columns if c not in INDEX_COLUMNS and frame[c].notna().any()
+        }
         experiment, start, end = hparams(_hparams(cell), metric_tags)
         file_writer = writer._get_file_writer()
         stamp = cell.started_ms / 1000

@@ -21,19 +21,19 @@ class GoalContext:
     """What a strategy may look at when it chooses the cycle's goals."""
 
     task: Task
-    target: np.ndarray            # the original target goal
-    buffer: ReplayBuffer          # every stored episode: observations, achieved goals, ...
-    agent: DDPG                   # agent.value(observations, goals): V = Q(o, g, pi(o, g))
-    start: Step                   # the envs' fixed initial state (observation, achieved goal)
-    episodes: int                 # how many goals to return
+    target: np.ndarray  # the original target goal
+    buffer: ReplayBuffer  # every stored episode: observations, achieved goals, ...
+    agent: DDPG  # agent.value(observations, goals): V = Q(o, g, pi(o, g))
+    start: Step  # the envs' fixed initial state (observation, achieved goal)
+    episodes: int  # how many goals to return
     config: Config
-    rng: np.random.Generator      # the cell's generator (checkpointed with it)
+    rng: np.random.Generator  # the cell's generator (checkpointed with it)
 
 
 @dataclass(frozen=True)
 class Pursued:
-    goals: np.ndarray             # (episodes, goal_dim): episode i pursues goals[i]
-    distances: np.ndarray         # (episodes,): each goal's task distance to the target
+    goals: np.ndarray  # (episodes, goal_dim): episode i pursues goals[i]
+    distances: np.ndarray  # (episodes,): each goal's task distance to the target
 
 
 class GoalStrategy(Protocol):

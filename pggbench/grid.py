@@ -65,9 +65,16 @@ class GridPlan:
 
     def cells(self) -> list[dict]:
         return [
-            {"task": task.name, "method": method, "seed": seed, "status": CellStatus.PENDING,
-             "folder": cell_folder(task.name, method, seed)}
-            for task in self.tasks for method in self.methods for seed in self.seeds
+            {
+                "task": task.name,
+                "method": method,
+                "seed": seed,
+                "status": CellStatus.PENDING,
+                "folder": cell_folder(task.name, method, seed),
+            }
+            for task in self.tasks
+            for method in self.methods
+            for seed in self.seeds
         ]
 
     def record_config(self) -> dict:
@@ -98,13 +105,15 @@ class Backend:
 
 # -- the driver ---------------------------------------------------------------------------------
 
+
 def new_run(plan: GridPlan, runs_dir: Path, run_id: str | None = None) -> Path:
     """Claim a new run directory and write its run.json with every cell pending. If run.json
     cannot be written (a full disk), the claimed directory is removed again: no half run."""
     run_dir = claim_run_dir(runs_dir, run_id)
     try:
-        write_json(run_dir / "run.json", new_run_record(run_dir.name, plan.record_config(),
-                                                        plan.cells()))
+        write_json(
+            run_dir / "run.json", new_run_record(run_dir.name, plan.record_config(), plan.cells())
+        )
     except BaseException:
         for leftover in run_dir.iterdir():  # only what this call made: temporary files
             leftover.unlink()
@@ -126,17 +135,21 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
     except ValidationError as err:  # a task spec that no longer validates (or was edited)
         first = err.errors()[0]
         where = ".".join(str(part) for part in first["loc"])
-        raise RunError(f"run {run_dir} has a corrupt run.json: config.task_specs: {where}: "
-                       f"{first['msg']}") from None
+        raise RunError(
+            f"run {run_dir} has a corrupt run.json: config.task_specs: {where}: {first['msg']}"
+        ) from None
     except ValueError as err:
-        raise RunError(f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})") \
-            from None
+        raise RunError(
+            f"run {run_dir} has a corrupt run.json ({type(err).__name__}: {err})"
+        ) from None
     record["format"] = RUN_FORMAT  # the cells rewrite their files in this format when resumed
     if seeds is not None:
         have = max(config["seeds"]) + 1
         if seeds < have:
-            raise RunError(f"run {run_dir.name} has {have} seeds; --seeds can add seeds "
-                           f"(give more than {have - 1}), not remove them")
+            raise RunError(
+                f"run {run_dir.name} has {have} seeds; --seeds can add seeds "
+                f"(give more than {have - 1}), not remove them"
+            )
         new_seeds = list(range(have, seeds))
         config["seeds"] = config["seeds"] + new_seeds
         plan = GridPlan(tasks, config["methods"], new_seeds, {}, config["preset"])
@@ -144,8 +157,10 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
     if epochs is not None:
         for name, task_config in config["tasks"].items():
             if epochs < task_config["epochs"]:
-                raise RunError(f"run {run_dir.name} trains {name} for {task_config['epochs']} "
-                               f"epochs; --epochs can extend a run, not shorten it")
+                raise RunError(
+                    f"run {run_dir.name} trains {name} for {task_config['epochs']} "
+                    f"epochs; --epochs can extend a run, not shorten it"
+                )
         for cell in record["cells"]:
             # a cell trains on from its checkpoint; one that kept none (a result committed
             # without them) trains again from the start, to the same numbers: cells are
@@ -159,21 +174,31 @@ def load_for_resume(run_dir: Path, seeds: int | None = None, epochs: int | None 
 
 def job_for(run_dir: Path, record: dict, cell: dict) -> dict:
     config = record["config"]
-    return {"task_spec": config["task_specs"][cell["task"]], "method": cell["method"],
-            "seed": cell["seed"], "config": config["tasks"][cell["task"]],
-            # absolute: a Ray worker's working folder is its node's, not the driver's
-            "cell_dir": str((run_dir / cell["folder"]).absolute()), "driver_pid": os.getpid(),
-            "run_id": run_dir.absolute().name, "folder": cell["folder"],
-            # this run, whatever its folder is called, and this driver's session of it
-            "run_key": f"{record.get('id')}@{record.get('created')}@{run_dir.absolute()}",
-            "session": f"{os.getpid()}@{record['segments'][-1]['started']}"
-            if record.get("segments") else str(os.getpid()),
-            "attempt": f"{os.getpid()}-{time.time_ns()}"}
+    return {
+        "task_spec": config["task_specs"][cell["task"]],
+        "method": cell["method"],
+        "seed": cell["seed"],
+        "config": config["tasks"][cell["task"]],
+        # absolute: a Ray worker's working folder is its node's, not the driver's
+        "cell_dir": str((run_dir / cell["folder"]).absolute()),
+        "driver_pid": os.getpid(),
+        "run_id": run_dir.absolute().name,
+        "folder": cell["folder"],
+        # this run, whatever its folder is called, and this driver's session of it
+        "run_key": f"{record.get('id')}@{record.get('created')}@{run_dir.absolute()}",
+        "session": f"{os.getpid()}@{record['segments'][-1]['started']}"
+        if record.get("segments")
+        else str(os.getpid()),
+        "attempt": f"{os.getpid()}-{time.time_ns()}",
+    }
 
 
-def run_cells(run_dir: Path, backend: Backend,
-              on_event: Callable[[str, dict], None] | None = None,
-              poll_s: float = 0.5) -> dict:
+def run_cells(
+    run_dir: Path,
+    backend: Backend,
+    on_event: Callable[[str, dict], None] | None = None,
+    poll_s: float = 0.5,
+) -> dict:
     """Run every unfinished cell of run_dir; returns the final run record.
 
     on_event(kind, cell) is called with kind "start", "epoch" (cell["latest"] holds the newest
@@ -195,16 +220,24 @@ def run_cells(run_dir: Path, backend: Backend,
             cell.pop(key, None)
     # every training session of the run, with the code it ran (a resumed run may mix commits)
     record.setdefault("segments", []).append(
-        {"started": now(), "git": git_state(), "host": host(), "command": sys.argv[:],
-         "cells": [c["folder"] for c in todo]})
+        {
+            "started": now(),
+            "git": git_state(),
+            "host": host(),
+            "command": sys.argv[:],
+            "cells": [c["folder"] for c in todo],
+        }
+    )
     save()
     submit, cancel = _start_backend(backend)
     running: dict[Future, list[dict]] = {}  # each job's cells: one, or a seed batch's
     attempts: dict[int, str] = {}
     try:
         for group in seed_batches(todo, backend.seed_batch):
-            jobs = [{**job_for(run_dir, record, cell), "keep_checkpoint": backend.keep_replay}
-                    for cell in group]
+            jobs = [
+                {**job_for(run_dir, record, cell), "keep_checkpoint": backend.keep_replay}
+                for cell in group
+            ]
             for cell, job in zip(group, jobs):
                 attempts[id(cell)] = job["attempt"]
             running[submit(jobs)] = group
@@ -228,8 +261,11 @@ def run_cells(run_dir: Path, backend: Backend,
                 try:
                     result = future.result()
                 except Exception as err:  # noqa: BLE001 - e.g. a worker process killed by the OS
-                    result = {"status": CellStatus.FAILED, "error": f"{type(err).__name__}: {err}",
-                              "traceback": traceback.format_exc()}
+                    result = {
+                        "status": CellStatus.FAILED,
+                        "error": f"{type(err).__name__}: {err}",
+                        "traceback": traceback.format_exc(),
+                    }
                 for k, cell in enumerate(group):
                     if cell["status"] == CellStatus.PENDING:
                         emit("start", cell)
@@ -265,7 +301,7 @@ def seed_batches(cells: list[dict], size: int) -> list[list[dict]]:
     by_pair: dict[tuple[str, str], list[dict]] = {}
     for cell in cells:
         by_pair.setdefault((cell["task"], cell["method"]), []).append(cell)
-    return [group[i:i + size] for group in by_pair.values() for i in range(0, len(group), size)]
+    return [group[i : i + size] for group in by_pair.values() for i in range(0, len(group), size)]
 
 
 def _started(folder: Path, attempt: str) -> bool:
@@ -289,8 +325,10 @@ def latest_metrics(path: Path) -> dict | None:
         return None
     header, last = next(csv.reader([lines[0]])), next(csv.reader([lines[-1]]))
     if len(last) != len(header):
-        raise RunFileError(f"{path}: its last row has {len(last)} fields, the header "
-                           f"{len(header)} (a truncated or edited file)")
+        raise RunFileError(
+            f"{path}: its last row has {len(last)} fields, the header "
+            f"{len(header)} (a truncated or edited file)"
+        )
     row: dict = dict(zip(header, last))
     try:
         for key in ("epoch", "env_steps", "updates"):
@@ -313,9 +351,12 @@ def _start_backend(backend: Backend):
         # is blocked there (a blocked signal stays blocked across the exec that spawns a
         # worker, and the driver gets a Ctrl-C of that moment once it unblocks), and each
         # worker ignores it once it runs Python (the initializer).
-        pool = ProcessPoolExecutor(backend.workers, mp_context=get_context("spawn"),
-                                   initializer=signal.signal,
-                                   initargs=(signal.SIGINT, signal.SIG_IGN))
+        pool = ProcessPoolExecutor(
+            backend.workers,
+            mp_context=get_context("spawn"),
+            initializer=signal.signal,
+            initargs=(signal.SIGINT, signal.SIG_IGN),
+        )
 
         def submit(jobs: list[dict]) -> Future:
             if not hasattr(signal, "pthread_sigmask"):  # not a POSIX system
@@ -344,8 +385,9 @@ def _start_backend(backend: Backend):
     if backend.name == "ray":
         from pggbench import ray_backend
 
-        return ray_backend.start(backend.cpus_per_cell, backend.gpus_per_cell,
-                                 backend.ray_files, backend.ray_scratch)
+        return ray_backend.start(
+            backend.cpus_per_cell, backend.gpus_per_cell, backend.ray_files, backend.ray_scratch
+        )
     raise ValueError(f"unknown backend '{backend.name}'; valid backends: local, ray")
 
 
@@ -362,23 +404,34 @@ def connect_ray(address: str | None, timeout_s: float = 5.0) -> None:
     if ray.is_initialized():  # connected before (a test, a notebook): connect to this one
         ray.shutdown()
     try:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 configure_logging=False)
+        ray.init(
+            address=address, include_dashboard=False, log_to_driver=False, configure_logging=False
+        )
     except getattr(ray.exceptions, "AuthenticationError", ()) as err:  # a ConnectionError
         # Where Ray looks for the token, first hit wins (its AuthenticationTokenLoader).
         path = os.environ.get("RAY_AUTH_TOKEN_PATH")
-        source = ("RAY_AUTH_TOKEN" if os.environ.get("RAY_AUTH_TOKEN") else
-                  f"RAY_AUTH_TOKEN_PATH={path}" if path else
-                  "~/.ray/auth_token" if os.path.exists(os.path.expanduser("~/.ray/auth_token"))
-                  else None)
-        found = ("(RAY_AUTH_MODE=disabled here: no token sent)"
-                 if os.environ.get("RAY_AUTH_MODE") == "disabled" else
-                 f"with the token from {source}" if source else "(no token found here)")
+        source = (
+            "RAY_AUTH_TOKEN"
+            if os.environ.get("RAY_AUTH_TOKEN")
+            else f"RAY_AUTH_TOKEN_PATH={path}"
+            if path
+            else "~/.ray/auth_token"
+            if os.path.exists(os.path.expanduser("~/.ray/auth_token"))
+            else None
+        )
+        found = (
+            "(RAY_AUTH_MODE=disabled here: no token sent)"
+            if os.environ.get("RAY_AUTH_MODE") == "disabled"
+            else f"with the token from {source}"
+            if source
+            else "(no token found here)"
+        )
         raise ConnectionError(
             f"Ray token authentication failed {found}: give pggbench the cluster's token "
             "(`ray get-auth-token` on its head node) in RAY_AUTH_TOKEN, in the file "
             "RAY_AUTH_TOKEN_PATH names, or in ~/.ray/auth_token (docs/ray.md). "
-            f"Ray says: {' '.join(str(err).split())}") from err
+            f"Ray says: {' '.join(str(err).split())}"
+        ) from err
 
 
 def _check_reachable(host: str, port: int, timeout_s: float) -> None:
@@ -431,11 +484,14 @@ def estimate_cell_seconds(task: Task, config: Config) -> float:
         act(observations)
     act_s = (time.perf_counter() - start) / 10
     n = config.batch_size
-    batch = Batch(rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
-                  -np.ones(n, np.float32),
-                  rng.normal(size=(n, env.observation_dim)).astype(np.float32),
-                  np.repeat(goal[None], n, axis=0), np.zeros(n, bool))
+    batch = Batch(
+        rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+        rng.uniform(-1, 1, (n, env.action_dim)).astype(np.float32),
+        -np.ones(n, np.float32),
+        rng.normal(size=(n, env.observation_dim)).astype(np.float32),
+        np.repeat(goal[None], n, axis=0),
+        np.zeros(n, bool),
+    )
     updates = 3 if config.batches else 0
     if updates:
         agent.update(batch)  # warm up
@@ -460,6 +516,7 @@ def makespan(cell_seconds: list[float], workers: int) -> float:
 
 # -- planning a new run -------------------------------------------------------------------------
 
+
 class PlanError(ValueError):
     """A run's flags that do not make a plan: unknown method, a task twice, PGG on a multi-goal
     task."""
@@ -474,8 +531,9 @@ def default_preset(tasks: list) -> str:
     return "authors" if all("authors" in t.presets for t in tasks) else "paper"
 
 
-def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str | None,
-             overrides: dict) -> tuple[GridPlan, dict[str, float | None]]:
+def plan_run(
+    task_names: list[str], methods: list[str], seeds: int, preset: str | None, overrides: dict
+) -> tuple[GridPlan, dict[str, float | None]]:
     """Validate everything a new run needs before anything is written: the methods, the task
     files, every cell's config (config.Config's ranges) and each task's env, built and reset
     once. Returns the plan and each task's initial distance to its target. Raises PlanError or
@@ -487,8 +545,9 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str 
     registry = known_methods()  # MethodError (one line) for a broken plug-in
     unknown = [m for m in methods if m not in registry]
     if not methods or unknown:
-        raise PlanError(f"unknown method '{(unknown or [''])[0]}'; "
-                        f"valid methods: {', '.join(registry)}")
+        raise PlanError(
+            f"unknown method '{(unknown or [''])[0]}'; valid methods: {', '.join(registry)}"
+        )
     if len(set(methods)) != len(methods):
         raise PlanError(f"--methods lists a method twice: {','.join(methods)}")
     if seeds < 1:
@@ -506,7 +565,9 @@ def plan_run(task_names: list[str], methods: list[str], seeds: int, preset: str 
             raise PlanError(f"task file {t.source}: {problem}")
         needing = [m for m in methods if registry[m].needs_target]
         if not t.single_goal and needing:
-            raise PlanError(f"task {t.name} samples a goal per episode, so {', '.join(needing)} "
-                            "(which need one fixed target) do not apply; use --methods ddpg,her")
+            raise PlanError(
+                f"task {t.name} samples a goal per episode, so {', '.join(needing)} "
+                "(which need one fixed target) do not apply; use --methods ddpg,her"
+            )
     initial = {t.name: probe(t) for t in tasks}
     return GridPlan(tasks, methods, list(range(seeds)), configs, preset), initial

@@ -31,10 +31,10 @@ from scipy.optimize import linear_sum_assignment
 
 from pggbench.goals import GoalContext, Pursued, Stateless
 
-POOL = 1000      # recent achieved trajectories considered
+POOL = 1000  # recent achieved trajectories considered
 MIN_MOVE = 0.01  # a trajectory whose achieved goal moved less is left out (HGG's test)
-L = 5.0          # weight of the value term: (1 - gamma) * max_dis / L
-C = 3.0          # weight of the distance between initial achieved goals
+L = 5.0  # weight of the value term: (1 - gamma) * max_dis / L
+C = 3.0  # weight of the distance between initial achieved goals
 
 
 def trajectory_costs(context: GoalContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -44,7 +44,7 @@ def trajectory_costs(context: GoalContext) -> tuple[np.ndarray, np.ndarray, np.n
     slots = buffer.recent(POOL)
     if not len(slots):
         return slots, np.zeros(0, int), np.zeros(0)
-    goals = buffer.achieved_goals[slots]                              # (m, T+1, goal_dim)
+    goals = buffer.achieved_goals[slots]  # (m, T+1, goal_dim)
     moved = task.distance(goals, goals[:, :1]).max(axis=1) > MIN_MOVE
     slots, goals = slots[moved], goals[moved]
     if not len(slots):

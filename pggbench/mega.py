@@ -21,17 +21,18 @@ from pggbench.goals import GoalContext, Pursued
 from pggbench.replay import Episode
 from pggbench.task import Task
 
-CANDIDATES = 500    # achieved goals drawn per episode
-FIT = 10_000        # achieved goals the density is fitted to, per cycle
-BANDWIDTH = 0.1     # of the Gaussian kernel, on goals normalised by the goal normaliser
+CANDIDATES = 500  # achieved goals drawn per episode
+FIT = 10_000  # achieved goals the density is fitted to, per cycle
+BANDWIDTH = 0.1  # of the Gaussian kernel, on goals normalised by the goal normaliser
 LOW, HIGH = 0.5, 0.7  # success rates of the pursued goals that move the cutoff
-WINDOW = 20           # pursued goals the success rate is taken over
+WINDOW = 20  # pursued goals the success rate is taken over
 
 
 def densities(fit: np.ndarray, points: np.ndarray) -> np.ndarray:
     """The kernel density estimate fitted to `fit` at `points` (both normalised)."""
-    return np.exp(KernelDensity(kernel="gaussian", bandwidth=BANDWIDTH).fit(fit)
-                  .score_samples(points))
+    return np.exp(
+        KernelDensity(kernel="gaussian", bandwidth=BANDWIDTH).fit(fit).score_samples(points)
+    )
 
 
 class MEGA:
@@ -55,31 +56,39 @@ class MEGA:
         fitted = normalise(buffer.achieved_goals[flat // steps, flat % steps])
         drawn = rng.integers(0, buffer.n_episodes * steps, (n, CANDIDATES))
         episode, step = drawn // steps, drawn % steps
-        candidates = buffer.achieved_goals[episode, step]                   # (n, 500, dim)
+        candidates = buffer.achieved_goals[episode, step]  # (n, 500, dim)
         flat_candidates = candidates.reshape(-1, candidates.shape[-1])
         start = context.start.observation
-        values = context.agent.value(np.broadcast_to(start, (len(flat_candidates), len(start))),
-                                     flat_candidates).reshape(n, CANDIDATES)
+        values = context.agent.value(
+            np.broadcast_to(start, (len(flat_candidates), len(start))), flat_candidates
+        ).reshape(n, CANDIDATES)
         density = densities(fitted, normalise(flat_candidates)).reshape(n, CANDIDATES)
-        return Pursued(*self.pick(candidates, values, density,
-                                  buffer.target_distances[episode, step]))
+        return Pursued(
+            *self.pick(candidates, values, density, buffer.target_distances[episode, step])
+        )
 
-    def pick(self, candidates: np.ndarray, values: np.ndarray, density: np.ndarray,
-             distances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def pick(
+        self, candidates: np.ndarray, values: np.ndarray, density: np.ndarray, distances: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Per episode, the candidate of lowest density among those whose value is at least
         the cutoff (the highest-valued one where none is)."""
         rows = np.arange(len(candidates))
         allowed = np.where(values >= self.cutoff, density, np.inf)
-        pick = np.where(np.isfinite(allowed).any(axis=1), np.argmin(allowed, axis=1),
-                        np.argmax(values, axis=1))
+        pick = np.where(
+            np.isfinite(allowed).any(axis=1), np.argmin(allowed, axis=1), np.argmax(values, axis=1)
+        )
         return candidates[rows, pick], distances[rows, pick]
 
     def observe(self, episodes: list[Episode], pursued: Pursued | None) -> None:
         if pursued is None:
             return
         for e in episodes:
-            self.outcomes.append(bool(self.task.distance(e.achieved_goals[-1], e.desired_goal)
-                                      < self.task.goal.threshold))
+            self.outcomes.append(
+                bool(
+                    self.task.distance(e.achieved_goals[-1], e.desired_goal)
+                    < self.task.goal.threshold
+                )
+            )
         self.outcomes = self.outcomes[-WINDOW:]
         if len(self.outcomes) < WINDOW:
             return

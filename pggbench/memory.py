@@ -35,18 +35,21 @@ def gib(n: float) -> str:
 def buffers_at_once(cell_bytes: list[list[int]], workers: int) -> tuple[int, int]:
     """The bytes of the buffers allocated at once, and their cells: each job (a seed batch,
     its cells' buffers) in a worker, the `workers` largest jobs together."""
-    jobs = sorted(cell_bytes, key=sum, reverse=True)[:max(1, workers)]
+    jobs = sorted(cell_bytes, key=sum, reverse=True)[: max(1, workers)]
     return sum(map(sum, jobs)), sum(map(len, jobs))
 
 
-def shortfall(needed: int, available: int | None, cells: int, biggest: tuple[str, int]
-              ) -> str | None:
+def shortfall(
+    needed: int, available: int | None, cells: int, biggest: tuple[str, int]
+) -> str | None:
     """The one line that says the buffers do not fit, or None when they do (or when this
     machine's available memory is not known)."""
     if available is None or needed <= available:
         return None
     task, size = biggest
-    return (f"the replay buffers need {gib(needed)} ({cells} cell{'s' if cells != 1 else ''} at "
-            f"once; task {task}: buffer_size {size:,}), but this machine has {gib(available)} "
-            "available (MemAvailable); lower buffer_size in the task file's [learner] or its "
-            "preset, or run fewer cells at once with --workers")
+    return (
+        f"the replay buffers need {gib(needed)} ({cells} cell{'s' if cells != 1 else ''} at "
+        f"once; task {task}: buffer_size {size:,}), but this machine has {gib(available)} "
+        "available (MemAvailable); lower buffer_size in the task file's [learner] or its "
+        "preset, or run fewer cells at once with --workers"
+    )

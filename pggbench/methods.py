@@ -32,10 +32,10 @@ ENTRY_POINTS = "pggbench.methods"
 @dataclass(frozen=True)
 class Method:
     name: str
-    label: str                     # the paper's name, shown in reports
-    her: bool                      # HER 'future' relabelling (k = config.replay_k)
+    label: str  # the paper's name, shown in reports
+    her: bool  # HER 'future' relabelling (k = config.replay_k)
     strategy: Callable[[Task, Config], GoalStrategy] | None = None  # None: pursue the target
-    needs_target: bool = False     # only for tasks with one fixed target (PGG, HGG)
+    needs_target: bool = False  # only for tasks with one fixed target (PGG, HGG)
     summary: str = ""
 
 
@@ -60,14 +60,38 @@ def _mega(task: Task, config: Config) -> GoalStrategy:
 BUILTIN = [
     Method("ddpg", "DDPG", her=False, summary="pursues the target, no relabelling"),
     Method("her", "DDPG+HER", her=True, summary="pursues the target; HER 'future', k = 4"),
-    Method("pgg", "DDPG+HER+PGG", her=True, strategy=_pgg, needs_target=True,
-           summary="pursues the stored achieved goal nearest the target (Kuang et al.)"),
-    Method("pgg-noher", "DDPG+PGG", her=False, strategy=_pgg, needs_target=True,
-           summary="PGG without HER (the paper's further work)"),
-    Method("hgg", "DDPG+HER+HGG", her=True, strategy=_hgg, needs_target=True,
-           summary="achieved goals matched to the target by value and distance (Ren et al.)"),
-    Method("mega", "DDPG+HER+MEGA", her=True, strategy=_mega, needs_target=True,
-           summary="the least explored achieved goal above a value cutoff (Pitis et al.)"),
+    Method(
+        "pgg",
+        "DDPG+HER+PGG",
+        her=True,
+        strategy=_pgg,
+        needs_target=True,
+        summary="pursues the stored achieved goal nearest the target (Kuang et al.)",
+    ),
+    Method(
+        "pgg-noher",
+        "DDPG+PGG",
+        her=False,
+        strategy=_pgg,
+        needs_target=True,
+        summary="PGG without HER (the paper's further work)",
+    ),
+    Method(
+        "hgg",
+        "DDPG+HER+HGG",
+        her=True,
+        strategy=_hgg,
+        needs_target=True,
+        summary="achieved goals matched to the target by value and distance (Ren et al.)",
+    ),
+    Method(
+        "mega",
+        "DDPG+HER+MEGA",
+        her=True,
+        strategy=_mega,
+        needs_target=True,
+        summary="the least explored achieved goal above a value cutoff (Pitis et al.)",
+    ),
 ]
 
 
@@ -84,17 +108,23 @@ def _load() -> tuple[dict[str, Method], dict[str, str]]:
         try:
             method = entry.load()
         except Exception as err:  # noqa: BLE001 - a broken plug-in must not break pggbench
-            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) cannot be "
-                                  f"loaded: {type(err).__name__}: {err}")
+            broken[entry.name] = (
+                f"method plug-in '{entry.name}' ({entry.value}) cannot be "
+                f"loaded: {type(err).__name__}: {err}"
+            )
             continue
         if not isinstance(method, Method):
-            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) is a "
-                                  f"{type(method).__name__}, not a pggbench.methods.Method")
+            broken[entry.name] = (
+                f"method plug-in '{entry.name}' ({entry.value}) is a "
+                f"{type(method).__name__}, not a pggbench.methods.Method"
+            )
         elif method.name != entry.name:
             broken[entry.name] = f"method plug-in '{entry.name}' names itself '{method.name}'"
         elif method.name in found:
-            broken[entry.name] = (f"method plug-in '{entry.name}' ({entry.value}) clashes "
-                                  "with a method of that name, which is used instead")
+            broken[entry.name] = (
+                f"method plug-in '{entry.name}' ({entry.value}) clashes "
+                "with a method of that name, which is used instead"
+            )
         else:
             found[method.name] = method
     return found, {name: " ".join(why.split()) for name, why in broken.items()}

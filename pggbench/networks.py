@@ -55,8 +55,7 @@ def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     if output.dtype != torch.bfloat16 or output.device.type != "cpu":
         return torch.ops.aten.threshold_backward(grad, output, 0)
     bits = grad.view(torch.int16)
-    torch.ops.aten.threshold_backward.grad_input(bits, output.view(torch.int16), 0,
-                                                 grad_input=bits)
+    torch.ops.aten.threshold_backward.grad_input(bits, output.view(torch.int16), 0, grad_input=bits)
     return grad
 
 
@@ -119,8 +118,14 @@ class MLP:
     goal, clipped to +-5) are rounded to bf16's 8-bit mantissa, as under torch's autocast.
     """
 
-    def __init__(self, sizes: list[int], tanh_out: bool, device: torch.device,
-                 precision: str = "fp32", seeds: int | None = None):
+    def __init__(
+        self,
+        sizes: list[int],
+        tanh_out: bool,
+        device: torch.device,
+        precision: str = "fp32",
+        seeds: int | None = None,
+    ):
         self.sizes, self.tanh_out = list(sizes), tanh_out
         shapes = list(zip(sizes[1:], sizes[:-1]))  # (out, in), as nn.Linear's weight
         total = sum(o * i + o for o, i in shapes)
@@ -132,8 +137,9 @@ class MLP:
         low = COMPUTE_DTYPES[precision]
         last = len(shapes) - 1
         low_layers = len(shapes) if tanh_out else last  # the critic's last layer stays fp32
-        self.layer_dtypes = [low if layer < low_layers else torch.float32
-                             for layer in range(len(shapes))]
+        self.layer_dtypes = [
+            low if layer < low_layers else torch.float32 for layer in range(len(shapes))
+        ]
         self.weights, self.biases = self._views(self.params)
         self._w, self._b = list(self.weights), list(self.biases)
         self._gw, self._gb = self._views(self.grad)
@@ -165,9 +171,9 @@ class MLP:
         lead = () if self.seeds is None else (self.seeds,)
         n = self.seeds or 1
         for o, i in zip(self.sizes[1:], self.sizes[:-1]):
-            weights.append(flat[offset:offset + n * o * i].view(*lead, o, i))
+            weights.append(flat[offset : offset + n * o * i].view(*lead, o, i))
             offset += n * o * i
-            biases.append(flat[offset:offset + n * o].view(*lead, o))
+            biases.append(flat[offset : offset + n * o].view(*lead, o))
             offset += n * o
         return weights, biases
 
@@ -185,7 +191,7 @@ class MLP:
         """Write one unbatched network's flat tensor into seed `seed`'s part of flat."""
         offset = 0
         for t in self.pieces(flat, seed):
-            t.copy_(values[offset:offset + t.numel()].view_as(t))
+            t.copy_(values[offset : offset + t.numel()].view_as(t))
             offset += t.numel()
 
     def sync(self) -> None:
@@ -220,8 +226,13 @@ class MLP:
         inputs.append(h)  # the output: tanh's backward is written in it
         return h, inputs
 
-    def backward(self, grad_out: torch.Tensor, inputs: list[torch.Tensor],
-                 weights: bool = True, input_columns: slice | None = None) -> torch.Tensor | None:
+    def backward(
+        self,
+        grad_out: torch.Tensor,
+        inputs: list[torch.Tensor],
+        weights: bool = True,
+        input_columns: slice | None = None,
+    ) -> torch.Tensor | None:
         """Backpropagate d loss / d output through the layers of the forward() that gave `inputs`.
 
         With `weights`, `grad` receives d loss / d params (overwritten, not accumulated). With

@@ -35,8 +35,11 @@ class Normalizer:
 
     def state_dict(self) -> dict:
         """Tensors and ints only, so a checkpoint loads with torch.load(weights_only=True)."""
-        return {"sum": torch.from_numpy(self.sum.copy()),
-                "sumsq": torch.from_numpy(self.sumsq.copy()), "count": int(self.count)}
+        return {
+            "sum": torch.from_numpy(self.sum.copy()),
+            "sumsq": torch.from_numpy(self.sumsq.copy()),
+            "count": int(self.count),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         # tensors; numpy arrays in checkpoints written before 2026-12-16

@@ -38,9 +38,14 @@ class GoalChoice:
     step: int
 
 
-def choose_goal(buffer: ReplayBuffer, target: np.ndarray, metric: str,
-                goal_normalizer: Normalizer, exclude_drops: bool,
-                goal_view: Callable[[np.ndarray], np.ndarray] | None = None) -> GoalChoice:
+def choose_goal(
+    buffer: ReplayBuffer,
+    target: np.ndarray,
+    metric: str,
+    goal_normalizer: Normalizer,
+    exclude_drops: bool,
+    goal_view: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> GoalChoice:
     """The stored achieved goal nearest to the original target (the target itself if none).
     goal_view: the goals as the normaliser sees them (DDPG.goal_view), for 'normalized'."""
     filled = buffer.filled()
@@ -75,11 +80,17 @@ class PGG(Stateless):
         self.metric, self.exclude_drops = metric, exclude_drops
 
     def choose(self, context: GoalContext) -> Pursued | None:
-        choice = choose_goal(context.buffer, context.target, self.metric,
-                             context.agent.goal_normalizer, self.exclude_drops,
-                             context.agent.goal_view)
+        choice = choose_goal(
+            context.buffer,
+            context.target,
+            self.metric,
+            context.agent.goal_normalizer,
+            self.exclude_drops,
+            context.agent.goal_view,
+        )
         if choice.episode < 0:  # nothing stored yet: the target itself
             return None
         n = context.episodes
-        return Pursued(np.repeat(choice.goal[None], n, axis=0),
-                       np.full(n, choice.distance_to_target))
+        return Pursued(
+            np.repeat(choice.goal[None], n, axis=0), np.full(n, choice.distance_to_target)
+        )

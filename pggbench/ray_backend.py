@@ -43,14 +43,18 @@ class ScratchError(ValueError):
 
 # -- on the node --------------------------------------------------------------------------------
 
+
 def _temporary(name: str) -> bool:
     return name.startswith(".") and name.endswith(".tmp")  # rundir.replacing's names
 
 
 def folder_files(root: Path) -> dict[str, Path]:
     """Every finished file under root (not rundir.replacing's temporaries), by relative path."""
-    return {path.relative_to(root).as_posix(): path for path in sorted(root.rglob("*"))
-            if path.is_file() and not _temporary(path.name)}
+    return {
+        path.relative_to(root).as_posix(): path
+        for path in sorted(root.rglob("*"))
+        if path.is_file() and not _temporary(path.name)
+    }
 
 
 GROWING = (".csv", ".txt")  # files an epoch only appends to: their new bytes travel alone
@@ -62,8 +66,9 @@ def _digest(data: bytes) -> bytes:
 
 def item_bytes(item: dict) -> int:
     """The bytes one FolderChanges item carries: whole files and appended tails."""
-    return (sum(len(data) for data in item["files"].values())
-            + sum(len(tail) for _, tail in item.get("appended", {}).values()))
+    return sum(len(data) for data in item["files"].values()) + sum(
+        len(tail) for _, tail in item.get("appended", {}).values()
+    )
 
 
 class FolderChanges:
@@ -169,7 +174,8 @@ def cell_stream(jobs: list[dict], folders):
             shipped = ray.get(folders.read.remote(job["driver_cell_dir"]))
             cell_dir.mkdir(parents=True, exist_ok=True)
             (attempt_dir / ATTEMPT_MARK).write_text(
-                json.dumps({"run": job["run_key"], "session": job["session"]}))
+                json.dumps({"run": job["run_key"], "session": job["session"]})
+            )
             for rel, data in (shipped or {}).items():
                 path = cell_dir / _inside(rel)
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -177,11 +183,19 @@ def cell_stream(jobs: list[dict], folders):
     except Exception as err:  # noqa: BLE001 - the cells never started: say why, leave nothing
         for attempt_dir in attempt_dirs:
             shutil.rmtree(attempt_dir, ignore_errors=True)
-        error = (f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
-                 f"({err.strerror or err})" if isinstance(err, OSError)
-                 else f"{type(err).__name__}: the cell's folder did not reach its node ({err})")
-        yield {"cell": 0, "files": {}, "removed": [], "bytes_sent": 0,
-               "result": {"status": CellStatus.FAILED, "traceback": "", "error": error}}
+        error = (
+            f"OSError: the Ray node's scratch folder {cell_dir} cannot be written "
+            f"({err.strerror or err})"
+            if isinstance(err, OSError)
+            else f"{type(err).__name__}: the cell's folder did not reach its node ({err})"
+        )
+        yield {
+            "cell": 0,
+            "files": {},
+            "removed": [],
+            "bytes_sent": 0,
+            "result": {"status": CellStatus.FAILED, "traceback": "", "error": error},
+        }
         return
     remove_stale_attempts(attempt_dirs[0].parent, jobs[0]["run_key"], jobs[0]["session"])
     changes = [FolderChanges(cell_dir) for cell_dir in cell_dirs]
@@ -195,19 +209,37 @@ def cell_stream(jobs: list[dict], folders):
                 items.put({**item, "cell": i})
 
     def train() -> None:  # the training thread; pushes are taken while it waits in on_change
-        result: dict = {"status": CellStatus.FAILED, "error": "the cell's thread stopped",
-                        "traceback": ""}
+        result: dict = {
+            "status": CellStatus.FAILED,
+            "error": "the cell's thread stopped",
+            "traceback": "",
+        }
         try:
-            result = run_job([{**job, "cell_dir": str(cell_dir), "driver_pid": None}
-                              for job, cell_dir in zip(jobs, cell_dirs)], on_change=push)
+            result = run_job(
+                [
+                    {**job, "cell_dir": str(cell_dir), "driver_pid": None}
+                    for job, cell_dir in zip(jobs, cell_dirs)
+                ],
+                on_change=push,
+            )
         finally:
             try:
                 push(last=True)
             except OSError as err:  # the result must still reach the driver
-                result = {"status": CellStatus.FAILED, "traceback": "",
-                          "error": f"OSError: the cell's last files could not be read ({err})"}
-            items.put({"cell": 0, "files": {}, "removed": [], "result": result,
-                       "bytes_sent": sum(folder.bytes_sent for folder in changes)})
+                result = {
+                    "status": CellStatus.FAILED,
+                    "traceback": "",
+                    "error": f"OSError: the cell's last files could not be read ({err})",
+                }
+            items.put(
+                {
+                    "cell": 0,
+                    "files": {},
+                    "removed": [],
+                    "result": result,
+                    "bytes_sent": sum(folder.bytes_sent for folder in changes),
+                }
+            )
 
     thread = threading.Thread(target=train, name="pggbench-cell", daemon=True)
     thread.start()
@@ -241,6 +273,7 @@ def probe_scratch(scratch: str) -> str:
 
 # -- on the driver ------------------------------------------------------------------------------
 
+
 def _inside(rel: str) -> str:
     """A relative path from a cell's stream, refused if it could leave the cell folder."""
     parts = PurePosixPath(rel).parts
@@ -265,8 +298,10 @@ def apply_changes(cell_dir: Path, item: dict) -> None:
         path = cell_dir / _inside(rel)
         heads[rel] = path.read_bytes() if path.exists() else b""
         if len(heads[rel]) != offset:
-            raise ValueError(f"{path}: the driver has {len(heads[rel])} bytes of it, the cell "
-                             f"sent the bytes after {offset}")
+            raise ValueError(
+                f"{path}: the driver has {len(heads[rel])} bytes of it, the cell "
+                f"sent the bytes after {offset}"
+            )
     for rel in sorted([*item["files"], *appended], key=_order):
         path = cell_dir / _inside(rel)
         data = heads[rel] + appended[rel][1] if rel in appended else item["files"][rel]
@@ -303,8 +338,10 @@ def check_scratch(scratch: str, cpus: float, gpus: float) -> None:
     import ray
 
     if not os.path.isabs(scratch):
-        raise ScratchError(f"--ray-scratch {scratch} is not an absolute path (each Ray node "
-                           "resolves it on its own)")
+        raise ScratchError(
+            f"--ray-scratch {scratch} is not an absolute path (each Ray node "
+            "resolves it on its own)"
+        )
     probe = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(_probe_on_node)
     ref = probe.remote(scratch)
     try:
@@ -313,9 +350,11 @@ def check_scratch(scratch: str, cpus: float, gpus: float) -> None:
         ray.cancel(ref, force=True)
         return
     if why:
-        raise ScratchError(f"--ray-scratch {scratch} cannot be written on Ray node {node}: "
-                           f"{why}; give a folder every node can write, or leave it out (the "
-                           "node's Ray temp dir)")
+        raise ScratchError(
+            f"--ray-scratch {scratch} cannot be written on Ray node {node}: "
+            f"{why}; give a folder every node can write, or leave it out (the "
+            "node's Ray temp dir)"
+        )
 
 
 def _probe_on_node(scratch: str) -> tuple[str, str]:
@@ -336,8 +375,9 @@ class CopyBackend:
         self.ray = ray
         self.remote = ray.remote(num_cpus=cpus, num_gpus=gpus, max_retries=0)(cell_stream)
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        self.folders = ray.remote(num_cpus=0)(DriverFolders).options(
-            scheduling_strategy=here).remote()
+        self.folders = (
+            ray.remote(num_cpus=0)(DriverFolders).options(scheduling_strategy=here).remote()
+        )
         self.scratch = scratch
         self.streams: dict[Future, object] = {}
         self.threads: list[threading.Thread] = []
@@ -348,15 +388,25 @@ class CopyBackend:
         """One Ray task for a cell, or for a seed batch's cells."""
         cell_dirs = [Path(job["cell_dir"]) for job in jobs]
         # the node knows nothing of the driver but where DriverFolders finds a cell's folder
-        jobs = [{**{key: value for key, value in job.items() if key != "cell_dir"},
-                 "scratch": self.scratch, "driver_pid": None, "driver_cell_dir": str(cell_dir)}
-                for job, cell_dir in zip(jobs, cell_dirs)]
+        jobs = [
+            {
+                **{key: value for key, value in job.items() if key != "cell_dir"},
+                "scratch": self.scratch,
+                "driver_pid": None,
+                "driver_cell_dir": str(cell_dir),
+            }
+            for job, cell_dir in zip(jobs, cell_dirs)
+        ]
         stream = self.remote.remote(jobs, self.folders)
         future: Future = Future()
         future.set_running_or_notify_cancel()
         self.streams[future] = stream
-        thread = threading.Thread(target=self._collect, args=(stream, cell_dirs, future),
-                                  name=f"pggbench-collect-{jobs[0]['folder']}", daemon=True)
+        thread = threading.Thread(
+            target=self._collect,
+            args=(stream, cell_dirs, future),
+            name=f"pggbench-collect-{jobs[0]['folder']}",
+            daemon=True,
+        )
         self.threads.append(thread)
         thread.start()
         return future
@@ -387,8 +437,9 @@ class CopyBackend:
                 thread.join(max(0.0, deadline - time.monotonic()))
 
 
-def start(cpus: float, gpus: float, files: str, scratch: str | None
-          ) -> tuple[Callable[[list[dict]], Future], Callable[[list[Future]], None]]:
+def start(
+    cpus: float, gpus: float, files: str, scratch: str | None
+) -> tuple[Callable[[list[dict]], Future], Callable[[list[Future]], None]]:
     """(submit, cancel) of the Ray backend in the given file mode (grid._start_backend); a
     submitted job is one cell's, or a seed batch's cells', in one Ray task."""
     import ray

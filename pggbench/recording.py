@@ -70,8 +70,10 @@ def rerun_quaternion(wxyz: np.ndarray) -> np.ndarray:
 def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World positions (n, 3) of the body-z tip and the body-x tip of eggs at the origin."""
     matrices = rotation_matrices(np.atleast_2d(wxyz))
-    return (matrices @ np.array([0.0, 0.0, EGG_HALF_SIZES[2]]),
-            matrices @ np.array([EGG_HALF_SIZES[0], 0.0, 0.0]))
+    return (
+        matrices @ np.array([0.0, 0.0, EGG_HALF_SIZES[2]]),
+        matrices @ np.array([EGG_HALF_SIZES[0], 0.0, 0.0]),
+    )
 
 
 # -- the cell's files --------------------------------------------------------------------------
@@ -80,10 +82,14 @@ def egg_tips(wxyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # per file: the columns the recording needs in every row, and those it reads as numbers where
 # given (a name ending in '_' stands for the goal components <name>0, <name>1, ...)
 CSV_COLUMNS = {
-    "metrics.csv": (("epoch", "env_steps"), ("final_distance", "success_rate",
-                                             "pursued_goal_distance")),
-    "cycles.csv": (("epoch", "env_steps"), ("pursued_goal_distance", "her_goal_distance",
-                                            "critic_loss", "mean_q", "pursued_goal_")),
+    "metrics.csv": (
+        ("epoch", "env_steps"),
+        ("final_distance", "success_rate", "pursued_goal_distance"),
+    ),
+    "cycles.csv": (
+        ("epoch", "env_steps"),
+        ("pursued_goal_distance", "her_goal_distance", "critic_loss", "mean_q", "pursued_goal_"),
+    ),
     "eval_episodes.csv": (("epoch", "episode"), ("final_goal_",)),
     "eval_paths.csv": (("epoch", "t"), ("goal_",)),
 }
@@ -99,14 +105,20 @@ def _read_csv(path: Path) -> pd.DataFrame:
         if frame is None or not len(frame.columns):
             return pd.DataFrame()
         if path.name == "metrics.csv":  # a run of format 1
-            frame = frame.rename(columns={old: new for old, new in FORMAT_1_NAMES.items()
-                                          if new not in frame.columns})
+            frame = frame.rename(
+                columns={
+                    old: new for old, new in FORMAT_1_NAMES.items() if new not in frame.columns
+                }
+            )
         missing = [c for c in required if c not in frame.columns]
         if missing:
             raise CorruptFile(path, f"no column '{missing[0]}'")
         for column in frame.columns:
-            if column in required or column in numeric or any(
-                    n.endswith("_") and column.startswith(n) for n in numeric):
+            if (
+                column in required
+                or column in numeric
+                or any(n.endswith("_") and column.startswith(n) for n in numeric)
+            ):
                 numeric_column(frame, column, path, column in required)  # checks only
     except CorruptFile as err:
         raise RecordingError(str(err)) from None
@@ -122,18 +134,25 @@ def _config_problem(config: object) -> str | None:
             return f"no '{key}'"
     training = config["config"]
     for key in ("epochs", "cycles"):
-        if not isinstance(training, dict) or isinstance(training.get(key), bool) \
-                or not isinstance(training.get(key), int):
+        if (
+            not isinstance(training, dict)
+            or isinstance(training.get(key), bool)
+            or not isinstance(training.get(key), int)
+        ):
             return f"no integer 'config.{key}'"
     goal = config["task_spec"].get("goal") if isinstance(config["task_spec"], dict) else None
     if not isinstance(goal, dict) or goal.get("kind") not in ("orientation", "position"):
         return "no 'task_spec.goal.kind' (orientation or position)"
-    if isinstance(goal.get("threshold"), bool) or \
-            not isinstance(goal.get("threshold"), (int, float)):
+    if isinstance(goal.get("threshold"), bool) or not isinstance(
+        goal.get("threshold"), (int, float)
+    ):
         return "no number 'task_spec.goal.threshold'"
     target = config.get("target")
-    if target is not None and (not isinstance(target, list) or not target or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in target)):
+    if target is not None and (
+        not isinstance(target, list)
+        or not target
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in target)
+    ):
         return "'target' is neither null nor a list of numbers"
     return None
 
@@ -207,15 +226,23 @@ def blueprint():
     import rerun as rr
     import rerun.blueprint as rrb
 
-    trail = [rr.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
-                                 end=rrb.TimeRangeBoundary.cursor_relative())
-             for timeline in ("cycle", "epoch", "env_steps")]
+    trail = [
+        rr.VisibleTimeRange(
+            timeline,
+            start=rrb.TimeRangeBoundary.infinite(),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        )
+        for timeline in ("cycle", "epoch", "env_steps")
+    ]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.TimeSeriesView(name="distance to the target", origin="/distance"),
-                rrb.TimeSeriesView(name="evaluation success rate", contents="/success_rate",
-                                   axis_y=rrb.ScalarAxis(range=(0.0, 1.0))),
+                rrb.TimeSeriesView(
+                    name="evaluation success rate",
+                    contents="/success_rate",
+                    axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+                ),
                 rrb.Horizontal(
                     rrb.TimeSeriesView(name="critic loss", contents="/learner/critic_loss"),
                     rrb.TimeSeriesView(name="mean Q", contents="/learner/mean_q"),
@@ -225,11 +252,18 @@ def blueprint():
             rrb.Vertical(
                 rrb.Spatial3DView(name="now", origin="/world"),
                 rrb.Spatial3DView(
-                    name="goal trail", origin="/world",
-                    contents=["/world/target/**", "/world/initial/**",
-                              "/world/pursued_goal/tips", "/world/pursued_goal/point",
-                              "/world/achieved/tips", "/world/achieved/point"],
-                    time_ranges=trail),
+                    name="goal trail",
+                    origin="/world",
+                    contents=[
+                        "/world/target/**",
+                        "/world/initial/**",
+                        "/world/pursued_goal/tips",
+                        "/world/pursued_goal/point",
+                        "/world/achieved/tips",
+                        "/world/achieved/point",
+                    ],
+                    time_ranges=trail,
+                ),
             ),
             column_shares=[1, 1],
         ),
@@ -267,34 +301,40 @@ class _Writer:
         self.cycle_index = self.per_cycle.index.to_numpy()
         epochs = metrics["epoch"].to_numpy(dtype=np.int64) if len(metrics) else np.zeros(0, int)
         self.kept_epochs = epochs[keep_every(len(epochs), MAX_EPOCH_ROWS)]
-        self.per_epoch = metrics[metrics["epoch"].isin(self.kept_epochs)] if len(metrics) \
-            else metrics
-        self.steps_of_epoch = dict(zip(epochs.tolist(),
-                                       metrics["env_steps"].astype(int).tolist() if len(metrics)
-                                       else []))
+        self.per_epoch = (
+            metrics[metrics["epoch"].isin(self.kept_epochs)] if len(metrics) else metrics
+        )
+        self.steps_of_epoch = dict(
+            zip(epochs.tolist(), metrics["env_steps"].astype(int).tolist() if len(metrics) else [])
+        )
         self.cycles_per_epoch = int(config["cycles"])
 
     # timelines
 
     def cycle_times(self, rows: pd.DataFrame):
         rr = self.rr
-        return [rr.TimeColumn("epoch", sequence=rows["epoch"].to_numpy(dtype=np.int64)),
-                rr.TimeColumn("cycle", sequence=rows.index.to_numpy(dtype=np.int64)),
-                rr.TimeColumn("env_steps", sequence=rows["env_steps"].to_numpy(dtype=np.int64))]
+        return [
+            rr.TimeColumn("epoch", sequence=rows["epoch"].to_numpy(dtype=np.int64)),
+            rr.TimeColumn("cycle", sequence=rows.index.to_numpy(dtype=np.int64)),
+            rr.TimeColumn("env_steps", sequence=rows["env_steps"].to_numpy(dtype=np.int64)),
+        ]
 
     def epoch_times(self, epochs: np.ndarray):
         rr = self.rr
         epochs = np.asarray(epochs, dtype=np.int64)
         cycle = [self.epoch_cycle.get(int(e), int(e) * self.cycles_per_epoch - 1) for e in epochs]
         steps = [self.steps_of_epoch.get(int(e), 0) for e in epochs]
-        return [rr.TimeColumn("epoch", sequence=epochs),
-                rr.TimeColumn("cycle", sequence=np.asarray(cycle, dtype=np.int64)),
-                rr.TimeColumn("env_steps", sequence=np.asarray(steps, dtype=np.int64))]
+        return [
+            rr.TimeColumn("epoch", sequence=epochs),
+            rr.TimeColumn("cycle", sequence=np.asarray(cycle, dtype=np.int64)),
+            rr.TimeColumn("env_steps", sequence=np.asarray(steps, dtype=np.int64)),
+        ]
 
     # pieces
 
-    def series(self, path: str, role: str, name: str, rows: pd.DataFrame, column: str,
-               per_cycle: bool) -> None:
+    def series(
+        self, path: str, role: str, name: str, rows: pd.DataFrame, column: str, per_cycle: bool
+    ) -> None:
         rr = self.rr
         if column not in rows.columns:
             return
@@ -303,31 +343,68 @@ class _Writer:
             return
         self.rec.log(path, rr.SeriesLines(colors=[COLORS[role]], names=[name]), static=True)
         times = self.cycle_times(rows) if per_cycle else self.epoch_times(rows["epoch"])
-        self.rec.send_columns(path, indexes=times, columns=rr.Scalars.columns(
-            scalars=rows[column].to_numpy(dtype=np.float64)))
+        self.rec.send_columns(
+            path,
+            indexes=times,
+            columns=rr.Scalars.columns(scalars=rows[column].to_numpy(dtype=np.float64)),
+        )
 
     def scalars(self, chose: bool) -> None:
         cyc, ep = self.per_cycle, self.per_epoch
-        self.series("/distance/eval_final", "achieved", "evaluation final distance", ep,
-                    "final_distance", per_cycle=False)
+        self.series(
+            "/distance/eval_final",
+            "achieved",
+            "evaluation final distance",
+            ep,
+            "final_distance",
+            per_cycle=False,
+        )
         if len(ep):
             threshold = float(self.files.config["task_spec"]["goal"]["threshold"])
             ep = ep.assign(threshold=threshold)
-            self.series("/distance/threshold", "threshold", "threshold", ep, "threshold",
-                        per_cycle=False)
+            self.series(
+                "/distance/threshold", "threshold", "threshold", ep, "threshold", per_cycle=False
+            )
         if chose:
-            self.series("/distance/pursued_goal", "pursued_goal", "pursued goal", cyc,
-                        "pursued_goal_distance", per_cycle=True)
-        self.series("/distance/her_goals", "her_goals", "HER goals (mean)", cyc,
-                    "her_goal_distance", per_cycle=True)
-        self.series("/success_rate", "success_rate", "success rate", self.per_epoch,
-                    "success_rate", per_cycle=False)
-        self.series("/learner/critic_loss", "critic_loss", "critic loss", cyc, "critic_loss",
-                    per_cycle=True)
+            self.series(
+                "/distance/pursued_goal",
+                "pursued_goal",
+                "pursued goal",
+                cyc,
+                "pursued_goal_distance",
+                per_cycle=True,
+            )
+        self.series(
+            "/distance/her_goals",
+            "her_goals",
+            "HER goals (mean)",
+            cyc,
+            "her_goal_distance",
+            per_cycle=True,
+        )
+        self.series(
+            "/success_rate",
+            "success_rate",
+            "success rate",
+            self.per_epoch,
+            "success_rate",
+            per_cycle=False,
+        )
+        self.series(
+            "/learner/critic_loss", "critic_loss", "critic loss", cyc, "critic_loss", per_cycle=True
+        )
         self.series("/learner/mean_q", "mean_q", "mean Q", cyc, "mean_q", per_cycle=True)
 
-    def poses(self, path: str, role: str, goals: np.ndarray, lengths: np.ndarray | None,
-              times, progress: np.ndarray, static: bool = False) -> None:
+    def poses(
+        self,
+        path: str,
+        role: str,
+        goals: np.ndarray,
+        lengths: np.ndarray | None,
+        times,
+        progress: np.ndarray,
+        static: bool = False,
+    ) -> None:
         """Goals (n, d): `lengths` goals per row at the given times (one each if None), or
         static (then labelled with the role)."""
         rr = self.rr
@@ -340,33 +417,71 @@ class _Writer:
         if self.files.kind == "orientation":
             z_tip, x_tip = egg_tips(goals)
             parts = [
-                ("egg", rr.Ellipsoids3D, 1, {
-                    "half_sizes": np.tile(EGG_HALF_SIZES, (n, 1)), "centers": np.zeros((n, 3)),
-                    "quaternions": rerun_quaternion(goals), "colors": color,
-                    "line_radii": np.full(n, 0.0003), **labels}),
-                ("axes", rr.Arrows3D, 2, {  # body x, then body z (the long axis), poking out
-                    "vectors": np.stack([x_tip * 1.5, z_tip * 1.4], 1).reshape(-1, 3),
-                    "colors": np.repeat(color, 2, axis=0), "radii": np.full(2 * n, 0.0006)}),
-                ("tips", rr.Points3D, 2, {  # body-z tip, then body-x tip
-                    "positions": np.stack([z_tip, x_tip], 1).reshape(-1, 3),
-                    "colors": np.repeat(faded, 2, axis=0),
-                    "radii": np.tile([0.0012, 0.0008], n)}),
+                (
+                    "egg",
+                    rr.Ellipsoids3D,
+                    1,
+                    {
+                        "half_sizes": np.tile(EGG_HALF_SIZES, (n, 1)),
+                        "centers": np.zeros((n, 3)),
+                        "quaternions": rerun_quaternion(goals),
+                        "colors": color,
+                        "line_radii": np.full(n, 0.0003),
+                        **labels,
+                    },
+                ),
+                (
+                    "axes",
+                    rr.Arrows3D,
+                    2,
+                    {  # body x, then body z (the long axis), poking out
+                        "vectors": np.stack([x_tip * 1.5, z_tip * 1.4], 1).reshape(-1, 3),
+                        "colors": np.repeat(color, 2, axis=0),
+                        "radii": np.full(2 * n, 0.0006),
+                    },
+                ),
+                (
+                    "tips",
+                    rr.Points3D,
+                    2,
+                    {  # body-z tip, then body-x tip
+                        "positions": np.stack([z_tip, x_tip], 1).reshape(-1, 3),
+                        "colors": np.repeat(faded, 2, axis=0),
+                        "radii": np.tile([0.0012, 0.0008], n),
+                    },
+                ),
             ]
         else:
-            parts = [("point", rr.Points3D, 1, {
-                "positions": goals[:, :3], "colors": faded, "radii": np.full(n, 0.006),
-                **labels})]
+            parts = [
+                (
+                    "point",
+                    rr.Points3D,
+                    1,
+                    {
+                        "positions": goals[:, :3],
+                        "colors": faded,
+                        "radii": np.full(n, 0.006),
+                        **labels,
+                    },
+                )
+            ]
         for name, archetype, per_goal, fields in parts:
             entity = f"{path}/{name}"
             if name == "egg":
-                self.rec.log(entity, rr.Ellipsoids3D.from_fields(
-                    fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+                self.rec.log(
+                    entity,
+                    rr.Ellipsoids3D.from_fields(fill_mode=rr.components.FillMode.MajorWireframe),
+                    static=True,
+                )
             if static:
                 self.rec.log(entity, archetype(**fields), static=True)
             else:
                 rows = np.ones(n, dtype=np.int64) if lengths is None else np.asarray(lengths)
-                self.rec.send_columns(entity, indexes=times, columns=archetype.columns(
-                    **fields).partition(rows * per_goal))
+                self.rec.send_columns(
+                    entity,
+                    indexes=times,
+                    columns=archetype.columns(**fields).partition(rows * per_goal),
+                )
 
     def world(self, chose: bool) -> None:
         rr = self.rr
@@ -377,26 +492,45 @@ class _Writer:
             self._static_pose("/world/target", "target", np.array([target], dtype=np.float64))
             if files.kind == "position":
                 threshold = float(files.config["task_spec"]["goal"]["threshold"])
-                self.rec.log("/world/target/region", rr.Ellipsoids3D(
-                    centers=[target[:3]], half_sizes=[[threshold] * 3], colors=[COLORS["target"]],
-                    fill_mode=rr.components.FillMode.MajorWireframe, line_radii=0.0005),
-                    static=True)
+                self.rec.log(
+                    "/world/target/region",
+                    rr.Ellipsoids3D(
+                        centers=[target[:3]],
+                        half_sizes=[[threshold] * 3],
+                        colors=[COLORS["target"]],
+                        fill_mode=rr.components.FillMode.MajorWireframe,
+                        line_radii=0.0005,
+                    ),
+                    static=True,
+                )
         paths = files.eval_paths
         if len(paths):
             self._static_pose("/world/initial", "initial", goal_columns(paths.iloc[:1], "goal_"))
         if chose and len(self.per_cycle):
             rows = self.per_cycle
-            self.poses("/world/pursued_goal", "pursued_goal", goal_columns(rows, "pursued_goal_"), None,
-                       self.cycle_times(rows), self.cycle_index / self.total_cycles)
+            self.poses(
+                "/world/pursued_goal",
+                "pursued_goal",
+                goal_columns(rows, "pursued_goal_"),
+                None,
+                self.cycle_times(rows),
+                self.cycle_index / self.total_cycles,
+            )
         episodes = files.eval_episodes
         if len(episodes):
             episodes = episodes[episodes["epoch"].isin(self.kept_epochs)]
             counts = episodes.groupby("epoch", sort=True).size()
-            goals = goal_columns(episodes.sort_values(["epoch", "episode"], kind="stable"),
-                                 "final_goal_")
-            self.poses("/world/achieved", "achieved", goals, counts.to_numpy(),
-                       self.epoch_times(counts.index.to_numpy()),
-                       np.repeat(counts.index.to_numpy() / self.total_epochs, counts.to_numpy()))
+            goals = goal_columns(
+                episodes.sort_values(["epoch", "episode"], kind="stable"), "final_goal_"
+            )
+            self.poses(
+                "/world/achieved",
+                "achieved",
+                goals,
+                counts.to_numpy(),
+                self.epoch_times(counts.index.to_numpy()),
+                np.repeat(counts.index.to_numpy() / self.total_epochs, counts.to_numpy()),
+            )
         self.eval_paths()
 
     def _static_pose(self, path: str, role: str, goal: np.ndarray) -> None:
@@ -407,8 +541,9 @@ class _Writer:
         paths = self.files.eval_paths
         if not len(paths):
             return
-        paths = paths[paths["epoch"].isin(self.kept_epochs)].sort_values(["epoch", "t"],
-                                                                          kind="stable")
+        paths = paths[paths["epoch"].isin(self.kept_epochs)].sort_values(
+            ["epoch", "t"], kind="stable"
+        )
         if not len(paths):  # no epoch of metrics.csv has a path
             return
         epochs = paths["epoch"].unique()
@@ -423,15 +558,21 @@ class _Writer:
                 strips.append(goals[:, :3])
                 colors.append(COLORS["achieved"])
         per_epoch = len(strips) // len(epochs)
-        columns = rr.LineStrips3D.columns(strips=strips, colors=np.array(colors, dtype=np.uint8),
-                                          radii=np.full(len(strips), 0.0005 if per_epoch == 2
-                                                        else 0.002))
-        self.rec.send_columns("/world/eval_path", indexes=self.epoch_times(epochs),
-                              columns=columns.partition(np.full(len(epochs), per_epoch)))
+        columns = rr.LineStrips3D.columns(
+            strips=strips,
+            colors=np.array(colors, dtype=np.uint8),
+            radii=np.full(len(strips), 0.0005 if per_epoch == 2 else 0.002),
+        )
+        self.rec.send_columns(
+            "/world/eval_path",
+            indexes=self.epoch_times(epochs),
+            columns=columns.partition(np.full(len(epochs), per_epoch)),
+        )
 
 
-def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit: str | None,
-            chose: bool) -> None:
+def _record(
+    files: CellFiles, path: str, rec_id: str, run_id: str | None, commit: str | None, chose: bool
+) -> None:
     import rerun as rr
     import rerun_bindings
 
@@ -444,9 +585,17 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
         rec.save(path)
         label = config.get("method_label", config["method"])
         rec.send_recording_name(f"{config['task']} {label} seed {config['seed']}")
-        rec.send_property("cell", rr.AnyValues(
-            task=config["task"], method=config["method"], method_label=label,
-            seed=int(config["seed"]), run_id=run_id, git_commit=commit))
+        rec.send_property(
+            "cell",
+            rr.AnyValues(
+                task=config["task"],
+                method=config["method"],
+                method_label=label,
+                seed=int(config["seed"]),
+                run_id=run_id,
+                git_commit=commit,
+            ),
+        )
         writer = _Writer(rec, files)
         writer.scalars(chose)
         writer.world(chose)
@@ -460,8 +609,9 @@ def _record(files: CellFiles, path: str, rec_id: str, run_id: str | None, commit
         getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", lambda: None)()
 
 
-def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
-                         out: Path | None = None) -> Path:
+def write_cell_recording(
+    cell_dir: Path, run_record: dict | None = None, out: Path | None = None
+) -> Path:
     """Build the cell's recording from its plain files into out (default <cell_dir>/goals.rrd,
     what training does); returns its path. RecordingError when a file is damaged.
 
@@ -477,8 +627,11 @@ def write_cell_recording(cell_dir: Path, run_record: dict | None = None,
     config = files.config
     # data decides, as runs/README.md defines: pursued_goal_distance is empty unless the
     # method's strategy chose goals (PGG, HGG, MEGA, a plug-in's)
-    chose = bool(len(files.metrics)) and "pursued_goal_distance" in files.metrics \
+    chose = (
+        bool(len(files.metrics))
+        and "pursued_goal_distance" in files.metrics
         and files.metrics["pursued_goal_distance"].notna().any()
+    )
 
     out = cell_dir / RECORDING if out is None else Path(out)
     with replacing(out) as tmp:

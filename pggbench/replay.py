@@ -43,17 +43,34 @@ def buffer_bytes(T: int, obs_dim: int, goal_dim: int, action_dim: int, size: int
     """The memory a full ReplayBuffer of these sizes holds: per episode slot, T+1 float32
     observations, T+1 float64 achieved goals, T float32 actions, the pursued goal (float64),
     T+1 on-palm flags, T+1 float64 target distances and its index; max(1, size // T) slots."""
-    slot = ((T + 1) * obs_dim * 4 + (T + 1) * goal_dim * 8 + T * action_dim * 4 + goal_dim * 8
-            + (T + 1) * 1 + (T + 1) * 8 + 8)
+    slot = (
+        (T + 1) * obs_dim * 4
+        + (T + 1) * goal_dim * 8
+        + T * action_dim * 4
+        + goal_dim * 8
+        + (T + 1) * 1
+        + (T + 1) * 8
+        + 8
+    )
     return max(1, size // T) * slot
 
 
 class ReplayBuffer:
-    def __init__(self, task: Task, obs_dim: int, goal_dim: int, action_dim: int, size: int,
-                 target: np.ndarray | None, replacement: str = "oldest"):
+    def __init__(
+        self,
+        task: Task,
+        obs_dim: int,
+        goal_dim: int,
+        action_dim: int,
+        size: int,
+        target: np.ndarray | None,
+        replacement: str = "oldest",
+    ):
         T = task.env.episode_length
         if replacement not in REPLACEMENTS:
-            raise ValueError(f"unknown replacement '{replacement}'; valid: {', '.join(REPLACEMENTS)}")
+            raise ValueError(
+                f"unknown replacement '{replacement}'; valid: {', '.join(REPLACEMENTS)}"
+            )
         self.task, self.T, self.replacement = task, T, replacement
         self.capacity = max(1, size // T)
         self.target = target
@@ -92,8 +109,13 @@ class ReplayBuffer:
         self.n_stored += 1
         return i
 
-    def sample(self, batch_size: int, rng: np.random.Generator, future_p: float,
-               episodes: np.ndarray | None = None) -> Batch:
+    def sample(
+        self,
+        batch_size: int,
+        rng: np.random.Generator,
+        future_p: float,
+        episodes: np.ndarray | None = None,
+    ) -> Batch:
         """Uniform transitions; with probability future_p the goal is replaced by an achieved goal
         of the same episode at a later step (HER 'future'), and the reward is recomputed."""
         if episodes is None:
@@ -116,8 +138,14 @@ class ReplayBuffer:
             relabelled=relabel,
         )
 
-    ARRAYS = ("observations", "achieved_goals", "actions", "desired_goals", "on_palm",
-              "target_distances")
+    ARRAYS = (
+        "observations",
+        "achieved_goals",
+        "actions",
+        "desired_goals",
+        "on_palm",
+        "target_distances",
+    )
 
     def oldest(self) -> int:
         """The index (in the order of storing) of the oldest episode still in the buffer."""
@@ -146,11 +174,18 @@ class ReplayBuffer:
             slots = np.flatnonzero(held >= start)
             slots = slots[np.argsort(held[slots])]
             extra = {"stored": held[slots]}
-        return {"start": np.array(start), **extra,
-                **{name: getattr(self, name)[slots] for name in self.ARRAYS}}
+        return {
+            "start": np.array(start),
+            **extra,
+            **{name: getattr(self, name)[slots] for name in self.ARRAYS},
+        }
 
-    def restore(self, chunks: list[dict[str, np.ndarray]], n_stored: int,
-                stored_index: np.ndarray | None = None) -> None:
+    def restore(
+        self,
+        chunks: list[dict[str, np.ndarray]],
+        n_stored: int,
+        stored_index: np.ndarray | None = None,
+    ) -> None:
         """Refill an empty buffer from chunk()s to the state after n_stored episodes. A ring's
         slots follow from n_stored; a random-replacement buffer's are given (stored_index, as
         the checkpoint kept it)."""
@@ -164,8 +199,11 @@ class ReplayBuffer:
         slot_of[stored_index[:n]] = np.arange(n)
         written = np.zeros(self.capacity, bool)
         for chunk in chunks:
-            stored = (np.asarray(chunk["stored"], np.int64) if "stored" in chunk
-                      else int(chunk["start"]) + np.arange(len(chunk["observations"])))
+            stored = (
+                np.asarray(chunk["stored"], np.int64)
+                if "stored" in chunk
+                else int(chunk["start"]) + np.arange(len(chunk["observations"]))
+            )
             stored = stored[(stored >= 0) & (stored < n_stored)]
             rows = np.flatnonzero(slot_of[stored] >= 0)  # the chunk's episodes still held
             slots = slot_of[stored[rows]]
@@ -189,4 +227,4 @@ class ReplayBuffer:
         if self.replacement == "oldest":
             return np.arange(self.n_stored - n, self.n_stored) % self.capacity
         order = np.argsort(self.stored_index[: self.n_episodes], kind="stable")
-        return order[len(order) - n:]
+        return order[len(order) - n :]

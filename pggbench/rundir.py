@@ -113,8 +113,9 @@ def claim_run_dir(runs_dir: Path, run_id: str | None) -> Path:
 def git_state() -> dict:
     def git(*args: str) -> str | None:
         try:
-            out = subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True,
-                                 text=True, timeout=10)
+            out = subprocess.run(
+                ["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, timeout=10
+            )
         except (OSError, subprocess.TimeoutExpired):
             return None
         return out.stdout.strip() if out.returncode == 0 else None
@@ -126,8 +127,15 @@ def git_state() -> dict:
 
 def versions() -> dict:
     found = {"python": platform.python_version()}
-    for package in ("pggbench", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy",
-                    "rerun-sdk"):
+    for package in (
+        "pggbench",
+        "torch",
+        "mujoco",
+        "gymnasium",
+        "gymnasium-robotics",
+        "numpy",
+        "rerun-sdk",
+    ):
         try:
             found[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
@@ -229,8 +237,9 @@ class CellStatus(StrEnum):
 
 
 # what a resume trains: every cell not done (a failed one is tried again)
-TO_RESUME = frozenset({CellStatus.PENDING, CellStatus.RUNNING, CellStatus.FAILED,
-                       CellStatus.INTERRUPTED})
+TO_RESUME = frozenset(
+    {CellStatus.PENDING, CellStatus.RUNNING, CellStatus.FAILED, CellStatus.INTERRUPTED}
+)
 # whose numbers are still to come: what a rule of `check` waits for (a failed cell gets no
 # further until someone resumes it, so a rule judges it as it is)
 IN_PROGRESS = frozenset({CellStatus.RUNNING, CellStatus.PENDING, CellStatus.INTERRUPTED})
@@ -239,6 +248,7 @@ FORMAT_1_NAMES = {"pgg_goal_distance": "pursued_goal_distance"}  # runs before 2
 
 
 # -- strict reading of a run's files --------------------------------------------------------------------------
+
 
 def read_json(path: Path) -> dict | None:
     """A run's JSON file (config.json) as an object, or None if it is absent; CorruptFile-style
@@ -330,6 +340,7 @@ def numeric_column(frame: pd.DataFrame, column: str, path: Path, required: bool)
 # report, check, view, ls, show and the driver's --resume all find and read runs here, and so can
 # a notebook: `from pggbench.rundir import latest_run, read_run`.
 
+
 def run_ids(runs_dir: Path) -> list[str]:
     """Names of the folders in runs_dir that hold a run.json, sorted."""
     if not runs_dir.is_dir():
@@ -354,8 +365,10 @@ def resolve_run(name: str, runs_dir: Path) -> Path:
         return path
     if path.exists():
         raise RunFileError(f"{name} is not a directory; give a run id or a run directory")
-    raise RunFileError(f"no run '{name}' (neither a run id in {runs_dir} nor a directory); "
-                       + _valid_choices(runs_dir))
+    raise RunFileError(
+        f"no run '{name}' (neither a run id in {runs_dir} nor a directory); "
+        + _valid_choices(runs_dir)
+    )
 
 
 def created_at(record: dict) -> float:
@@ -380,8 +393,9 @@ def latest_run(runs_dir: Path) -> Path:
             continue  # naming it explicitly says what is wrong with it
         candidates.append((created_at(record), name))
     if not candidates:
-        raise RunFileError(f"no runs in {runs_dir} (no folder with a valid run.json); "
-                           "make one with `pggbench run`")
+        raise RunFileError(
+            f"no runs in {runs_dir} (no folder with a valid run.json); make one with `pggbench run`"
+        )
     return runs_dir / max(candidates)[1]
 
 
@@ -462,8 +476,7 @@ def _config_problem(record: dict) -> str | None:
         if not isinstance(record.get(key), kind):
             return f"'{key}' is missing or not a {kind.__name__}"
     config = record["config"]
-    for key, kind in (("tasks", dict), ("task_specs", dict), ("methods", list),
-                      ("seeds", list)):
+    for key, kind in (("tasks", dict), ("task_specs", dict), ("methods", list), ("seeds", list)):
         if not isinstance(config.get(key), kind):
             return f"'config.{key}' is missing or not a {kind.__name__}"
     if not all(isinstance(s, int) and not isinstance(s, bool) for s in config["seeds"]):
@@ -484,6 +497,7 @@ def _config_problem(record: dict) -> str | None:
 # writer opens its files with O_NOFOLLOW, and whoever trains a run first refuses one that holds
 # a link anywhere, before anything is written.
 
+
 class LinkRefused(RunFileError):
     """A symbolic link where pggbench keeps a file or folder of its own."""
 
@@ -492,9 +506,11 @@ class LinkRefused(RunFileError):
             target = os.readlink(link)
         except OSError:
             target = "?"
-        super().__init__(f"{link} is a symbolic link (to {target}) where pggbench keeps a file "
-                         "of its own, and pggbench never follows a link in a run or report "
-                         "folder; replace it with the file itself or remove it")
+        super().__init__(
+            f"{link} is a symbolic link (to {target}) where pggbench keeps a file "
+            "of its own, and pggbench never follows a link in a run or report "
+            "folder; replace it with the file itself or remove it"
+        )
 
 
 def link_on_the_way(root: Path, path: Path) -> Path | None:
@@ -559,8 +575,10 @@ def run_lock(run_dir: Path, wait_s: float = 2.0) -> Iterator[None]:
             except BlockingIOError:
                 if time.monotonic() > deadline:
                     holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-                    raise RunLocked(f"run {run_dir} is being trained by another process (pid "
-                                    f"{holder}); wait for it to end or stop it first") from None
+                    raise RunLocked(
+                        f"run {run_dir} is being trained by another process (pid "
+                        f"{holder}); wait for it to end or stop it first"
+                    ) from None
                 time.sleep(0.1)
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

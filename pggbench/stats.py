@@ -49,8 +49,9 @@ def percentiles(values: np.ndarray | float, qs: Sequence[float]) -> np.ndarray:
     return np.where(a == b, a, np.where(np.isinf(b) & (position > lower), b, between))
 
 
-def first_learned(epochs: Sequence[float], distances: Sequence[float], threshold: float
-                  ) -> int | None:
+def first_learned(
+    epochs: Sequence[float], distances: Sequence[float], threshold: float
+) -> int | None:
     """Index of the first epoch whose final distance is below threshold, or None if none is."""
     below = np.asarray(distances, float) < threshold
     return int(np.argmax(below)) if below.any() else None
@@ -77,17 +78,19 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray | float:
     return np.take(values, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
 
 
-def bootstrap_resamples(values: Values, reps: int, rng: np.random.Generator
-                        ) -> np.ndarray:
+def bootstrap_resamples(values: Values, reps: int, rng: np.random.Generator) -> np.ndarray:
     """reps resamples of values with replacement, shape (reps, n)."""
     values = np.asarray(values, float)
     return values[rng.integers(0, values.size, size=(reps, values.size))]
 
 
-def stratified_bootstrap_ci(strata: Sequence[Values],
-                            statistic: Callable[[np.ndarray], np.ndarray | float],
-                            reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
-                            seed: int = 0) -> tuple[float, float]:
+def stratified_bootstrap_ci(
+    strata: Sequence[Values],
+    statistic: Callable[[np.ndarray], np.ndarray | float],
+    reps: int = DEFAULT_REPS,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> tuple[float, float]:
     """Percentile bootstrap confidence interval of statistic.
 
     Each stratum (a task's seeds) is resampled with replacement on its own, as rliable does, so
@@ -112,9 +115,9 @@ def probability_of_improvement(a: Values, b: Values) -> float:
     return float(np.mean((a[:, None] < b[None, :]) + 0.5 * (a[:, None] == b[None, :])))
 
 
-def probability_of_improvement_ci(a: Values, b: Values,
-                                  reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
-                                  seed: int = 0) -> tuple[float, float]:
+def probability_of_improvement_ci(
+    a: Values, b: Values, reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE, seed: int = 0
+) -> tuple[float, float]:
     """Bootstrap CI of probability_of_improvement, resampling A's and B's seeds separately."""
     if len(a) < 2 or len(b) < 2:
         return math.nan, math.nan
@@ -160,27 +163,51 @@ def seed_results(metrics: pd.DataFrame, cells: pd.DataFrame | None = None) -> pd
         distances = group["final_distance"].to_numpy(float)
         first = first_learned(group["epoch"], distances, threshold)
         last = group.iloc[-1]
-        rows.append({
-            **dict(zip(keys, values)), "epochs": int(last["epoch"]),
-            "env_steps": int(last["env_steps"]), "final_distance": float(last["final_distance"]),
-            "success_rate": float(last["success_rate"]), "threshold": threshold,
-            "learned": bool(last["final_distance"] < threshold),
-            "epochs_to_learned": None if first is None else int(group["epoch"].iloc[first]),
-            "env_steps_to_learned": None if first is None else int(group["env_steps"].iloc[first]),
-            "auc": distance_auc(distances),
-        })
-    frame = pd.DataFrame(rows, columns=keys + [
-        "epochs", "env_steps", "final_distance", "success_rate", "threshold", "learned",
-        "epochs_to_learned", "env_steps_to_learned", "auc"])
+        rows.append(
+            {
+                **dict(zip(keys, values)),
+                "epochs": int(last["epoch"]),
+                "env_steps": int(last["env_steps"]),
+                "final_distance": float(last["final_distance"]),
+                "success_rate": float(last["success_rate"]),
+                "threshold": threshold,
+                "learned": bool(last["final_distance"] < threshold),
+                "epochs_to_learned": None if first is None else int(group["epoch"].iloc[first]),
+                "env_steps_to_learned": None
+                if first is None
+                else int(group["env_steps"].iloc[first]),
+                "auc": distance_auc(distances),
+            }
+        )
+    frame = pd.DataFrame(
+        rows,
+        columns=keys
+        + [
+            "epochs",
+            "env_steps",
+            "final_distance",
+            "success_rate",
+            "threshold",
+            "learned",
+            "epochs_to_learned",
+            "env_steps_to_learned",
+            "auc",
+        ],
+    )
     if cells is not None:
         cell_keys = [k for k in keys if k in cells.columns]
         extra = cells[cell_keys + ["status", "error", "threshold"]].rename(
-            columns={"threshold": "cell_threshold"})
+            columns={"threshold": "cell_threshold"}
+        )
         frame = extra.merge(frame, on=cell_keys, how="left")
         frame["threshold"] = frame["threshold"].fillna(frame.pop("cell_threshold"))
         frame["epochs"] = frame["epochs"].fillna(0).astype(int)
-        frame = frame[keys + ["status"] + [c for c in frame.columns
-                                           if c not in keys + ["status", "error"]] + ["error"]]
+        frame = frame[
+            keys
+            + ["status"]
+            + [c for c in frame.columns if c not in keys + ["status", "error"]]
+            + ["error"]
+        ]
     for column in ("epochs_to_learned", "env_steps_to_learned", "env_steps"):
         frame[column] = frame[column].astype("Int64")  # empty, not NaN, where never learned
     return frame
@@ -196,10 +223,14 @@ STATISTICS: dict[str, Callable[[np.ndarray], np.ndarray | float]] = {
 }
 
 
-def bootstrap_difference_ci(a: Values, b: Values,
-                            statistic: Callable[[np.ndarray], np.ndarray | float],
-                            reps: int = DEFAULT_REPS, confidence: float = CONFIDENCE,
-                            seed: int = 0) -> tuple[float, float]:
+def bootstrap_difference_ci(
+    a: Values,
+    b: Values,
+    statistic: Callable[[np.ndarray], np.ndarray | float],
+    reps: int = DEFAULT_REPS,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> tuple[float, float]:
     """Percentile bootstrap CI of statistic(a) - statistic(b), A's and B's seeds resampled
     separately (each keeps its seed count). NaN when a side has fewer than 2 values, and where
     both statistics are infinite (neither side ever learned: no difference to speak of)."""

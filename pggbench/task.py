@@ -19,8 +19,11 @@ from pggbench.quaternion import env_rotation_distance, rotation_distance
 # The task files: inside the package after a wheel or sdist install (pyproject maps tasks/ to
 # pggbench/tasks), at the repository's top in a checkout (an editable install).
 _PACKAGED_TASKS = Path(__file__).resolve().parent / "tasks"
-TASKS_DIR = (_PACKAGED_TASKS if _PACKAGED_TASKS.is_dir()
-             else Path(__file__).resolve().parent.parent / "tasks")
+TASKS_DIR = (
+    _PACKAGED_TASKS
+    if _PACKAGED_TASKS.is_dir()
+    else Path(__file__).resolve().parent.parent / "tasks"
+)
 
 
 # gymnasium reads an env id "module:Name" as "import module, then make Name": the modules a task
@@ -50,10 +53,12 @@ class EnvSpec(_Strict):
         module, colon, _ = value.rpartition(":")
         allowed = {m.strip() for m in os.environ.get(ENV_MODULES, "").split(",")}
         if colon and module not in allowed - {""}:
-            raise ValueError(f"'{value}' would have gymnasium import the module '{module}', and "
-                             "a task names an env, it never runs code: use an id that "
-                             "gymnasium-robotics registers, or allow that module with "
-                             f"{ENV_MODULES}={module} (docs/tasks.md)")
+            raise ValueError(
+                f"'{value}' would have gymnasium import the module '{module}', and "
+                "a task names an env, it never runs code: use an id that "
+                "gymnasium-robotics registers, or allow that module with "
+                f"{ENV_MODULES}={module} (docs/tasks.md)"
+            )
         return value
 
 
@@ -65,26 +70,38 @@ class GoalSpec(_Strict):
     distance: Literal["rotation", "env_rotation", "euclidean"] = Field(
         description="rotation: the true angle between two orientations, in [0, pi] (q and -q "
         "are one); env_rotation: gym's and the paper's authors' 2*arccos(w) of q_a*conj(q_b), "
-        "in [0, 2 pi], which puts q and -q 2 pi apart; euclidean: for positions")
+        "in [0, 2 pi], which puts q and -q 2 pi apart; euclidean: for positions"
+    )
     threshold: float = Field(gt=0, description="a goal is reached when the distance is below this")
     unit: str | None = Field(
-        None, pattern=r"^\S{1,12}$",
+        None,
+        pattern=r"^\S{1,12}$",
         description="unit of the distance and the threshold as reports show it (m, rad); "
-        "none: reports show bare numbers")
+        "none: reports show bare numbers",
+    )
     reward: Literal["sparse", "dense", "negative_distance"] = Field(
-        "sparse", description="sparse: 0 within the threshold, -1 elsewhere (the paper's); "
+        "sparse",
+        description="sparse: 0 within the threshold, -1 elsewhere (the paper's); "
         "dense: minus the distance, as a share of max_distance, at least -1; "
-        "negative_distance: minus the distance as it is (gym's and the authors' dense reward)")
+        "negative_distance: minus the distance as it is (gym's and the authors' dense reward)",
+    )
     max_distance: float | None = Field(
-        None, gt=0, description="dense rewards: the distance that earns -1 (and any farther); "
-        "pi for rotations unless given, required for positions")
+        None,
+        gt=0,
+        description="dense rewards: the distance that earns -1 (and any farther); "
+        "pi for rotations unless given, required for positions",
+    )
 
     @model_validator(mode="after")
     def _distance_fits_kind(self) -> GoalSpec:
-        wanted = {"orientation": ("rotation", "env_rotation"), "position": ("euclidean",)}[self.kind]
+        wanted = {"orientation": ("rotation", "env_rotation"), "position": ("euclidean",)}[
+            self.kind
+        ]
         if self.distance not in wanted:
-            raise ValueError(f"a goal of kind '{self.kind}' needs distance "
-                             + " or ".join(f"'{w}'" for w in wanted))
+            raise ValueError(
+                f"a goal of kind '{self.kind}' needs distance "
+                + " or ".join(f"'{w}'" for w in wanted)
+            )
         if self.reward == "dense" and self.max_distance is None and self.kind == "position":
             raise ValueError("a dense reward on positions needs max_distance (in the goal's unit)")
         return self
@@ -108,15 +125,23 @@ class TargetSpec(_Strict):
         False, description="multi-goal: each episode pursues the goal the env samples at reset"
     )
     relative_to: str | None = Field(
-        None, description="orientation targets: the free joint whose quaternion after the env's "
-        "reset is turned (the authors' target:joint); default: the object's initial orientation")
+        None,
+        description="orientation targets: the free joint whose quaternion after the env's "
+        "reset is turned (the authors' target:joint); default: the object's initial orientation",
+    )
     frame: Literal["world", "body"] = Field(
-        "world", description="orientation targets: axis in the world frame, q(axis, angle) * q, "
-        "or in the turned body's own frame, q * q(axis, angle) (the authors' quat_mul order)")
+        "world",
+        description="orientation targets: axis in the world frame, q(axis, angle) * q, "
+        "or in the turned body's own frame, q * q(axis, angle) (the authors' quat_mul order)",
+    )
 
     @model_validator(mode="after")
     def _exactly_one(self) -> TargetSpec:
-        ways = [self.axis is not None or self.angle is not None, self.goal is not None, self.from_env]
+        ways = [
+            self.axis is not None or self.angle is not None,
+            self.goal is not None,
+            self.from_env,
+        ]
         if sum(ways) != 1:
             raise ValueError("give exactly one of (axis and angle), goal, from_env = true")
         if (self.axis is None) != (self.angle is None):
@@ -145,7 +170,9 @@ class Orientation(_Strict):
     @model_validator(mode="after")
     def _exactly_one(self) -> Orientation:
         if (self.euler is None) == (self.axisangle is None):
-            raise ValueError("give exactly one of euler = [a, b, c] or axisangle = [x, y, z, angle]")
+            raise ValueError(
+                "give exactly one of euler = [a, b, c] or axisangle = [x, y, z, angle]"
+            )
         if self.axisangle is not None and float(np.linalg.norm(self.axisangle[:3])) == 0.0:
             raise ValueError("axisangle's axis must not be the zero vector")
         return self
@@ -172,28 +199,35 @@ class StartSpec(_Strict):
     model_config = ConfigDict(extra="forbid", frozen=True)
     joints: dict[str, tuple[float, ...]] = Field(
         default_factory=dict,
-        description='joint name -> qpos, e.g. "object0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0]')
+        description='joint name -> qpos, e.g. "object0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0]',
+    )
     orientations: dict[str, Orientation] = Field(
         default_factory=dict,
-        description='free joint name -> its initial orientation before the reset, e.g. '
-        '"object:joint" = { euler = [-1, 1, 0] }')
+        description="free joint name -> its initial orientation before the reset, e.g. "
+        '"object:joint" = { euler = [-1, 1, 0] }',
+    )
     gripper_raise: float | None = Field(
-        None, description="Fetch envs: metres added to the height the env's setup moves the "
+        None,
+        description="Fetch envs: metres added to the height the env's setup moves the "
         "gripper to (its _env_setup: gripper_extra_height). The setup is run again from fresh "
         "data and setup_qpos, and the env's initial state, initial_gripper_xpos and "
         "height_offset are those it leaves: the authors' fix_task adds 0.15 (gym_fixed_tasks "
-        "fetch_env.py, extra_height)")
+        "fetch_env.py, extra_height)",
+    )
     setup_qpos: dict[str, float | tuple[float, ...]] = Field(
         default_factory=dict,
         description="with gripper_raise: joint name -> qpos, the initial_qpos the env's "
         "constructor hands its setup (gymnasium-robotics keeps only the state after the setup), "
-        'e.g. FetchPush-v4\'s "robot0:slide0" = 0.405')
+        'e.g. FetchPush-v4\'s "robot0:slide0" = 0.405',
+    )
 
     @model_validator(mode="after")
     def _raise_with_setup(self) -> StartSpec:
         if (self.gripper_raise is None) != (not self.setup_qpos):
-            raise ValueError("gripper_raise and setup_qpos go together (the setup needs the "
-                             "constructor's initial_qpos)")
+            raise ValueError(
+                "gripper_raise and setup_qpos go together (the setup needs the "
+                "constructor's initial_qpos)"
+            )
         return self
 
 
@@ -300,8 +334,10 @@ def _task_data(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     except tomllib.TOMLDecodeError as err:
         raise TaskError(f"task file {path}: not valid TOML: {err}") from None
     except RecursionError:  # tomllib parses nested arrays and inline tables recursively
-        raise TaskError(f"task file {path}: its arrays or inline tables are nested too deeply "
-                        "to read (a task file needs a few levels)") from None
+        raise TaskError(
+            f"task file {path}: its arrays or inline tables are nested too deeply "
+            "to read (a task file needs a few levels)"
+        ) from None
     base = data.pop("extends", None)
     if base is None:
         return data

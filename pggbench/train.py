@@ -36,8 +36,11 @@ EVAL_SHORTCUT = True
 
 # Settings added after runs were written, each with the value that is what the code did before
 # the setting existed: a checkpoint without one reads as that (Cell.load_state_dict).
-SINCE_DEFAULTS = {"goal_sign": "achieved", "buffer_replacement": "oldest",
-                  "eval_before_training": False}
+SINCE_DEFAULTS = {
+    "goal_sign": "achieved",
+    "buffer_replacement": "oldest",
+    "eval_before_training": False,
+}
 
 
 def goal_sign_problem(task: Task, config: Config) -> str | None:
@@ -47,8 +50,10 @@ def goal_sign_problem(task: Task, config: Config) -> str | None:
     if task.goal.kind == "orientation" and task.single_goal:
         return None
     has = "a position goal" if task.goal.kind != "orientation" else "no fixed target"
-    return (f"goal_sign 'target' is for a task with an orientation goal and one fixed target; "
-            f"task {task.name} has {has} (valid for it: goal_sign 'achieved')")
+    return (
+        f"goal_sign 'target' is for a task with an orientation goal and one fixed target; "
+        f"task {task.name} has {has} (valid for it: goal_sign 'achieved')"
+    )
 
 
 def make_agent(env: TaskEnv, config: Config, target: np.ndarray | None = None) -> DDPG:
@@ -63,10 +68,24 @@ def make_agent(env: TaskEnv, config: Config, target: np.ndarray | None = None) -
         if target is None:
             raise ValueError("goal_sign 'target': make_agent needs the task's target")
         reference = np.asarray(target, dtype=np.float64)
-    return DDPG(env.observation_dim, env.goal_dim, env.action_dim, env.action_max, config.hidden,
-                config.lr_actor, config.lr_critic, config.gamma, config.polyak, config.action_l2,
-                config.clip_obs, config.norm_eps, config.norm_clip, config.device,
-                config.precision, reference)
+    return DDPG(
+        env.observation_dim,
+        env.goal_dim,
+        env.action_dim,
+        env.action_max,
+        config.hidden,
+        config.lr_actor,
+        config.lr_critic,
+        config.gamma,
+        config.polyak,
+        config.action_l2,
+        config.clip_obs,
+        config.norm_eps,
+        config.norm_clip,
+        config.device,
+        config.precision,
+        reference,
+    )
 
 
 class Cell:
@@ -84,24 +103,37 @@ class Cell:
         if problem is not None:  # before any env is made
             raise TaskError(problem)
         if self.method.needs_target and not task.single_goal:
-            raise TaskError(f"{self.method.label} needs a single fixed target; task {task.name} "
-                            "samples its goals")
+            raise TaskError(
+                f"{self.method.label} needs a single fixed target; task {task.name} "
+                "samples its goals"
+            )
         seed_process(seed, config)
         self.rng = np.random.default_rng(seed)
         env_seeds = np.random.SeedSequence(seed).generate_state(2 * config.rollouts)
         self.train_envs = [TaskEnv(task, int(s)) for s in env_seeds[: config.rollouts]]
-        self.test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts:]]
+        self.test_envs = [TaskEnv(task, int(s)) for s in env_seeds[config.rollouts :]]
         spec = self.train_envs[0]
         self.start = spec.reset()  # the fixed start (a multi-goal task: the first one)
         self.target = original_target(task, self.start)
-        self.strategy = (self.method.strategy(task, config)
-                         if self.method.strategy is not None else None)
+        self.strategy = (
+            self.method.strategy(task, config) if self.method.strategy is not None else None
+        )
         self.agent = make_agent(spec, config, self.target)
-        self.buffer = ReplayBuffer(task, spec.observation_dim, spec.goal_dim, spec.action_dim,
-                                   config.buffer_size, self.target, config.buffer_replacement)
+        self.buffer = ReplayBuffer(
+            task,
+            spec.observation_dim,
+            spec.goal_dim,
+            spec.action_dim,
+            config.buffer_size,
+            self.target,
+            config.buffer_replacement,
+        )
         self.exploration = Exploration(config.noise_eps, config.random_eps)
-        self.threads = (ThreadPoolExecutor(config.env_threads, thread_name_prefix="env")
-                        if config.env_threads > 1 else None)
+        self.threads = (
+            ThreadPoolExecutor(config.env_threads, thread_name_prefix="env")
+            if config.env_threads > 1
+            else None
+        )
         self.future_p = config.future_p if self.method.her else 0.0
         self.epoch = self.env_steps = self.updates = 0
         self.wall_time_s = 0.0  # training time before this process (resumed cells)
@@ -136,8 +168,9 @@ class Cell:
         self.losses, self.her_distance = [], None  # the cycle's updates fill them
         pursued = self.choose_goals()
         goals = list(pursued.goals) if pursued is not None else [self.target] * len(self.train_envs)
-        episodes = collect(self.train_envs, self.agent, goals, self.T, self.rng,
-                           self.exploration, self.threads)
+        episodes = collect(
+            self.train_envs, self.agent, goals, self.T, self.rng, self.exploration, self.threads
+        )
         if self.strategy is not None:
             self.strategy.observe(episodes, pursued)
         self.store(episodes)
@@ -145,8 +178,17 @@ class Cell:
 
     def cycle_row(self, cycle: int, pursued: Pursued | None, episodes: list[Episode]) -> dict:
         goal = pursued.goals[0] if pursued is not None else self.target
-        return metrics.cycle_row(self.task, self.target, self.epoch + 1, cycle, self.env_steps,
-                                 goal, episodes, self.losses, self.her_distance)
+        return metrics.cycle_row(
+            self.task,
+            self.target,
+            self.epoch + 1,
+            cycle,
+            self.env_steps,
+            goal,
+            episodes,
+            self.losses,
+            self.her_distance,
+        )
 
     def choose_goals(self) -> Pursued | None:
         """The goals this cycle's episodes pursue: the method's strategy's (PGG, HGG, MEGA, a
@@ -154,9 +196,18 @@ class Cell:
         samples)."""
         if self.strategy is None:
             return None
-        return self.strategy.choose(GoalContext(
-            self.task, self.target, self.buffer, self.agent, self.start,
-            len(self.train_envs), self.config, self.rng))
+        return self.strategy.choose(
+            GoalContext(
+                self.task,
+                self.target,
+                self.buffer,
+                self.agent,
+                self.start,
+                len(self.train_envs),
+                self.config,
+                self.rng,
+            )
+        )
 
     def store(self, episodes: list[Episode]) -> None:
         """Into the replay buffer; the normalisers see the new episodes' observations and the
@@ -184,12 +235,15 @@ class Cell:
         to the target of its relabelled goals (HER)."""
         for name, loss in (("critic", stats.critic_loss), ("actor", stats.actor_loss)):
             if not np.isfinite(loss):  # a NaN anywhere in the update's forward passes ends here
-                raise FloatingPointError(f"{name} loss is {loss} at epoch {self.epoch + 1}, "
-                                         f"cycle {cycle}: training stopped")
+                raise FloatingPointError(
+                    f"{name} loss is {loss} at epoch {self.epoch + 1}, "
+                    f"cycle {cycle}: training stopped"
+                )
         self.losses.append((stats.critic_loss, stats.actor_loss, stats.mean_q))
         if b == 0 and self.target is not None and batch.relabelled.any():
-            self.her_distance = float(self.task.distance(batch.goals[batch.relabelled],
-                                                         self.target).mean())
+            self.her_distance = float(
+                self.task.distance(batch.goals[batch.relabelled], self.target).mean()
+            )
         self.updates += 1
 
     # -- one epoch: its cycles, then the evaluation ---------------------------------------------
@@ -212,9 +266,17 @@ class Cell:
         self.eval_rows += evaluation
         self.eval_paths += metrics.path_rows(self.epoch, episodes[0])  # one path an epoch
         self.wall_time_s += seconds
-        row = metrics.epoch_row(self.task, self.epoch, self.env_steps, self.updates,
-                                self.wall_time_s, evaluation, episodes, cycles,
-                                self.strategy is not None)
+        row = metrics.epoch_row(
+            self.task,
+            self.epoch,
+            self.env_steps,
+            self.updates,
+            self.wall_time_s,
+            evaluation,
+            episodes,
+            cycles,
+            self.strategy is not None,
+        )
         self.metrics.append(row)
         return row
 
@@ -239,8 +301,11 @@ class Cell:
         as often as before, so their random streams end where they did, and the actor still
         sees whole batches.
         """
-        replicas = (EVAL_SHORTCUT and self.target is not None
-                    and all(env.fixed_start for env in self.test_envs))
+        replicas = (
+            EVAL_SHORTCUT
+            and self.target is not None
+            and all(env.fixed_start for env in self.test_envs)
+        )
         episodes: list[Episode] = []
         simulated: dict[int, list[Episode]] = {}  # batch size -> that batch's episodes
         while len(episodes) < self.config.test_rollouts:
@@ -249,11 +314,21 @@ class Cell:
                 batch = simulated[len(envs)]
                 for env in envs:
                     if not np.array_equal(env.reset().observation, batch[0].observations[0]):
-                        raise RuntimeError(f"task {self.task.name}: a test env's reset left its "
-                                           "fixed start; TaskEnv.fixed_start is wrong for it")
+                        raise RuntimeError(
+                            f"task {self.task.name}: a test env's reset left its "
+                            "fixed start; TaskEnv.fixed_start is wrong for it"
+                        )
             else:
-                batch = collect(envs, self.agent, [self.target] * len(envs), self.T, self.rng,
-                                exploration=None, threads=self.threads, replicas=replicas)
+                batch = collect(
+                    envs,
+                    self.agent,
+                    [self.target] * len(envs),
+                    self.T,
+                    self.rng,
+                    exploration=None,
+                    threads=self.threads,
+                    replicas=replicas,
+                )
                 if replicas:
                     simulated[len(envs)] = batch
             episodes += batch
@@ -269,8 +344,10 @@ class Cell:
 
     def describe(self) -> dict:
         return {
-            "task": self.task.name, "method": self.method_name,
-            "method_label": self.method.label, "seed": self.seed,
+            "task": self.task.name,
+            "method": self.method_name,
+            "method_label": self.method.label,
+            "seed": self.seed,
             "target": None if self.target is None else self.target.tolist(),
             "config": as_dict(self.config),
             "task_spec": self.task.model_dump(mode="json"),
@@ -284,10 +361,16 @@ class Cell:
             "counters": (self.epoch, self.env_steps, self.updates, self.wall_time_s),
             "rows": (self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows),
             "agent": self.agent.state_dict(),
-            "replay": {"n_stored": self.buffer.n_stored, "chunks": list(self.replay_chunks),
-                       # which episode each slot holds: a ring's follow from n_stored
-                       **({"stored_index": torch.from_numpy(self.buffer.stored_index.copy())}
-                          if self.buffer.replacement == "random" else {})},
+            "replay": {
+                "n_stored": self.buffer.n_stored,
+                "chunks": list(self.replay_chunks),
+                # which episode each slot holds: a ring's follow from n_stored
+                **(
+                    {"stored_index": torch.from_numpy(self.buffer.stored_index.copy())}
+                    if self.buffer.replacement == "random"
+                    else {}
+                ),
+            },
             "rng": (self.rng.bit_generator.state, *self.process_rng),
             "envs": [env.state_dict() for env in self.train_envs + self.test_envs],
             "strategy": self.strategy.state_dict() if self.strategy is not None else {},
@@ -306,20 +389,30 @@ class Cell:
         self.epoch, self.env_steps, self.updates, self.wall_time_s = state["counters"]
         self.metrics, self.eval_rows, self.eval_paths, self.cycle_rows = state["rows"]
         # rows of a run of format 1 (runs/README.md) take format 2's column name, in place
-        self.metrics = [{("pursued_goal_distance" if k == "pgg_goal_distance" else k): v
-                         for k, v in row.items()} for row in self.metrics]
+        self.metrics = [
+            {
+                ("pursued_goal_distance" if k == "pgg_goal_distance" else k): v
+                for k, v in row.items()
+            }
+            for row in self.metrics
+        ]
         self.agent.load_state_dict(state["agent"])
         self.replay_chunks = [tuple(c) for c in state["replay"]["chunks"]]
         stored_index = state["replay"].get("stored_index")
-        self.buffer.restore(replay_chunks, state["replay"]["n_stored"],
-                            None if stored_index is None else stored_index.numpy())
+        self.buffer.restore(
+            replay_chunks,
+            state["replay"]["n_stored"],
+            None if stored_index is None else stored_index.numpy(),
+        )
         self.rng.bit_generator.state, python_state, torch_state = state["rng"]
         random.setstate(python_state)
         torch.set_rng_state(torch_state)
         self.process_rng = (python_state, torch_state)
         # a checkpoint from before cells recorded their machine
-        self.trained_on = list(state.get("trained_on") or [
-            {"from_epoch": 1, "cpu": None, "torch_cpu": None, "device": None}])
+        self.trained_on = list(
+            state.get("trained_on")
+            or [{"from_epoch": 1, "cpu": None, "torch_cpu": None, "device": None}]
+        )
         for env, env_state in zip(self.train_envs + self.test_envs, state["envs"]):
             env.load_state_dict(env_state)
         if self.strategy is not None:
@@ -329,11 +422,15 @@ class Cell:
         """Add this machine to trained_on when the next epoch is the first computed on it:
         the same cell gives other floating-point numbers on another CPU or GPU, so a cell
         resumed elsewhere says from which epoch on."""
-        here = {"cpu": cpu_name(), "torch_cpu": torch.backends.cpu.get_cpu_capability(),
-                "device": gpu_name(self.config.device) or "cpu"}
+        here = {
+            "cpu": cpu_name(),
+            "torch_cpu": torch.backends.cpu.get_cpu_capability(),
+            "device": gpu_name(self.config.device) or "cpu",
+        }
         last = self.trained_on[-1] if self.trained_on else None
         if self.epoch < self.config.epochs and (
-                last is None or {k: last.get(k) for k in here} != here):
+            last is None or {k: last.get(k) for k in here} != here
+        ):
             self.trained_on.append({"from_epoch": self.epoch + 1, **here})
 
     def close(self) -> None:
@@ -368,17 +465,24 @@ def _open(cell: Cell, cell_dir: Path) -> None:
     write_json(cell_dir / "config.json", {**cell.describe(), "trained_on": cell.trained_on})
 
 
-def _close_epoch(cell: Cell, cell_dir: Path, row: dict,
-                 on_epoch: Callable[[dict], None] | None) -> None:
+def _close_epoch(
+    cell: Cell, cell_dir: Path, row: dict, on_epoch: Callable[[dict], None] | None
+) -> None:
     checkpoint.save(cell, cell_dir)
     cell.write_files(cell_dir)
     if on_epoch is not None:
         on_epoch(row)
 
 
-def train_cell(task: Task, method_name: str, seed: int, config: Config, cell_dir: Path,
-               on_epoch: Callable[[dict], None] | None = None, keep_checkpoint: bool = True
-               ) -> list[dict]:
+def train_cell(
+    task: Task,
+    method_name: str,
+    seed: int,
+    config: Config,
+    cell_dir: Path,
+    on_epoch: Callable[[dict], None] | None = None,
+    keep_checkpoint: bool = True,
+) -> list[dict]:
     """Train one cell into cell_dir, resuming from its checkpoint if it has one.
 
     Returns the metrics rows. The files are rewritten after every epoch; the checkpoint is kept
@@ -423,13 +527,21 @@ def run_cycle_together(cells: list[Cell], learner: SeedBatch, cycle: int) -> lis
         if errors:
             raise Diverged(errors)
     learner.update_targets()
-    return [cell.cycle_row(cycle, pursued, episodes)
-            for cell, (pursued, episodes) in zip(cells, gathered)]
+    return [
+        cell.cycle_row(cycle, pursued, episodes)
+        for cell, (pursued, episodes) in zip(cells, gathered)
+    ]
 
 
-def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
-                cell_dirs: list[Path], on_epoch: Callable[[int, dict], None] | None = None,
-                keep_checkpoint: bool = True) -> dict[int, FloatingPointError]:
+def train_cells(
+    task: Task,
+    method_name: str,
+    seeds: list[int],
+    config: Config,
+    cell_dirs: list[Path],
+    on_epoch: Callable[[int, dict], None] | None = None,
+    keep_checkpoint: bool = True,
+) -> dict[int, FloatingPointError]:
     """Train several seeds of one (task, method) in this process, their updates batched (a
     seed batch, issue 18): in each cycle every cell collects and stores on its own, then
     update b of every cell is one SeedBatch.update over the cells' own batches.
@@ -457,11 +569,14 @@ def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
         while behind := {i: cell.epoch for i, cell in cells.items() if cell.epoch < config.epochs}:
             low = min(behind.values())
             group = [i for i, epoch in behind.items() if epoch == low]
-            until = min((epoch for epoch in behind.values() if epoch > low),
-                        default=config.epochs)
+            until = min((epoch for epoch in behind.values() if epoch > low), default=config.epochs)
             try:
-                _train_together([cells[i] for i in group], [cell_dirs[i] for i in group],
-                                until, lambda k, row, group=group: on_epoch and on_epoch(group[k], row))
+                _train_together(
+                    [cells[i] for i in group],
+                    [cell_dirs[i] for i in group],
+                    until,
+                    lambda k, row, group=group: on_epoch and on_epoch(group[k], row),
+                )
             except Diverged as err:
                 for k, i in enumerate(group):
                     cells.pop(i).close()
@@ -479,19 +594,22 @@ def train_cells(task: Task, method_name: str, seeds: list[int], config: Config,
             cell.close()
 
 
-def _train_together(cells: list[Cell], cell_dirs: list[Path], until: int,
-                    on_epoch: Callable[[int, dict], None]) -> None:
+def _train_together(
+    cells: list[Cell], cell_dirs: list[Path], until: int, on_epoch: Callable[[int, dict], None]
+) -> None:
     """Epochs of cells at one epoch, their updates batched, until they reach `until`."""
     for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):
         if cell.wants_untrained_evaluation:
-            _close_epoch(cell, cell_dir, cell.evaluate_untrained(),
-                         lambda row, i=i: on_epoch(i, row))
+            _close_epoch(
+                cell, cell_dir, cell.evaluate_untrained(), lambda row, i=i: on_epoch(i, row)
+            )
     learner = SeedBatch([cell.agent for cell in cells])
     while cells[0].epoch < until:
         started = time.perf_counter()
         # cycles[i]: cell i's cycle rows
-        cycles = list(zip(*(run_cycle_together(cells, learner, c)
-                            for c in range(cells[0].config.cycles))))
+        cycles = list(
+            zip(*(run_cycle_together(cells, learner, c) for c in range(cells[0].config.cycles)))
+        )
         episodes = [cell.end_cycles(list(rows)) for cell, rows in zip(cells, cycles)]
         seconds = time.perf_counter() - started
         for i, (cell, cell_dir) in enumerate(zip(cells, cell_dirs)):

@@ -26,27 +26,36 @@ from pggbench.recording import (
 from pggbench.rundir import RunFileError, read_run, replacing
 
 
-def select_cells(run_dir: Path, task: str | None, method: str | None, seed: int | None
-                 ) -> tuple[dict, list[Path]]:
+def select_cells(
+    run_dir: Path, task: str | None, method: str | None, seed: int | None
+) -> tuple[dict, list[Path]]:
     """The run record and the folders of its cells that match and have finished an epoch;
     RecordingError (one line, naming run.json and the problem) when run.json is corrupt."""
     try:
         record = read_run(run_dir)
     except RunFileError as err:
         raise RecordingError(str(err)) from None
-    cells = [c for c in record["cells"] if (run_dir / c["folder"] / "config.json").is_file()
-             and (run_dir / c["folder"] / "metrics.csv").is_file()]
+    cells = [
+        c
+        for c in record["cells"]
+        if (run_dir / c["folder"] / "config.json").is_file()
+        and (run_dir / c["folder"] / "metrics.csv").is_file()
+    ]
     if not cells:
         raise RecordingError(f"run '{run_dir.name}' has no cell with a finished epoch yet")
-    for name, wanted, key in (("--task", task, "task"), ("--method", method, "method"),
-                              ("--seed", seed, "seed")):
+    for name, wanted, key in (
+        ("--task", task, "task"),
+        ("--method", method, "method"),
+        ("--seed", seed, "seed"),
+    ):
         if wanted is None:
             continue
         matching = [c for c in cells if c[key] == wanted]
         if not matching:
             have = sorted({str(c[key]) for c in cells}, key=lambda s: (len(s), s))
-            raise RecordingError(f"no cell of run '{run_dir.name}' has {name} {wanted}; "
-                                 f"valid: {', '.join(have)}")
+            raise RecordingError(
+                f"no cell of run '{run_dir.name}' has {name} {wanted}; valid: {', '.join(have)}"
+            )
         cells = matching
     return record, [run_dir / c["folder"] for c in cells]
 
@@ -56,8 +65,9 @@ def recording_is_current(cell_dir: Path) -> bool:
     out = cell_dir / RECORDING
     try:
         made = out.stat().st_mtime
-        return made >= max((cell_dir / n).stat().st_mtime for n in CELL_FILES
-                           if (cell_dir / n).exists())
+        return made >= max(
+            (cell_dir / n).stat().st_mtime for n in CELL_FILES if (cell_dir / n).exists()
+        )
     except (OSError, ValueError):
         return False
 
@@ -101,8 +111,19 @@ def merge_recordings(recordings: list[Path], layout: Path, out: Path) -> Path:
     """One .rrd holding every given recording, each with its own recording id, and the layout
     (a .rbl file), atomically."""
     with replacing(out) as tmp:
-        done = subprocess.run([*rerun_executable(), "rrd", "merge", *map(str, recordings),
-                               str(layout), "-o", str(tmp)], capture_output=True, text=True)
+        done = subprocess.run(
+            [
+                *rerun_executable(),
+                "rrd",
+                "merge",
+                *map(str, recordings),
+                str(layout),
+                "-o",
+                str(tmp),
+            ],
+            capture_output=True,
+            text=True,
+        )
         if done.returncode != 0:
             raise RuntimeError(f"rerun rrd merge failed: {done.stderr.strip()[-500:]}")
     return out
@@ -115,8 +136,12 @@ def has_display() -> bool:
 def spawn_viewer(files: list[Path]) -> None:
     """Open recordings (and a .rbl layout) in a native Rerun viewer, detached from this
     process."""
-    subprocess.Popen([*rerun_executable(), *map(str, files)], start_new_session=True,
-                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.Popen(
+        [*rerun_executable(), *map(str, files)],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
 
 
 def open_command(path: Path) -> str:
@@ -136,16 +161,24 @@ class Viewed:
     problem: str | None = None  # why the viewer did not start, where it did not
 
 
-def view_run(run_dir: Path, task: str | None, method: str | None, seed: int | None,
-             save: Path | None, display: bool) -> Viewed:
+def view_run(
+    run_dir: Path,
+    task: str | None,
+    method: str | None,
+    seed: int | None,
+    save: Path | None,
+    display: bool,
+) -> Viewed:
     """Open the run's matching cells in a viewer where there is a display (and no --save),
     else merge them into save (default reports/<run-id>/view.rrd). RecordingError on bad input
     or a damaged cell; the run folder is never written."""
     record, cells = select_cells(run_dir, task, method, seed)
     out = save if save is not None else default_view_path(run_dir)
     if is_inside(out, run_dir):
-        raise RecordingError(f"{out} is inside the run folder {run_dir}, which view only reads; "
-                             "--save to a path outside it")
+        raise RecordingError(
+            f"{out} is inside the run folder {run_dir}, which view only reads; "
+            "--save to a path outside it"
+        )
     display = display and save is None
     problem = None
     with tempfile.TemporaryDirectory(prefix="pggbench-view-") as scratch:

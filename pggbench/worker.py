@@ -22,6 +22,7 @@ DRIVER_GONE_EXIT = 3  # a local worker's exit status when it finds its driver go
 
 # -- one cell, or one seed batch -------------------------------------------------------
 
+
 def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> dict:
     """Train one cell, or the cells of one seed batch (seeds of one task and method, trained in
     this process with their updates batched: train.train_cells). Never raises for a failing
@@ -40,15 +41,30 @@ def run_job(jobs: list[dict], on_change: Callable[[], None] | None = None) -> di
         progress = [_progress(job, on_change) for job in jobs]
         keep = jobs[0].get("keep_checkpoint", True)
         if len(jobs) == 1:
-            train_cell(task, jobs[0]["method"], jobs[0]["seed"], config,
-                       Path(jobs[0]["cell_dir"]), progress[0], keep_checkpoint=keep)
+            train_cell(
+                task,
+                jobs[0]["method"],
+                jobs[0]["seed"],
+                config,
+                Path(jobs[0]["cell_dir"]),
+                progress[0],
+                keep_checkpoint=keep,
+            )
             failed = {}
         else:
-            failed = train_cells(task, jobs[0]["method"], [job["seed"] for job in jobs], config,
-                                 [Path(job["cell_dir"]) for job in jobs],
-                                 lambda i, row: progress[i](row), keep_checkpoint=keep)
-        cells = [_failed([job], failed[i]) if i in failed else {"status": FINISHED}
-                 for i, job in enumerate(jobs)]
+            failed = train_cells(
+                task,
+                jobs[0]["method"],
+                [job["seed"] for job in jobs],
+                config,
+                [Path(job["cell_dir"]) for job in jobs],
+                lambda i, row: progress[i](row),
+                keep_checkpoint=keep,
+            )
+        cells = [
+            _failed([job], failed[i]) if i in failed else {"status": FINISHED}
+            for i, job in enumerate(jobs)
+        ]
     except Exception as err:  # noqa: BLE001 - a failing cell is a result, not a crash
         cells = [_failed(jobs, err)] * len(jobs)
     status = FINISHED if all(cell["status"] == FINISHED for cell in cells) else CellStatus.FAILED
@@ -80,9 +96,11 @@ def _progress(job: dict, on_change: Callable[[], None] | None) -> Callable[[dict
         if row["epoch"] == epochs or time.monotonic() - recorded[0] > RECORD_EVERY_S:
             write_cell_recording(cell_dir)
             recorded[0] = time.monotonic()
-        append_text(cell_dir / "log.txt",
-                    f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
-                    f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n")
+        append_text(
+            cell_dir / "log.txt",
+            f"{now()} epoch {row['epoch']} final_distance {row['final_distance']:.4f} "
+            f"success_rate {row['success_rate']:.2f} env_steps {row['env_steps']}\n",
+        )
         if on_change is not None:
             on_change()
         if parent is not None and os.getppid() != parent:

@@ -31,9 +31,11 @@ def tiny_task(tmp_path):
         text = (TASKS / "fetch-reach-far.toml").read_text()
         text = text.replace('name = "fetch-reach-far"', f'name = "{name}"')
         quick = text.index("[presets.quick]")
-        preset = (f"[presets.quick]\nepochs = {epochs}\ncycles = {cycles}\nrollouts = 2\n"
-                  "batches = 5\ntest_rollouts = 2\n\n")
-        text = text[:quick] + preset + text[text.index("[presets.paper]"):]
+        preset = (
+            f"[presets.quick]\nepochs = {epochs}\ncycles = {cycles}\nrollouts = 2\n"
+            "batches = 5\ntest_rollouts = 2\n\n"
+        )
+        text = text[:quick] + preset + text[text.index("[presets.paper]") :]
         if learner:
             text = text.replace("hidden = [64, 64]", f"hidden = [64, 64]\n{learner}")
         path = tmp_path / f"{name}.toml"
@@ -48,8 +50,9 @@ def tiny_cell(task_name: str, method: str, seed: int, cell_dir: Path) -> None:
     from pggbench.train import resolve_config, train_cell
 
     task = load_task(task_name)
-    config = dataclasses.replace(resolve_config(task, "quick"), epochs=2, cycles=3, batches=2,
-                                 test_rollouts=2)
+    config = dataclasses.replace(
+        resolve_config(task, "quick"), epochs=2, cycles=3, batches=2, test_rollouts=2
+    )
     train_cell(task, method, seed, config, cell_dir, keep_checkpoint=False)
 
 
@@ -62,12 +65,28 @@ def trained_run(tmp_path_factory) -> Path:
     for task, method, seed in CELLS:
         folder = f"{task}/{method}/seed_{seed}"
         tiny_cell(task, method, seed, run_dir / folder)
-        cells.append({"task": task, "method": method, "seed": seed, "folder": folder,
-                      "status": "done"})
-    cells.append({"task": "fetch-reach-far", "method": "ddpg", "seed": 0,
-                  "folder": "fetch-reach-far/ddpg/seed_0", "status": "pending"})
-    write_json(run_dir / "run.json", {"format": 1, "id": RUN_ID, "created": "2026-01-01T00:00:00",
-                                      "git": {"commit": COMMIT, "dirty": False}, "cells": cells})
+        cells.append(
+            {"task": task, "method": method, "seed": seed, "folder": folder, "status": "done"}
+        )
+    cells.append(
+        {
+            "task": "fetch-reach-far",
+            "method": "ddpg",
+            "seed": 0,
+            "folder": "fetch-reach-far/ddpg/seed_0",
+            "status": "pending",
+        }
+    )
+    write_json(
+        run_dir / "run.json",
+        {
+            "format": 1,
+            "id": RUN_ID,
+            "created": "2026-01-01T00:00:00",
+            "git": {"commit": COMMIT, "dirty": False},
+            "cells": cells,
+        },
+    )
     return run_dir
 
 

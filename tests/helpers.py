@@ -37,9 +37,15 @@ def _as_in_a_terminal() -> None:
 def start(*args, command=PGGBENCH, **kwargs) -> subprocess.Popen:
     """pggbench in a process of its own session: a test can signal the driver and its workers
     together, like a terminal's Ctrl-C."""
-    return subprocess.Popen([*command, *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                            preexec_fn=_as_in_a_terminal, **kwargs)
+    return subprocess.Popen(
+        [*command, *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_as_in_a_terminal,
+        **kwargs,
+    )
 
 
 def session_members(sid: int) -> list[int]:
@@ -72,8 +78,11 @@ def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: flo
 
 RUN_ID = "20260101-000000-abcdef"
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
-CELLS = [("hand-egg-spin-z-easy", "pgg", 0), ("fetch-reach-far", "pgg", 0),
-         ("fetch-reach-far", "her", 0)]
+CELLS = [
+    ("hand-egg-spin-z-easy", "pgg", 0),
+    ("fetch-reach-far", "pgg", 0),
+    ("fetch-reach-far", "her", 0),
+]
 
 
 def read_rrd(path: Path, store=None):
@@ -89,14 +98,21 @@ def read_rrd(path: Path, store=None):
 
 def rows_of(entities, path: str, temporal: bool = True) -> list[dict]:
     """Every logged row of one entity, ordered by the cycle timeline (temporal rows only)."""
-    rows = [row for batch in entities[path] for row in batch.to_pylist()
-            if ("cycle" in batch.schema.names) == temporal]
+    rows = [
+        row
+        for batch in entities[path]
+        for row in batch.to_pylist()
+        if ("cycle" in batch.schema.names) == temporal
+    ]
     return sorted(rows, key=lambda r: r["cycle"]) if temporal else rows
 
 
 def static_value(entities, path: str, component: str):
-    values = [row[component] for row in rows_of(entities, path, temporal=False)
-              if row.get(component) is not None]
+    values = [
+        row[component]
+        for row in rows_of(entities, path, temporal=False)
+        if row.get(component) is not None
+    ]
     assert values, f"{path} has no static {component}"
     return values[-1]
 
@@ -119,8 +135,9 @@ def rows_alike(policy):
         def acting(observations):
             u = act(observations)
             for i in range(1, len(u)):
-                if np.array_equal(goals[i], goals[0]) and \
-                        np.array_equal(observations[i], observations[0]):
+                if np.array_equal(goals[i], goals[0]) and np.array_equal(
+                    observations[i], observations[0]
+                ):
                     u[i] = u[0]
             return u
 

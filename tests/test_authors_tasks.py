@@ -34,13 +34,18 @@ def _mul(a, b):
 def _joint_quat(env, name):
     raw = env.raw
     address = raw.model.joint(name).qposadr[0]
-    return raw.data.qpos[address + 3:address + 7].copy()
+    return raw.data.qpos[address + 3 : address + 7].copy()
 
 
-@pytest.mark.parametrize("name, turn", [("hand-egg-rotate-fixed-easy", math.pi * 0.33),
-                                        ("hand-egg-rotate-fixed-hard", math.pi * 0.999),
-                                        ("hand-egg-rotate-fixed-easy-dense", math.pi * 0.33),
-                                        ("hand-egg-rotate-fixed-hard-dense", math.pi * 0.999)])
+@pytest.mark.parametrize(
+    "name, turn",
+    [
+        ("hand-egg-rotate-fixed-easy", math.pi * 0.33),
+        ("hand-egg-rotate-fixed-hard", math.pi * 0.999),
+        ("hand-egg-rotate-fixed-easy-dense", math.pi * 0.33),
+        ("hand-egg-rotate-fixed-hard-dense", math.pi * 0.999),
+    ],
+)
 def test_the_egg_starts_and_its_target_turns_as_in_the_authors_xml_and_manipulate_py(name, turn):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
@@ -49,16 +54,20 @@ def test_the_egg_starts_and_its_target_turns_as_in_the_authors_xml_and_manipulat
         raw = env.raw
         obj = raw.model.joint("object:joint").qposadr[0]
         tgt = raw.model.joint("target:joint").qposadr[0]
-        np.testing.assert_allclose(raw.initial_qpos[obj + 3:obj + 7], _euler(-1, 1, 0), atol=1e-12)
-        np.testing.assert_allclose(raw.initial_qpos[tgt + 3:tgt + 7],
-                                   _axis_angle([0, 1, 0], 1.57), atol=1e-12)
+        np.testing.assert_allclose(
+            raw.initial_qpos[obj + 3 : obj + 7], _euler(-1, 1, 0), atol=1e-12
+        )
+        np.testing.assert_allclose(
+            raw.initial_qpos[tgt + 3 : tgt + 7], _axis_angle([0, 1, 0], 1.57), atol=1e-12
+        )
         first = env.reset()
         # _sample_goal: quat_mul(target joint's quaternion, rotation about x), after the settle
         expected = _mul(_joint_quat(env, "target:joint"), _axis_angle([1, 0, 0], turn))
         np.testing.assert_allclose(original_target(task, first), expected, atol=1e-12)
         # the target joint does not turn while the hand settles
-        np.testing.assert_allclose(_joint_quat(env, "target:joint"), _axis_angle([0, 1, 0], 1.57),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            _joint_quat(env, "target:joint"), _axis_angle([0, 1, 0], 1.57), atol=1e-12
+        )
     finally:
         env.close()
 
@@ -114,8 +123,13 @@ def test_the_hard_egg_starts_farther_than_pi_by_the_authors_distance():
         env.close()
 
 
-@pytest.mark.parametrize("name, turn", [("hand-block-rotate-fixed-easy", math.pi * 0.33),
-                                        ("hand-block-rotate-fixed-hard", math.pi * 0.999)])
+@pytest.mark.parametrize(
+    "name, turn",
+    [
+        ("hand-block-rotate-fixed-easy", math.pi * 0.33),
+        ("hand-block-rotate-fixed-hard", math.pi * 0.999),
+    ],
+)
 def test_the_block_target_turns_the_stock_target_joint_about_x(name, turn):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
@@ -133,8 +147,9 @@ def test_the_authors_dense_reward_is_minus_their_distance():
     task = load_task("hand-egg-rotate-fixed-easy-dense")
     goal = _axis_angle([0, 0, 1], 0.0)
     achieved = np.stack([_axis_angle([0, 0, 1], a) for a in (0.0, 1.0, 3.0)] + [-goal])
-    np.testing.assert_allclose(task.reward(achieved, goal), [0.0, -1.0, -3.0, -2 * math.pi],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        task.reward(achieved, goal), [0.0, -1.0, -3.0, -2 * math.pi], atol=1e-6
+    )
 
 
 # The authors' fixed Fetch tasks (gym_fixed_tasks/envs/fetch_env.py with fix_task=True, and
@@ -162,8 +177,9 @@ def _authors_fetch(env_class):
 
 
 @pytest.mark.parametrize("name, obj_range, target_range, target_offset, in_the_air", AUTHORS_FETCH)
-def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range, target_range,
-                                                                 target_offset, in_the_air):
+def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(
+    name, obj_range, target_range, target_offset, in_the_air
+):
     import gymnasium
 
     task = load_task(name)
@@ -174,11 +190,15 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range
     authors = _authors_fetch(type(stock))
     try:
         assert (authors.obj_range, authors.target_range, authors.target_in_the_air) == (
-            obj_range, target_range, in_the_air)
+            obj_range,
+            target_range,
+            in_the_air,
+        )
         np.testing.assert_array_equal(np.broadcast_to(authors.target_offset, 3), target_offset)
         # the raised setup's target is 0.15 m above the stock setup's
-        np.testing.assert_allclose(authors.data.mocap_pos - stock.data.mocap_pos,
-                                   [[0.0, 0.0, 0.15]], atol=1e-12)
+        np.testing.assert_allclose(
+            authors.data.mocap_pos - stock.data.mocap_pos, [[0.0, 0.0, 0.15]], atol=1e-12
+        )
         # pggbench's setup run again is the constructor's: the same initial state to the bit,
         # so setup_qpos is the constructor's initial_qpos
         raw = env.raw
@@ -203,8 +223,11 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range
         lag = authors.data.mocap_pos[0, 2] - grip[2]
         assert lag == pytest.approx(0.0203, abs=1e-4)
         rise = grip[2] - stock.initial_gripper_xpos[2]
-        rises = {"fetch-push-fixed-task": 0.0687, "fetch-pick-and-place-fixed-task": 0.15,
-                 "fetch-slide-fixed-task": 0.0492}
+        rises = {
+            "fetch-push-fixed-task": 0.0687,
+            "fetch-pick-and-place-fixed-task": 0.15,
+            "fetch-slide-fixed-task": 0.0492,
+        }
         assert rise == pytest.approx(rises[name], abs=1e-4)
 
         # _reset_sim, fix_task: the object at initial_gripper_xpos[:2] + [0, -obj_range/2], its
@@ -220,7 +243,7 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(name, obj_range
 
         # what the authors' reset observes: their env's reset, the object's x, y set as theirs
         authors.reset(seed=0)
-        authors.data.qpos[obj:obj + 2] = expected_start[:2]
+        authors.data.qpos[obj : obj + 2] = expected_start[:2]
         mujoco.mj_forward(authors.model, authors.data)
         # the file rounds to 1e-8 m, and writes the object unturned and at rest, where the setup
         # leaves it turned by up to 1e-5 rad and moving by up to 4e-5 rad/s (FetchSlide-v4)

@@ -8,18 +8,33 @@ from helpers import error_line, invoke
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["--methods", "ddpg,sac"], "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher"),
-    (["--methods", "her,her"], "lists a method twice"),
-    (["--seeds", "0"], "--seeds must be at least 1"),
-    (["--epochs", "0"], "--epochs must be at least 1"),
-    (["--task", "nope"], "unknown task 'nope'; valid tasks: fetch-pick-and-place-fixed, fetch-pick-and-place-fixed-task, fetch-push-fixed"),
-    (["--preset", "huge"], "no preset 'huge'; valid presets: authors, paper, quick"),
-    (["--pgg-distance", "cosine"], "--pgg-distance cosine: Input should be 'task' or 'normalized'"),
-    (["--device", "tpu"], "unknown device 'tpu'"),
-    (["--seed-batch", "0"], "--seed-batch must be at least 1 (got 0)"),
-    (["--task", "benchmarks/fetch-reach.toml"], "so pgg (which need one fixed target) do not apply"),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (
+            ["--methods", "ddpg,sac"],
+            "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher",
+        ),
+        (["--methods", "her,her"], "lists a method twice"),
+        (["--seeds", "0"], "--seeds must be at least 1"),
+        (["--epochs", "0"], "--epochs must be at least 1"),
+        (
+            ["--task", "nope"],
+            "unknown task 'nope'; valid tasks: fetch-pick-and-place-fixed, fetch-pick-and-place-fixed-task, fetch-push-fixed",
+        ),
+        (["--preset", "huge"], "no preset 'huge'; valid presets: authors, paper, quick"),
+        (
+            ["--pgg-distance", "cosine"],
+            "--pgg-distance cosine: Input should be 'task' or 'normalized'",
+        ),
+        (["--device", "tpu"], "unknown device 'tpu'"),
+        (["--seed-batch", "0"], "--seed-batch must be at least 1 (got 0)"),
+        (
+            ["--task", "benchmarks/fetch-reach.toml"],
+            "so pgg (which need one fixed target) do not apply",
+        ),
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, expected):
     runs = tmp_path / "runs"
     result = invoke("run", "--runs-dir", runs, *args)
@@ -30,7 +45,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, args, expecte
 
 def test_malformed_task_file_names_file_and_field(tmp_path):
     bad = tmp_path / "mine.toml"
-    bad.write_text((TASKS / "fetch-reach-far.toml").read_text().replace("threshold = 0.05", "threshold = 'x'"))
+    bad.write_text(
+        (TASKS / "fetch-reach-far.toml").read_text().replace("threshold = 0.05", "threshold = 'x'")
+    )
     result = invoke("run", "--runs-dir", tmp_path / "runs", "--task", bad)
     assert result.exit_code == 2
     line = error_line(result)
@@ -48,9 +65,22 @@ def test_existing_run_id_is_refused_and_untouched(tmp_path):
 
 @pytest.mark.slow
 def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
-    result = invoke("run", "--task", tiny_task(), "--methods", "ddpg,pgg-noher", "--seeds", "2",
-                    "--preset", "quick", "--runs-dir", tmp_path / "runs", "--run-id", "r1",
-                    "--quiet")
+    result = invoke(
+        "run",
+        "--task",
+        tiny_task(),
+        "--methods",
+        "ddpg,pgg-noher",
+        "--seeds",
+        "2",
+        "--preset",
+        "quick",
+        "--runs-dir",
+        tmp_path / "runs",
+        "--run-id",
+        "r1",
+        "--quiet",
+    )
     assert result.exit_code == 0, result.output
     run_dir = tmp_path / "runs" / "r1"
     record = json.loads((run_dir / "run.json").read_text())
@@ -74,9 +104,23 @@ def test_a_small_real_run_writes_the_documented_directory(tmp_path, tiny_task):
 def test_drop_replay_leaves_a_done_cell_its_contract_files_only(tmp_path, tiny_task):
     task = tiny_task()
     for run_id, flags in (("kept", []), ("dropped", ["--drop-replay"])):
-        result = invoke("run", "--task", task, "--methods", "her", "--seeds", "1", "--preset",
-                        "quick", "--runs-dir", tmp_path / "runs", "--run-id", run_id, "--quiet",
-                        *flags)
+        result = invoke(
+            "run",
+            "--task",
+            task,
+            "--methods",
+            "her",
+            "--seeds",
+            "1",
+            "--preset",
+            "quick",
+            "--runs-dir",
+            tmp_path / "runs",
+            "--run-id",
+            run_id,
+            "--quiet",
+            *flags,
+        )
         assert result.exit_code == 0, result.output
     kept, dropped = (tmp_path / "runs" / r / "tiny" / "her" / "seed_0" for r in ("kept", "dropped"))
     assert (kept / "checkpoint.pt").is_file() and list((kept / "replay").glob("*.npz"))

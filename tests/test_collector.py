@@ -23,8 +23,9 @@ def setup(n: int = 2):
 @pytest.mark.slow
 def test_episodes_replay_on_a_fresh_env_step_for_step():
     task, envs, agent, target = setup()
-    episodes = collect(envs, agent, [target] * 2, 10, np.random.default_rng(0),
-                       Exploration(0.2, 0.3))
+    episodes = collect(
+        envs, agent, [target] * 2, 10, np.random.default_rng(0), Exploration(0.2, 0.3)
+    )
     for seed, episode in enumerate(episodes):
         assert np.array_equal(episode.desired_goal, target)
         fresh = TaskEnv(task, seed)
@@ -34,10 +35,12 @@ def test_episodes_replay_on_a_fresh_env_step_for_step():
         # float64, so the replay agrees to float32 precision
         for t, action in enumerate(episode.actions):
             step = fresh.step(action)
-            np.testing.assert_allclose(episode.observations[t + 1], step.observation,
-                                       rtol=1e-5, atol=1e-6)
-            np.testing.assert_allclose(episode.achieved_goals[t + 1], step.achieved_goal,
-                                       rtol=1e-6, atol=1e-7)
+            np.testing.assert_allclose(
+                episode.observations[t + 1], step.observation, rtol=1e-5, atol=1e-6
+            )
+            np.testing.assert_allclose(
+                episode.achieved_goals[t + 1], step.achieved_goal, rtol=1e-6, atol=1e-7
+            )
         assert np.abs(episode.actions).max() <= envs[0].action_max
         fresh.close()
 
@@ -45,11 +48,11 @@ def test_episodes_replay_on_a_fresh_env_step_for_step():
 @pytest.mark.slow
 def test_threads_change_nothing_and_evaluation_is_deterministic():
     _, envs, agent, target = setup()
-    plain = collect(envs, agent, [target] * 2, 10, np.random.default_rng(3),
-                    Exploration(0.2, 0.3))
+    plain = collect(envs, agent, [target] * 2, 10, np.random.default_rng(3), Exploration(0.2, 0.3))
     with ThreadPoolExecutor(2) as pool:
-        threaded = collect(envs, agent, [target] * 2, 10, np.random.default_rng(3),
-                           Exploration(0.2, 0.3), pool)
+        threaded = collect(
+            envs, agent, [target] * 2, 10, np.random.default_rng(3), Exploration(0.2, 0.3), pool
+        )
     for a, b in zip(plain, threaded):
         assert np.array_equal(a.actions, b.actions)
         assert np.array_equal(a.observations, b.observations)
@@ -69,8 +72,9 @@ def test_replicas_that_diverge_catch_up_to_the_same_episodes(monkeypatch):
     raw = agent.policy
     # episodes are the same with and without replicas on this machine's own kernels...
     plain = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None)
-    replicated = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None,
-                         replicas=True)
+    replicated = collect(
+        envs, agent, [target] * 3, 8, np.random.default_rng(0), None, replicas=True
+    )
     for a, b in zip(plain, replicated):
         assert np.array_equal(a.actions, b.actions)
         assert np.array_equal(a.observations, b.observations)
@@ -93,8 +97,9 @@ def test_replicas_that_diverge_catch_up_to_the_same_episodes(monkeypatch):
     stepped.clear()
     plain = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None)
     stepped.clear()
-    replicated = collect(envs, agent, [target] * 3, 8, np.random.default_rng(0), None,
-                         replicas=True)
+    replicated = collect(
+        envs, agent, [target] * 3, 8, np.random.default_rng(0), None, replicas=True
+    )
     # the first env 8 steps; the second none, a replica throughout; the third 3 + 5
     assert [sum(e is env for e in stepped) for env in envs] == [8, 0, 8]
     for a, b in zip(plain, replicated):

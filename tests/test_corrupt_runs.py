@@ -14,9 +14,15 @@ from hypothesis import strategies as st
 
 pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
 
-CONTRACT = ["run.json", "tiny/her/seed_0/config.json", "tiny/her/seed_0/metrics.csv",
-            "tiny/her/seed_0/cycles.csv", "tiny/her/seed_0/eval_episodes.csv",
-            "tiny/her/seed_0/eval_paths.csv", "tiny/ddpg/seed_0/metrics.csv"]
+CONTRACT = [
+    "run.json",
+    "tiny/her/seed_0/config.json",
+    "tiny/her/seed_0/metrics.csv",
+    "tiny/her/seed_0/cycles.csv",
+    "tiny/her/seed_0/eval_episodes.csv",
+    "tiny/her/seed_0/eval_paths.csv",
+    "tiny/ddpg/seed_0/metrics.csv",
+]
 RULES = """task = "tiny"
 [[absolute]]
 method = "her"
@@ -32,11 +38,27 @@ def pristine(tmp_path_factory):
     text = (conftest_tasks / "fetch-reach-far.toml").read_text()
     text = text.replace('name = "fetch-reach-far"', 'name = "tiny"')
     quick = text.index("[presets.quick]")
-    text = (text[:quick] + "[presets.quick]\nepochs = 2\ncycles = 2\nrollouts = 2\nbatches = 5\n"
-            "test_rollouts = 2\n\n" + text[text.index("[presets.paper]"):])
+    text = (
+        text[:quick] + "[presets.quick]\nepochs = 2\ncycles = 2\nrollouts = 2\nbatches = 5\n"
+        "test_rollouts = 2\n\n" + text[text.index("[presets.paper]") :]
+    )
     (root / "tiny.toml").write_text(text)
-    result = invoke("run", "--task", root / "tiny.toml", "--methods", "ddpg,her", "--seeds", 1,
-                    "--preset", "quick", "--runs-dir", root / "runs", "--run-id", "r", "--quiet")
+    result = invoke(
+        "run",
+        "--task",
+        root / "tiny.toml",
+        "--methods",
+        "ddpg,her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        root / "runs",
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     assert result.exit_code == 0, result.output
     (root / "rules.toml").write_text(RULES)
     return root
@@ -48,7 +70,7 @@ def _damage(path: Path, how: str, where: float, junk: bytes) -> None:
     if how == "truncate":
         path.write_bytes(data[:cut])
     elif how == "garble":
-        path.write_bytes(data[:cut] + junk + data[cut + len(junk):])
+        path.write_bytes(data[:cut] + junk + data[cut + len(junk) :])
     elif how == "insert":
         path.write_bytes(data[:cut] + junk + data[cut:])
     elif how == "empty":
@@ -58,16 +80,24 @@ def _damage(path: Path, how: str, where: float, junk: bytes) -> None:
 
 
 def _snapshot(folder: Path) -> dict:
-    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and p.name != ".lock"}
+    return {
+        p.relative_to(folder): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and p.name != ".lock"
+    }
 
 
-@settings(max_examples=30, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(name=st.sampled_from(CONTRACT),
-       how=st.sampled_from(["truncate", "garble", "insert", "empty", "remove"]),
-       where=st.floats(0.0, 1.0),
-       junk=st.sampled_from([b",", b"\n", b"x", b"nan", b'"', b"{", b"]", b"\xff\xfe", b",,\n1,2"]))
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    name=st.sampled_from(CONTRACT),
+    how=st.sampled_from(["truncate", "garble", "insert", "empty", "remove"]),
+    where=st.floats(0.0, 1.0),
+    junk=st.sampled_from([b",", b"\n", b"x", b"nan", b'"', b"{", b"]", b"\xff\xfe", b",,\n1,2"]),
+)
 def test_every_reader_answers_or_refuses_in_one_line(pristine, name, how, where, junk):
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
@@ -85,7 +115,8 @@ def test_every_reader_answers_or_refuses_in_one_line(pristine, name, how, where,
         for command in commands:
             result = invoke(*command)
             assert result.exception is None or isinstance(result.exception, SystemExit), (
-                f"{command[0]} after {how} of {name}: {result.exception!r}\n{result.output}")
+                f"{command[0]} after {how} of {name}: {result.exception!r}\n{result.output}"
+            )
             assert result.exit_code in (0, 1, 2), (command[0], result.exit_code)
             if result.exit_code == 1:
                 assert command[0] == "check", (command[0], result.output)

@@ -16,11 +16,14 @@ GAMMA, POLYAK, L2, LR = 0.98, 0.95, 1.0, 0.05
 
 
 def random_batch(rng: np.random.Generator) -> Batch:
-    return Batch(rng.normal(size=(N, OBS)).astype(np.float32),
-                 rng.uniform(-2, 2, (N, ACT)).astype(np.float32),
-                 -rng.integers(0, 2, N).astype(np.float32),
-                 rng.normal(size=(N, OBS)).astype(np.float32),
-                 rng.normal(size=(N, GOAL)), np.zeros(N, bool))
+    return Batch(
+        rng.normal(size=(N, OBS)).astype(np.float32),
+        rng.uniform(-2, 2, (N, ACT)).astype(np.float32),
+        -rng.integers(0, 2, N).astype(np.float32),
+        rng.normal(size=(N, OBS)).astype(np.float32),
+        rng.normal(size=(N, GOAL)),
+        np.zeros(N, bool),
+    )
 
 
 def flat(net: nn.Sequential) -> torch.Tensor:
@@ -30,14 +33,29 @@ def flat(net: nn.Sequential) -> torch.Tensor:
 @pytest.mark.slow
 def test_update_follows_the_ddpg_losses():
     torch.manual_seed(0)
-    agent = DDPG(OBS, GOAL, ACT, action_max=2.0, hidden=[16, 16], lr_actor=LR, lr_critic=LR,
-                 gamma=GAMMA, polyak=POLYAK, action_l2=L2, clip_obs=200.0, norm_eps=0.01,
-                 norm_clip=5.0)
+    agent = DDPG(
+        OBS,
+        GOAL,
+        ACT,
+        action_max=2.0,
+        hidden=[16, 16],
+        lr_actor=LR,
+        lr_critic=LR,
+        gamma=GAMMA,
+        polyak=POLYAK,
+        action_l2=L2,
+        clip_obs=200.0,
+        norm_eps=0.01,
+        norm_clip=5.0,
+    )
     # plain SGD on both sides, so the comparison checks the losses' gradients, not Adam's
     agent.actor_optimizer = torch.optim.SGD([agent.actor.params], lr=LR)
     agent.critic_optimizer = torch.optim.SGD([agent.critic.params], lr=LR)
     actor, critic = autograd_twin(agent.actor), autograd_twin(agent.critic)
-    actor_target, critic_target = autograd_twin(agent.actor_target), autograd_twin(agent.critic_target)
+    actor_target, critic_target = (
+        autograd_twin(agent.actor_target),
+        autograd_twin(agent.critic_target),
+    )
     clip_return = 1.0 / (1.0 - GAMMA)
     rng = np.random.default_rng(0)
 
@@ -76,9 +94,12 @@ def test_update_follows_the_ddpg_losses():
     agent.update_targets()
     expected = POLYAK * flat(critic_target) + (1 - POLYAK) * flat(critic)
     torch.testing.assert_close(agent.critic_target.params.double(), expected, rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(agent.actor_target.params.double(),
-                               POLYAK * flat(actor_target) + (1 - POLYAK) * flat(actor),
-                               rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(
+        agent.actor_target.params.double(),
+        POLYAK * flat(actor_target) + (1 - POLYAK) * flat(actor),
+        rtol=1e-4,
+        atol=1e-5,
+    )
 
 
 def test_state_dict_round_trip_continues_identically():
@@ -119,8 +140,13 @@ def test_policy_acts_as_the_formula_step_after_step():
     act = agent.policy(goals)
     for _ in range(3):
         observations = rng.normal(0.0, 4.0, (4, OBS)).astype(np.float32)  # some beyond clip_obs
-        inputs = np.concatenate([normalised(np.clip(observations, -3.0, 3.0), agent.obs_normalizer),
-                                 normalised(goals, agent.goal_normalizer)], axis=-1)
+        inputs = np.concatenate(
+            [
+                normalised(np.clip(observations, -3.0, 3.0), agent.obs_normalizer),
+                normalised(goals, agent.goal_normalizer),
+            ],
+            axis=-1,
+        )
         with torch.no_grad():
             expected = actor(torch.from_numpy(inputs)).numpy() * 2.0
         np.testing.assert_allclose(act(observations), expected, rtol=1e-5, atol=1e-5)
@@ -139,8 +165,22 @@ def test_goal_sign_target_gives_q_and_minus_q_one_input_and_the_default_keeps_th
 
     def agent(reference):
         torch.manual_seed(0)
-        return DDPG(OBS, 4, ACT, 1.0, [16, 16], LR, LR, GAMMA, POLYAK, L2, 200.0, 0.01, 5.0,
-                    goal_reference=reference)
+        return DDPG(
+            OBS,
+            4,
+            ACT,
+            1.0,
+            [16, 16],
+            LR,
+            LR,
+            GAMMA,
+            POLYAK,
+            L2,
+            200.0,
+            0.01,
+            5.0,
+            goal_reference=reference,
+        )
 
     signed, plain = agent(reference), agent(None)
     for learner in (signed, plain):
@@ -154,12 +194,26 @@ def test_goal_sign_target_gives_q_and_minus_q_one_input_and_the_default_keeps_th
     # an update on a batch and on the batch with its goals negated: the same networks after
     batch = random_batch(rng)
     quats = rng.normal(size=(N, 4))
-    batch = Batch(batch.observations, batch.actions, batch.rewards, batch.next_observations,
-                  quats / np.linalg.norm(quats, axis=1, keepdims=True), batch.relabelled)
+    batch = Batch(
+        batch.observations,
+        batch.actions,
+        batch.rewards,
+        batch.next_observations,
+        quats / np.linalg.norm(quats, axis=1, keepdims=True),
+        batch.relabelled,
+    )
     twins = agent(reference), agent(reference)
     for learner, sign in zip(twins, (1.0, -1.0)):
         learner.goal_normalizer.update(learner.goal_view(sign * batch.goals))
-        learner.update(Batch(batch.observations, batch.actions, batch.rewards,
-                             batch.next_observations, sign * batch.goals, batch.relabelled))
+        learner.update(
+            Batch(
+                batch.observations,
+                batch.actions,
+                batch.rewards,
+                batch.next_observations,
+                sign * batch.goals,
+                batch.relabelled,
+            )
+        )
     assert torch.equal(twins[0].actor.params, twins[1].actor.params)
     assert torch.equal(twins[0].critic.params, twins[1].critic.params)

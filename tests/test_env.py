@@ -30,22 +30,30 @@ def test_every_episode_starts_in_the_same_state(easy):
     np.testing.assert_allclose(again.observation, first.observation, atol=1e-6)
 
 
-@pytest.mark.parametrize("name, angle", [("hand-egg-spin-z-easy", math.pi / 2),
-                                         ("hand-egg-spin-z-hard", math.pi)])
+@pytest.mark.parametrize(
+    "name, angle", [("hand-egg-spin-z-easy", math.pi / 2), ("hand-egg-spin-z-hard", math.pi)]
+)
 def test_target_is_the_initial_orientation_turned_about_world_z(name, angle):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
     first = env.reset()
     target = original_target(task, first)
     assert task.distance(first.achieved_goal, target) == pytest.approx(angle, abs=1e-6)
+
     # rotate the egg's long axis (body z) by both quaternions, independently of pggbench
     def long_axis(q):
         m = np.zeros(9)
         mujoco.mju_quat2Mat(m, q)
         return m.reshape(3, 3)[:, 2]
+
     a, b = long_axis(first.achieved_goal), long_axis(target)
-    turned = np.array([math.cos(angle) * a[0] - math.sin(angle) * a[1],
-                       math.sin(angle) * a[0] + math.cos(angle) * a[1], a[2]])
+    turned = np.array(
+        [
+            math.cos(angle) * a[0] - math.sin(angle) * a[1],
+            math.sin(angle) * a[0] + math.cos(angle) * a[1],
+            a[2],
+        ]
+    )
     np.testing.assert_allclose(b, turned, atol=1e-6)
     env.close()
 
@@ -147,8 +155,9 @@ def test_without_a_start_table_the_fetch_object_start_is_random():
     env.close()
 
 
-@pytest.mark.parametrize("name, angle", [("hand-block-spin-z-easy", math.pi / 2),
-                                         ("hand-block-spin-z-hard", math.pi)])
+@pytest.mark.parametrize(
+    "name, angle", [("hand-block-spin-z-easy", math.pi / 2), ("hand-block-spin-z-hard", math.pi)]
+)
 def test_block_tasks_turn_the_cube_about_world_z_from_one_start(name, angle):
     task = load_task(name)
     env = TaskEnv(task, seed=0)
@@ -185,8 +194,9 @@ def test_a_resumed_env_goes_on_with_the_random_stream_of_one_that_never_stopped(
     seen = []
     for env in (never, resumed):
         first = env.reset()
-        seen.append([first.observation.tolist()] + [env.step(a).observation.tolist()
-                                                    for a in actions[2]])
+        seen.append(
+            [first.observation.tolist()] + [env.step(a).observation.tolist() for a in actions[2]]
+        )
     assert seen[0] == seen[1]
     assert resumed.state_dict() == never.state_dict()
     for env in (never, stopped, resumed):

@@ -24,12 +24,16 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
 
 def tiny_task_file(folder: Path) -> Path:
     """tests/conftest.py's tiny_task (2 epochs x 2 cycles), for a module-scoped run."""
-    text = (TASKS / "fetch-reach-far.toml").read_text().replace(
-        'name = "fetch-reach-far"', 'name = "tiny"')
+    text = (
+        (TASKS / "fetch-reach-far.toml")
+        .read_text()
+        .replace('name = "fetch-reach-far"', 'name = "tiny"')
+    )
     quick = text.index("[presets.quick]")
-    preset = ("[presets.quick]\nepochs = 2\ncycles = 2\nrollouts = 2\nbatches = 5\n"
-              "test_rollouts = 2\n\n")
-    text = text[:quick] + preset + text[text.index("[presets.paper]"):]
+    preset = (
+        "[presets.quick]\nepochs = 2\ncycles = 2\nrollouts = 2\nbatches = 5\ntest_rollouts = 2\n\n"
+    )
+    text = text[:quick] + preset + text[text.index("[presets.paper]") :]
     path = folder / "tiny.toml"
     path.write_text(text)
     return path
@@ -39,9 +43,24 @@ def tiny_task_file(folder: Path) -> Path:
 def made(tmp_path_factory):
     """(base folder, run directory) of a real run: ddpg and pgg, seed 0, 2 epochs."""
     base = tmp_path_factory.mktemp("export")
-    result = invoke("run", "--task", tiny_task_file(base), "--methods", "ddpg,pgg", "--seeds", 1,
-                    "--preset", "quick", "--runs-dir", base / "runs", "--run-id", "r",
-                    "--quiet", "--workers", 2)
+    result = invoke(
+        "run",
+        "--task",
+        tiny_task_file(base),
+        "--methods",
+        "ddpg,pgg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        base / "runs",
+        "--run-id",
+        "r",
+        "--quiet",
+        "--workers",
+        2,
+    )
     assert result.exit_code == 0, result.output
     return base, base / "runs" / "r"
 
@@ -58,12 +77,15 @@ def cells_of(run_dir: Path) -> list[dict]:
 
 def expected_series(metrics: pd.DataFrame, column: str) -> list[tuple[int, float]]:
     """(env_steps, value) of a metrics.csv column, empty values left out."""
-    return [(int(step), float(value)) for step, value in zip(metrics["env_steps"],
-                                                              metrics[column])
-            if not math.isnan(value)]
+    return [
+        (int(step), float(value))
+        for step, value in zip(metrics["env_steps"], metrics[column])
+        if not math.isnan(value)
+    ]
 
 
 # -- MLflow ---------------------------------------------------------------------------------------
+
 
 def tracked(client, run_id: str) -> tuple[object, dict[str, object]]:
     """The parent MLflow run of a pggbench run and its nested runs by cell folder."""
@@ -71,8 +93,7 @@ def tracked(client, run_id: str) -> tuple[object, dict[str, object]]:
     runs = client.search_runs([experiment.experiment_id], f"tags.pggbench_run_id = '{run_id}'")
     parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
     assert len(parents) == 1, [r.info.run_name for r in runs]
-    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") ==
-                parents[0].info.run_id]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parents[0].info.run_id]
     assert len(children) == len(runs) - 1
     by_cell = {r.data.tags["pggbench_cell"]: r for r in children}
     assert len(by_cell) == len(children)  # one MLflow run per cell, never two
@@ -80,10 +101,16 @@ def tracked(client, run_id: str) -> tuple[object, dict[str, object]]:
 
 
 def histories(client, by_cell: dict, run_dir: Path) -> dict:
-    return {(folder, column): [(m.step, m.value) for m in sorted(
-                client.get_metric_history(child.info.run_id, column), key=lambda m: m.step)]
-            for folder, child in by_cell.items()
-            for column in pd.read_csv(run_dir / folder / "metrics.csv").columns}
+    return {
+        (folder, column): [
+            (m.step, m.value)
+            for m in sorted(
+                client.get_metric_history(child.info.run_id, column), key=lambda m: m.step
+            )
+        ]
+        for folder, child in by_cell.items()
+        for column in pd.read_csv(run_dir / folder / "metrics.csv").columns
+    }
 
 
 @pytest.mark.slow
@@ -113,14 +140,21 @@ def test_mlflow_export_reads_back_and_twice_adds_nothing(made, monkeypatch):
         metrics = pd.read_csv(folder / "metrics.csv")
         assert len(metrics) == 2
         for column in metrics.columns:  # every column, values and steps exactly
-            history = sorted(client.get_metric_history(child.info.run_id, column),
-                             key=lambda m: m.step)
-            assert [(m.step, m.value) for m in history] == expected_series(metrics, column), \
-                (cell["folder"], column)
+            history = sorted(
+                client.get_metric_history(child.info.run_id, column), key=lambda m: m.step
+            )
+            assert [(m.step, m.value) for m in history] == expected_series(metrics, column), (
+                cell["folder"],
+                column,
+            )
         assert child.data.params == {k: str(v) for k, v in config["config"].items()}
         tags = child.data.tags
-        assert (tags["task"], tags["method"], tags["method_label"], tags["seed"]) == \
-            (config["task"], config["method"], config["method_label"], str(config["seed"]))
+        assert (tags["task"], tags["method"], tags["method_label"], tags["seed"]) == (
+            config["task"],
+            config["method"],
+            config["method_label"],
+            str(config["seed"]),
+        )
         assert tags["git_commit"] == str(record["git"]["commit"])
         assert tags["version.torch"] == record["versions"]["torch"]
         assert tags["version.pggbench"] == record["versions"]["pggbench"]
@@ -128,8 +162,9 @@ def test_mlflow_export_reads_back_and_twice_adds_nothing(made, monkeypatch):
         assert child.info.run_name == f"tiny {config['method_label']} seed 0"
         artifacts = {a.path for a in client.list_artifacts(child.info.run_id)}
         assert {"goals.rrd", "config.json"} <= artifacts
-    assert len(histories(client, by_cell, run_dir)[("tiny/pgg/seed_0",
-                                                    "pursued_goal_distance")]) == 2
+    assert (
+        len(histories(client, by_cell, run_dir)[("tiny/pgg/seed_0", "pursued_goal_distance")]) == 2
+    )
     assert histories(client, by_cell, run_dir)[("tiny/ddpg/seed_0", "pursued_goal_distance")] == []
 
     before = histories(client, by_cell, run_dir)
@@ -138,8 +173,9 @@ def test_mlflow_export_reads_back_and_twice_adds_nothing(made, monkeypatch):
     assert "0 epoch(s) new, 4 already there" in again.output
     parent_again, by_cell_again = tracked(client, "r")
     assert parent_again.info.run_id == parent.info.run_id
-    assert {f: r.info.run_id for f, r in by_cell_again.items()} == \
-        {f: r.info.run_id for f, r in by_cell.items()}
+    assert {f: r.info.run_id for f, r in by_cell_again.items()} == {
+        f: r.info.run_id for f, r in by_cell.items()
+    }
     assert histories(client, by_cell_again, run_dir) == before
 
 
@@ -150,8 +186,7 @@ def test_mlflow_export_of_a_run_in_progress_gets_the_rest_later(made, tmp_path, 
     base, run_dir = made
     live = tmp_path / "runs" / "live"
     shutil.copytree(run_dir, live, ignore=shutil.ignore_patterns("checkpoint.pt", "replay"))
-    full = {c["folder"]: (live / c["folder"] / "metrics.csv").read_text()
-            for c in cells_of(live)}
+    full = {c["folder"]: (live / c["folder"] / "metrics.csv").read_text() for c in cells_of(live)}
     for folder, text in full.items():  # the run as it was after its first epoch
         lines = text.splitlines(keepends=True)
         (live / folder / "metrics.csv").write_text("".join(lines[:2]))
@@ -181,16 +216,18 @@ def test_mlflow_export_of_a_run_in_progress_gets_the_rest_later(made, tmp_path, 
     assert second.exit_code == 0, second.output
     assert "2 epoch(s) new, 2 already there" in second.output
     _, after = tracked(client, "live")
-    assert {f: r.info.run_id for f, r in after.items()} == \
-        {f: r.info.run_id for f, r in by_cell.items()}
+    assert {f: r.info.run_id for f, r in after.items()} == {
+        f: r.info.run_id for f, r in by_cell.items()
+    }
     for (folder, column), history in histories(client, after, live).items():
         metrics = pd.read_csv(live / folder / "metrics.csv")
         assert history == expected_series(metrics, column), (folder, column)
     assert {r.info.status for r in after.values()} == {"FINISHED"}
 
 
-def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(made, tmp_path,
-                                                                             monkeypatch):
+def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(
+    made, tmp_path, monkeypatch
+):
     """An absolute sqlite:/// URI: MLflow alone would put a new experiment's artifacts in
     ./mlruns of the folder export ran in; they belong beside the database."""
     pytest.importorskip("mlflow")
@@ -202,22 +239,27 @@ def test_mlflow_artifacts_go_beside_the_sqlite_store_not_the_working_folder(made
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     uri = f"sqlite:///{store / 'tracking.db'}"
-    result = invoke("export", run_dir, "--to", "mlflow", "--tracking-uri", uri,
-                    "--experiment", "beside it")
+    result = invoke(
+        "export", run_dir, "--to", "mlflow", "--tracking-uri", uri, "--experiment", "beside it"
+    )
     assert result.exit_code == 0, result.output
     assert list(elsewhere.iterdir()) == []
     client = MlflowClient(tracking_uri=uri)
     experiment = client.get_experiment_by_name("beside it")
     folder = store / "mlruns" / "beside_it"
     assert Path(experiment.artifact_location) == folder
-    parent = [r for r in client.search_runs([experiment.experiment_id])
-              if r.data.tags.get("pggbench_kind") == "run"]
+    parent = [
+        r
+        for r in client.search_runs([experiment.experiment_id])
+        if r.data.tags.get("pggbench_kind") == "run"
+    ]
     assert len(parent) == 1
     copied = folder / parent[0].info.run_id / "artifacts" / "run.json"
     assert copied.read_bytes() == (run_dir / "run.json").read_bytes()
 
 
 # -- TensorBoard ----------------------------------------------------------------------------------
+
 
 def read_events(cell_dir: Path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -253,7 +295,8 @@ def test_tensorboard_export_reads_back_and_twice_duplicates_nothing(made, tmp_pa
                 assert got == want, (attempt, cell["folder"], column)
             content = events.PluginTagToContent("hparams")
             start = plugin_data_pb2.HParamsPluginData.FromString(
-                content["_hparams_/session_start_info"]).session_start_info
+                content["_hparams_/session_start_info"]
+            ).session_start_info
             assert start.hparams["method"].string_value == cell["method"]
             assert start.hparams["seed"].number_value == cell["seed"]
             assert start.hparams["gamma"].number_value == config["config"]["gamma"]
@@ -276,6 +319,7 @@ def test_tensorboard_export_never_replaces_a_folder_it_did_not_write(made, tmp_p
 
 
 # -- bad input: one line, exit 2 ------------------------------------------------------------------
+
 
 def test_bad_input_is_one_line_and_exit_2(made, tmp_path, monkeypatch):
     base, run_dir = made
@@ -332,11 +376,12 @@ def test_a_linked_goals_rrd_is_refused_and_nothing_is_uploaded(made, tmp_path, m
     recording = copy / "tiny" / "pgg" / "seed_0" / "goals.rrd"
     recording.unlink(missing_ok=True)
     recording.symlink_to(secret)
-    result = invoke("export", copy, "--to", to, *([tmp_path / "tb"] if to == "tensorboard"
-                                                  else []))
+    result = invoke("export", copy, "--to", to, *([tmp_path / "tb"] if to == "tensorboard" else []))
     assert result.exit_code == 2, result.output
-    assert error_line(result) == (f"error: {recording} is a symbolic link (to {secret}) where "
-                                  "pggbench keeps a file of its own, and pggbench never "
-                                  "follows a link in a run or report folder; replace it with "
-                                  "the file itself or remove it")
+    assert error_line(result) == (
+        f"error: {recording} is a symbolic link (to {secret}) where "
+        "pggbench keeps a file of its own, and pggbench never "
+        "follows a link in a run or report folder; replace it with "
+        "the file itself or remove it"
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["id_ed25519", "shared"]

@@ -29,18 +29,36 @@ CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
 
 
 def tiny_run(tmp_path, task_file, *extra, methods="ddpg", run_id="r"):
-    result = invoke("run", "--task", task_file, "--methods", methods, "--seeds", 1, "--preset",
-                    "quick", "--runs-dir", tmp_path, "--run-id", run_id, "--quiet", *extra)
+    result = invoke(
+        "run",
+        "--task",
+        task_file,
+        "--methods",
+        methods,
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        run_id,
+        "--quiet",
+        *extra,
+    )
     assert result.exit_code == 0, result.output
     return tmp_path / run_id
 
 
 def snapshot(folder: Path) -> dict:
-    return {p.relative_to(folder): (p.read_bytes() if p.is_file() else None)
-            for p in sorted(folder.rglob("*"))}
+    return {
+        p.relative_to(folder): (p.read_bytes() if p.is_file() else None)
+        for p in sorted(folder.rglob("*"))
+    }
 
 
 # -- a checkpoint is data ---------------------------------------------------------------------
+
 
 class _Planted:
     """What an attacker would save as checkpoint.pt: unpickling it runs a shell command."""
@@ -75,21 +93,39 @@ def test_a_real_checkpoint_loads_as_weights_only_data(tmp_path, tiny_task):
 
 # -- everything is validated before anything is written ------------------------------------------
 
-@pytest.mark.parametrize("edit, flags, expected", [
-    (('id = "FetchReach-v4"', 'id = "FetchNope-v4"'), [], "env.id 'FetchNope-v4'"),
-    (('id = "FetchReach-v4"', 'id = "FetchPush-v4"\nkwargs = { obj_range = 0.2 }'), [],
-     "env.kwargs {'obj_range': 0.2} are refused by FetchPush-v4"),
-    (("hidden = [64, 64]", "hidden = [64, 64]\nbatch_size = -5"), [],
-     "learner.batch_size = -5: Input should be greater than or equal to 1"),
-    (("hidden = [64, 64]", 'hidden = [64, 64]\nlr_actor = "fast"'), [],
-     "learner.lr_actor = 'fast': Input should be a valid number"),
-    (("hidden = [64, 64]", "hidden = [64, 0]"), [], "every hidden layer width must be at least 1"),
-    (None, ["--gamma", "2.5"], "--gamma 2.5: Input should be less than 1"),
-    (None, ["--gamma", "-1"], "--gamma -1.0: Input should be greater than 0"),
-    (None, ["--precision", "fp8"], "--precision fp8: Input should be 'fp32' or 'bf16'"),
-])
-def test_bad_task_or_setting_is_one_line_exit_2_and_writes_nothing(tmp_path, tiny_task, edit,
-                                                                    flags, expected):
+
+@pytest.mark.parametrize(
+    "edit, flags, expected",
+    [
+        (('id = "FetchReach-v4"', 'id = "FetchNope-v4"'), [], "env.id 'FetchNope-v4'"),
+        (
+            ('id = "FetchReach-v4"', 'id = "FetchPush-v4"\nkwargs = { obj_range = 0.2 }'),
+            [],
+            "env.kwargs {'obj_range': 0.2} are refused by FetchPush-v4",
+        ),
+        (
+            ("hidden = [64, 64]", "hidden = [64, 64]\nbatch_size = -5"),
+            [],
+            "learner.batch_size = -5: Input should be greater than or equal to 1",
+        ),
+        (
+            ("hidden = [64, 64]", 'hidden = [64, 64]\nlr_actor = "fast"'),
+            [],
+            "learner.lr_actor = 'fast': Input should be a valid number",
+        ),
+        (
+            ("hidden = [64, 64]", "hidden = [64, 0]"),
+            [],
+            "every hidden layer width must be at least 1",
+        ),
+        (None, ["--gamma", "2.5"], "--gamma 2.5: Input should be less than 1"),
+        (None, ["--gamma", "-1"], "--gamma -1.0: Input should be greater than 0"),
+        (None, ["--precision", "fp8"], "--precision fp8: Input should be 'fp32' or 'bf16'"),
+    ],
+)
+def test_bad_task_or_setting_is_one_line_exit_2_and_writes_nothing(
+    tmp_path, tiny_task, edit, flags, expected
+):
     task_file = tiny_task()
     if edit is not None:
         text = task_file.read_text()
@@ -104,8 +140,9 @@ def test_bad_task_or_setting_is_one_line_exit_2_and_writes_nothing(tmp_path, tin
 
 def _mount_tmpfs(path: Path, options: str) -> None:
     path.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                          capture_output=True)
+    made = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True
+    )
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
 
@@ -142,22 +179,41 @@ def test_read_only_runs_folder_is_one_line_and_leaves_nothing(tmp_path, tiny_tas
         subprocess.run(["umount", "-l", str(runs)], check=False)
 
 
-def test_full_disk_at_the_start_is_one_line_and_leaves_no_empty_run(tmp_path, tiny_task,
-                                                                    small_disk):
+def test_full_disk_at_the_start_is_one_line_and_leaves_no_empty_run(
+    tmp_path, tiny_task, small_disk
+):
     filler = fill(small_disk)
-    result = invoke("run", "--task", tiny_task(), "--preset", "quick", "--runs-dir", small_disk,
-                    "--run-id", "r")
+    result = invoke(
+        "run", "--task", tiny_task(), "--preset", "quick", "--runs-dir", small_disk, "--run-id", "r"
+    )
     assert result.exit_code == 2
     assert "No space left on device; nothing was written" in error_line(result)
     assert sorted(p.name for p in small_disk.iterdir()) == [filler.name]
 
 
-def test_full_disk_mid_run_says_so_and_resume_equals_an_uninterrupted_run(tmp_path, tiny_task,
-                                                                          small_disk):
+def test_full_disk_mid_run_says_so_and_resume_equals_an_uninterrupted_run(
+    tmp_path, tiny_task, small_disk
+):
     task_file = tiny_task(epochs=4)
     reference = tiny_run(tmp_path / "ref", task_file, methods="her")
-    process = start("run", "--task", task_file, "--methods", "her", "--seeds", 1, "--preset",
-                    "quick", "--workers", 1, "--runs-dir", small_disk, "--run-id", "r", "--quiet")
+    process = start(
+        "run",
+        "--task",
+        task_file,
+        "--methods",
+        "her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        1,
+        "--runs-dir",
+        small_disk,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     cell = small_disk / "r" / "tiny" / "her" / "seed_0"
     wait_for_rows(cell / "metrics.csv", 1, process)
     filler = fill(small_disk)
@@ -170,16 +226,34 @@ def test_full_disk_mid_run_says_so_and_resume_equals_an_uninterrupted_run(tmp_pa
     assert resumed.exit_code == 0, resumed.output
     pd.testing.assert_frame_equal(
         pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
-        pd.read_csv(reference / "tiny" / "her" / "seed_0" / "metrics.csv")
-        .drop(columns=["wall_time_s"]))
+        pd.read_csv(reference / "tiny" / "her" / "seed_0" / "metrics.csv").drop(
+            columns=["wall_time_s"]
+        ),
+    )
 
 
 # -- managing a job ------------------------------------------------------------------------------
 
+
 def test_a_second_resume_of_a_run_in_training_is_refused(tmp_path, tiny_task):
-    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
-                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
-                    "--run-id", "r", "--quiet")
+    process = start(
+        "run",
+        "--task",
+        tiny_task(epochs=12, cycles=4),
+        "--methods",
+        "her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        1,
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     try:
         wait_for_rows(tmp_path / "r" / "tiny" / "her" / "seed_0" / "metrics.csv", 1, process)
         before = (tmp_path / "r" / "run.json").read_bytes()
@@ -206,9 +280,24 @@ def test_a_killed_driver_leaves_no_worker_behind(tmp_path, tiny_task):
     """kill -9 of the driver alone: its worker ends the cell at the end of the epoch it is in,
     with that epoch's files and checkpoint written, and exits (it does not wait for the dead
     driver's next job), and the run resumes to the end."""
-    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
-                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
-                    "--run-id", "r", "--quiet")
+    process = start(
+        "run",
+        "--task",
+        tiny_task(epochs=12, cycles=4),
+        "--methods",
+        "her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        1,
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     metrics = tmp_path / "r" / "tiny" / "her" / "seed_0" / "metrics.csv"
     try:
         wait_for_rows(metrics, 1, process)
@@ -229,9 +318,23 @@ def test_a_killed_driver_leaves_no_worker_behind(tmp_path, tiny_task):
 @pytest.mark.parametrize("delay_s", [0.2, 1.5, 4.0])
 def test_ctrl_c_at_any_moment_is_one_message_and_exit_130(tmp_path, tiny_task, delay_s):
     """While the command imports, calibrates, or its workers import torch."""
-    process = start("run", "--task", tiny_task(epochs=40), "--methods", "ddpg,her", "--seeds", 1,
-                    "--preset", "quick", "--workers", 2, "--runs-dir", tmp_path, "--quiet",
-                    command=[str(CONSOLE_SCRIPT)])
+    process = start(
+        "run",
+        "--task",
+        tiny_task(epochs=40),
+        "--methods",
+        "ddpg,her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        2,
+        "--runs-dir",
+        tmp_path,
+        "--quiet",
+        command=[str(CONSOLE_SCRIPT)],
+    )
     time.sleep(delay_s)
     os.killpg(process.pid, signal.SIGINT)
     output, _ = process.communicate(timeout=120)
@@ -333,8 +436,9 @@ def _in_a_terminal(args: list[str], answer: bytes, columns: int = 80) -> tuple[i
 
 
 def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
-    code, output = _in_a_terminal(["run", "--methods", "ddpg,her,pgg", "--seeds", "5",
-                                   "--runs-dir", str(tmp_path)], b"n\n")
+    code, output = _in_a_terminal(
+        ["run", "--methods", "ddpg,her,pgg", "--seeds", "5", "--runs-dir", str(tmp_path)], b"n\n"
+    )
     assert "This plan takes about" in output and "Start it? [y/N]" in output, output
     assert code == 1 and "nothing was started" in output
     assert list(tmp_path.iterdir()) == []
@@ -347,8 +451,21 @@ def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
 
 
 def test_yes_skips_the_question_and_scripts_are_never_asked(tmp_path, tiny_task):
-    result = invoke("run", "--task", tiny_task(), "--methods", "ddpg", "--seeds", 1, "--preset",
-                    "quick", "--runs-dir", tmp_path, "--yes", "--quiet")
+    result = invoke(
+        "run",
+        "--task",
+        tiny_task(),
+        "--methods",
+        "ddpg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        tmp_path,
+        "--yes",
+        "--quiet",
+    )
     assert result.exit_code == 0 and "Start it?" not in result.output
 
 
@@ -361,8 +478,10 @@ def test_resume_with_more_epochs_equals_a_run_of_that_many(tmp_path, tiny_task):
     for name in ("metrics.csv", "cycles.csv", "eval_episodes.csv"):
         a = pd.read_csv(short / "tiny" / "pgg" / "seed_0" / name)
         b = pd.read_csv(straight / "tiny" / "pgg" / "seed_0" / name)
-        pd.testing.assert_frame_equal(a.drop(columns=["wall_time_s"], errors="ignore"),
-                                      b.drop(columns=["wall_time_s"], errors="ignore"))
+        pd.testing.assert_frame_equal(
+            a.drop(columns=["wall_time_s"], errors="ignore"),
+            b.drop(columns=["wall_time_s"], errors="ignore"),
+        )
     record = json.loads((short / "run.json").read_text())
     assert record["config"]["tasks"]["tiny"]["epochs"] == 4
     # each training session records the code it ran
@@ -373,6 +492,7 @@ def test_resume_with_more_epochs_equals_a_run_of_that_many(tmp_path, tiny_task):
 
 
 # -- tasks ---------------------------------------------------------------------------------------
+
 
 def test_tasks_takes_a_task_file_and_shows_its_initial_distance(tmp_path, tiny_task):
     import gymnasium as gym
@@ -398,35 +518,84 @@ def test_a_wheel_install_finds_its_tasks_from_any_folder(tmp_path):
     source.mkdir()
     for part in ("pyproject.toml", "README.md", "pggbench", "tasks"):  # what a wheel is built of
         copy = shutil.copytree if (REPO / part).is_dir() else shutil.copy
-        copy(REPO / part, source / part, **({"ignore": shutil.ignore_patterns("__pycache__")}
-                                            if (REPO / part).is_dir() else {}))
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "-q", "-w", str(wheel_dir), str(source)], check=True, capture_output=True)
+        copy(
+            REPO / part,
+            source / part,
+            **({"ignore": shutil.ignore_patterns("__pycache__")} if (REPO / part).is_dir() else {}),
+        )
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheel_dir),
+            str(source),
+        ],
+        check=True,
+        capture_output=True,
+    )
     wheel = next(wheel_dir.glob("pggbench-*.whl"))
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
-                    str(target), str(wheel)], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "-q",
+            "--target",
+            str(target),
+            str(wheel),
+        ],
+        check=True,
+        capture_output=True,
+    )
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    listed = subprocess.run([sys.executable, "-m", "pggbench", "tasks", "--no-measure"],
-                            cwd=elsewhere, env={**os.environ, "PYTHONPATH": str(target)},
-                            capture_output=True, text=True, timeout=120)
+    listed = subprocess.run(
+        [sys.executable, "-m", "pggbench", "tasks", "--no-measure"],
+        cwd=elsewhere,
+        env={**os.environ, "PYTHONPATH": str(target)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert listed.returncode == 0, listed.stderr
     shipped = sorted(p.stem for p in (REPO / "tasks").glob("*.toml"))
     assert [name for name in shipped if name in listed.stdout] == shipped
-    assert str(target) in subprocess.run(
-        [sys.executable, "-c", "import pggbench.task as t; print(t.TASKS_DIR)"], cwd=elsewhere,
-        env={**os.environ, "PYTHONPATH": str(target)}, capture_output=True, text=True).stdout
+    assert (
+        str(target)
+        in subprocess.run(
+            [sys.executable, "-c", "import pggbench.task as t; print(t.TASKS_DIR)"],
+            cwd=elsewhere,
+            env={**os.environ, "PYTHONPATH": str(target)},
+            capture_output=True,
+            text=True,
+        ).stdout
+    )
 
 
 # -- help ----------------------------------------------------------------------------------------
 
+
 def test_help_shows_every_default_and_flags_take_no_value():
     result = invoke("run", "--help")
     text = " ".join(result.output.split())
-    for shown in ("[default: (hand-egg-spin-z-easy)]", "[default: (ddpg,her,pgg)]",
-                  "[default: (5)]", "[default: (paper)]", "[default: (fp32)]",
-                  "[default: (0.98)]", "[default: (the number of cores)]",
-                  "pip install 'pggbench[ray]'"):
+    for shown in (
+        "[default: (hand-egg-spin-z-easy)]",
+        "[default: (ddpg,her,pgg)]",
+        "[default: (5)]",
+        "[default: (paper)]",
+        "[default: (fp32)]",
+        "[default: (0.98)]",
+        "[default: (the number of cores)]",
+        "pip install 'pggbench[ray]'",
+    ):
         assert shown in text, shown
     assert "<bool>" not in text
     assert "--pgg-allow-drops Let PGG" in text and "--quiet Plain" in text
@@ -447,8 +616,9 @@ def test_a_ctrl_c_that_broke_an_import_is_still_a_ctrl_c():
     assert not is_ctrl_c(ImportError("no module named x"))
 
 
-def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numbers(tmp_path,
-                                                                                   tiny_task):
+def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numbers(
+    tmp_path, tiny_task
+):
     """A result committed as contract files only (benchmarks/results/): --epochs retrains its
     cells from the start, and they end as a run of that many epochs does."""
     import shutil
@@ -462,20 +632,27 @@ def test_extending_a_run_committed_without_checkpoints_retrains_to_the_same_numb
     straight = tiny_run(tmp_path, task_file, "--epochs", 3, methods="her", run_id="straight")
     pd.testing.assert_frame_equal(
         pd.read_csv(cell / "metrics.csv").drop(columns=["wall_time_s"]),
-        pd.read_csv(straight / "tiny" / "her" / "seed_0" / "metrics.csv")
-        .drop(columns=["wall_time_s"]))
+        pd.read_csv(straight / "tiny" / "her" / "seed_0" / "metrics.csv").drop(
+            columns=["wall_time_s"]
+        ),
+    )
 
 
 # -- hostile folders: links planted in a run -----------------------------------------------------
+
 
 def checksums(folder: Path) -> dict:
     """Every file under folder (links as links) with its bytes' hash: a tree outside the run that
     an attack must leave as it was."""
     import hashlib
 
-    return {str(p.relative_to(folder)): (os.readlink(p) if p.is_symlink()
-                                         else hashlib.sha256(p.read_bytes()).hexdigest())
-            for p in sorted(folder.rglob("*")) if p.is_symlink() or p.is_file()}
+    return {
+        str(p.relative_to(folder)): (
+            os.readlink(p) if p.is_symlink() else hashlib.sha256(p.read_bytes()).hexdigest()
+        )
+        for p in sorted(folder.rglob("*"))
+        if p.is_symlink() or p.is_file()
+    }
 
 
 def decoy_tree(tmp_path: Path) -> Path:
@@ -489,15 +666,19 @@ def decoy_tree(tmp_path: Path) -> Path:
     return decoy
 
 
-@pytest.mark.parametrize("planted, target", [
-    (".lock", "thesis.tex"),  # the lock's pid went into the file
-    ("tiny/ddpg/seed_0/replay", "data"),  # save() removed every chunk it did not list
-    ("tiny/ddpg/seed_0/log.txt", "notes.txt"),  # appended to
-    ("tiny/ddpg/seed_0/checkpoint.pt", "thesis.tex"),  # read as the cell's state
-    ("tiny/ddpg", "data"),  # a whole method's folder elsewhere
-])
-def test_a_planted_link_in_a_run_is_refused_on_resume_and_nothing_changes(tmp_path, tiny_task,
-                                                                          planted, target):
+@pytest.mark.parametrize(
+    "planted, target",
+    [
+        (".lock", "thesis.tex"),  # the lock's pid went into the file
+        ("tiny/ddpg/seed_0/replay", "data"),  # save() removed every chunk it did not list
+        ("tiny/ddpg/seed_0/log.txt", "notes.txt"),  # appended to
+        ("tiny/ddpg/seed_0/checkpoint.pt", "thesis.tex"),  # read as the cell's state
+        ("tiny/ddpg", "data"),  # a whole method's folder elsewhere
+    ],
+)
+def test_a_planted_link_in_a_run_is_refused_on_resume_and_nothing_changes(
+    tmp_path, tiny_task, planted, target
+):
     run_dir = tiny_run(tmp_path / "runs", tiny_task())
     decoy = decoy_tree(tmp_path)
     link = run_dir / planted
@@ -522,16 +703,22 @@ _PLANTED_MODULE = "from pathlib import Path\nPath('imported').write_text('ran')\
 
 def _pggbench_in(folder: Path, *args, **env) -> subprocess.CompletedProcess:
     """`python -m pggbench ...` started in folder, so a module planted there is importable."""
-    return subprocess.run([sys.executable, "-m", "pggbench", *map(str, args)], cwd=folder,
-                          capture_output=True, text=True, timeout=300,
-                          env={**os.environ, **env})
+    return subprocess.run(
+        [sys.executable, "-m", "pggbench", *map(str, args)],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, **env},
+    )
 
 
 def test_a_task_naming_a_module_imports_nothing_unless_allowed(tmp_path, tiny_task):
     (tmp_path / "planted.py").write_text(_PLANTED_MODULE)
     task_file = tiny_task()
-    task_file.write_text(task_file.read_text().replace('id = "FetchReach-v4"',
-                                                       'id = "planted:FetchReach-v4"'))
+    task_file.write_text(
+        task_file.read_text().replace('id = "FetchReach-v4"', 'id = "planted:FetchReach-v4"')
+    )
     refused = _pggbench_in(tmp_path, "tasks", task_file)
     assert refused.returncode == 2, refused.stderr
     assert not (tmp_path / "imported").exists()
@@ -562,8 +749,10 @@ def test_a_run_json_naming_a_module_imports_nothing_on_resume(tmp_path, tiny_tas
 
 # -- text from run files is shown as text ---------------------------------------------------------
 
-def test_markup_and_control_characters_in_run_files_are_shown_as_text(tmp_path, tiny_task,
-                                                                      monkeypatch):
+
+def test_markup_and_control_characters_in_run_files_are_shown_as_text(
+    tmp_path, tiny_task, monkeypatch
+):
     """A '[/]' in a run id, a task name, an error or the command, and an ESC[2J (clear the
     screen), printed by ls, show and report as the characters they are."""
     run_dir = tiny_run(tmp_path / "runs", tiny_task())
@@ -577,11 +766,16 @@ def test_markup_and_control_characters_in_run_files_are_shown_as_text(tmp_path, 
     (run_dir / "run.json").write_text(json.dumps(record))
     written = hostile.replace("\x1b", "\\x1b")  # as the reader prints it
     monkeypatch.chdir(tmp_path)
-    for args in (["ls", "--runs-dir", tmp_path / "runs"], ["show", run_dir],
-                 ["report", run_dir, "--reps", 100]):
+    for args in (
+        ["ls", "--runs-dir", tmp_path / "runs"],
+        ["show", run_dir],
+        ["report", run_dir, "--reps", 100],
+    ):
         result = invoke(*args)
-        assert result.exception is None or isinstance(result.exception, SystemExit), \
-            (args, result.exception)
+        assert result.exception is None or isinstance(result.exception, SystemExit), (
+            args,
+            result.exception,
+        )
         assert result.exit_code == 0, (args, result.output)
         assert "\x1b" not in result.output, args
         assert written in " ".join(result.output.split()), (args, result.output)
@@ -593,9 +787,24 @@ def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
     """kill (SIGTERM) of the driver alone, as `timeout` or Slurm's scancel sends it: its worker
     is stopped before it exits, the run is marked interrupted, one message gives the resume
     command, and the run resumes to the end."""
-    process = start("run", "--task", tiny_task(epochs=12, cycles=4), "--methods", "her",
-                    "--seeds", 1, "--preset", "quick", "--workers", 1, "--runs-dir", tmp_path,
-                    "--run-id", "r", "--quiet")
+    process = start(
+        "run",
+        "--task",
+        tiny_task(epochs=12, cycles=4),
+        "--methods",
+        "her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        1,
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     cell = tmp_path / "r" / "tiny" / "her" / "seed_0"
     try:
         wait_for_rows(cell / "metrics.csv", 1, process)
@@ -608,9 +817,11 @@ def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
     assert process.returncode == 143, output
     assert left == []
     assert "Traceback" not in output
-    assert (f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"
-            f"  {Path(sys.executable).name} -m pggbench.cli run --resume {tmp_path / 'r'}"
-            in output.replace(sys.executable, Path(sys.executable).name)), output
+    assert (
+        f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"
+        f"  {Path(sys.executable).name} -m pggbench.cli run --resume {tmp_path / 'r'}"
+        in output.replace(sys.executable, Path(sys.executable).name)
+    ), output
     [row] = json.loads((tmp_path / "r" / "run.json").read_text())["cells"]
     assert row["status"] == "interrupted"
     rows = len(pd.read_csv(cell / "metrics.csv"))

@@ -32,9 +32,15 @@ def world():
         fraction = np.minimum(1.0, speed * np.linspace(0, 1, T + 1))[:, None]
         goals = start.achieved_goal + fraction * (target - start.achieved_goal)
         goals = goals + (speed > 0) * rng.normal(scale=0.002, size=goals.shape)
-        buffer.add(Episode(rng.normal(size=(T + 1, env.observation_dim)).astype(np.float32),
-                           goals, np.zeros((T, env.action_dim), np.float32), target,
-                           np.ones(T + 1, bool)))
+        buffer.add(
+            Episode(
+                rng.normal(size=(T + 1, env.observation_dim)).astype(np.float32),
+                goals,
+                np.zeros((T, env.action_dim), np.float32),
+                target,
+                np.ones(T + 1, bool),
+            )
+        )
         agent.obs_normalizer.update(rng.normal(size=(10, env.observation_dim)))
         agent.goal_normalizer.update(goals)
     context = GoalContext(task, target, buffer, agent, start, 3, config, rng)
@@ -54,8 +60,9 @@ def test_hgg_cost_is_the_formula_goal_by_goal(world):
             v = context.agent.value(context.start.observation[None], goal[None])[0]
             per_step.append(task.distance(goal, context.target) - weight * v)
         assert step == int(np.argmin(per_step))
-        initial = hgg.C * task.distance(context.buffer.achieved_goals[slot, 0],
-                                        context.start.achieved_goal)
+        initial = hgg.C * task.distance(
+            context.buffer.achieved_goals[slot, 0], context.start.achieved_goal
+        )
         assert cost == pytest.approx(min(per_step) + initial, rel=1e-6, abs=1e-9)
 
 
@@ -66,8 +73,9 @@ def test_hgg_matching_is_the_brute_force_optimum(world, episodes):
     rows, cols = hgg.match(costs, episodes)
     matched = min(episodes, len(costs))
     assert len(rows) == matched and len(set(cols)) == matched  # each trajectory at most once
-    brute = min(sum(costs[list(choice)])
-                for choice in itertools.permutations(range(len(costs)), matched))
+    brute = min(
+        sum(costs[list(choice)]) for choice in itertools.permutations(range(len(costs)), matched)
+    )
     assert costs[cols].sum() == pytest.approx(brute)
 
 
@@ -78,16 +86,20 @@ def test_hgg_goals_are_the_matched_trajectories_best_goals(world):
     cheapest = np.argsort(costs, kind="stable")[:3]
     expected = {tuple(context.buffer.achieved_goals[slots[i], best[i]]) for i in cheapest}
     assert {tuple(g) for g in pursued.goals} == expected
-    np.testing.assert_allclose(pursued.distances,
-                               context.task.distance(pursued.goals, context.target))
+    np.testing.assert_allclose(
+        pursued.distances, context.task.distance(pursued.goals, context.target)
+    )
 
 
 def test_mega_density_is_the_gaussian_kernel_by_hand():
     rng = np.random.default_rng(1)
     fit, points = rng.normal(size=(50, 3)), rng.normal(size=(7, 3))
     h, d = mega.BANDWIDTH, 3
-    by_hand = [np.mean([math.exp(-np.sum((x - y) ** 2) / (2 * h * h)) for y in fit])
-               / (2 * math.pi * h * h) ** (d / 2) for x in points]
+    by_hand = [
+        np.mean([math.exp(-np.sum((x - y) ** 2) / (2 * h * h)) for y in fit])
+        / (2 * math.pi * h * h) ** (d / 2)
+        for x in points
+    ]
     np.testing.assert_allclose(mega.densities(fit, points), by_hand, rtol=1e-9, atol=1e-300)
 
 
@@ -119,6 +131,10 @@ def test_mega_cutoff_follows_the_success_rate(world):
 
 
 def test_every_builtin_method_resolves():
-    for name, label in (("hgg", "DDPG+HER+HGG"), ("mega", "DDPG+HER+MEGA"), ("pgg", "DDPG+HER+PGG")):
+    for name, label in (
+        ("hgg", "DDPG+HER+HGG"),
+        ("mega", "DDPG+HER+MEGA"),
+        ("pgg", "DDPG+HER+PGG"),
+    ):
         method = resolve(name)
         assert method.label == label and method.her and method.strategy is not None

@@ -26,26 +26,59 @@ def metrics(folder: Path) -> pd.DataFrame:
 
 def start_tiny_run(tmp_path: Path, task_file: Path, method: str) -> subprocess.Popen:
     """A real `pggbench run` of one cell in run 'r', in its own process group."""
-    return start("run", "--task", task_file, "--methods", method, "--seeds", 1, "--preset",
-                 "quick", "--workers", 1, "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    return start(
+        "run",
+        "--task",
+        task_file,
+        "--methods",
+        method,
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--workers",
+        1,
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
 
 
 @pytest.mark.slow
 def test_results_do_not_depend_on_workers(tmp_path, tiny_task):
     task = tiny_task()
     for workers in (1, 2):
-        result = invoke("run", "--task", task, "--methods", "her,pgg", "--seeds", 2, "--preset",
-                        "quick", "--workers", workers, "--runs-dir", tmp_path, "--run-id",
-                        f"w{workers}", "--quiet")
+        result = invoke(
+            "run",
+            "--task",
+            task,
+            "--methods",
+            "her,pgg",
+            "--seeds",
+            2,
+            "--preset",
+            "quick",
+            "--workers",
+            workers,
+            "--runs-dir",
+            tmp_path,
+            "--run-id",
+            f"w{workers}",
+            "--quiet",
+        )
         assert result.exit_code == 0, result.output
     for method in ("her", "pgg"):
         for seed in (0, 1):
             folder = f"tiny/{method}/seed_{seed}"
-            pd.testing.assert_frame_equal(metrics(tmp_path / "w1" / folder),
-                                          metrics(tmp_path / "w2" / folder))
+            pd.testing.assert_frame_equal(
+                metrics(tmp_path / "w1" / folder), metrics(tmp_path / "w2" / folder)
+            )
             for name in ("cycles.csv", "eval_episodes.csv"):
-                assert (tmp_path / "w1" / folder / name).read_bytes() == \
-                    (tmp_path / "w2" / folder / name).read_bytes()
+                assert (tmp_path / "w1" / folder / name).read_bytes() == (
+                    tmp_path / "w2" / folder / name
+                ).read_bytes()
 
 
 @pytest.mark.slow
@@ -78,15 +111,35 @@ def test_sigkill_mid_epoch_then_resume_equals_an_uninterrupted_cell(tmp_path, ti
 @pytest.mark.slow
 def test_resume_with_more_seeds_runs_only_the_new_ones(tmp_path, tiny_task):
     task = tiny_task()
-    assert invoke("run", "--task", task, "--methods", "ddpg", "--seeds", 1, "--preset", "quick",
-                  "--runs-dir", tmp_path, "--run-id", "r", "--quiet").exit_code == 0
+    assert (
+        invoke(
+            "run",
+            "--task",
+            task,
+            "--methods",
+            "ddpg",
+            "--seeds",
+            1,
+            "--preset",
+            "quick",
+            "--runs-dir",
+            tmp_path,
+            "--run-id",
+            "r",
+            "--quiet",
+        ).exit_code
+        == 0
+    )
     first = tmp_path / "r" / "tiny" / "ddpg" / "seed_0" / "metrics.csv"
     before = (first.stat().st_mtime_ns, first.read_bytes())
     result = invoke("run", "--resume", "r", "--seeds", 3, "--runs-dir", tmp_path, "--quiet")
     assert result.exit_code == 0, result.output
     record = json.loads((tmp_path / "r" / "run.json").read_text())
-    assert [(c["seed"], c["status"]) for c in record["cells"]] == [(0, "done"), (1, "done"),
-                                                                    (2, "done")]
+    assert [(c["seed"], c["status"]) for c in record["cells"]] == [
+        (0, "done"),
+        (1, "done"),
+        (2, "done"),
+    ]
     assert record["config"]["seeds"] == [0, 1, 2]
     assert (first.stat().st_mtime_ns, first.read_bytes()) == before
     again = invoke("run", "--resume", "r", "--runs-dir", tmp_path)
@@ -98,8 +151,22 @@ def test_a_failing_cell_is_recorded_and_the_others_go_on(tmp_path, tiny_task):
     # a learning rate this large makes the losses overflow in the first cycle: the first
     # critic steps give inf Q values in an actor step whose update's critic loss was finite
     bad = tiny_task(name="bad", learner="lr_critic = 1e12\nlr_actor = 1e12")
-    result = invoke("run", "--task", f"{bad},{good}", "--methods", "her", "--seeds", 1,
-                    "--preset", "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet")
+    result = invoke(
+        "run",
+        "--task",
+        f"{bad},{good}",
+        "--methods",
+        "her",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        tmp_path,
+        "--run-id",
+        "r",
+        "--quiet",
+    )
     assert result.exit_code == 1
     assert "actor loss is inf at epoch 1, cycle 0" in result.output
     assert "--resume" in result.output
@@ -146,13 +213,16 @@ def test_concurrent_claims_never_share_a_run_directory(tmp_path):
     assert len(set(fresh)) == len(fresh) == 16
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["--resume", "missing"], "no run at"),
-    (["--resume", "r", "--preset", "quick"], "--preset cannot change it"),
-    (["--resume", "r"], "run.json is corrupt: no 'cells' list"),
-    (["--workers", "0"], "--workers must be at least 1"),
-    (["--backend", "slurm"], "unknown backend 'slurm'; valid backends: local, ray"),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--resume", "missing"], "no run at"),
+        (["--resume", "r", "--preset", "quick"], "--preset cannot change it"),
+        (["--resume", "r"], "run.json is corrupt: no 'cells' list"),
+        (["--workers", "0"], "--workers must be at least 1"),
+        (["--backend", "slurm"], "unknown backend 'slurm'; valid backends: local, ray"),
+    ],
+)
 def test_bad_run_arguments(tmp_path, args, expected):
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "run.json").write_text("{}")
@@ -171,8 +241,25 @@ def test_corrupt_run_json_is_refused(tmp_path):
 
 
 def test_ls_and_show(tmp_path, tiny_task):
-    assert invoke("run", "--task", tiny_task(), "--methods", "ddpg", "--seeds", 1, "--preset",
-                  "quick", "--runs-dir", tmp_path, "--run-id", "r", "--quiet").exit_code == 0
+    assert (
+        invoke(
+            "run",
+            "--task",
+            tiny_task(),
+            "--methods",
+            "ddpg",
+            "--seeds",
+            1,
+            "--preset",
+            "quick",
+            "--runs-dir",
+            tmp_path,
+            "--run-id",
+            "r",
+            "--quiet",
+        ).exit_code
+        == 0
+    )
     listed = invoke("ls", "--runs-dir", tmp_path)
     rows = [line for line in listed.output.splitlines() if line.strip("│ ").startswith("r ")]
     assert listed.exit_code == 0 and len(rows) == 1 and "1 done" in rows[0], listed.output

@@ -41,8 +41,9 @@ def test_gradients_equal_autograd(tanh_out):
     torch.testing.assert_close(grad_x.double(), x64.grad[:, 5:9], rtol=1e-4, atol=1e-6)
     linears = [m for m in twin if isinstance(m, nn.Linear)]
     for layer, linear in enumerate(linears):
-        weight_grad = net.grad[sum(o * i + o for o, i in zip(SIZES[1:layer + 1], SIZES[:layer]))
-                               :][: linear.weight.numel()].view_as(linear.weight)
+        weight_grad = net.grad[
+            sum(o * i + o for o, i in zip(SIZES[1 : layer + 1], SIZES[:layer])) :
+        ][: linear.weight.numel()].view_as(linear.weight)
         torch.testing.assert_close(weight_grad.double(), linear.weight.grad, rtol=1e-4, atol=1e-6)
     # every parameter's gradient, flattened in the same (weight, bias) order as params
     flat = torch.cat([t.grad.flatten() for m in linears for t in (m.weight, m.bias)])
@@ -99,8 +100,12 @@ def test_bf16_keeps_only_the_critics_last_layer_in_fp32():
     pi, inputs = actor.forward(torch.randn(8, 65))
     assert pi.dtype == fp32 and inputs[-1].dtype == fp32  # the tanh runs on an fp32 output
     assert torch.all(pi.abs() <= 1)
-    d_input = critic.backward(torch.ones_like(y), critic.forward(torch.randn(8, 85))[1],
-                              weights=False, input_columns=slice(65, 85))
+    d_input = critic.backward(
+        torch.ones_like(y),
+        critic.forward(torch.randn(8, 85))[1],
+        weights=False,
+        input_columns=slice(65, 85),
+    )
     assert d_input.dtype == fp32 and d_input.shape == (8, 20)
 
 

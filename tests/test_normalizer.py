@@ -11,14 +11,18 @@ def test_statistics_match_numpy_over_chunks():
         normalizer.update(chunk)
     np.testing.assert_allclose(normalizer.mean, data.mean(axis=0), rtol=1e-5, atol=1e-6)
     # the third std (0.001) is floored at eps
-    np.testing.assert_allclose(normalizer.std, [data[:, 0].std(), data[:, 1].std(), 0.01], rtol=1e-4)
+    np.testing.assert_allclose(
+        normalizer.std, [data[:, 0].std(), data[:, 1].std(), 0.01], rtol=1e-4
+    )
 
 
 def test_normalize_scales_and_clips():
     normalizer = Normalizer(1, eps=0.01, clip=5.0)
     normalizer.update(np.array([[0.0], [2.0]]))  # mean 1, std 1
-    np.testing.assert_allclose(normalizer.normalize(np.array([[1.0], [3.0], [100.0], [-100.0]])),
-                               [[0.0], [2.0], [5.0], [-5.0]])
+    np.testing.assert_allclose(
+        normalizer.normalize(np.array([[1.0], [3.0], [100.0], [-100.0]])),
+        [[0.0], [2.0], [5.0], [-5.0]],
+    )
 
 
 def test_state_round_trip():

@@ -19,8 +19,15 @@ def rotation_buffer(rng, episodes=30):
     target = random_quaternions(rng, 1)[0]
     buffer = ReplayBuffer(task, 5, 4, 2, size=episodes * T, target=target)
     for _ in range(episodes):
-        buffer.add(Episode(np.zeros((T + 1, 5), np.float32), random_quaternions(rng, T + 1),
-                           np.zeros((T, 2), np.float32), target, rng.random(T + 1) > 0.3))
+        buffer.add(
+            Episode(
+                np.zeros((T + 1, 5), np.float32),
+                random_quaternions(rng, T + 1),
+                np.zeros((T, 2), np.float32),
+                target,
+                rng.random(T + 1) > 0.3,
+            )
+        )
     return task, buffer, target
 
 
@@ -41,8 +48,9 @@ def test_task_metric_choice_is_the_brute_force_argmin():
 def test_normalized_metric_choice_is_the_brute_force_argmin():
     task, buffer, target = rotation_buffer(np.random.default_rng(1))
     normalizer = Normalizer(4)
-    normalizer.update(np.random.default_rng(2).normal([0.5, 0, 0, 0], [0.2, 0.1, 0.3, 0.05],
-                                                      size=(1000, 4)))
+    normalizer.update(
+        np.random.default_rng(2).normal([0.5, 0, 0, 0], [0.2, 0.1, 0.3, 0.05], size=(1000, 4))
+    )
     goals = buffer.achieved_goals.reshape(-1, 4)
     scaled = lambda x: np.clip((x - normalizer.mean) / normalizer.std, -5, 5)  # noqa: E731
     best = min(range(len(goals)), key=lambda i: np.linalg.norm(scaled(goals[i]) - scaled(target)))

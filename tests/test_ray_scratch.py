@@ -40,14 +40,21 @@ pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
 ray = pytest.importorskip("ray")
 
 # the head notices a dead node in about 3 s, not Ray's default 30 s or so
-FAST_HEALTH_CHECKS = {"RAY_health_check_period_ms": "1000", "RAY_health_check_timeout_ms": "1000",
-                      "RAY_health_check_failure_threshold": "3"}
+FAST_HEALTH_CHECKS = {
+    "RAY_health_check_period_ms": "1000",
+    "RAY_health_check_timeout_ms": "1000",
+    "RAY_health_check_failure_threshold": "3",
+}
 
 
 def can_unshare() -> bool:
     try:
-        return subprocess.run(["unshare", "--mount", "true"], capture_output=True,
-                              timeout=10, check=False).returncode == 0
+        return (
+            subprocess.run(
+                ["unshare", "--mount", "true"], capture_output=True, timeout=10, check=False
+            ).returncode
+            == 0
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
 
@@ -66,26 +73,55 @@ class Cluster:
         self.node_dir = self.root / name
         (self.node_dir / "home").mkdir(parents=True)
         env = {k: v for k, v in os.environ.items() if k not in AUTH_VARS}
-        env.update(HOME=str(self.node_dir / "home"), RAY_AUTH_MODE="token",
-                   RAY_AUTH_TOKEN=self.head.token, RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0")
-        command = [RAY, "start", "--block", "--address", self.head.address, "--temp-dir",
-                   str(self.node_dir / "ray"), "--num-cpus", "2", "--disable-usage-stats"]
+        env.update(
+            HOME=str(self.node_dir / "home"),
+            RAY_AUTH_MODE="token",
+            RAY_AUTH_TOKEN=self.head.token,
+            RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S="0",
+        )
+        command = [
+            RAY,
+            "start",
+            "--block",
+            "--address",
+            self.head.address,
+            "--temp-dir",
+            str(self.node_dir / "ray"),
+            "--num-cpus",
+            "2",
+            "--disable-usage-stats",
+        ]
         if self.hidden:  # mount the tmpfs, then become `ray start` (same pid, same session)
-            command = ["unshare", "--mount", "--propagation", "private", "sh", "-c",
-                       f'mount -t tmpfs tmpfs "{self.runs}" && exec "$@"', "sh", *command]
+            command = [
+                "unshare",
+                "--mount",
+                "--propagation",
+                "private",
+                "sh",
+                "-c",
+                f'mount -t tmpfs tmpfs "{self.runs}" && exec "$@"',
+                "sh",
+                *command,
+            ]
         log = self.node_dir / "node.log"
         with open(log, "wb") as out:
-            self.node = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL, stdout=out,
-                                         stderr=subprocess.STDOUT, start_new_session=True)
+            self.node = subprocess.Popen(
+                command,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         ray.shutdown()  # an in-process `pggbench run` before stays connected
         ray.init(address=self.head.address, log_to_driver=False, configure_logging=False)
         try:
             deadline = time.monotonic() + START_S
-            while not any(n["Alive"] and str(self.node_dir) in n["ObjectStoreSocketName"]
-                          for n in ray.nodes()):
+            while not any(
+                n["Alive"] and str(self.node_dir) in n["ObjectStoreSocketName"] for n in ray.nodes()
+            ):
                 if self.node.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"the worker node did not start:\n{log.read_text()}",
-                                pytrace=False)
+                    pytest.fail(f"the worker node did not start:\n{log.read_text()}", pytrace=False)
                 time.sleep(0.3)
         finally:
             ray.shutdown()
@@ -134,8 +170,7 @@ ATTEMPT = re.compile(r"started \S+")
 
 
 def log_lines(path: Path) -> list[str]:
-    return [ATTEMPT.sub("started", STAMP.sub("", line))
-            for line in path.read_text().splitlines()]
+    return [ATTEMPT.sub("started", STAMP.sub("", line)) for line in path.read_text().splitlines()]
 
 
 def same_state(a, b, where="") -> None:
@@ -161,21 +196,31 @@ def assert_same_cell(local: Path, other: Path, resumed: bool = False) -> None:
     of replay chunks, the Rerun recording (its own ids and times). A resumed cell's log has
     each attempt's lines."""
     files = sorted(p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file())
-    assert files == sorted(p.relative_to(other).as_posix() for p in other.rglob("*")
-                           if p.is_file())
-    assert {"config.json", "metrics.csv", "cycles.csv", "eval_episodes.csv", "eval_paths.csv",
-            "log.txt", "goals.rrd", "checkpoint.pt"} <= set(files)
+    assert files == sorted(p.relative_to(other).as_posix() for p in other.rglob("*") if p.is_file())
+    assert {
+        "config.json",
+        "metrics.csv",
+        "cycles.csv",
+        "eval_episodes.csv",
+        "eval_paths.csv",
+        "log.txt",
+        "goals.rrd",
+        "checkpoint.pt",
+    } <= set(files)
     for name in files:
         a, b = local / name, other / name
         if name == "metrics.csv":
-            pd.testing.assert_frame_equal(pd.read_csv(a).drop(columns=["wall_time_s"]),
-                                          pd.read_csv(b).drop(columns=["wall_time_s"]))
+            pd.testing.assert_frame_equal(
+                pd.read_csv(a).drop(columns=["wall_time_s"]),
+                pd.read_csv(b).drop(columns=["wall_time_s"]),
+            )
         elif name == "log.txt":
             if not resumed:
                 assert log_lines(a) == log_lines(b)
             else:  # a resumed cell: the same epochs, each once
-                assert [x for x in log_lines(a) if x.startswith("epoch")] == \
-                    [x for x in log_lines(b) if x.startswith("epoch")]
+                assert [x for x in log_lines(a) if x.startswith("epoch")] == [
+                    x for x in log_lines(b) if x.startswith("epoch")
+                ]
         elif name.endswith(".npz"):
             with np.load(a) as x, np.load(b) as y:
                 assert x.files == y.files and all(np.array_equal(x[k], y[k]) for k in x.files)
@@ -191,15 +236,36 @@ def statuses(run: Path) -> list[str]:
 
 # -- the tests ----------------------------------------------------------------------------------
 
+
 def test_cells_train_in_the_nodes_scratch_and_the_driver_gets_a_local_runs_files(
-        tmp_path, tiny_task, cluster):
+    tmp_path, tiny_task, cluster
+):
     task = tiny_task()
-    common = ["--task", task, "--methods", "her,pgg", "--seeds", 1, "--preset", "quick",
-              "--run-id", "copied", "--quiet"]
+    common = [
+        "--task",
+        task,
+        "--methods",
+        "her,pgg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--run-id",
+        "copied",
+        "--quiet",
+    ]
     local = invoke("run", *common, "--runs-dir", tmp_path, "--workers", 2)
     assert local.exit_code == 0, local.output
-    driver = start("run", *common, "--runs-dir", cluster.runs, "--backend", "ray",
-                   "--address", cluster.head.address)
+    driver = start(
+        "run",
+        *common,
+        "--runs-dir",
+        cluster.runs,
+        "--backend",
+        "ray",
+        "--address",
+        cluster.head.address,
+    )
     scratch = cluster.node_dir / "ray" / "pggbench-scratch" / "copied"
     trained_there = set()
     while driver.poll() is None:  # the node's scratch holds each cell while it trains
@@ -222,24 +288,62 @@ def test_the_node_does_not_see_the_drivers_runs_folder(tiny_task, cluster):
     trains there but leaves the driver's run without a cell file."""
     if not cluster.hidden:
         pytest.skip("unshare --mount is not allowed here: the node sees the driver's folder")
-    result = invoke("run", "--task", tiny_task(epochs=1), "--methods", "ddpg", "--seeds", 1,
-                    "--preset", "quick", "--run-id", "shared", "--quiet", "--runs-dir",
-                    cluster.runs, "--backend", "ray", "--address", cluster.head.address,
-                    "--ray-files", "shared")
+    result = invoke(
+        "run",
+        "--task",
+        tiny_task(epochs=1),
+        "--methods",
+        "ddpg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--run-id",
+        "shared",
+        "--quiet",
+        "--runs-dir",
+        cluster.runs,
+        "--backend",
+        "ray",
+        "--address",
+        cluster.head.address,
+        "--ray-files",
+        "shared",
+    )
     assert result.exit_code == 0, result.output
     assert statuses(cluster.runs / "shared") == ["done"]
     assert not (cluster.runs / "shared" / "tiny").exists()
 
 
 def test_a_lost_node_costs_its_unfinished_epoch_and_resume_ships_the_checkpoint(
-        tmp_path, tiny_task, cluster):
+    tmp_path, tiny_task, cluster
+):
     task = tiny_task(epochs=4, cycles=3)
-    common = ["--task", task, "--methods", "pgg", "--seeds", 1, "--preset", "quick",
-              "--run-id", "lost", "--quiet"]
+    common = [
+        "--task",
+        task,
+        "--methods",
+        "pgg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--run-id",
+        "lost",
+        "--quiet",
+    ]
     local = invoke("run", *common, "--runs-dir", tmp_path, "--workers", 1)
     assert local.exit_code == 0, local.output
-    driver = start("run", *common, "--runs-dir", cluster.runs, "--backend", "ray",
-                   "--address", cluster.head.address)
+    driver = start(
+        "run",
+        *common,
+        "--runs-dir",
+        cluster.runs,
+        "--backend",
+        "ray",
+        "--address",
+        cluster.head.address,
+    )
     cell = cluster.runs / "lost" / "tiny" / "pgg" / "seed_0"
     wait_for_rows(cell / "metrics.csv", 2, driver, timeout=240)  # two epochs at the driver
     cluster.kill_node()
@@ -253,8 +357,18 @@ def test_a_lost_node_costs_its_unfinished_epoch_and_resume_ships_the_checkpoint(
     # the dead node's scratch goes with it; a new node has none of the cell's files
     shutil.rmtree(cluster.node_dir / "ray", ignore_errors=True)
     cluster.start_node("node-b")
-    resumed = invoke("run", "--resume", "lost", "--runs-dir", cluster.runs, "--backend", "ray",
-                     "--address", cluster.head.address, "--quiet")
+    resumed = invoke(
+        "run",
+        "--resume",
+        "lost",
+        "--runs-dir",
+        cluster.runs,
+        "--backend",
+        "ray",
+        "--address",
+        cluster.head.address,
+        "--quiet",
+    )
     assert resumed.exit_code == 0, resumed.output
     assert statuses(cluster.runs / "lost") == ["done"]
     log = (cell / "log.txt").read_text()
@@ -267,30 +381,53 @@ def test_a_scratch_folder_no_node_can_write_is_one_line_and_writes_nothing(tmp_p
     blocker = cluster.root / "a-file"
     blocker.write_text("not a folder")
     runs = tmp_path / "runs"
-    result = invoke("run", "--runs-dir", runs, "--backend", "ray", "--address",
-                    cluster.head.address, "--task", "fetch-reach-far", "--preset", "quick",
-                    "--ray-scratch", blocker / "scratch")
+    result = invoke(
+        "run",
+        "--runs-dir",
+        runs,
+        "--backend",
+        "ray",
+        "--address",
+        cluster.head.address,
+        "--task",
+        "fetch-reach-far",
+        "--preset",
+        "quick",
+        "--ray-scratch",
+        blocker / "scratch",
+    )
     assert result.exit_code == 2, result.output
     line = error_line(result)
     assert f"--ray-scratch {blocker / 'scratch'} cannot be written on Ray node" in line
     assert not runs.exists()
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--backend", "ray", "--ray-scratch", "scratch"], "--ray-scratch scratch is not an absolute"),
-    (["--backend", "ray", "--ray-files", "nfs"], "unknown --ray-files 'nfs'; valid: copy, shared"),
-    (["--ray-files", "copy"], "--ray-files is for --backend ray"),
-    (["--backend", "ray", "--ray-files", "shared", "--ray-scratch", "/tmp/x"],
-     "--ray-scratch is for --ray-files copy"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (
+            ["--backend", "ray", "--ray-scratch", "scratch"],
+            "--ray-scratch scratch is not an absolute",
+        ),
+        (
+            ["--backend", "ray", "--ray-files", "nfs"],
+            "unknown --ray-files 'nfs'; valid: copy, shared",
+        ),
+        (["--ray-files", "copy"], "--ray-files is for --backend ray"),
+        (
+            ["--backend", "ray", "--ray-files", "shared", "--ray-scratch", "/tmp/x"],
+            "--ray-scratch is for --ray-files copy",
+        ),
+    ],
+)
 def test_bad_ray_file_flags_are_one_line_and_write_nothing(tmp_path, flags, message):
     runs = tmp_path / "runs"
-    result = invoke("run", "--runs-dir", runs, "--task", "fetch-reach-far", "--preset", "quick",
-                    *flags)
+    result = invoke(
+        "run", "--runs-dir", runs, "--task", "fetch-reach-far", "--preset", "quick", *flags
+    )
     assert result.exit_code == 2, result.output
     assert message in error_line(result)
     assert not runs.exists()
-
 
 
 def test_a_growing_csv_travels_as_its_new_bytes_and_lands_whole(tmp_path):
@@ -332,8 +469,7 @@ def test_a_growing_csv_travels_as_its_new_bytes_and_lands_whole(tmp_path):
     # bytes that do not follow what the driver has are refused, and its copy is left as it was
     before = (driver / "metrics.csv").read_bytes()
     with pytest.raises(ValueError, match="the driver has"):
-        apply_changes(driver, {"files": {}, "appended": {"metrics.csv": [3, b"x"]},
-                               "removed": []})
+        apply_changes(driver, {"files": {}, "appended": {"metrics.csv": [3, b"x"]}, "removed": []})
     assert (driver / "metrics.csv").read_bytes() == before
 
 

@@ -42,9 +42,13 @@ def test_quaternion_order_and_rotation_of_a_known_quaternion():
 def xyzw_matrix(q):
     """Rotation matrix of a Rerun (x, y, z, w) quaternion, written out independently."""
     x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+    return np.array(
+        [
+            [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+        ]
+    )
 
 
 # -- one cell -----------------------------------------------------------------------------------
@@ -58,27 +62,45 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
     store, entities = read_rrd(out)
     assert store.application_id == "pggbench"
 
-    for path in ["/distance/eval_final", "/distance/pursued_goal", "/distance/her_goals",
-                 "/distance/threshold", "/success_rate", "/learner/critic_loss",
-                 "/learner/mean_q", "/world", "/world/target/egg", "/world/target/tips",
-                 "/world/initial/egg", "/world/pursued_goal/egg", "/world/pursued_goal/axes",
-                 "/world/pursued_goal/tips", "/world/achieved/egg", "/world/achieved/tips",
-                 "/world/eval_path"]:
+    for path in [
+        "/distance/eval_final",
+        "/distance/pursued_goal",
+        "/distance/her_goals",
+        "/distance/threshold",
+        "/success_rate",
+        "/learner/critic_loss",
+        "/learner/mean_q",
+        "/world",
+        "/world/target/egg",
+        "/world/target/tips",
+        "/world/initial/egg",
+        "/world/pursued_goal/egg",
+        "/world/pursued_goal/axes",
+        "/world/pursued_goal/tips",
+        "/world/achieved/egg",
+        "/world/achieved/tips",
+        "/world/eval_path",
+    ]:
         assert path in entities, path
 
     cycles = pd.read_csv(cell / "cycles.csv")
     metrics = pd.read_csv(cell / "metrics.csv")
-    for path, column in [("/distance/pursued_goal", "pursued_goal_distance"),
-                         ("/distance/her_goals", "her_goal_distance"),
-                         ("/learner/critic_loss", "critic_loss"), ("/learner/mean_q", "mean_q")]:
+    for path, column in [
+        ("/distance/pursued_goal", "pursued_goal_distance"),
+        ("/distance/her_goals", "her_goal_distance"),
+        ("/learner/critic_loss", "critic_loss"),
+        ("/learner/mean_q", "mean_q"),
+    ]:
         rows = rows_of(entities, path)
         assert [r["cycle"] for r in rows] == list(range(len(cycles)))
         assert [r["epoch"] for r in rows] == cycles["epoch"].tolist()
         assert [r["env_steps"] for r in rows] == cycles["env_steps"].tolist()
         np.testing.assert_allclose([r["Scalars:scalars"][0] for r in rows], cycles[column])
     per_epoch_cycle = [len(cycles[cycles["epoch"] <= e]) - 1 for e in metrics["epoch"]]
-    for path, column in [("/distance/eval_final", "final_distance"),
-                         ("/success_rate", "success_rate")]:
+    for path, column in [
+        ("/distance/eval_final", "final_distance"),
+        ("/success_rate", "success_rate"),
+    ]:
         rows = rows_of(entities, path)
         assert [r["epoch"] for r in rows] == metrics["epoch"].tolist()
         assert [r["cycle"] for r in rows] == per_epoch_cycle
@@ -87,23 +109,34 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
 
     # the selected goals: Rerun holds x, y, z, w of the file's w, x, y, z ...
     wxyz = cycles[[f"pursued_goal_{i}" for i in range(4)]].to_numpy()
-    stored = np.array([r["Ellipsoids3D:quaternions"][0] for r in rows_of(entities,
-                                                                         "/world/pursued_goal/egg")])
-    np.testing.assert_allclose(stored, wxyz[:, [1, 2, 3, 0]] / np.linalg.norm(wxyz, axis=1,
-                                                                               keepdims=True),
-                               rtol=1e-6, atol=1e-7)
+    stored = np.array(
+        [r["Ellipsoids3D:quaternions"][0] for r in rows_of(entities, "/world/pursued_goal/egg")]
+    )
+    np.testing.assert_allclose(
+        stored,
+        wxyz[:, [1, 2, 3, 0]] / np.linalg.norm(wxyz, axis=1, keepdims=True),
+        rtol=1e-6,
+        atol=1e-7,
+    )
     # ... and the tips are those quaternions (read as Rerun reads them) applied to the egg's axes
-    tips = np.array([r["Points3D:positions"] for r in rows_of(entities, "/world/pursued_goal/tips")])
+    tips = np.array(
+        [r["Points3D:positions"] for r in rows_of(entities, "/world/pursued_goal/tips")]
+    )
     for q, (z_tip, x_tip) in zip(stored, tips):
         np.testing.assert_allclose(z_tip, xyzw_matrix(q) @ [0, 0, EGG_HALF_SIZES[2]], atol=1e-6)
         np.testing.assert_allclose(x_tip, xyzw_matrix(q) @ [EGG_HALF_SIZES[0], 0, 0], atol=1e-6)
     np.testing.assert_allclose(
         static_value(entities, "/world/target/egg", "Ellipsoids3D:half_sizes"),
-        [EGG_HALF_SIZES], rtol=1e-6)
+        [EGG_HALF_SIZES],
+        rtol=1e-6,
+    )
     target = json.loads((cell / "config.json").read_text())["target"]
     np.testing.assert_allclose(
         static_value(entities, "/world/target/egg", "Ellipsoids3D:quaternions")[0],
-        np.array(target)[[1, 2, 3, 0]], rtol=1e-6, atol=1e-7)
+        np.array(target)[[1, 2, 3, 0]],
+        rtol=1e-6,
+        atol=1e-7,
+    )
 
     # every evaluation episode's final orientation, grouped by epoch
     episodes = pd.read_csv(cell / "eval_episodes.csv")
@@ -111,8 +144,7 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
     assert [r["epoch"] for r in achieved] == metrics["epoch"].tolist()
     for row, (_, group) in zip(achieved, episodes.groupby("epoch")):
         expected = group[[f"final_goal_{i}" for i in (1, 2, 3, 0)]].to_numpy()
-        np.testing.assert_allclose(row["Ellipsoids3D:quaternions"], expected, rtol=1e-6,
-                                   atol=1e-7)
+        np.testing.assert_allclose(row["Ellipsoids3D:quaternions"], expected, rtol=1e-6, atol=1e-7)
     # one path an epoch: the long-axis (body z) tip of every step, then the body-x tip
     paths = pd.read_csv(cell / "eval_paths.csv")
     strips = rows_of(entities, "/world/eval_path")
@@ -124,8 +156,9 @@ def test_hand_cell_recording_holds_the_cells_values(run_copy):
         for q, point in zip(quats, z_strip):
             matrix = np.zeros(9)
             mujoco.mju_quat2Mat(matrix, q / np.linalg.norm(q))
-            np.testing.assert_allclose(point, matrix.reshape(3, 3) @ [0, 0, EGG_HALF_SIZES[2]],
-                                       atol=1e-6)
+            np.testing.assert_allclose(
+                point, matrix.reshape(3, 3) @ [0, 0, EGG_HALF_SIZES[2]], atol=1e-6
+            )
 
     # the cell's properties
     props = rows_of(entities, "/__properties/cell", temporal=False)[0]
@@ -150,15 +183,20 @@ def test_fetch_cells_record_positions(run_copy):
     _, entities = read_rrd(write_cell_recording(cell, record))
     cycles = pd.read_csv(cell / "cycles.csv")
     points = rows_of(entities, "/world/pursued_goal/point")
-    np.testing.assert_allclose([r["Points3D:positions"][0] for r in points],
-                               cycles[["pursued_goal_0", "pursued_goal_1", "pursued_goal_2"]],
-                               rtol=1e-6)
-    target = json.loads((cell / "config.json").read_text())["target"]
-    np.testing.assert_allclose(static_value(entities, "/world/target/point", "Points3D:positions"),
-                               [target], rtol=1e-6)
     np.testing.assert_allclose(
-        static_value(entities, "/world/target/region", "Ellipsoids3D:half_sizes"), [[0.05] * 3],
-        rtol=1e-6)
+        [r["Points3D:positions"][0] for r in points],
+        cycles[["pursued_goal_0", "pursued_goal_1", "pursued_goal_2"]],
+        rtol=1e-6,
+    )
+    target = json.loads((cell / "config.json").read_text())["target"]
+    np.testing.assert_allclose(
+        static_value(entities, "/world/target/point", "Points3D:positions"), [target], rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        static_value(entities, "/world/target/region", "Ellipsoids3D:half_sizes"),
+        [[0.05] * 3],
+        rtol=1e-6,
+    )
     paths = pd.read_csv(cell / "eval_paths.csv")
     strips = rows_of(entities, "/world/eval_path")
     for row, (_, group) in zip(strips, paths.groupby("epoch")):
@@ -170,12 +208,14 @@ def test_fetch_cells_record_positions(run_copy):
     her = run_copy / "fetch-reach-far/her/seed_0"
     _, entities = read_rrd(write_cell_recording(her, record))
     assert "/distance/her_goals" in entities and "/world/achieved/point" in entities
-    assert not any(path.startswith(("/distance/pursued_goal", "/world/pursued_goal"))
-                   for path in entities)
+    assert not any(
+        path.startswith(("/distance/pursued_goal", "/world/pursued_goal")) for path in entities
+    )
     her_cycles = pd.read_csv(her / "cycles.csv")
     np.testing.assert_allclose(
         [r["Scalars:scalars"][0] for r in rows_of(entities, "/distance/her_goals")],
-        her_cycles["her_goal_distance"])
+        her_cycles["her_goal_distance"],
+    )
 
 
 def test_rewriting_every_epoch_leaves_no_threads_behind(run_copy):
@@ -222,11 +262,13 @@ def test_long_cells_are_subsampled_consistently(run_copy, monkeypatch):
         assert [r["cycle"] for r in rows_of(entities, path)] == kept.tolist()
     np.testing.assert_allclose(
         [r["Scalars:scalars"][0] for r in rows_of(entities, "/learner/critic_loss")],
-        cycles["critic_loss"].to_numpy()[kept])
+        cycles["critic_loss"].to_numpy()[kept],
+    )
 
 
-def synthetic_cell(cell_dir: Path, template: Path, epochs: int, cycles: int, episodes: int,
-                   steps: int) -> None:
+def synthetic_cell(
+    cell_dir: Path, template: Path, epochs: int, cycles: int, episodes: int, steps: int
+) -> None:
     """A cell folder of the given size with random orientations (the worst case to compress)."""
     rng = np.random.default_rng(0)
     config = json.loads((template / "config.json").read_text())
@@ -237,27 +279,59 @@ def synthetic_cell(cell_dir: Path, template: Path, epochs: int, cycles: int, epi
         q = rng.normal(size=(n, 4))
         return q / np.linalg.norm(q, axis=1, keepdims=True)
 
-    cycle_rows = [{"epoch": i // cycles + 1, "cycle": i % cycles, "env_steps": (i + 1) * 200,
-                   "pursued_goal_distance": rng.uniform(0, 3), "pursued_success_rate": 0.0,
-                   "train_final_distance": rng.uniform(0, 3), "train_drop_rate": 0.0,
-                   "her_goal_distance": rng.uniform(0, 3), "critic_loss": rng.uniform(),
-                   "actor_loss": rng.uniform(), "mean_q": -rng.uniform(0, 50),
-                   **{f"pursued_goal_{j}": v for j, v in enumerate(q)}}
-                  for i, q in enumerate(quats(epochs * cycles))]
+    cycle_rows = [
+        {
+            "epoch": i // cycles + 1,
+            "cycle": i % cycles,
+            "env_steps": (i + 1) * 200,
+            "pursued_goal_distance": rng.uniform(0, 3),
+            "pursued_success_rate": 0.0,
+            "train_final_distance": rng.uniform(0, 3),
+            "train_drop_rate": 0.0,
+            "her_goal_distance": rng.uniform(0, 3),
+            "critic_loss": rng.uniform(),
+            "actor_loss": rng.uniform(),
+            "mean_q": -rng.uniform(0, 50),
+            **{f"pursued_goal_{j}": v for j, v in enumerate(q)},
+        }
+        for i, q in enumerate(quats(epochs * cycles))
+    ]
     metrics, episode_rows, paths = [], [], []
     for e in range(1, epochs + 1):
-        metrics.append({"epoch": e, "env_steps": e * cycles * 200, "updates": e * cycles * 40,
-                        "wall_time_s": 40.0 * e, "final_distance": rng.uniform(0, 3),
-                        "final_distance_std": 0.0, "success_rate": rng.uniform(),
-                        "drop_rate": 0.0, "train_final_distance": 1.0, "train_drop_rate": 0.0,
-                        "pgg_goal_distance": 1.0, "her_goal_distance": 1.0, "critic_loss": 0.5,
-                        "actor_loss": 0.5, "mean_q": -3.0})
-        episode_rows += [{"epoch": e, "episode": k, "final_distance": rng.uniform(0, 3),
-                          "success": 0, "dropped": 0,
-                          **{f"final_goal_{j}": v for j, v in enumerate(q)}}
-                         for k, q in enumerate(quats(episodes))]
-        paths += [{"epoch": e, "t": t, **{f"goal_{j}": v for j, v in enumerate(q)}}
-                  for t, q in enumerate(quats(steps + 1))]
+        metrics.append(
+            {
+                "epoch": e,
+                "env_steps": e * cycles * 200,
+                "updates": e * cycles * 40,
+                "wall_time_s": 40.0 * e,
+                "final_distance": rng.uniform(0, 3),
+                "final_distance_std": 0.0,
+                "success_rate": rng.uniform(),
+                "drop_rate": 0.0,
+                "train_final_distance": 1.0,
+                "train_drop_rate": 0.0,
+                "pgg_goal_distance": 1.0,
+                "her_goal_distance": 1.0,
+                "critic_loss": 0.5,
+                "actor_loss": 0.5,
+                "mean_q": -3.0,
+            }
+        )
+        episode_rows += [
+            {
+                "epoch": e,
+                "episode": k,
+                "final_distance": rng.uniform(0, 3),
+                "success": 0,
+                "dropped": 0,
+                **{f"final_goal_{j}": v for j, v in enumerate(q)},
+            }
+            for k, q in enumerate(quats(episodes))
+        ]
+        paths += [
+            {"epoch": e, "t": t, **{f"goal_{j}": v for j, v in enumerate(q)}}
+            for t, q in enumerate(quats(steps + 1))
+        ]
     write_csv(cell_dir / "cycles.csv", cycle_rows)
     write_csv(cell_dir / "metrics.csv", metrics)
     write_csv(cell_dir / "eval_episodes.csv", episode_rows)

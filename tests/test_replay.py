@@ -12,8 +12,13 @@ def make_episode(index: int, rng) -> Episode:
     steps = np.arange(T + 1, dtype=float)
     achieved = np.stack([np.full(T + 1, index), steps, rng.normal(size=T + 1) * 0.01], axis=1)
     observations = np.concatenate([achieved, np.zeros((T + 1, 7))], axis=1).astype(np.float32)
-    return Episode(observations, achieved, rng.normal(size=(T, 4)).astype(np.float32),
-                   np.array([index, 1000.0, 0.0]), np.ones(T + 1, bool))
+    return Episode(
+        observations,
+        achieved,
+        rng.normal(size=(T, 4)).astype(np.float32),
+        np.array([index, 1000.0, 0.0]),
+        np.ones(T + 1, bool),
+    )
 
 
 @pytest.fixture

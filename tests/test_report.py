@@ -26,28 +26,50 @@ STEPS = 100  # env steps per epoch
 HER = {0: [0.5, 0.3, 0.08, 0.05], 1: [0.6, 0.4, 0.2, 0.09], 2: [0.4, 0.09, 0.12, 0.07]}
 DDPG = {0: [0.5] * 4, 1: [0.6] * 4, 2: [0.7] * 4}
 # per cycle, 2 cycles an epoch; 0 first: PGG pursues the target itself before any data
-PGG_GOALS = {0: [0.0, 0.3, 0.2, 0.1, 0.1, 0.05, 0.0, 0.0],
-             1: [0.0, 0.2, 0.2, 0.2, 0.1, 0.1, 0.05, 0.0]}
+PGG_GOALS = {
+    0: [0.0, 0.3, 0.2, 0.1, 0.1, 0.05, 0.0, 0.0],
+    1: [0.0, 0.2, 0.2, 0.2, 0.1, 0.1, 0.05, 0.0],
+}
 
 
-def write_cell(run_dir: Path, task: str, method: str, seed: int, distances: list[float],
-               pgg_goals: list[float] | None = None, threshold: float = THRESHOLD,
-               config: bool = True, unit: str | None = None,
-               distance: str = "euclidean") -> None:
+def write_cell(
+    run_dir: Path,
+    task: str,
+    method: str,
+    seed: int,
+    distances: list[float],
+    pgg_goals: list[float] | None = None,
+    threshold: float = THRESHOLD,
+    config: bool = True,
+    unit: str | None = None,
+    distance: str = "euclidean",
+) -> None:
     """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG;
     with unit, its task_spec.goal records one, as task files with a unit do."""
     folder = run_dir / task / method / f"seed_{seed}"
     folder.mkdir(parents=True)
     if config:
-        goal = {"kind": "position" if distance == "euclidean" else "orientation",
-                "distance": distance, "threshold": threshold}
+        goal = {
+            "kind": "position" if distance == "euclidean" else "orientation",
+            "distance": distance,
+            "threshold": threshold,
+        }
         if unit:
             goal["unit"] = unit
-        (folder / "config.json").write_text(json.dumps({
-            "task": task, "method": method, "seed": seed,
-            "task_spec": {"name": task, "goal": goal}}))
-    lines = ["epoch,env_steps,updates,wall_time_s,final_distance,final_distance_std,success_rate"
-             + (",pgg_goal_distance" if pgg_goals else "")]
+        (folder / "config.json").write_text(
+            json.dumps(
+                {
+                    "task": task,
+                    "method": method,
+                    "seed": seed,
+                    "task_spec": {"name": task, "goal": goal},
+                }
+            )
+        )
+    lines = [
+        "epoch,env_steps,updates,wall_time_s,final_distance,final_distance_std,success_rate"
+        + (",pgg_goal_distance" if pgg_goals else "")
+    ]
     for e, d in enumerate(distances, start=1):
         line = f"{e},{e * STEPS},{e * 10},{e * 1.5},{d},0.0,{float(d < threshold)}"
         if pgg_goals:
@@ -56,15 +78,22 @@ def write_cell(run_dir: Path, task: str, method: str, seed: int, distances: list
     (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
     if pgg_goals:
         rows = ["epoch,cycle,env_steps,pursued_goal_distance"]
-        rows += [f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},{g}"
-                 for c, g in enumerate(pgg_goals)]
+        rows += [
+            f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},{g}" for c, g in enumerate(pgg_goals)
+        ]
         (folder / "cycles.csv").write_text("\n".join(rows) + "\n")
 
 
-def write_run(root: Path, run_id: str, cells: list[dict],
-              created: str = "2026-01-01T00:00:00+00:00", task: str = "reach",
-              unit: str | None = None, distance: str = "euclidean",
-              record: dict | None = None) -> Path:
+def write_run(
+    root: Path,
+    run_id: str,
+    cells: list[dict],
+    created: str = "2026-01-01T00:00:00+00:00",
+    task: str = "reach",
+    unit: str | None = None,
+    distance: str = "euclidean",
+    record: dict | None = None,
+) -> Path:
     """A run: cells are dicts with method, seed, status and optionally distances, error, goals;
     record: more of run.json (command, segments, versions, config.tasks)."""
     run_dir = root / run_id
@@ -72,30 +101,55 @@ def write_run(root: Path, run_id: str, cells: list[dict],
     labels = {"ddpg": "DDPG", "her": "DDPG+HER", "pgg": "DDPG+HER+PGG"}
     methods = list(dict.fromkeys(c["method"] for c in cells))
     extra = dict(record or {})
-    record = {"format": 1, "id": run_id, "created": created,
-              "config": {"preset": "quick", "methods": methods,
-                         "method_labels": {m: labels[m] for m in methods},
-                         **extra.pop("config", {})},
-              "git": {"commit": "abc", "dirty": False}, "cells": [], **extra}
+    record = {
+        "format": 1,
+        "id": run_id,
+        "created": created,
+        "config": {
+            "preset": "quick",
+            "methods": methods,
+            "method_labels": {m: labels[m] for m in methods},
+            **extra.pop("config", {}),
+        },
+        "git": {"commit": "abc", "dirty": False},
+        "cells": [],
+        **extra,
+    }
     for c in cells:
-        entry = {"task": task, "method": c["method"], "seed": c["seed"], "status": c["status"],
-                 "folder": f"{task}/{c['method']}/seed_{c['seed']}"}
+        entry = {
+            "task": task,
+            "method": c["method"],
+            "seed": c["seed"],
+            "status": c["status"],
+            "folder": f"{task}/{c['method']}/seed_{c['seed']}",
+        }
         if "error" in c:
             entry["error"] = c["error"]
         record["cells"].append(entry)
         if "distances" in c:
-            write_cell(run_dir, task, c["method"], c["seed"], c["distances"], c.get("goals"),
-                       unit=unit, distance=distance)
+            write_cell(
+                run_dir,
+                task,
+                c["method"],
+                c["seed"],
+                c["distances"],
+                c.get("goals"),
+                unit=unit,
+                distance=distance,
+            )
     (run_dir / "run.json").write_text(json.dumps(record))
     return run_dir
 
 
-def full_run(root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:00+00:00",
-             **kwargs) -> Path:
-    cells = [{"method": "ddpg", "seed": s, "status": "done", "distances": d}
-             for s, d in DDPG.items()]
-    cells += [{"method": "her", "seed": s, "status": "done", "distances": d}
-              for s, d in HER.items()]
+def full_run(
+    root: Path, run_id: str = "full", created: str = "2026-01-01T00:00:00+00:00", **kwargs
+) -> Path:
+    cells = [
+        {"method": "ddpg", "seed": s, "status": "done", "distances": d} for s, d in DDPG.items()
+    ]
+    cells += [
+        {"method": "her", "seed": s, "status": "done", "distances": d} for s, d in HER.items()
+    ]
     return write_run(root, run_id, cells, created, **kwargs)
 
 
@@ -105,22 +159,56 @@ def invoke(*args):
 
 # run.json as pggbench run writes it: the command, its training sessions, the resolved config
 # of the task (2 cycles x 2 episodes x 25 steps = STEPS an epoch), versions and host
-COMMAND = ["pggbench", "run", "--task", "reach", "--methods", "ddpg,her", "--seeds", "3",
-           "--run-id", "full"]
+COMMAND = [
+    "pggbench",
+    "run",
+    "--task",
+    "reach",
+    "--methods",
+    "ddpg,her",
+    "--seeds",
+    "3",
+    "--run-id",
+    "full",
+]
 RESUME = ["pggbench", "run", "--resume", "full", "--epochs", "4"]
 RECORD = {
     "command": COMMAND,
-    "segments": [{"started": "2026-01-01T00:00:00+00:00", "git": {"commit": "abc1234567ff",
-                                                                   "dirty": False},
-                  "command": COMMAND, "cells": ["reach/ddpg/seed_0"]},
-                 {"started": "2026-01-02T00:00:00+00:00", "git": {"commit": "def7654321aa",
-                                                                   "dirty": True},
-                  "command": RESUME, "cells": ["reach/ddpg/seed_0"]}],
-    "config": {"tasks": {"reach": {"epochs": 4, "cycles": 2, "rollouts": 2, "batches": 5,
-                                   "test_rollouts": 10, "hidden": [64, 64], "gamma": 0.98}},
-               "task_specs": {"reach": {"env": {"episode_length": 25}}}},
-    "versions": {"python": "3.11.7", "pggbench": "0.1.0", "torch": "2.13.0+cpu",
-                 "mujoco": "3.11.0", "gymnasium-robotics": "1.4.2"},
+    "segments": [
+        {
+            "started": "2026-01-01T00:00:00+00:00",
+            "git": {"commit": "abc1234567ff", "dirty": False},
+            "command": COMMAND,
+            "cells": ["reach/ddpg/seed_0"],
+        },
+        {
+            "started": "2026-01-02T00:00:00+00:00",
+            "git": {"commit": "def7654321aa", "dirty": True},
+            "command": RESUME,
+            "cells": ["reach/ddpg/seed_0"],
+        },
+    ],
+    "config": {
+        "tasks": {
+            "reach": {
+                "epochs": 4,
+                "cycles": 2,
+                "rollouts": 2,
+                "batches": 5,
+                "test_rollouts": 10,
+                "hidden": [64, 64],
+                "gamma": 0.98,
+            }
+        },
+        "task_specs": {"reach": {"env": {"episode_length": 25}}},
+    },
+    "versions": {
+        "python": "3.11.7",
+        "pggbench": "0.1.0",
+        "torch": "2.13.0+cpu",
+        "mujoco": "3.11.0",
+        "gymnasium-robotics": "1.4.2",
+    },
     "host": {"machine": "x86_64", "cpus": 2},
 }
 
@@ -137,6 +225,7 @@ def full(tmp_path_factory):
 
 
 # -- the numbers -----------------------------------------------------------------------------------
+
 
 def test_curves_are_mean_sample_std_and_n_per_epoch(full):
     out, _ = full
@@ -177,8 +266,9 @@ def test_summary_table_by_hand(full):
     assert her["final_distance_iqm"] == pytest.approx(0.07)  # 3 seeds: the IQM is the mean
     # a resample of three seeds is all one seed one time in nine, so the 2.5% and 97.5%
     # quantiles of the resampled means are the smallest and the largest seed
-    assert (her["final_distance_ci_low"], her["final_distance_ci_high"]) == \
-        pytest.approx((0.05, 0.09))
+    assert (her["final_distance_ci_low"], her["final_distance_ci_high"]) == pytest.approx(
+        (0.05, 0.09)
+    )
     assert "0.070 ± 0.020" in result.stdout and "3, 4, 2 (3)" in result.stdout
 
 
@@ -216,8 +306,9 @@ def test_statistics_functions_by_hand():
     assert stats.distance_auc([0.4, 0.2, 0.0]) == pytest.approx(0.2)
     # stratified: each task keeps its seed count, so with constant strata of 2 and 3 seeds
     # every resampled mean is (0 + 0 + 10 + 10 + 10) / 5 = 6
-    assert stats.stratified_bootstrap_ci([[0, 0], [10, 10, 10]], lambda x: x.mean(axis=1),
-                                          reps=500) == (6.0, 6.0)
+    assert stats.stratified_bootstrap_ci(
+        [[0, 0], [10, 10, 10]], lambda x: x.mean(axis=1), reps=500
+    ) == (6.0, 6.0)
     low, high = stats.stratified_bootstrap_ci([[0.0, 1.0]], lambda x: x.mean(axis=1), reps=2000)
     assert low == 0.0 and high == 1.0
     assert math.isnan(stats.stratified_bootstrap_ci([[0.3]], lambda x: x.mean(axis=1))[0])
@@ -225,10 +316,18 @@ def test_statistics_functions_by_hand():
 
 # -- partial runs and unequal seed counts -------------------------------------------------------
 
+
 def test_partial_run_shows_status_and_n(tmp_path):
     cells = [{"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in (0, 1)]
-    cells.append({"method": "her", "seed": 2, "status": "failed", "distances": HER[2][:2],
-                  "error": "FloatingPointError: critic loss is nan"})
+    cells.append(
+        {
+            "method": "her",
+            "seed": 2,
+            "status": "failed",
+            "distances": HER[2][:2],
+            "error": "FloatingPointError: critic loss is nan",
+        }
+    )
     cells.append({"method": "her", "seed": 3, "status": "pending"})  # no folder yet
     run_dir = write_run(tmp_path / "runs", "partial", cells)
     result = invoke(run_dir, "--out", tmp_path / "out")
@@ -252,11 +351,19 @@ def test_partial_run_shows_status_and_n(tmp_path):
 
 
 def test_two_runs_side_by_side_with_unequal_seeds(tmp_path, monkeypatch):
-    before = write_run(tmp_path / "runs", "before", [
-        {"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER])
-    write_run(tmp_path / "runs", "after", [
-        {"method": "her", "seed": s, "status": "done", "distances": [d - 0.01 for d in HER[s]]}
-        for s in (0, 1)])
+    before = write_run(
+        tmp_path / "runs",
+        "before",
+        [{"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER],
+    )
+    write_run(
+        tmp_path / "runs",
+        "after",
+        [
+            {"method": "her", "seed": s, "status": "done", "distances": [d - 0.01 for d in HER[s]]}
+            for s in (0, 1)
+        ],
+    )
     monkeypatch.chdir(tmp_path)  # the default output goes to ./reports/<runA>+<runB>
     result = invoke(before, "after", "--runs-dir", tmp_path / "runs")  # a path and an id
     assert result.exit_code == 0, result.output
@@ -266,8 +373,12 @@ def test_two_runs_side_by_side_with_unequal_seeds(tmp_path, monkeypatch):
     assert summary.loc["DDPG+HER (after)", "n"] == 2
     assert summary.loc["DDPG+HER (after)", "final_distance_mean"] == pytest.approx(0.06)
     row = pd.read_csv(out / "comparisons.csv").iloc[0]
-    assert (row["a"], row["b"], row["n_a"], row["n_b"]) == \
-        ("DDPG+HER (after)", "DDPG+HER (before)", 2, 3)
+    assert (row["a"], row["b"], row["n_a"], row["n_b"]) == (
+        "DDPG+HER (after)",
+        "DDPG+HER (before)",
+        2,
+        3,
+    )
     # after: 0.04, 0.08 against before: 0.05, 0.09, 0.07; pairs where after is lower: 0.04 < all
     # three, 0.08 < 0.09 only: 4 of 6
     assert row["p_a_better"] == pytest.approx(4 / 6)
@@ -293,14 +404,22 @@ FIGURES = ("distance_steps", "success", "intervals", "improvement")  # of the fu
 
 def test_outputs_exist_and_html_is_self_contained(full):
     out, _ = full
-    for name in ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
-                 "curves.csv", "pursued_goals.csv"):
+    for name in (
+        "report.md",
+        "report.html",
+        "summary.csv",
+        "seeds.csv",
+        "comparisons.csv",
+        "curves.csv",
+        "pursued_goals.csv",
+    ):
         assert (out / name).is_file(), name
     for figure in FIGURES:
         assert (out / "figures" / f"{figure}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         svg = (out / "figures" / f"{figure}.svg").read_bytes()
-        assert svg.startswith(b"<?xml") and b"<svg" in svg[:2000] and svg.rstrip().endswith(
-            b"</svg>")
+        assert (
+            svg.startswith(b"<?xml") and b"<svg" in svg[:2000] and svg.rstrip().endswith(b"</svg>")
+        )
         pdf = (out / "figures" / f"{figure}.pdf").read_bytes()
         assert pdf.startswith(b"%PDF-") and pdf.rstrip().endswith(b"%%EOF")
     # no PGG in this run; the curves against epochs are the top axis of distance_steps
@@ -318,8 +437,10 @@ def test_outputs_exist_and_html_is_self_contained(full):
 
 
 def test_pgg_goal_progression_from_cycles(tmp_path):
-    cells = [{"method": "pgg", "seed": s, "status": "done", "distances": HER[s], "goals": g}
-             for s, g in PGG_GOALS.items()]
+    cells = [
+        {"method": "pgg", "seed": s, "status": "done", "distances": HER[s], "goals": g}
+        for s, g in PGG_GOALS.items()
+    ]
     run_dir = write_run(tmp_path / "runs", "pgg", cells)
     result = invoke(run_dir, "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
@@ -356,6 +477,7 @@ def test_an_earlier_report_is_replaced_but_another_folder_is_not(tmp_path):
 
 # -- bad input: one line, exit 2, nothing written ------------------------------------------------
 
+
 def _corrupt_metrics(run_dir: Path) -> None:
     path = run_dir / "reach" / "her" / "seed_0" / "metrics.csv"
     path.write_text(path.read_text().replace("final_distance,", "distance,", 1))
@@ -374,45 +496,88 @@ _BROKEN_METRICS = {  # the last row short, a row long, cut mid-line, ...
     "short-row": _lines(lambda lines: lines[:-1] + [lines[-1].rsplit(",", 1)[0]]),
     "long-row": _lines(lambda lines: lines[:2] + [lines[2] + ",9"] + lines[3:]),
     "truncated": lambda text: text[:-3],
-    "text-value": _lines(lambda lines: [lines[0], "1,abc" + lines[1][len("1,100"):]]
-                         + lines[2:]),
+    "text-value": _lines(lambda lines: [lines[0], "1,abc" + lines[1][len("1,100") :]] + lines[2:]),
     "empty-line": _lines(lambda lines: lines[:2] + [""] + lines[2:]),
-    "twin-column": _lines(lambda lines: [lines[0].replace("final_distance_std",
-                                                          "success_rate")] + lines[1:]),
+    "twin-column": _lines(
+        lambda lines: [lines[0].replace("final_distance_std", "success_rate")] + lines[1:]
+    ),
 }
 
 
-@pytest.mark.parametrize("setup, args, expected", [
-    ("none", ["nope"], "no run 'nope' (neither a run id in {runs} nor a directory); valid runs "
-                       "in {runs}: good"),
-    ("empty-runs", [], "no runs in {runs}"),
-    ("empty-dir", ["{runs}/empty"], "{runs}/empty is empty: not a run directory"),
-    ("bad-json", ["broken"], "{runs}/broken/run.json is corrupt: Expecting property name"),
-    ("no-cells", ["broken"], "{runs}/broken/run.json is corrupt: no 'cells' list"),
-    ("bad-metrics", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: no column "
-                              "'final_distance'"),
-    ("nan-metrics", ["good"], "metrics.csv is corrupt: a value in column 'final_distance' is "
-                              "not a number"),
-    ("pending", ["waiting"], "run waiting ({runs}/waiting) has no finished epoch yet (cells: 2 "
-                             "pending)"),
-    ("done-no-metrics", ["good"], "seed_2/metrics.csv is missing, but run.json says the cell is "
-                                  "done"),
-    ("twice", ["good", "good"], "is given twice"),
-    ("short-row", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 5 has 6 "
-                            "fields, the header has 7"),
-    ("long-row", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 has 8 "
-                           "fields, the header has 7"),
-    ("truncated", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: its last line "
-                            "is cut short (no newline at the end)"),
-    ("text-value", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: a value in "
-                             "column 'env_steps' is not a number (line 2: 'abc')"),
-    ("empty-line", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 is "
-                             "empty"),
-    ("twin-column", ["good"], "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: the header "
-                              "names column 'success_rate' twice"),
-])
-def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, setup, args,
-                                                        expected):
+@pytest.mark.parametrize(
+    "setup, args, expected",
+    [
+        (
+            "none",
+            ["nope"],
+            "no run 'nope' (neither a run id in {runs} nor a directory); valid runs "
+            "in {runs}: good",
+        ),
+        ("empty-runs", [], "no runs in {runs}"),
+        ("empty-dir", ["{runs}/empty"], "{runs}/empty is empty: not a run directory"),
+        ("bad-json", ["broken"], "{runs}/broken/run.json is corrupt: Expecting property name"),
+        ("no-cells", ["broken"], "{runs}/broken/run.json is corrupt: no 'cells' list"),
+        (
+            "bad-metrics",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: no column 'final_distance'",
+        ),
+        (
+            "nan-metrics",
+            ["good"],
+            "metrics.csv is corrupt: a value in column 'final_distance' is not a number",
+        ),
+        (
+            "pending",
+            ["waiting"],
+            "run waiting ({runs}/waiting) has no finished epoch yet (cells: 2 pending)",
+        ),
+        (
+            "done-no-metrics",
+            ["good"],
+            "seed_2/metrics.csv is missing, but run.json says the cell is done",
+        ),
+        ("twice", ["good", "good"], "is given twice"),
+        (
+            "short-row",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 5 has 6 "
+            "fields, the header has 7",
+        ),
+        (
+            "long-row",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 has 8 "
+            "fields, the header has 7",
+        ),
+        (
+            "truncated",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: its last line "
+            "is cut short (no newline at the end)",
+        ),
+        (
+            "text-value",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: a value in "
+            "column 'env_steps' is not a number (line 2: 'abc')",
+        ),
+        (
+            "empty-line",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: line 3 is empty",
+        ),
+        (
+            "twin-column",
+            ["good"],
+            "{runs}/good/reach/her/seed_0/metrics.csv is corrupt: the header "
+            "names column 'success_rate' twice",
+        ),
+    ],
+)
+def test_bad_runs_are_one_line_exit_2_and_write_nothing(
+    tmp_path, monkeypatch, setup, args, expected
+):
     runs = tmp_path / "runs"
     runs.mkdir()
     if setup not in ("empty-runs", "empty-dir"):
@@ -430,11 +595,13 @@ def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, s
         (runs / "empty").mkdir()
     if setup in ("bad-json", "no-cells"):
         (runs / "broken").mkdir()
-        (runs / "broken" / "run.json").write_text("{'id': 1}" if setup == "bad-json"
-                                                  else '{"id": "broken"}')
+        (runs / "broken" / "run.json").write_text(
+            "{'id': 1}" if setup == "bad-json" else '{"id": "broken"}'
+        )
     if setup == "pending":
-        write_run(runs, "waiting", [{"method": "her", "seed": s, "status": "pending"}
-                                    for s in (0, 1)])
+        write_run(
+            runs, "waiting", [{"method": "her", "seed": s, "status": "pending"} for s in (0, 1)]
+        )
     monkeypatch.chdir(tmp_path)
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     result = invoke(*[a.format(runs=runs) for a in args], "--runs-dir", runs)
@@ -446,10 +613,16 @@ def test_bad_runs_are_one_line_exit_2_and_write_nothing(tmp_path, monkeypatch, s
 
 def test_across_tasks_pools_distances_over_thresholds():
     # two tasks in different units: distances over thresholds make them comparable
-    seeds = pd.DataFrame({
-        "task": ["reach"] * 3 + ["rotate"] * 2, "series": ["PGG"] * 5, "seed": [0, 1, 2, 0, 1],
-        "epochs": [4] * 5, "final_distance": [0.05, 0.1, 0.2, 0.5, 1.5],
-        "threshold": [0.1] * 3 + [1.0] * 2})
+    seeds = pd.DataFrame(
+        {
+            "task": ["reach"] * 3 + ["rotate"] * 2,
+            "series": ["PGG"] * 5,
+            "seed": [0, 1, 2, 0, 1],
+            "epochs": [4] * 5,
+            "final_distance": [0.05, 0.1, 0.2, 0.5, 1.5],
+            "threshold": [0.1] * 3 + [1.0] * 2,
+        }
+    )
     row = report.aggregate_across_tasks(seeds, reps=300).iloc[0]
     normalised = np.array([0.5, 1.0, 2.0, 0.5, 1.5])
     assert (row["tasks"], row["n"]) == (2, "3+2")
@@ -460,10 +633,16 @@ def test_across_tasks_pools_distances_over_thresholds():
 
 # -- writing into a folder: never delete or overwrite what pggbench did not write ----------------
 
+
 def _pgg_run(root: Path, run_id: str = "pgg") -> Path:
-    return write_run(root, run_id, [{"method": "pgg", "seed": s, "status": "done",
-                                     "distances": HER[s], "goals": g}
-                                    for s, g in PGG_GOALS.items()])
+    return write_run(
+        root,
+        run_id,
+        [
+            {"method": "pgg", "seed": s, "status": "done", "distances": HER[s], "goals": g}
+            for s, g in PGG_GOALS.items()
+        ],
+    )
 
 
 def _listing(folder: Path) -> dict[str, bytes]:
@@ -499,8 +678,11 @@ def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_one
     assert not (out / "figures" / "pursued_goals.png").exists()
     assert "pggbench report: full" in (out / "report.md").read_text()
     manifest = json.loads((out / report.MANIFEST).read_text())
-    written = sorted(p for p in _listing(out) if p not in (
-        "thesis.tex", "figures/mine.png", "figures/.success.png.tmp", report.MANIFEST))
+    written = sorted(
+        p
+        for p in _listing(out)
+        if p not in ("thesis.tex", "figures/mine.png", "figures/.success.png.tmp", report.MANIFEST)
+    )
     assert manifest["files"] == written
     assert not [p for p in out.rglob(".*.tmp") if p.name != ".success.png.tmp"]
 
@@ -512,8 +694,10 @@ def test_a_report_never_overwrites_a_file_it_did_not_write(tmp_path):
     before = _listing(out)
     result = invoke(_pgg_run(tmp_path / "runs"), "--out", out)
     assert result.exit_code == 2, result.output
-    assert f"{out / 'figures' / 'pursued_goals.png'} was not written by pggbench report" \
+    assert (
+        f"{out / 'figures' / 'pursued_goals.png'} was not written by pggbench report"
         in error_line(result)
+    )
     assert _listing(out) == before
 
 
@@ -563,32 +747,40 @@ def test_a_method_with_no_finished_epoch_says_no_seed_not_one_seed(tmp_path):
     result = invoke(run_dir, "--out", tmp_path / "out", "--reps", 200)
     assert result.exit_code == 0, result.output
     md = (tmp_path / "out" / "report.md").read_text()
-    results = md[md.index("## Results"):md.index("## Statistics")]
+    results = md[md.index("## Results") : md.index("## Statistics")]
     row = [line for line in results.splitlines() if line.startswith("| DDPG | n/a | 0 of 2 |")]
     assert len(row) == 1 and "n/a (no seed yet)" in row[0] and "one seed" not in row[0]
 
 
 # -- the page a reader sees: figure first, units, honest statistics, how to make it again -------
 
+
 def _section(md: str, heading: str) -> str:
     """The text of the '## heading' section of report.md, up to the next '## '."""
     start = md.index(f"\n## {heading}\n")
     end = md.find("\n## ", start + 1)
-    return md[start:end if end > 0 else None]
+    return md[start : end if end > 0 else None]
 
 
 def test_the_page_opens_with_the_figure_and_results_then_the_statistics(full):
     out, _ = full
     page = (out / "report.html").read_text()
-    body = page[page.index("<body>"):]
+    body = page[page.index("<body>") :]
     figure = body.index('<img alt="Final distance to the original target against env steps')
     results_table = body.index("<table", figure)
     statistics = body.index("<h2>Statistics</h2>")
     intervals = body.index('<img alt="Final distance at the final epoch: mean and IQM')
     improvement = body.index('<img alt="P(X better than Y)')
     reproduce = body.index("<h2>Reproduce</h2>")
-    assert body.index("<h1>") < figure < results_table < statistics < intervals < improvement \
+    assert (
+        body.index("<h1>")
+        < figure
+        < results_table
+        < statistics
+        < intervals
+        < improvement
         < reproduce
+    )
     assert "<table" not in body[:figure]  # no table before the figure
     assert body.index("<h2>") == body.index("<h2>Results</h2>")
     # the intro's `pggbench report` is code, not literal backticks
@@ -597,8 +789,13 @@ def test_the_page_opens_with_the_figure_and_results_then_the_statistics(full):
     assert re.search(r"td \{[^}]*white-space: nowrap", page)
     assert "display: grid" in page and "max-width" in page
     md = (out / "report.md").read_text()
-    assert md.index("## Results") < md.index("(figures/distance_steps.png)") < \
-        md.index("| method |") < md.index("## Statistics") < md.index("## Reproduce")
+    assert (
+        md.index("## Results")
+        < md.index("(figures/distance_steps.png)")
+        < md.index("| method |")
+        < md.index("## Statistics")
+        < md.index("## Reproduce")
+    )
 
 
 def test_the_results_table_has_units_and_the_numbers_by_hand(full):
@@ -608,11 +805,15 @@ def test_the_results_table_has_units_and_the_numbers_by_hand(full):
     assert "### reach: threshold 0.1 m" in results  # the task is the heading, not a column
     aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
     auc = f"{np.mean(aucs):.3f} ± {np.std(aucs, ddof=1):.3f} m"
-    assert f"| DDPG+HER | 4 | 3 | 0.070 ± 0.020 m | 3 of 3 below 0.1 m | 3 (3, 4, 2) | {auc} |" \
+    assert (
+        f"| DDPG+HER | 4 | 3 | 0.070 ± 0.020 m | 3 of 3 below 0.1 m | 3 (3, 4, 2) | {auc} |"
         in results
+    )
     # ddpg: 0.5, 0.6, 0.7 at every epoch: mean 0.6, sample std 0.1, the AUC the same
-    assert "| DDPG | 4 | 3 | 0.600 ± 0.100 m | 0 of 3 below 0.1 m | never | 0.600 ± 0.100 m |" \
+    assert (
+        "| DDPG | 4 | 3 | 0.600 ± 0.100 m | 0 of 3 below 0.1 m | never | 0.600 ± 0.100 m |"
         in results
+    )
     assert "| reach |" not in results
     statistics = _section(md, "Statistics")
     # the 2.5% and 97.5% bootstrap quantiles of 3 seeds' mean are the smallest and largest seed
@@ -623,16 +824,22 @@ def test_the_results_table_has_units_and_the_numbers_by_hand(full):
     assert "<td>0.070 ± 0.020 m</td>" in page
 
 
-@pytest.mark.parametrize("distance, unit, shown", [
-    ("euclidean", None, "0.070 ± 0.020 |"),      # a run from before task files had a unit
-    ("rotation", None, "0.070 ± 0.020 rad |"),   # the rotation distance is an angle in radians
-    ("euclidean", "mm", "0.070 ± 0.020 mm |"),   # whatever the task file says
-])
-def test_the_unit_is_the_recorded_one_and_an_old_run_still_reports(tmp_path, distance, unit,
-                                                                   shown):
-    run_dir = write_run(tmp_path / "runs", "old", [
-        {"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER],
-        unit=unit, distance=distance)
+@pytest.mark.parametrize(
+    "distance, unit, shown",
+    [
+        ("euclidean", None, "0.070 ± 0.020 |"),  # a run from before task files had a unit
+        ("rotation", None, "0.070 ± 0.020 rad |"),  # the rotation distance is an angle in radians
+        ("euclidean", "mm", "0.070 ± 0.020 mm |"),  # whatever the task file says
+    ],
+)
+def test_the_unit_is_the_recorded_one_and_an_old_run_still_reports(tmp_path, distance, unit, shown):
+    run_dir = write_run(
+        tmp_path / "runs",
+        "old",
+        [{"method": "her", "seed": s, "status": "done", "distances": HER[s]} for s in HER],
+        unit=unit,
+        distance=distance,
+    )
     result = invoke(run_dir, "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
     assert shown in _section((tmp_path / "out" / "report.md").read_text(), "Results")
@@ -644,10 +851,12 @@ DDPG5 = {**DDPG, 3: [0.8] * 4, 4: [0.9] * 4}
 
 
 def _two_methods(root: Path, run_id: str, seeds: int) -> Path:
-    cells = [{"method": "ddpg", "seed": s, "status": "done", "distances": DDPG5[s]}
-             for s in range(seeds)]
-    cells += [{"method": "her", "seed": s, "status": "done", "distances": HER5[s]}
-              for s in range(seeds)]
+    cells = [
+        {"method": "ddpg", "seed": s, "status": "done", "distances": DDPG5[s]} for s in range(seeds)
+    ]
+    cells += [
+        {"method": "her", "seed": s, "status": "done", "distances": HER5[s]} for s in range(seeds)
+    ]
     return write_run(root, run_id, cells)
 
 
@@ -689,8 +898,10 @@ def test_the_end_holds_the_commands_budget_wall_time_config_and_versions(full):
     assert "| git commit | abc |" in end and "| host | machine x86_64, cpus 2 |" in end
     # 2 cycles x 2 episodes x 25 steps = 100 env steps an epoch (as metrics.csv has them),
     # 4 epochs: 400 a cell; 2 cycles x 5 updates x 4 epochs = 40 updates
-    assert "| 4 | 2 cycles × 2 episodes × 25 steps, 5 updates a cycle | 100 | 400 | 40 | " \
-           "10 episodes an epoch | 6 done |" in end
+    assert (
+        "| 4 | 2 cycles × 2 episodes × 25 steps, 5 updates a cycle | 100 | 400 | 40 | "
+        "10 episodes an epoch | 6 done |" in end
+    )
     # wall_time_s at the last epoch is 4 x 1.5 = 6 s in every cell: 3 cells, 18 s
     assert "| DDPG+HER | 3 | 6 s (6 s to 6 s) | 18 s |" in end
     assert "| hidden | 64, 64 |" in end and "| gamma | 0.98 |" in end
@@ -706,8 +917,10 @@ def test_how_to_read_it_speaks_of_this_report(full):
     assert "metres (m)" in how and "10 evaluation episodes" in how
     assert "(100 an epoch)" in how
     # exact two-sided Mann-Whitney with 3 against 3: p >= 2 / C(6, 3) = 0.1
-    assert "with 3 seeds against 3 it can give no p below 0.1, so no difference here can " \
-           "reach p < 0.05" in how
+    assert (
+        "with 3 seeds against 3 it can give no p below 0.1, so no difference here can "
+        "reach p < 0.05" in how
+    )
     page = (out / "report.html").read_text()
     for internal in ("pandas", "arch<8", "rliable was not used"):
         assert internal not in page and internal not in md
@@ -717,8 +930,14 @@ def test_epochs_reports_every_cell_as_of_that_epoch(tmp_path):
     """--epochs 2 of the 4-epoch run and of a run of 2 epochs of the same cells read the same:
     the numbers are those of the first two epochs, by hand."""
     run_dir = full_run(tmp_path / "runs", unit="m")
-    short = write_run(tmp_path / "runs", "short", [
-        {"method": "her", "seed": s, "status": "done", "distances": d[:2]} for s, d in HER.items()])
+    short = write_run(
+        tmp_path / "runs",
+        "short",
+        [
+            {"method": "her", "seed": s, "status": "done", "distances": d[:2]}
+            for s, d in HER.items()
+        ],
+    )
     result = invoke(run_dir, "--epochs", "2", "--out", tmp_path / "at2")
     assert result.exit_code == 0, result.output
     summary = pd.read_csv(tmp_path / "at2" / "summary.csv").set_index("method")
@@ -745,8 +964,9 @@ def test_goals_pursued_on_the_other_side_of_the_target_are_noted(tmp_path):
     note naming them (their evaluation tells +target, a goal they did not train for); the
     same cells trained with goal_sign 'target', or with goals on the target's side, do not."""
     target = [0.0, 0.0, 0.0, 1.0]
-    cells = [{"method": "pgg", "seed": s, "status": "done", "distances": [3.0, 2.5]}
-             for s in range(3)]
+    cells = [
+        {"method": "pgg", "seed": s, "status": "done", "distances": [3.0, 2.5]} for s in range(3)
+    ]
 
     def run(run_id, sides, goal_sign=None):
         run_dir = write_run(tmp_path / "runs", run_id, cells, distance="rotation")
@@ -757,19 +977,26 @@ def test_goals_pursued_on_the_other_side_of_the_target_are_noted(tmp_path):
             if goal_sign:
                 config["config"] = {"goal_sign": goal_sign}
             (folder / "config.json").write_text(json.dumps(config))
-            rows = ["epoch,cycle,env_steps,pursued_goal_distance," + ",".join(
-                f"pursued_goal_{i}" for i in range(4))]
+            rows = [
+                "epoch,cycle,env_steps,pursued_goal_distance,"
+                + ",".join(f"pursued_goal_{i}" for i in range(4))
+            ]
             for c, sign in enumerate(side):  # two cycles an epoch
-                rows.append(f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},0.5,"
-                            f"0.1,0.0,0.0,{sign * 0.995}")
+                rows.append(
+                    f"{c // 2 + 1},{c % 2},{(c + 1) * STEPS // 2},0.5,0.1,0.0,0.0,{sign * 0.995}"
+                )
             (folder / "cycles.csv").write_text("\n".join(rows) + "\n")
         return run_dir
 
     # seed 0 on the target's side, seed 1 on the other in 3 of 4 cycles, seed 2 in all 4
     mixed = report.load_run(run("mixed", [[1, 1, 1, 1], [1, -1, -1, -1], [-1, -1, -1, -1]]))
     (note,) = [n for n in mixed.notes if "other side" in n]
-    assert note.startswith("reach, DDPG+HER+PGG: seeds 1, 2 pursued goals on the other side of "
-                           "the target") and "in 75%, 100% of their cycles" in note
+    assert (
+        note.startswith(
+            "reach, DDPG+HER+PGG: seeds 1, 2 pursued goals on the other side of the target"
+        )
+        and "in 75%, 100% of their cycles" in note
+    )
     assert not report.load_run(run("signed", [[-1] * 4] * 3, "target")).notes
     assert not report.load_run(run("same", [[1] * 4] * 3)).notes
 
@@ -782,12 +1009,14 @@ def test_a_manifest_naming_a_file_through_a_link_is_refused_and_nothing_outside_
     (outside / "x").write_text("the user's\n")
     (out / "sub").symlink_to(outside)
     manifest = json.loads((out / report.MANIFEST).read_text())
-    (out / report.MANIFEST).write_text(json.dumps({**manifest,
-                                                   "files": manifest["files"] + ["sub/x"]}))
+    (out / report.MANIFEST).write_text(
+        json.dumps({**manifest, "files": manifest["files"] + ["sub/x"]})
+    )
     before = _listing(out)
     result = invoke(full_run(tmp_path / "runs2"), "--out", out)
     assert result.exit_code == 2, result.output
-    assert (f"lists sub/x, reached through a link: {out / 'sub'} is a symbolic link (to "
-            f"{outside})") in error_line(result)
+    assert (
+        f"lists sub/x, reached through a link: {out / 'sub'} is a symbolic link (to {outside})"
+    ) in error_line(result)
     assert (outside / "x").read_text() == "the user's\n"
     assert _listing(out) == before

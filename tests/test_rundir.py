@@ -24,8 +24,9 @@ from pggbench.rundir import (
 def fake_run(root: Path, name: str, created: str, run_id: str | None = None) -> Path:
     run_dir = root / name
     run_dir.mkdir(parents=True)
-    (run_dir / "run.json").write_text(json.dumps(
-        {"id": run_id or name, "created": created, "config": {}, "cells": []}))
+    (run_dir / "run.json").write_text(
+        json.dumps({"id": run_id or name, "created": created, "config": {}, "cells": []})
+    )
     return run_dir
 
 
@@ -42,12 +43,27 @@ def test_the_latest_run_is_by_created_time_not_by_folder_name(tmp_path):
     assert latest_run(tmp_path) == tmp_path / "0-renamed"
 
 
-def test_report_and_view_open_the_same_run_after_a_folder_is_renamed(tmp_path, tiny_task,
-                                                                     monkeypatch):
+def test_report_and_view_open_the_same_run_after_a_folder_is_renamed(
+    tmp_path, tiny_task, monkeypatch
+):
     task = tiny_task()
     for run_id in ("first", "second"):
-        result = invoke("run", "--task", task, "--methods", "ddpg", "--seeds", 1, "--preset",
-                        "quick", "--runs-dir", tmp_path / "runs", "--run-id", run_id, "--quiet")
+        result = invoke(
+            "run",
+            "--task",
+            task,
+            "--methods",
+            "ddpg",
+            "--seeds",
+            1,
+            "--preset",
+            "quick",
+            "--runs-dir",
+            tmp_path / "runs",
+            "--run-id",
+            run_id,
+            "--quiet",
+        )
         assert result.exit_code == 0, result.output
     os.rename(tmp_path / "runs" / "second", tmp_path / "runs" / "a-second")  # sorts first now
     monkeypatch.chdir(tmp_path)
@@ -61,19 +77,30 @@ def test_report_and_view_open_the_same_run_after_a_folder_is_renamed(tmp_path, t
     assert "of run a-second" in viewed.output
 
 
-@pytest.mark.parametrize("text, problem", [
-    ("[]", "not a JSON object"),
-    ('{"cells": {}}', "no 'cells' list"),
-    ('{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done"}]}',
-     "cell 0 lacks 'folder'"),
-    ('{"cells": [{"task": "t", "method": "m", "seed": "0", "status": "done", "folder": "f"}]}',
-     "cell 0 has a seed that is not an integer"),
-    ('{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "/etc"}]}',
-     "cell 0 has a folder outside the run (/etc)"),
-    ('{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "a"},'
-     ' {"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "b"}]}',
-     "cell 1 repeats task t, method m, seed 0"),
-])
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        ("[]", "not a JSON object"),
+        ('{"cells": {}}', "no 'cells' list"),
+        (
+            '{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done"}]}',
+            "cell 0 lacks 'folder'",
+        ),
+        (
+            '{"cells": [{"task": "t", "method": "m", "seed": "0", "status": "done", "folder": "f"}]}',
+            "cell 0 has a seed that is not an integer",
+        ),
+        (
+            '{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "/etc"}]}',
+            "cell 0 has a folder outside the run (/etc)",
+        ),
+        (
+            '{"cells": [{"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "a"},'
+            ' {"task": "t", "method": "m", "seed": 0, "status": "done", "folder": "b"}]}',
+            "cell 1 repeats task t, method m, seed 0",
+        ),
+    ],
+)
 def test_run_json_is_checked_and_the_message_names_the_file(tmp_path, text, problem):
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "run.json").write_text(text)
@@ -97,10 +124,19 @@ def test_resolve_run_names_the_valid_runs(tmp_path):
 
 
 def test_the_lock_is_exclusive_and_dies_with_its_process(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from pathlib import Path; from pggbench.rundir import run_lock\n"
-        f"with run_lock(Path({str(tmp_path)!r})):\n"
-        "    print('held', flush=True); time.sleep(60)")], stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            (
+                "import sys, time; from pathlib import Path; from pggbench.rundir import run_lock\n"
+                f"with run_lock(Path({str(tmp_path)!r})):\n"
+                "    print('held', flush=True); time.sleep(60)"
+            ),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         assert run_is_active(tmp_path)

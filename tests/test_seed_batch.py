@@ -22,14 +22,17 @@ OBS, GOAL, ACTION = 61, 4, 20  # the hand's sizes
 
 def small_config(task_name: str, **changes):
     task = load_task(task_name)
-    config = dataclasses.replace(resolve_config(task, "quick"), epochs=2, cycles=2, batches=5,
-                                 test_rollouts=2)
+    config = dataclasses.replace(
+        resolve_config(task, "quick"), epochs=2, cycles=2, batches=5, test_rollouts=2
+    )
     return task, dataclasses.replace(config, **changes)
 
 
 def read(cell_dir):
-    return {name: pd.read_csv(cell_dir / name).drop(columns=["wall_time_s"], errors="ignore")
-            for name in FILES}
+    return {
+        name: pd.read_csv(cell_dir / name).drop(columns=["wall_time_s"], errors="ignore")
+        for name in FILES
+    }
 
 
 def assert_same_files(a, b):
@@ -37,17 +40,20 @@ def assert_same_files(a, b):
         pd.testing.assert_frame_equal(read(a)[name], read(b)[name], check_exact=True)
 
 
-@pytest.mark.parametrize("task_name, method", [("hand-egg-spin-z-easy", "pgg"),
-                                               ("fetch-reach-far", "her")])
+@pytest.mark.parametrize(
+    "task_name, method", [("hand-egg-spin-z-easy", "pgg"), ("fetch-reach-far", "her")]
+)
 def test_a_seed_gives_its_unbatched_files_whatever_shares_its_batch(tmp_path, task_name, method):
     task, config = small_config(task_name)
     alone = tmp_path / "alone"
     train_cell(task, method, 1, config, alone, keep_checkpoint=False)
     # seed 1 second of two, then first of two with another companion
-    train_cells(task, method, [0, 1], config, [tmp_path / "a0", tmp_path / "a1"],
-                keep_checkpoint=False)
-    train_cells(task, method, [1, 2], config, [tmp_path / "b1", tmp_path / "b2"],
-                keep_checkpoint=False)
+    train_cells(
+        task, method, [0, 1], config, [tmp_path / "a0", tmp_path / "a1"], keep_checkpoint=False
+    )
+    train_cells(
+        task, method, [1, 2], config, [tmp_path / "b1", tmp_path / "b2"], keep_checkpoint=False
+    )
     assert_same_files(tmp_path / "a1", alone)
     assert_same_files(tmp_path / "b1", alone)
     # and the companions are their own seeds, not copies of seed 1
@@ -65,8 +71,9 @@ def test_batched_and_unbatched_checkpoints_resume_each_other(tmp_path):
     # epoch 1 unbatched, epoch 2 batched
     train_cell(task, "her", 0, one, tmp_path / "y0")
     train_cell(task, "her", 1, one, tmp_path / "y1")
-    train_cells(task, "her", [0, 1], config, [tmp_path / "y0", tmp_path / "y1"],
-                keep_checkpoint=False)
+    train_cells(
+        task, "her", [0, 1], config, [tmp_path / "y0", tmp_path / "y1"], keep_checkpoint=False
+    )
     assert_same_files(tmp_path / "y0", tmp_path / "straight")
 
 
@@ -76,8 +83,9 @@ def test_cells_at_different_epochs_catch_up_to_their_unbatched_files(tmp_path):
         train_cell(task, "her", seed, config, tmp_path / f"alone{seed}", keep_checkpoint=False)
     train_cell(task, "her", 0, dataclasses.replace(config, epochs=2), tmp_path / "c0")
     train_cell(task, "her", 1, dataclasses.replace(config, epochs=1), tmp_path / "c1")
-    train_cells(task, "her", [0, 1], config, [tmp_path / "c0", tmp_path / "c1"],
-                keep_checkpoint=False)
+    train_cells(
+        task, "her", [0, 1], config, [tmp_path / "c0", tmp_path / "c1"], keep_checkpoint=False
+    )
     for seed in (0, 1):
         assert_same_files(tmp_path / f"c{seed}", tmp_path / f"alone{seed}")
 
@@ -92,8 +100,7 @@ def test_a_seed_that_diverges_fails_alone_and_its_batch_mates_end_as_alone(tmp_p
     for seed, cell_dir in enumerate(dirs):
         train_cell(task, "her", seed, one, cell_dir)
         if seed != 1:
-            train_cell(task, "her", seed, config, tmp_path / f"alone{seed}",
-                       keep_checkpoint=False)
+            train_cell(task, "her", seed, config, tmp_path / f"alone{seed}", keep_checkpoint=False)
     path = dirs[1] / "checkpoint.pt"
     state = torch.load(path, weights_only=True)
     state["agent"]["critic"]["params"][0] = float("nan")
@@ -112,9 +119,25 @@ def test_run_with_seed_batches_writes_the_run_of_one_cell_a_process(tmp_path, ti
     equals the same run's without it, and run.json records every cell done."""
     task = tiny_task()
     for run_id, extra in (("plain", []), ("batched", ["--seed-batch", "2"])):
-        result = invoke("run", "--task", task, "--methods", "her", "--seeds", "3", "--preset",
-                        "quick", "--workers", "1", "--quiet", "--runs-dir", tmp_path,
-                        "--run-id", run_id, *extra)
+        result = invoke(
+            "run",
+            "--task",
+            task,
+            "--methods",
+            "her",
+            "--seeds",
+            "3",
+            "--preset",
+            "quick",
+            "--workers",
+            "1",
+            "--quiet",
+            "--runs-dir",
+            tmp_path,
+            "--run-id",
+            run_id,
+            *extra,
+        )
         assert result.exit_code == 0, result.output
     assert "1 worker process, 2 seed batches of up to 2" in result.output
     batched = json.loads((tmp_path / "batched" / "run.json").read_text())
@@ -126,8 +149,22 @@ def test_run_with_seed_batches_writes_the_run_of_one_cell_a_process(tmp_path, ti
 
 def _agent(seed: int, precision: str) -> DDPG:
     torch.manual_seed(seed)
-    agent = DDPG(OBS, GOAL, ACTION, 1.0, [256, 256, 256], 1e-3, 1e-3, 0.98, 0.95, 1.0, 200.0,
-                 0.01, 5.0, precision=precision)
+    agent = DDPG(
+        OBS,
+        GOAL,
+        ACTION,
+        1.0,
+        [256, 256, 256],
+        1e-3,
+        1e-3,
+        0.98,
+        0.95,
+        1.0,
+        200.0,
+        0.01,
+        5.0,
+        precision=precision,
+    )
     data = np.random.default_rng(seed)
     agent.obs_normalizer.update(data.standard_normal((64, OBS)))
     agent.goal_normalizer.update(data.standard_normal((64, GOAL)))
@@ -137,21 +174,27 @@ def _agent(seed: int, precision: str) -> DDPG:
 def _batch(rng: np.random.Generator, n: int = 256) -> Batch:
     def normal(*shape):
         return rng.standard_normal(shape).astype(np.float32)
-    return Batch(observations=normal(n, OBS), goals=normal(n, GOAL),
-                 next_observations=normal(n, OBS),
-                 actions=rng.uniform(-1, 1, (n, ACTION)).astype(np.float32),
-                 rewards=-(rng.random(n) < 0.5).astype(np.float32),
-                 relabelled=np.zeros(n, bool))
+
+    return Batch(
+        observations=normal(n, OBS),
+        goals=normal(n, GOAL),
+        next_observations=normal(n, OBS),
+        actions=rng.uniform(-1, 1, (n, ACTION)).astype(np.float32),
+        rewards=-(rng.random(n) < 0.5).astype(np.float32),
+        relabelled=np.zeros(n, bool),
+    )
 
 
 def _state(agent: DDPG) -> dict:
-    return {name: value for name, value in agent.state_dict().items()
-            if not name.endswith("normalizer")}
+    return {
+        name: value for name, value in agent.state_dict().items() if not name.endswith("normalizer")
+    }
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_the_reference_size_update_equals_the_unbatched_one(precision):
     """At the paper's network size: parameters, target networks, Adam moments, losses."""
+
     def train(learner, seeds):
         rngs = [np.random.default_rng(100 + seed) for seed in seeds]
         losses = []
@@ -180,5 +223,7 @@ def test_the_reference_size_update_equals_the_unbatched_one(precision):
             assert torch.equal(ours[name]["params"], reference[name]["params"]), name
         for name in ("actor_optimizer", "critic_optimizer"):
             for key in ("step", "exp_avg", "exp_avg_sq"):
-                assert torch.equal(ours[name]["state"][0][key],
-                                   reference[name]["state"][0][key]), (name, key)
+                assert torch.equal(ours[name]["state"][0][key], reference[name]["state"][0][key]), (
+                    name,
+                    key,
+                )

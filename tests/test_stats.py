@@ -48,8 +48,9 @@ def test_bootstrap_ci_is_the_resampled_means_quantiles_stratum_by_stratum():
     low, high = stats.stratified_bootstrap_ci([[0.0, 0.0, 0.0, 1.0], [5.0, 5.0]], mean, reps=2000)
     assert (low, high) == (pytest.approx(10 / 6), pytest.approx(13 / 6))
     values = [0.1, 0.4, 0.2, 0.9, 0.3]
-    assert (stats.stratified_bootstrap_ci([values], mean, reps=2000)
-            == stats.stratified_bootstrap_ci([values], mean, reps=2000))  # a fixed seed
+    assert stats.stratified_bootstrap_ci(
+        [values], mean, reps=2000
+    ) == stats.stratified_bootstrap_ci([values], mean, reps=2000)  # a fixed seed
     assert all(math.isnan(v) for v in stats.stratified_bootstrap_ci([[1.0]], np.mean))
 
 
@@ -62,10 +63,17 @@ def test_first_learned_and_auc_by_hand():
 
 
 def test_seed_results_per_seed():
-    metrics = pd.DataFrame({
-        "task": ["t"] * 6, "seed": [0, 0, 0, 1, 1, 1], "epoch": [1, 2, 3] * 2,
-        "env_steps": [10, 20, 30] * 2, "final_distance": [0.5, 0.05, 0.2, 0.9, 0.8, 0.7],
-        "success_rate": [0, 1, 0, 0, 0, 0], "threshold": [0.1] * 6})
+    metrics = pd.DataFrame(
+        {
+            "task": ["t"] * 6,
+            "seed": [0, 0, 0, 1, 1, 1],
+            "epoch": [1, 2, 3] * 2,
+            "env_steps": [10, 20, 30] * 2,
+            "final_distance": [0.5, 0.05, 0.2, 0.9, 0.8, 0.7],
+            "success_rate": [0, 1, 0, 0, 0, 0],
+            "threshold": [0.1] * 6,
+        }
+    )
     rows = stats.seed_results(metrics).set_index("seed")
     assert rows.loc[0, "epochs_to_learned"] == 2 and rows.loc[0, "env_steps_to_learned"] == 20
     assert not rows.loc[0, "learned"]  # learned means below the threshold at the last epoch

@@ -41,8 +41,9 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
     waiting = invoke("suite", suite, "--runs-dir", runs, "--check-only", "--reps", 100)
     assert waiting.exit_code == 3, waiting.output
     assert "PENDING" in waiting.output and list(pd.read_csv(metrics)["epoch"]) == [1, 2]
-    extended = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100,
-                      "--seed-batch", 2)
+    extended = invoke(
+        "suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100, "--seed-batch", 2
+    )
     assert extended.exit_code == 0, extended.output
     assert "--seed-batch 2" in extended.output  # passed on to the run it resumes
     assert list(pd.read_csv(metrics)["epoch"]) == [1, 2, 3]
@@ -71,22 +72,39 @@ def test_the_paper_suite_file_is_valid():
         assert {(task, "ddpg"), (task, "her"), (task, "pgg")} <= claims
 
 
-def test_a_suite_refuses_a_foreign_run_of_its_id_and_writes_nothing(tmp_path, tiny_task,
-                                                                   monkeypatch):
+def test_a_suite_refuses_a_foreign_run_of_its_id_and_writes_nothing(
+    tmp_path, tiny_task, monkeypatch
+):
     """A runs folder whose run 'a' trains other methods: resuming it never makes the suite's
     cells (the suite waited PENDING for ever, exit 3)."""
     monkeypatch.chdir(tmp_path)
     runs = tmp_path / "runs"
     task = tiny_task()
-    made = invoke("run", "--task", task, "--methods", "ddpg", "--seeds", 1, "--preset", "quick",
-                  "--runs-dir", runs, "--run-id", "a", "--quiet")
+    made = invoke(
+        "run",
+        "--task",
+        task,
+        "--methods",
+        "ddpg",
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        runs,
+        "--run-id",
+        "a",
+        "--quiet",
+    )
     assert made.exit_code == 0, made.output
     before = {p: p.read_bytes() for p in sorted((runs / "a").rglob("*")) if p.is_file()}
     suite = tmp_path / "suite.toml"
     write_suite(suite, task, 2)
     result = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
     assert result.exit_code == 2, result.output
-    assert (f"{runs / 'a'} is not the suite's run a: it has methods ddpg, the suite's [[runs]] "
-            "table asks for her") in error_line(result)
+    assert (
+        f"{runs / 'a'} is not the suite's run a: it has methods ddpg, the suite's [[runs]] "
+        "table asks for her"
+    ) in error_line(result)
     assert {p: p.read_bytes() for p in sorted((runs / "a").rglob("*")) if p.is_file()} == before
     assert not (tmp_path / "reports").exists()

@@ -30,13 +30,16 @@ def test_unknown_task_names_the_valid_ones():
 GOOD = Path(__file__).resolve().parent.parent / "tasks" / "hand-egg-spin-z-easy.toml"
 
 
-@pytest.mark.parametrize("edit, field", [
-    (("threshold = 0.1", "threshold = -1"), "goal.threshold"),
-    (("threshold = 0.1", "threshold = 0.1\ncolour = 1"), "goal.colour"),
-    (('kind = "orientation"', 'kind = "banana"'), "goal.kind"),
-    (("epochs = 200", "epochs = 0"), "presets.paper.epochs"),
-    (('id = "HandManipulateEggRotate-v1"', ""), "env.id"),
-])
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (("threshold = 0.1", "threshold = -1"), "goal.threshold"),
+        (("threshold = 0.1", "threshold = 0.1\ncolour = 1"), "goal.colour"),
+        (('kind = "orientation"', 'kind = "banana"'), "goal.kind"),
+        (("epochs = 200", "epochs = 0"), "presets.paper.epochs"),
+        (('id = "HandManipulateEggRotate-v1"', ""), "env.id"),
+    ],
+)
 def test_malformed_file_names_file_and_field(tmp_path, edit, field):
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.read_text().replace(*edit, 1))
@@ -64,8 +67,9 @@ def test_dense_reward_is_minus_the_distance_as_a_share_of_pi():
     # success stays the sparse task's threshold: the dense twin differs in its reward alone
     sparse = load_task("hand-egg-spin-z-easy")
     assert task.goal.threshold == sparse.goal.threshold
-    assert task.model_dump(exclude={"name", "description", "goal", "source"}) == \
-        sparse.model_dump(exclude={"name", "description", "goal", "source"})
+    assert task.model_dump(exclude={"name", "description", "goal", "source"}) == sparse.model_dump(
+        exclude={"name", "description", "goal", "source"}
+    )
 
 
 def test_dense_reward_on_positions_is_capped_at_max_distance(tmp_path):
@@ -82,8 +86,10 @@ def test_dense_reward_on_positions_is_capped_at_max_distance(tmp_path):
 
 def test_a_task_extends_another_and_changes_only_what_it_gives(tmp_path):
     mine = tmp_path / "mine.toml"
-    mine.write_text('name = "mine"\nextends = "hand-egg-spin-z-easy"\ndescription = "x"\n'
-                    '[goal]\nthreshold = 0.2\n[presets.quick]\nepochs = 7\n')
+    mine.write_text(
+        'name = "mine"\nextends = "hand-egg-spin-z-easy"\ndescription = "x"\n'
+        "[goal]\nthreshold = 0.2\n[presets.quick]\nepochs = 7\n"
+    )
     task, base = load_task(mine), load_task("hand-egg-spin-z-easy")
     assert (task.name, task.goal.threshold, task.presets["quick"].epochs) == ("mine", 0.2, 7)
     # tables merge key by key: the rest of goal and of presets.quick is the base's
@@ -95,11 +101,14 @@ def test_a_task_extends_another_and_changes_only_what_it_gives(tmp_path):
     assert load_task(tmp_path / "child.toml").goal.threshold == 0.2
 
 
-@pytest.mark.parametrize("extends, message", [
-    ('"nope"', "field 'extends': unknown task 'nope'; valid tasks: fetch"),
-    ('"loop.toml"', "'extends' goes round in a circle"),
-    ("3", "field 'extends': a task name or a .toml path"),
-])
+@pytest.mark.parametrize(
+    "extends, message",
+    [
+        ('"nope"', "field 'extends': unknown task 'nope'; valid tasks: fetch"),
+        ('"loop.toml"', "'extends' goes round in a circle"),
+        ("3", "field 'extends': a task name or a .toml path"),
+    ],
+)
 def test_bad_extends_is_named(tmp_path, extends, message):
     loop = tmp_path / "loop.toml"
     loop.write_text(f'name = "loop"\nextends = {extends}\n')
@@ -108,12 +117,19 @@ def test_bad_extends_is_named(tmp_path, extends, message):
     assert str(loop) in str(info.value)
 
 
-@pytest.mark.parametrize("joints, message", [
-    ('{ "objct0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0] }',
-     "start.joints 'objct0:joint' is not a joint of FetchPush-v4; its joints: robot0:slide0"),
-    ('{ "object0:joint" = [1.25, 0.65, 0.425] }',
-     "start.joints 'object0:joint' takes 7 values \\(its qpos\\), not 3"),
-])
+@pytest.mark.parametrize(
+    "joints, message",
+    [
+        (
+            '{ "objct0:joint" = [1.25, 0.65, 0.425, 1, 0, 0, 0] }',
+            "start.joints 'objct0:joint' is not a joint of FetchPush-v4; its joints: robot0:slide0",
+        ),
+        (
+            '{ "object0:joint" = [1.25, 0.65, 0.425] }',
+            "start.joints 'object0:joint' takes 7 values \\(its qpos\\), not 3",
+        ),
+    ],
+)
 def test_a_bad_start_is_one_line_before_a_run_writes_anything(tmp_path, joints, message):
     from helpers import error_line, invoke
 
@@ -129,15 +145,27 @@ def test_a_bad_start_is_one_line_before_a_run_writes_anything(tmp_path, joints, 
 SETUP = '{ "robot0:slide0" = 0.405, "robot0:slide1" = 0.48, "robot0:slide2" = 0.0 }'
 
 
-@pytest.mark.parametrize("base, start, message", [
-    ("hand-egg-spin-z-easy", f"gripper_raise = 0.15\nsetup_qpos = {SETUP}",
-     "task raised: start.gripper_raise needs a gymnasium-robotics Fetch env \\(MujocoFetchEnv\\); "
-     "HandManipulateEggRotate-v1 is none"),
-    ("fetch-push-fixed-task", 'setup_qpos = { "robot0:slide9" = 0.405 }',
-     "start.setup_qpos 'robot0:slide9' is not a joint of FetchPush-v4; its joints: robot0:slide0"),
-    ("fetch-push-fixed-task", 'setup_qpos = { "object0:joint" = [1.25, 0.53, 0.4] }',
-     "start.setup_qpos 'object0:joint' takes 7 values \\(its qpos\\), not 3"),
-])
+@pytest.mark.parametrize(
+    "base, start, message",
+    [
+        (
+            "hand-egg-spin-z-easy",
+            f"gripper_raise = 0.15\nsetup_qpos = {SETUP}",
+            "task raised: start.gripper_raise needs a gymnasium-robotics Fetch env \\(MujocoFetchEnv\\); "
+            "HandManipulateEggRotate-v1 is none",
+        ),
+        (
+            "fetch-push-fixed-task",
+            'setup_qpos = { "robot0:slide9" = 0.405 }',
+            "start.setup_qpos 'robot0:slide9' is not a joint of FetchPush-v4; its joints: robot0:slide0",
+        ),
+        (
+            "fetch-push-fixed-task",
+            'setup_qpos = { "object0:joint" = [1.25, 0.53, 0.4] }',
+            "start.setup_qpos 'object0:joint' takes 7 values \\(its qpos\\), not 3",
+        ),
+    ],
+)
 def test_a_bad_gripper_raise_is_one_line(tmp_path, base, start, message):
     from pggbench.env import probe
 
@@ -151,6 +179,7 @@ def test_a_bad_gripper_raise_is_one_line(tmp_path, base, start, message):
 def test_gripper_raise_needs_the_setup_qpos(tmp_path):
     bad = tmp_path / "raised.toml"
     bad.write_text('extends = "fetch-push-fixed"\nname = "raised"\n[start]\ngripper_raise = 0.15\n')
-    with pytest.raises(TaskError, match="field 'start': Value error, gripper_raise and "
-                                        "setup_qpos go together"):
+    with pytest.raises(
+        TaskError, match="field 'start': Value error, gripper_raise and setup_qpos go together"
+    ):
         load_task(bad)

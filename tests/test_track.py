@@ -32,9 +32,25 @@ def no_outside_tracking(monkeypatch):
 
 def train(base: Path, run_id: str, *extra, methods: str = "ddpg,pgg", runs: Path | None = None):
     """A new run of the tiny task (base/tiny.toml) in base/runs (or runs)."""
-    return invoke("run", "--task", base / "tiny.toml", "--methods", methods, "--seeds", 1,
-                  "--preset", "quick", "--runs-dir", runs or base / "runs", "--run-id", run_id,
-                  "--quiet", "--workers", len(methods.split(",")), *extra)
+    return invoke(
+        "run",
+        "--task",
+        base / "tiny.toml",
+        "--methods",
+        methods,
+        "--seeds",
+        1,
+        "--preset",
+        "quick",
+        "--runs-dir",
+        runs or base / "runs",
+        "--run-id",
+        run_id,
+        "--quiet",
+        "--workers",
+        len(methods.split(",")),
+        *extra,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +84,9 @@ def assert_same_training(run_dir: Path, reference: Path, folders=CELLS) -> None:
         ours, theirs = metrics_of(run_dir, folder), metrics_of(reference, folder)
         assert list(ours.columns) == list(theirs.columns)
         assert len(ours) == 2
-        pd.testing.assert_frame_equal(ours.drop(columns=WALL), theirs.drop(columns=WALL),
-                                      check_exact=True)
+        pd.testing.assert_frame_equal(
+            ours.drop(columns=WALL), theirs.drop(columns=WALL), check_exact=True
+        )
 
 
 def content(client, run_id: str) -> dict:
@@ -79,13 +96,23 @@ def content(client, run_id: str) -> dict:
     out = {}
     for key, run in [("", parent), *by_cell.items()]:
         tags = {k: v for k, v in run.data.tags.items() if k != "mlflow.parentRunId"}
-        histories = {name: sorted((m.step, m.value, m.timestamp) for m in
-                                  client.get_metric_history(run.info.run_id, name))
-                     for name in run.data.metrics}
-        out[key] = {"name": run.info.run_name, "status": run.info.status,
-                    "start": run.info.start_time, "end": run.info.end_time, "tags": tags,
-                    "params": run.data.params, "metrics": histories,
-                    "artifacts": sorted(a.path for a in client.list_artifacts(run.info.run_id))}
+        histories = {
+            name: sorted(
+                (m.step, m.value, m.timestamp)
+                for m in client.get_metric_history(run.info.run_id, name)
+            )
+            for name in run.data.metrics
+        }
+        out[key] = {
+            "name": run.info.run_name,
+            "status": run.info.status,
+            "start": run.info.start_time,
+            "end": run.info.end_time,
+            "tags": tags,
+            "params": run.data.params,
+            "metrics": histories,
+            "artifacts": sorted(a.path for a in client.list_artifacts(run.info.run_id)),
+        }
     return out
 
 
@@ -109,26 +136,35 @@ def test_a_tracked_run_trains_the_same_and_mlflow_holds_its_epochs(made):
         # each epoch at the cell's start (run.json, whole seconds) plus its wall time
         started = pd.Timestamp(cell["started"]).timestamp() * 1000
         for column in metrics.columns:
-            history = sorted(client.get_metric_history(child.info.run_id, column),
-                             key=lambda m: m.step)
-            assert [(m.step, m.value) for m in history] == expected_series(metrics, column), \
-                (cell["folder"], column)
-            stamps = {int(s): round(started + w * 1000) for s, w in
-                      zip(metrics["env_steps"], metrics[WALL])}
+            history = sorted(
+                client.get_metric_history(child.info.run_id, column), key=lambda m: m.step
+            )
+            assert [(m.step, m.value) for m in history] == expected_series(metrics, column), (
+                cell["folder"],
+                column,
+            )
+            stamps = {
+                int(s): round(started + w * 1000)
+                for s, w in zip(metrics["env_steps"], metrics[WALL])
+            }
             assert all(m.timestamp == stamps[m.step] for m in history)
         assert child.data.params == {k: str(v) for k, v in config["config"].items()}
         tags = child.data.tags
-        assert (tags["task"], tags["method"], tags["seed"], tags["status"]) == \
-            ("tiny", cell["method"], "0", "done")
+        assert (tags["task"], tags["method"], tags["seed"], tags["status"]) == (
+            "tiny",
+            cell["method"],
+            "0",
+            "done",
+        )
         assert tags["git_commit"] == str(record["git"]["commit"])
         assert tags["version.torch"] == record["versions"]["torch"]
         assert child.info.status == "FINISHED"
-        assert {"config.json", "goals.rrd"} <= {a.path for a in
-                                                client.list_artifacts(child.info.run_id)}
+        assert {"config.json", "goals.rrd"} <= {
+            a.path for a in client.list_artifacts(child.info.run_id)
+        }
 
 
-def test_an_export_after_live_tracking_adds_nothing_and_matches_a_fresh_export(made,
-                                                                              monkeypatch):
+def test_an_export_after_live_tracking_adds_nothing_and_matches_a_fresh_export(made, monkeypatch):
     from mlflow.tracking import MlflowClient
 
     base, uri = made
@@ -137,16 +173,18 @@ def test_an_export_after_live_tracking_adds_nothing_and_matches_a_fresh_export(m
     before = content(client, "live")
     ids = {folder: r.info.run_id for folder, r in tracked(client, "live")[1].items()}
 
-    again = invoke("export", "live", "--runs-dir", base / "runs", "--to", "mlflow",
-                   "--tracking-uri", uri)
+    again = invoke(
+        "export", "live", "--runs-dir", base / "runs", "--to", "mlflow", "--tracking-uri", uri
+    )
     assert again.exit_code == 0, again.output
     assert "2 cell(s), 0 epoch(s) new, 4 already there" in again.output
     assert content(client, "live") == before
     assert {f: r.info.run_id for f, r in tracked(client, "live")[1].items()} == ids
 
     fresh_uri = f"sqlite:///{base / 'exported.db'}"
-    fresh = invoke("export", "live", "--runs-dir", base / "runs", "--to", "mlflow",
-                   "--tracking-uri", fresh_uri)
+    fresh = invoke(
+        "export", "live", "--runs-dir", base / "runs", "--to", "mlflow", "--tracking-uri", fresh_uri
+    )
     assert fresh.exit_code == 0, fresh.output
     assert "4 epoch(s) new, 0 already there" in fresh.output
     assert content(MlflowClient(tracking_uri=fresh_uri), "live") == before
@@ -164,8 +202,22 @@ def test_resume_with_track_goes_on_in_the_same_mlflow_runs(made, tmp_path, monke
     ids = {folder: r.info.run_id for folder, r in tracked(client, "live")[1].items()}
     monkeypatch.chdir(tmp_path)
 
-    result = invoke("run", "--resume", "live", "--runs-dir", runs, "--epochs", 3, "--quiet",
-                    "--workers", 2, "--track", "mlflow", "--tracking-uri", uri)
+    result = invoke(
+        "run",
+        "--resume",
+        "live",
+        "--runs-dir",
+        runs,
+        "--epochs",
+        3,
+        "--quiet",
+        "--workers",
+        2,
+        "--track",
+        "mlflow",
+        "--tracking-uri",
+        uri,
+    )
     assert result.exit_code == 0, result.output
     assert "warning" not in result.stderr, result.stderr
     assert "2 epoch(s) logged" in result.output  # epoch 3 of each cell; 1 and 2 were there
@@ -176,15 +228,17 @@ def test_resume_with_track_goes_on_in_the_same_mlflow_runs(made, tmp_path, monke
         metrics = metrics_of(runs / "live", folder)
         assert len(metrics) == 3
         for column in metrics.columns:
-            history = sorted(client.get_metric_history(child.info.run_id, column),
-                             key=lambda m: m.step)
+            history = sorted(
+                client.get_metric_history(child.info.run_id, column), key=lambda m: m.step
+            )
             assert [(m.step, m.value) for m in history] == expected_series(metrics, column)
         assert child.info.status == "FINISHED"
         config = json.loads((runs / "live" / folder / "config.json").read_text())
         # config.json follows --epochs; MLflow params are write-once and keep the first value
         assert config["config"]["epochs"] == 3 and child.data.params["epochs"] == "2"
-        assert {k: v for k, v in child.data.params.items() if k != "epochs"} == \
-            {k: str(v) for k, v in config["config"].items() if k != "epochs"}
+        assert {k: v for k, v in child.data.params.items() if k != "epochs"} == {
+            k: str(v) for k, v in config["config"].items() if k != "epochs"
+        }
 
 
 def closed_port() -> int:
@@ -216,8 +270,9 @@ def test_a_failing_tracker_warns_once_and_the_run_goes_on(made, tmp_path, monkey
     assert result.exit_code == 0, result.output
     line = error_line(result)  # one line on stderr, however many epochs followed
     assert line.startswith("warning: --track mlflow stopped: ")
-    assert ("no MLflow tracking server answers" if case == "closed port"
-            else "No space left on device") in line
+    assert (
+        "no MLflow tracking server answers" if case == "closed port" else "No space left on device"
+    ) in line
     assert f"export {tmp_path / 'runs' / 'r'} --to mlflow --tracking-uri {uri}" in line
     assert "tracked run" not in result.output
     assert "1/1 cells done" in result.output
@@ -230,12 +285,15 @@ def test_a_failing_tracker_warns_once_and_the_run_goes_on(made, tmp_path, monkey
         _, by_cell = tracked(MlflowClient(tracking_uri=uri), "r")
         metrics = metrics_of(tmp_path / "runs" / "r", "tiny/pgg/seed_0")
         history = MlflowClient(tracking_uri=uri).get_metric_history(
-            by_cell["tiny/pgg/seed_0"].info.run_id, "final_distance")
-        assert sorted((m.step, m.value) for m in history) == \
-            expected_series(metrics, "final_distance")
+            by_cell["tiny/pgg/seed_0"].info.run_id, "final_distance"
+        )
+        assert sorted((m.step, m.value) for m in history) == expected_series(
+            metrics, "final_distance"
+        )
 
 
 # -- bad input: one line, exit 2, nothing written -------------------------------------------------
+
 
 def test_track_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch):
     base = tmp_path
@@ -252,6 +310,8 @@ def test_track_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch):
     missing = train(base, "x", "--track", "mlflow", runs=runs)
     assert missing.exit_code == 2
     line = error_line(missing)
-    assert line == ("error: --track mlflow needs the mlflow extra (mlflow cannot be imported): "
-                    "pip install 'pggbench[mlflow]'")
+    assert line == (
+        "error: --track mlflow needs the mlflow extra (mlflow cannot be imported): "
+        "pip install 'pggbench[mlflow]'"
+    )
     assert not runs.exists() and not (tmp_path / "mlflow.db").exists()

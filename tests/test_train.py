@@ -21,8 +21,9 @@ def tiny(task, **changes):
 def test_same_seed_gives_identical_files(tmp_path, method):
     task = load_task("fetch-reach-far")
     for name in ("a", "b", "c"):
-        train_cell(task, method, seed=7 if name != "c" else 8, config=tiny(task),
-                   cell_dir=tmp_path / name)
+        train_cell(
+            task, method, seed=7 if name != "c" else 8, config=tiny(task), cell_dir=tmp_path / name
+        )
     a, b, c = (pd.read_csv(tmp_path / n / "metrics.csv") for n in "abc")
     pd.testing.assert_frame_equal(a.drop(columns=CLOCK_COLUMNS), b.drop(columns=CLOCK_COLUMNS))
     for name in ("eval_episodes.csv", "cycles.csv", "config.json"):
@@ -39,10 +40,18 @@ def test_metrics_rows_and_columns(tmp_path):
     assert list(metrics["epoch"]) == [1, 2]
     steps_per_epoch = config.cycles * config.rollouts * task.env.episode_length
     assert list(metrics["env_steps"]) == [steps_per_epoch, 2 * steps_per_epoch]
-    assert list(metrics["updates"]) == [config.cycles * config.batches,
-                                        2 * config.cycles * config.batches]
-    for column in ("wall_time_s", "final_distance", "success_rate", "pursued_goal_distance",
-                   "drop_rate", "critic_loss"):
+    assert list(metrics["updates"]) == [
+        config.cycles * config.batches,
+        2 * config.cycles * config.batches,
+    ]
+    for column in (
+        "wall_time_s",
+        "final_distance",
+        "success_rate",
+        "pursued_goal_distance",
+        "drop_rate",
+        "critic_loss",
+    ):
         assert metrics[column].notna().all(), column
     episodes = pd.read_csv(tmp_path / "eval_episodes.csv")
     assert len(episodes) == 2 * config.test_rollouts
@@ -61,17 +70,25 @@ def test_metrics_rows_and_columns(tmp_path):
 def test_env_threads_do_not_change_results(tmp_path):
     task = load_task("fetch-reach-far")
     for threads in (1, 2):
-        train_cell(task, "her", seed=3, config=tiny(task, env_threads=threads),
-                   cell_dir=tmp_path / str(threads))
-    assert (tmp_path / "1" / "cycles.csv").read_bytes() == (tmp_path / "2" / "cycles.csv").read_bytes()
+        train_cell(
+            task,
+            "her",
+            seed=3,
+            config=tiny(task, env_threads=threads),
+            cell_dir=tmp_path / str(threads),
+        )
+    assert (tmp_path / "1" / "cycles.csv").read_bytes() == (
+        tmp_path / "2" / "cycles.csv"
+    ).read_bytes()
     one, two = (pd.read_csv(tmp_path / n / "metrics.csv") for n in "12")
     pd.testing.assert_frame_equal(one.drop(columns=CLOCK_COLUMNS), two.drop(columns=CLOCK_COLUMNS))
 
 
 def test_bf16_learner_trains_and_stays_finite(tmp_path):
     task = load_task("fetch-reach-far")
-    metrics = train_cell(task, "her", seed=0, config=tiny(task, precision="bf16"),
-                         cell_dir=tmp_path)
+    metrics = train_cell(
+        task, "her", seed=0, config=tiny(task, precision="bf16"), cell_dir=tmp_path
+    )
     assert all(np.isfinite(row["critic_loss"]) for row in metrics)
 
 
@@ -109,7 +126,9 @@ def test_resume_with_a_wrapped_ring_and_only_needed_replay_chunks(tmp_path):
     # 16 episodes stored, the newest 6 (10-15) kept: epoch 3 holds 8-11, epoch 4 holds 12-15
     for cell in "ab":
         assert sorted(p.name for p in (tmp_path / cell / "replay").iterdir()) == [
-            "epoch_00003.npz", "epoch_00004.npz"]
+            "epoch_00003.npz",
+            "epoch_00004.npz",
+        ]
 
 
 def test_an_old_checkpoint_format_is_refused_clearly(tmp_path):
@@ -141,8 +160,9 @@ def count_env_steps(monkeypatch) -> list[int]:
 
 @pytest.mark.parametrize("kernels", ["this machine's", "rows alike"])
 @pytest.mark.parametrize("task_name", ["fetch-reach-far", "hand-egg-spin-z-easy"])
-def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path, monkeypatch,
-                                                                       task_name, kernels):
+def test_simulating_identical_evaluation_episodes_once_changes_no_file(
+    tmp_path, monkeypatch, task_name, kernels
+):
     """Both tasks start every episode in one state: with the shortcut, evaluation simulates
     one episode per batch size where the actor gives a batch's identical rows one action, and
     every file is the same as when it simulates them all. On this machine's own kernels the
@@ -152,8 +172,9 @@ def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path,
 
     if kernels == "rows alike":
         policy = DDPG.policy
-        monkeypatch.setattr(DDPG, "policy", lambda agent, goals: rows_alike(
-            lambda g: policy(agent, g))(goals))
+        monkeypatch.setattr(
+            DDPG, "policy", lambda agent, goals: rows_alike(lambda g: policy(agent, g))(goals)
+        )
     task = load_task(task_name)
     # 2 test envs, 5 episodes: batches of 2, 2 and 1, and a batch of one rounds differently
     config = tiny(task, epochs=1, test_rollouts=5)
@@ -180,13 +201,12 @@ def test_simulating_identical_evaluation_episodes_once_changes_no_file(tmp_path,
         assert training + 2 * T <= counted[True] <= training + 3 * T
 
 
-def test_a_task_without_a_fixed_start_simulates_every_evaluation_episode(tmp_path,
-                                                                         monkeypatch):
+def test_a_task_without_a_fixed_start_simulates_every_evaluation_episode(tmp_path, monkeypatch):
     """FetchPush draws the object's position at each reset: no shortcut, every episode runs."""
     from pggbench.train import Cell
 
     path = tmp_path / "push.toml"
-    path.write_text('''name = "push"
+    path.write_text("""name = "push"
 description = "FetchPush with one fixed target for the object"
 [env]
 id = "FetchPush-v4"
@@ -209,7 +229,7 @@ cycles = 1
 rollouts = 2
 batches = 1
 test_rollouts = 3
-''')
+""")
     task = load_task(path)
     cell = Cell(task, "ddpg", 0, resolve_config(task, "quick"))
     try:
@@ -238,11 +258,15 @@ def test_goal_sign_target_is_for_an_orientation_goal_with_a_target_and_old_check
 
     task = load_task("fetch-reach-far")
     config = resolve_config(task, "quick", {"goal_sign": "target"})
-    with pytest.raises(TaskError, match="goal_sign 'target' is for a task with an orientation "
-                       "goal and one fixed target; task fetch-reach-far has a position goal"):
+    with pytest.raises(
+        TaskError,
+        match="goal_sign 'target' is for a task with an orientation "
+        "goal and one fixed target; task fetch-reach-far has a position goal",
+    ):
         Cell(task, "her", 0, config)
     # and a run of it is refused at planning, before anything is written
     from pggbench.grid import PlanError, plan_run
+
     with pytest.raises(PlanError, match="has a position goal"):
         plan_run(["fetch-reach-far"], ["her"], 1, "quick", {"goal_sign": "target"})
     cell = Cell(task, "her", 0, resolve_config(task, "quick"))
@@ -264,8 +288,12 @@ def test_random_replacement_resumes_to_the_same_files_and_keeps_only_held_chunks
     a chunk exactly while the buffer holds one of its episodes."""
     task = load_task("fetch-reach-far")
     T = task.env.episode_length
-    small = {"buffer_size": 6 * T, "rollouts": 2, "buffer_replacement": "random",
-             "eval_before_training": True}  # 4 episodes an epoch, 6 slots
+    small = {
+        "buffer_size": 6 * T,
+        "rollouts": 2,
+        "buffer_replacement": "random",
+        "eval_before_training": True,
+    }  # 4 episodes an epoch, 6 slots
     train_cell(task, "pgg", seed=5, config=tiny(task, epochs=5, **small), cell_dir=tmp_path / "a")
     train_cell(task, "pgg", seed=5, config=tiny(task, epochs=2, **small), cell_dir=tmp_path / "b")
     train_cell(task, "pgg", seed=5, config=tiny(task, epochs=5, **small), cell_dir=tmp_path / "b")
@@ -282,8 +310,9 @@ def test_random_replacement_resumes_to_the_same_files_and_keeps_only_held_chunks
         assert cell.buffer.n_stored == 20 and sorted(held) != list(range(14, 20))
         assert len(set(held.tolist())) == 6 and held.max() == 19
         # each epoch's chunk holds its 4 episodes (epoch 1: 0-3, ...); kept where one is held
-        wanted = {f"epoch_{e:05d}.npz" for e in range(1, 6)
-                  if any(4 * (e - 1) <= s < 4 * e for s in held)}
+        wanted = {
+            f"epoch_{e:05d}.npz" for e in range(1, 6) if any(4 * (e - 1) <= s < 4 * e for s in held)
+        }
         for name in "ab":
             assert {p.name for p in (tmp_path / name / "replay").iterdir()} == wanted
     finally:
@@ -292,8 +321,9 @@ def test_random_replacement_resumes_to_the_same_files_and_keeps_only_held_chunks
 
 def test_the_evaluation_before_training_is_epoch_zero(tmp_path):
     task = load_task("fetch-reach-far")
-    train_cell(task, "her", seed=3, config=tiny(task, eval_before_training=True),
-               cell_dir=tmp_path / "a")
+    train_cell(
+        task, "her", seed=3, config=tiny(task, eval_before_training=True), cell_dir=tmp_path / "a"
+    )
     train_cell(task, "her", seed=3, config=tiny(task), cell_dir=tmp_path / "b")
     a, b = (pd.read_csv(tmp_path / n / "metrics.csv") for n in "ab")
     assert a["epoch"].tolist() == [0, 1, 2] and b["epoch"].tolist() == [1, 2]
@@ -304,6 +334,8 @@ def test_the_evaluation_before_training_is_epoch_zero(tmp_path):
     episodes = pd.read_csv(tmp_path / "a" / "eval_episodes.csv")
     assert (episodes["epoch"] == 0).sum() == 3
     assert untrained["final_distance"] == pytest.approx(
-        episodes.loc[episodes["epoch"] == 0, "final_distance"].mean())
-    pd.testing.assert_frame_equal(a.iloc[1:].drop(columns=CLOCK_COLUMNS).reset_index(drop=True),
-                                  b.drop(columns=CLOCK_COLUMNS))
+        episodes.loc[episodes["epoch"] == 0, "final_distance"].mean()
+    )
+    pd.testing.assert_frame_equal(
+        a.iloc[1:].drop(columns=CLOCK_COLUMNS).reset_index(drop=True), b.drop(columns=CLOCK_COLUMNS)
+    )

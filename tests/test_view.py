@@ -45,9 +45,14 @@ def test_view_save_writes_one_rrd_with_every_cell(run_copy, tmp_path, no_display
         if "ViewBlueprint:display_name" in batch.schema.names:
             row = batch.to_pylist()[0]
             views[row["ViewBlueprint:display_name"][0]] = row["ViewBlueprint:class_identifier"][0]
-    assert views == {"distance to the target": "TimeSeries", "evaluation success rate":
-                     "TimeSeries", "critic loss": "TimeSeries", "mean Q": "TimeSeries",
-                     "now": "3D", "goal trail": "3D"}
+    assert views == {
+        "distance to the target": "TimeSeries",
+        "evaluation success rate": "TimeSeries",
+        "critic loss": "TimeSeries",
+        "mean Q": "TimeSeries",
+        "now": "3D",
+        "goal trail": "3D",
+    }
 
 
 def test_view_defaults_to_the_latest_run_and_writes_view_rrd(run_copy, tmp_path, no_display):
@@ -56,14 +61,24 @@ def test_view_defaults_to_the_latest_run_and_writes_view_rrd(run_copy, tmp_path,
     record = json.loads((older / "run.json").read_text())
     write_json(older / "run.json", {**record, "id": "older", "created": "2025-01-01T00:00:00"})
     before = files_under(run_copy.parent)
-    result = invoke("view", "--runs-dir", run_copy.parent, "--method", "pgg", "--task",
-                    "fetch-reach-far", "--seed", "0")
+    result = invoke(
+        "view",
+        "--runs-dir",
+        run_copy.parent,
+        "--method",
+        "pgg",
+        "--task",
+        "fetch-reach-far",
+        "--seed",
+        "0",
+    )
     assert result.exit_code == 0, result.output
     out = Path("reports") / RUN_ID / "view.rrd"
     assert f"wrote {out}:" in result.output
     cell = run_copy / "fetch-reach-far/pgg/seed_0"
     assert [s.recording_id for s in RrdReader(tmp_path / out).recordings()] == [
-        read_rrd(write_cell_recording(cell, out=tmp_path / "ref.rrd"))[0].recording_id]
+        read_rrd(write_cell_recording(cell, out=tmp_path / "ref.rrd"))[0].recording_id
+    ]
     assert files_under(run_copy.parent) == before
     assert not (tmp_path / "reports" / "older").exists()
 
@@ -133,8 +148,7 @@ def test_view_never_writes_inside_the_run_folder(run_copy, tmp_path, no_display,
     assert rows_of(entities, "/distance/eval_final")[-1]["Scalars:scalars"] == [0.123]
     assert not list(scratch.iterdir())  # the temporary recordings are gone
     # --save into the run folder is refused: the run is only read
-    result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--save",
-                    run_copy / "view.rrd")
+    result = invoke("view", RUN_ID, "--runs-dir", run_copy.parent, "--save", run_copy / "view.rrd")
     assert result.exit_code == 2
     assert f"{run_copy / 'view.rrd'} is inside the run folder" in error_line(result)
     assert files_under(run_copy) == before
@@ -147,40 +161,69 @@ def _break(run_dir: Path, name: str, edit) -> None:
 
 def _cell_2(change):
     """An edit of run.json's third cell (fetch-reach-far her seed 0)."""
+
     def edit(text: str) -> str:
         record = json.loads(text)
         change(record["cells"][2])
         return json.dumps(record)
+
     return edit
 
 
-@pytest.mark.parametrize("name, edit, expected", [
-    ("run.json", lambda t: "[]", "run.json is corrupt: not a JSON object"),
-    ("run.json", lambda t: "{}", "run.json is corrupt: no 'cells' list"),
-    ("run.json", lambda t: "not json", "run.json is corrupt: Expecting value"),
-    ("run.json", _cell_2(lambda cell: cell.pop("folder")),
-     "run.json is corrupt: cell 2 lacks 'folder'"),
-    ("run.json", _cell_2(lambda cell: cell.update(folder="../elsewhere")),
-     "run.json is corrupt: cell 2 has a folder outside the run (../elsewhere)"),
-    ("fetch-reach-far/her/seed_0/config.json", lambda t: t[:20],
-     "fetch-reach-far/her/seed_0/config.json is corrupt: "),
-    ("fetch-reach-far/her/seed_0/config.json", lambda t: "[]",
-     "fetch-reach-far/her/seed_0/config.json is corrupt: not a JSON object"),
-    ("fetch-reach-far/her/seed_0/metrics.csv", lambda t: t[:-4],
-     "fetch-reach-far/her/seed_0/metrics.csv is corrupt: its last line is cut short"),
-    ("fetch-reach-far/her/seed_0/metrics.csv",
-     lambda t: "\n".join(t.splitlines()[:-1] + [t.splitlines()[-1].rsplit(",", 2)[0]]) + "\n",
-     "fetch-reach-far/her/seed_0/metrics.csv is corrupt: line 3 has "),
-    ("fetch-reach-far/her/seed_0/cycles.csv",
-     lambda t: t.replace("\n1,", "\nx,", 1),
-     "fetch-reach-far/her/seed_0/cycles.csv is corrupt: a value in column 'epoch' is not a "
-     "number (line 2: 'x')"),
-    ("fetch-reach-far/her/seed_0/eval_paths.csv", lambda t: t.replace("epoch,t,", "epoch,step,"),
-     "fetch-reach-far/her/seed_0/eval_paths.csv is corrupt: no column 't'"),
-])
-def test_view_of_a_corrupt_run_is_one_line_exit_2_and_writes_nothing(run_copy, tmp_path,
-                                                                    no_display, name, edit,
-                                                                    expected):
+@pytest.mark.parametrize(
+    "name, edit, expected",
+    [
+        ("run.json", lambda t: "[]", "run.json is corrupt: not a JSON object"),
+        ("run.json", lambda t: "{}", "run.json is corrupt: no 'cells' list"),
+        ("run.json", lambda t: "not json", "run.json is corrupt: Expecting value"),
+        (
+            "run.json",
+            _cell_2(lambda cell: cell.pop("folder")),
+            "run.json is corrupt: cell 2 lacks 'folder'",
+        ),
+        (
+            "run.json",
+            _cell_2(lambda cell: cell.update(folder="../elsewhere")),
+            "run.json is corrupt: cell 2 has a folder outside the run (../elsewhere)",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/config.json",
+            lambda t: t[:20],
+            "fetch-reach-far/her/seed_0/config.json is corrupt: ",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/config.json",
+            lambda t: "[]",
+            "fetch-reach-far/her/seed_0/config.json is corrupt: not a JSON object",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/metrics.csv",
+            lambda t: t[:-4],
+            "fetch-reach-far/her/seed_0/metrics.csv is corrupt: its last line is cut short",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/metrics.csv",
+            lambda t: (
+                "\n".join(t.splitlines()[:-1] + [t.splitlines()[-1].rsplit(",", 2)[0]]) + "\n"
+            ),
+            "fetch-reach-far/her/seed_0/metrics.csv is corrupt: line 3 has ",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/cycles.csv",
+            lambda t: t.replace("\n1,", "\nx,", 1),
+            "fetch-reach-far/her/seed_0/cycles.csv is corrupt: a value in column 'epoch' is not a "
+            "number (line 2: 'x')",
+        ),
+        (
+            "fetch-reach-far/her/seed_0/eval_paths.csv",
+            lambda t: t.replace("epoch,t,", "epoch,step,"),
+            "fetch-reach-far/her/seed_0/eval_paths.csv is corrupt: no column 't'",
+        ),
+    ],
+)
+def test_view_of_a_corrupt_run_is_one_line_exit_2_and_writes_nothing(
+    run_copy, tmp_path, no_display, name, edit, expected
+):
     _break(run_copy, name, edit)
     runs = run_copy.parent
     before = files_under(tmp_path)
@@ -200,22 +243,36 @@ def test_a_corrupt_run_beside_does_not_stop_view(run_copy, tmp_path, no_display)
     assert (tmp_path / "reports" / RUN_ID / "view.rrd").is_file()
 
 
-@pytest.mark.parametrize("args, expected", [
-    (["missing"], f"no run 'missing' (neither a run id in {{runs}} nor a directory); valid runs "
-                  f"in {{runs}}: {RUN_ID}"),
-    ([RUN_ID, "--method", "sac"], "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher"),
-    ([RUN_ID, "--method", "pgg-noher"],
-     f"no cell of run '{RUN_ID}' has --method pgg-noher; valid: her, pgg"),
-    ([RUN_ID, "--task", "hand-egg-spin-z-hard"],
-     f"no cell of run '{RUN_ID}' has --task hand-egg-spin-z-hard; valid: fetch-reach-far, "
-     "hand-egg-spin-z-easy"),
-    ([RUN_ID, "--task", "hand-egg-spin-z-easy", "--method", "her"],
-     f"no cell of run '{RUN_ID}' has --method her; valid: pgg"),
-    ([RUN_ID, "--seed", "3"], f"no cell of run '{RUN_ID}' has --seed 3; valid: 0"),
-    ([RUN_ID, "--save", "out.txt"], "--save must name a .rrd file"),
-])
-def test_view_bad_input_is_one_line_exit_2_and_writes_nothing(run_copy, no_display, args,
-                                                              expected):
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (
+            ["missing"],
+            f"no run 'missing' (neither a run id in {{runs}} nor a directory); valid runs "
+            f"in {{runs}}: {RUN_ID}",
+        ),
+        (
+            [RUN_ID, "--method", "sac"],
+            "unknown method 'sac'; valid methods: ddpg, her, pgg, pgg-noher",
+        ),
+        (
+            [RUN_ID, "--method", "pgg-noher"],
+            f"no cell of run '{RUN_ID}' has --method pgg-noher; valid: her, pgg",
+        ),
+        (
+            [RUN_ID, "--task", "hand-egg-spin-z-hard"],
+            f"no cell of run '{RUN_ID}' has --task hand-egg-spin-z-hard; valid: fetch-reach-far, "
+            "hand-egg-spin-z-easy",
+        ),
+        (
+            [RUN_ID, "--task", "hand-egg-spin-z-easy", "--method", "her"],
+            f"no cell of run '{RUN_ID}' has --method her; valid: pgg",
+        ),
+        ([RUN_ID, "--seed", "3"], f"no cell of run '{RUN_ID}' has --seed 3; valid: 0"),
+        ([RUN_ID, "--save", "out.txt"], "--save must name a .rrd file"),
+    ],
+)
+def test_view_bad_input_is_one_line_exit_2_and_writes_nothing(run_copy, no_display, args, expected):
     runs = run_copy.parent
     before = files_under(runs)
     result = invoke("view", *args, "--runs-dir", runs)

@@ -95,8 +95,9 @@ def build_report(data: Dataset, reps: int = DEFAULT_REPS) -> Report:
     summary = summarise(seeds, reps)
     comparisons = compare_series(seeds, reps)
     across = aggregate_across_tasks(seeds, reps) if len(data.tasks) > 1 else pd.DataFrame()
-    summary.insert(summary.columns.get_loc("threshold") + 1, "unit",
-                   [data.unit(t) for t in summary["task"]])
+    summary.insert(
+        summary.columns.get_loc("threshold") + 1, "unit", [data.unit(t) for t in summary["task"]]
+    )
     goals = pursued_goal_curves(data.metrics, data.cycles)
     notes = list(data.notes) + coverage_notes(curves, summary)
     return Report(data, curves, seeds, summary, comparisons, across, goals, notes)
@@ -150,8 +151,12 @@ def _seed_counts(summary: pd.DataFrame, several_tasks: bool) -> str:
     shown = summary[summary["n"] > 0]
     if shown["n"].nunique() == 1:
         return f"{int(shown['n'].iloc[0])} for every method"
-    return _and([f"{int(r.n)} for {r.series}" + (f" on {r.task}" if several_tasks else "")
-                 for r in shown.itertuples(index=False)])
+    return _and(
+        [
+            f"{int(r.n)} for {r.series}" + (f" on {r.task}" if several_tasks else "")
+            for r in shown.itertuples(index=False)
+        ]
+    )
 
 
 def _intro(report: Report) -> str:
@@ -159,8 +164,10 @@ def _intro(report: Report) -> str:
     labels = list(dict.fromkeys(data.series))
     seeds = summary["seeds"].unique()
     what = f"{', '.join(data.tasks)}: {_and(labels)}, " + (
-        f"{_seeds(int(seeds[0]))} each" if len(seeds) == 1 else
-        f"{int(seeds.min())} to {int(seeds.max())} seeds")
+        f"{_seeds(int(seeds[0]))} each"
+        if len(seeds) == 1
+        else f"{int(seeds.min())} to {int(seeds.max())} seeds"
+    )
     epochs = {t: _task_config(data, t, "epochs") for t in data.tasks}
     if data.epochs is not None:  # report --epochs: every cell as of that epoch
         epochs = {t: data.epochs if e is None else min(data.epochs, e) for t, e in epochs.items()}
@@ -169,18 +176,22 @@ def _intro(report: Report) -> str:
         steps = {_steps_per_epoch(data, t) for t in data.tasks}
         what += f", {e} epoch{'' if e == 1 else 's'}" + (
             f" ({int(steps.pop().replace(',', '')) * int(e):,} env steps) per seed"
-            if len(steps) == 1 and "n/a" not in steps else " per seed")
+            if len(steps) == 1 and "n/a" not in steps
+            else " per seed"
+        )
     if data.epochs is not None:
-        what += (f" (every cell as of epoch {data.epochs}: `pggbench report --epochs "
-                 f"{data.epochs}` leaves later epochs out)")
+        what += (
+            f" (every cell as of epoch {data.epochs}: `pggbench report --epochs "
+            f"{data.epochs}` leaves later epochs out)"
+        )
     return prose("intro", what=what)
 
 
 def _smallest_p(comparisons: pd.DataFrame) -> str:
-    combos = dict.fromkeys(zip(comparisons["n_a"], comparisons["n_b"],
-                               comparisons["smallest_possible_p"]))
-    parts = [f"with {_seeds(a)} against {b} it can give no p below {p:.2g}"
-             for a, b, p in combos]
+    combos = dict.fromkeys(
+        zip(comparisons["n_a"], comparisons["n_b"], comparisons["smallest_possible_p"])
+    )
+    parts = [f"with {_seeds(a)} against {b} it can give no p below {p:.2g}" for a, b, p in combos]
     cannot = all(p > 0.05 for _, _, p in combos)
     return "; ".join(parts) + (", so no difference here can reach p < 0.05" if cannot else "")
 
@@ -191,17 +202,21 @@ def _how_to_read(report: Report, reps: int) -> list[str]:
     units = {data.unit(t) for t in data.tasks}
     unit_words = _and([UNIT_WORDS.get(u, u) if u else "the task's own unit" for u in units])
     items = prose_items(
-        "how to read it", reps=f"{reps:,}",
-        distance=_per_task(data, lambda t: data.distance_label(t).partition("(")[2].rstrip(")")
-                           or "task"),
+        "how to read it",
+        reps=f"{reps:,}",
+        distance=_per_task(
+            data, lambda t: data.distance_label(t).partition("(")[2].rstrip(")") or "task"
+        ),
         unit_words=unit_words,
         tests=_per_task(data, lambda t: str(_task_config(data, t, "test_rollouts") or "")),
         seeds=_seed_counts(summary, len(data.tasks) > 1),
         threshold=_per_task(data, lambda t: _threshold_text(data, t)),
         steps=_per_task(data, lambda t: f"{_steps_per_epoch(data, t)} an epoch"),
         rough=prose("rough", fewest=_seeds(int(shown.loc[shown["n"] > 1, "n"].min())))
-        if (shown["n"] > 1).any() and shown["n"].min() < 10 else "",
-        smallest_p=_smallest_p(report.comparisons) if len(report.comparisons) else "")
+        if (shown["n"] > 1).any() and shown["n"].min() < 10
+        else "",
+        smallest_p=_smallest_p(report.comparisons) if len(report.comparisons) else "",
+    )
     if not len(report.comparisons):
         items = items[:-1]  # one method: nothing compared
     return items
@@ -219,30 +234,52 @@ def _statistics_notes(report: Report) -> list[Block]:
     notes = []
     few = summary[(summary["n"] > 0) & (summary["n"] < 3)]
     if len(few):
-        notes.append(prose("few seeds", who=_and(
-            [f"{name(r.series, r.task)} has {_seeds(r.n)}"
-             for r in few.itertuples(index=False)])))
+        notes.append(
+            prose(
+                "few seeds",
+                who=_and(
+                    [
+                        f"{name(r.series, r.task)} has {_seeds(r.n)}"
+                        for r in few.itertuples(index=False)
+                    ]
+                ),
+            )
+        )
     untrimmed = summary[(summary["n"] > 0) & (summary["n"] < 4)]
     if len(untrimmed):
-        notes.append(prose("iqm is mean", who=", ".join(
-            f"{name(r.series, r.task)}: {r.n}" for r in untrimmed.itertuples(index=False))))
+        notes.append(
+            prose(
+                "iqm is mean",
+                who=", ".join(
+                    f"{name(r.series, r.task)}: {r.n}" for r in untrimmed.itertuples(index=False)
+                ),
+            )
+        )
     if len(comparisons):
         low = comparisons[comparisons[["n_a", "n_b"]].min(axis=1) < 3]
         pairs = list(dict.fromkeys(f"{r.a} against {r.b}" for r in low.itertuples(index=False)))
         if pairs:
             notes.append(prose("few seeds improvement", who=_and(pairs)))
-        flat = comparisons[(comparisons[["n_a", "n_b"]].min(axis=1) >= 3)
-                           & (comparisons["p_a_better_ci_low"]
-                              == comparisons["p_a_better_ci_high"])]
+        flat = comparisons[
+            (comparisons[["n_a", "n_b"]].min(axis=1) >= 3)
+            & (comparisons["p_a_better_ci_low"] == comparisons["p_a_better_ci_high"])
+        ]
         if len(flat):
             metric = {"final_distance": "final distance", "auc": "AUC"}
-            pairs = list(dict.fromkeys(f"{r.a} against {r.b}, {metric[r.metric]}"
-                                       for r in flat.itertuples(index=False)))
-            combos = list(dict.fromkeys(zip(flat["n_a"], flat["n_b"],
-                                            flat["smallest_possible_p"])))
-            notes.append(prose("zero width", who="; ".join(pairs),
-                               counts=" or ".join(f"{a} against {b}" for a, b, _ in combos),
-                               p=" or ".join(f"{p:.2g}" for _, _, p in combos)))
+            pairs = list(
+                dict.fromkeys(
+                    f"{r.a} against {r.b}, {metric[r.metric]}" for r in flat.itertuples(index=False)
+                )
+            )
+            combos = list(dict.fromkeys(zip(flat["n_a"], flat["n_b"], flat["smallest_possible_p"])))
+            notes.append(
+                prose(
+                    "zero width",
+                    who="; ".join(pairs),
+                    counts=" or ".join(f"{a} against {b}" for a, b, _ in combos),
+                    p=" or ".join(f"{p:.2g}" for _, _, p in combos),
+                )
+            )
     return [Block("note", n) for n in notes]
 
 
@@ -257,20 +294,25 @@ def _report_command(data: Dataset, reps: int) -> str:
 
 # -- the blocks -----------------------------------------------------------------------------------
 
+
 def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
     """The report's content, in reading order: the paper's figure and the results table, the
     statistics, how to read them, the goal progression, the seeds, and how to reproduce it all."""
     data = report.data
     wall = cell_wall_times(data.metrics)  # per cell, for the seeds and the wall time tables
-    blocks = [Block("h1", TITLE + " + ".join(r.id for r in data.runs)),
-              Block("p", _intro(report))]
+    blocks = [Block("h1", TITLE + " + ".join(r.id for r in data.runs)), Block("p", _intro(report))]
     if (data.cells["status"] != "done").any():
-        blocks.append(Block("note", prose("intro not done",
-                                          counts=status_counts(data.cells["status"]))))
-    return (blocks + _results_blocks(report, reps, figure_names)
-            + _statistics_blocks(report, reps, figure_names)
-            + _progression_blocks(figure_names) + _seeds_blocks(report, wall)
-            + _reproduce_blocks(report, reps, wall))
+        blocks.append(
+            Block("note", prose("intro not done", counts=status_counts(data.cells["status"])))
+        )
+    return (
+        blocks
+        + _results_blocks(report, reps, figure_names)
+        + _statistics_blocks(report, reps, figure_names)
+        + _progression_blocks(figure_names)
+        + _seeds_blocks(report, wall)
+        + _reproduce_blocks(report, reps, wall)
+    )
 
 
 def _one_task(report: Report, frame: pd.DataFrame) -> pd.DataFrame:
@@ -284,31 +326,52 @@ def _figure(report: Report, name: str, reps: int, figure_names: list[str]) -> Bl
     """A figure with its caption; hatched bars explained where fewer than 3 seeds stand
     behind an interval or a pair."""
     summary, comparisons = report.summary, report.comparisons
-    few = {"intervals": bool(((summary["n"] > 0) & (summary["n"] < 3)).any()),
-           "improvement": bool(len(comparisons)) and bool(
-               (comparisons[["n_a", "n_b"]].min(axis=1) < 3).any())}
-    hatched = prose(f"hatched {'pairs' if name == 'improvement' else 'intervals'}") + " " \
-        if few.get(name) else ""
-    return Block("figure", prose(f"figure {name}", reps=f"{reps:,}", hatched=hatched),
-                 figure=name, wide=name in ("distance_steps", "success") and (
-                     len(report.data.tasks) > 1 or "success" not in figure_names))
+    few = {
+        "intervals": bool(((summary["n"] > 0) & (summary["n"] < 3)).any()),
+        "improvement": bool(len(comparisons))
+        and bool((comparisons[["n_a", "n_b"]].min(axis=1) < 3).any()),
+    }
+    hatched = (
+        prose(f"hatched {'pairs' if name == 'improvement' else 'intervals'}") + " "
+        if few.get(name)
+        else ""
+    )
+    return Block(
+        "figure",
+        prose(f"figure {name}", reps=f"{reps:,}", hatched=hatched),
+        figure=name,
+        wide=name in ("distance_steps", "success")
+        and (len(report.data.tasks) > 1 or "success" not in figure_names),
+    )
 
 
 def _results_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
     """The paper's figure and its numbers, then the notes on fewer seeds or less training."""
     data, summary = report.data, report.summary
-    blocks = [Block("h2", "Results"),
-              Block("grid", children=[_figure(report, n, reps, figure_names)
-                                      for n in ("distance_steps", "success")
-                                      if n in figure_names])]
+    blocks = [
+        Block("h2", "Results"),
+        Block(
+            "grid",
+            children=[
+                _figure(report, n, reps, figure_names)
+                for n in ("distance_steps", "success")
+                if n in figure_names
+            ],
+        ),
+    ]
     if "success" not in figure_names:
         blocks.append(Block("p", prose("no success figure")))
     blocks.append(Block("p", prose("results")))
     for task in data.tasks:
-        blocks += [Block("h3", f"{task}: threshold {_threshold_text(data, task)}, "
-                               f"{data.distance_label(task)}"),
-                   Block("table", table=results_display(summary[summary["task"] == task],
-                                                        data.unit(task)))]
+        blocks += [
+            Block(
+                "h3",
+                f"{task}: threshold {_threshold_text(data, task)}, {data.distance_label(task)}",
+            ),
+            Block(
+                "table", table=results_display(summary[summary["task"] == task], data.unit(task))
+            ),
+        ]
     # where fewer seeds or less training stand behind a number: read before the numbers
     return blocks + [Block("note", note) for note in report.notes]
 
@@ -316,33 +379,54 @@ def _results_blocks(report: Report, reps: int, figure_names: list[str]) -> list[
 def _statistics_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Block]:
     """Intervals and probabilities of improvement, their tables, and how to read them."""
     data, summary = report.data, report.summary
-    blocks = [Block("h2", "Statistics"), Block("p", prose("statistics", reps=f"{reps:,}")),
-              Block("grid", children=[_figure(report, n, reps, figure_names)
-                                      for n in ("intervals", "improvement")
-                                      if n in figure_names])]
+    blocks = [
+        Block("h2", "Statistics"),
+        Block("p", prose("statistics", reps=f"{reps:,}")),
+        Block(
+            "grid",
+            children=[
+                _figure(report, n, reps, figure_names)
+                for n in ("intervals", "improvement")
+                if n in figure_names
+            ],
+        ),
+    ]
     blocks += _statistics_notes(report)
     for task in data.tasks:
         if len(data.tasks) > 1:
             blocks.append(Block("h3", task))
-        blocks.append(Block("table", table=intervals_display(summary[summary["task"] == task],
-                                                             data.unit(task)), wrap=("note",)))
+        blocks.append(
+            Block(
+                "table",
+                table=intervals_display(summary[summary["task"] == task], data.unit(task)),
+                wrap=("note",),
+            )
+        )
         compared = report.comparisons[report.comparisons["task"] == task]
         if len(compared):
             blocks.append(Block("table", table=pairs_display(compared), wrap=("note",)))
     if len(report.across_tasks):
-        blocks += [Block("h3", "Across tasks"), Block("p", prose("across tasks")),
-                   Block("table", table=across_tasks_display(report.across_tasks))]
-    return blocks + [Block("h2", "How to read it"),
-                     Block("list", items=_how_to_read(report, reps))]
+        blocks += [
+            Block("h3", "Across tasks"),
+            Block("p", prose("across tasks")),
+            Block("table", table=across_tasks_display(report.across_tasks)),
+        ]
+    return blocks + [Block("h2", "How to read it"), Block("list", items=_how_to_read(report, reps))]
 
 
 def _progression_blocks(figure_names: list[str]) -> list[Block]:
     """What the goal strategies pursued."""
     if "pursued_goals" not in figure_names:
         return [Block("h2", "Goal progression"), Block("p", prose("no pursued figure"))]
-    return [Block("h2", "Goal progression"),
-            Block("grid", children=[Block("figure", prose("figure pursued_goals"),
-                                          figure="pursued_goals", wide=True)])]
+    return [
+        Block("h2", "Goal progression"),
+        Block(
+            "grid",
+            children=[
+                Block("figure", prose("figure pursued_goals"), figure="pursued_goals", wide=True)
+            ],
+        ),
+    ]
 
 
 def _seeds_blocks(report: Report, wall: pd.DataFrame) -> list[Block]:
@@ -352,50 +436,80 @@ def _seeds_blocks(report: Report, wall: pd.DataFrame) -> list[Block]:
     for task in data.tasks:
         if len(data.tasks) > 1:
             blocks.append(Block("h3", task))
-        blocks.append(Block("table", table=seeds_display(
-            report.seeds[report.seeds["task"] == task], data.unit(task), wall)))
+        blocks.append(
+            Block(
+                "table",
+                table=seeds_display(
+                    report.seeds[report.seeds["task"] == task], data.unit(task), wall
+                ),
+            )
+        )
     unfinished = unfinished_display(report.seeds)
     if len(unfinished):
-        blocks += [Block("h3", "Cells not done"), Block("p", prose("cells not done")),
-                   Block("table", table=_one_task(report, unfinished), wrap=("error",))]
+        blocks += [
+            Block("h3", "Cells not done"),
+            Block("p", prose("cells not done")),
+            Block("table", table=_one_task(report, unfinished), wrap=("error",)),
+        ]
     return blocks
 
 
 def _reproduce_blocks(report: Report, reps: int, wall: pd.DataFrame) -> list[Block]:
     """How to make it again: the commands, the budget, the wall time, config and versions."""
     data = report.data
-    blocks = [Block("h2", "Reproduce"), Block("p", prose("reproduce")),
-              Block("code", _report_command(data, reps))]
+    blocks = [
+        Block("h2", "Reproduce"),
+        Block("p", prose("reproduce")),
+        Block("code", _report_command(data, reps)),
+    ]
     for caption, command in run_commands(data):
         blocks.append(Block("code", command, items=[caption, command]))
     budget = budget_display(data)
     if len(budget):
-        blocks += [Block("h3", "Budget"), Block("p", prose("budget")),
-                   Block("table", table=_one_task(report, budget))]
-    blocks += [Block("h3", "Wall time"), Block("p", prose("wall time")),
-               Block("table", table=_one_task(report, wall_time_display(report.seeds, wall)),
-                     wrap=("note",))]
+        blocks += [
+            Block("h3", "Budget"),
+            Block("p", prose("budget")),
+            Block("table", table=_one_task(report, budget)),
+        ]
+    blocks += [
+        Block("h3", "Wall time"),
+        Block("p", prose("wall time")),
+        Block(
+            "table", table=_one_task(report, wall_time_display(report.seeds, wall)), wrap=("note",)
+        ),
+    ]
     config = config_display(data)
-    side = [Block("group", children=[Block("h3", "Versions"),
-                                     Block("table", table=versions_display(data))])]
+    side = [
+        Block(
+            "group",
+            children=[Block("h3", "Versions"), Block("table", table=versions_display(data))],
+        )
+    ]
     if len(config):
-        side.insert(0, Block("group", children=[Block("h3", "Config"),
-                                                Block("table", table=config)]))
-    return blocks + [Block("grid", children=side), Block("h2", "Files"),
-                     Block("p", prose("files"))]
+        side.insert(
+            0, Block("group", children=[Block("h3", "Config"), Block("table", table=config)])
+        )
+    return blocks + [Block("grid", children=side), Block("h2", "Files"), Block("p", prose("files"))]
 
 
 def report_files(report: Report, reps: int) -> dict[str, str | bytes]:
     """Every file of the report by its name in the report folder: the figures (PNG, SVG, PDF),
     the CSV tables, report.md and report.html."""
-    figures = report_figures(report.data, report.curves, report.goals, report.summary,
-                             report.comparisons)
+    figures = report_figures(
+        report.data, report.curves, report.goals, report.summary, report.comparisons
+    )
     contents: dict[str, str | bytes] = {
-        f"figures/{name}.{kind}": data for name, kinds in figures.items()
-        for kind, data in kinds.items()}
-    tables = {"summary.csv": report.summary, "seeds.csv": report.seeds,
-              "comparisons.csv": report.comparisons, "curves.csv": report.curves,
-              "pursued_goals.csv": report.goals}
+        f"figures/{name}.{kind}": data
+        for name, kinds in figures.items()
+        for kind, data in kinds.items()
+    }
+    tables = {
+        "summary.csv": report.summary,
+        "seeds.csv": report.seeds,
+        "comparisons.csv": report.comparisons,
+        "curves.csv": report.curves,
+        "pursued_goals.csv": report.goals,
+    }
     if len(report.across_tasks):
         tables["across_tasks.csv"] = report.across_tasks
     for name, frame in tables.items():

@@ -20,8 +20,14 @@ from pggbench.report.load import Dataset
 
 # Okabe-Ito: distinguishable with the common colour-vision deficiencies. One fixed colour per
 # method, so a method looks the same in every figure and every report.
-METHOD_COLOURS = {"ddpg": "#D55E00", "her": "#0072B2", "pgg": "#009E73", "pgg-noher": "#CC79A7",
-                  "hgg": "#E69F00", "mega": "#56B4E9"}
+METHOD_COLOURS = {
+    "ddpg": "#D55E00",
+    "her": "#0072B2",
+    "pgg": "#009E73",
+    "pgg-noher": "#CC79A7",
+    "hgg": "#E69F00",
+    "mega": "#56B4E9",
+}
 SPARE_COLOURS = ("#E69F00", "#56B4E9", "#000000", "#F0E442")
 RUN_LINESTYLES = ("-", "--", ":", "-.")  # the runs of a side-by-side report
 # figures/<name>.png|svg|pdf, in the order the report shows them
@@ -48,6 +54,7 @@ def series_styles(data: Dataset) -> dict[str, tuple[str, str]]:
 
 
 # -- drawing --------------------------------------------------------------------------------------
+
 
 def _steps_formatter(value: float, _pos: object) -> str:
     for scale, suffix in ((1e6, "M"), (1e3, "k")):
@@ -106,8 +113,15 @@ def _curve(ax, x, mean, std, n, colour: str, style: str, label: str, band: bool 
         ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.18, linewidth=0)
     fewer = n < n.max()
     if fewer.any():  # never let an average over fewer seeds pass for the full one
-        ax.plot(x[fewer], mean[fewer], "o", color=colour, markerfacecolor="white",
-                markersize=4, linestyle="none")
+        ax.plot(
+            x[fewer],
+            mean[fewer],
+            "o",
+            color=colour,
+            markerfacecolor="white",
+            markersize=4,
+            linestyle="none",
+        )
 
 
 def _with_unit(label: str, unit: str) -> str:
@@ -117,22 +131,45 @@ def _with_unit(label: str, unit: str) -> str:
 def _threshold_lines(ax, thresholds: list[float], unit: str = "") -> None:
     for t in thresholds:
         ax.axhline(t, color="0.3", linestyle=(0, (4, 3)), linewidth=1.0, zorder=1)
-        ax.annotate(f"threshold {t:g}" + (f" {unit}" if unit else ""), (0.01, t),
-                    xycoords=("axes fraction", "data"),
-                    xytext=(0, 2), textcoords="offset points", fontsize=8, color="0.3")
+        ax.annotate(
+            f"threshold {t:g}" + (f" {unit}" if unit else ""),
+            (0.01, t),
+            xycoords=("axes fraction", "data"),
+            xytext=(0, 2),
+            textcoords="offset points",
+            fontsize=8,
+            color="0.3",
+        )
 
 
-def _series_curves(ax, data: Dataset, task: str, in_task: pd.DataFrame, styles: dict, x: str,
-                   metric: str, band: bool = True) -> None:
+def _series_curves(
+    ax,
+    data: Dataset,
+    task: str,
+    in_task: pd.DataFrame,
+    styles: dict,
+    x: str,
+    metric: str,
+    band: bool = True,
+) -> None:
     """One curve per series of the task: the metric's mean over seeds (and its +-std band)."""
     for s in data.series_of(task):
         c = in_task[in_task["series"] == s]
         if len(c):
-            _curve(ax, c[x], c[f"{metric}_mean"], c[f"{metric}_std"], c["n"], *styles[s],
-                   _n_label(s, c["n"]), band=band)
+            _curve(
+                ax,
+                c[x],
+                c[f"{metric}_mean"],
+                c[f"{metric}_std"],
+                c["n"],
+                *styles[s],
+                _n_label(s, c["n"]),
+                band=band,
+            )
 
 
 # -- the figures ----------------------------------------------------------------------------------
+
 
 def figure_distance(data: Dataset, curves: pd.DataFrame, alone: bool = False):
     """Paper Fig. 3 style: per task, each series' mean final distance over seeds with a +-std
@@ -143,8 +180,9 @@ def figure_distance(data: Dataset, curves: pd.DataFrame, alone: bool = False):
 
     styles = series_styles(data)
     wide = alone and len(data.tasks) == 1
-    figure, axes = _panels(len(data.tasks), width=12.0 if wide else 6.0,
-                           height=3.8 if wide else 3.9)
+    figure, axes = _panels(
+        len(data.tasks), width=12.0 if wide else 6.0, height=3.8 if wide else 3.9
+    )
     for ax, task in zip(axes.flat, data.tasks):
         in_task = curves[curves["task"] == task]
         unit = data.unit(task)
@@ -199,18 +237,26 @@ def _decorate(ax) -> None:
     ax.grid(True, axis="x", alpha=0.25)
 
 
-def _interval(ax, y: float, low: float, high: float, point: float, colour: str,
-              few: bool) -> None:
+def _interval(ax, y: float, low: float, high: float, point: float, colour: str, few: bool) -> None:
     """One of rliable's intervals: a bar from low to high, a tick at the point estimate; hatched
     and paler where too few seeds stand behind it to mean much."""
     height = 0.6
     if np.isfinite(low) and np.isfinite(high):
-        ax.barh(y, width=max(high - low, 0.0), left=low, height=height, color=colour,
-                alpha=0.35 if few else 0.75, hatch="///" if few else None,
-                edgecolor=colour if few else "none", linewidth=0)
+        ax.barh(
+            y,
+            width=max(high - low, 0.0),
+            left=low,
+            height=height,
+            color=colour,
+            alpha=0.35 if few else 0.75,
+            hatch="///" if few else None,
+            edgecolor=colour if few else "none",
+            linewidth=0,
+        )
     if np.isfinite(point):
-        ax.vlines(point, y - 7.5 * height / 16, y + 6 * height / 16, color="k", alpha=0.7,
-                  linewidth=1.6)
+        ax.vlines(
+            point, y - 7.5 * height / 16, y + 6 * height / 16, color="k", alpha=0.7, linewidth=1.6
+        )
 
 
 def _log_if_spread(ax, values: list[float]) -> bool:
@@ -239,26 +285,42 @@ def figure_intervals(data: Dataset, summary: pd.DataFrame):
     counts = [int((summary.loc[summary["task"] == t, "n"] > 0).sum()) for t in tasks]
     heights = [0.42 * c + 1.1 for c in counts]
     figure = Figure(figsize=(6.4, sum(heights)), layout="constrained")
-    axes = figure.subplots(len(tasks), 2, squeeze=False,
-                           gridspec_kw={"height_ratios": heights})
+    axes = figure.subplots(len(tasks), 2, squeeze=False, gridspec_kw={"height_ratios": heights})
     for row, task in enumerate(tasks):
         rows = summary[(summary["task"] == task) & (summary["n"] > 0)].reset_index(drop=True)
         unit = data.unit(task)
-        for col, (name, key) in enumerate((("Mean", "final_distance"),
-                                           ("IQM", "final_distance_iqm"))):
+        for col, (name, key) in enumerate(
+            (("Mean", "final_distance"), ("IQM", "final_distance_iqm"))
+        ):
             ax = axes[row, col]
             point = "final_distance_mean" if key == "final_distance" else key
             for i, r in rows.iterrows():
                 y = len(rows) - 1 - i  # the first series on top, as in the tables
-                _interval(ax, y, r[f"{key}_ci_low"], r[f"{key}_ci_high"], r[point],
-                          styles[r["series"]][0], few=r["n"] < 3)
+                _interval(
+                    ax,
+                    y,
+                    r[f"{key}_ci_low"],
+                    r[f"{key}_ci_high"],
+                    r[point],
+                    styles[r["series"]][0],
+                    few=r["n"] < 3,
+                )
                 if not np.isfinite(r[f"{key}_ci_low"]):
-                    ax.annotate("no CI", (r[point], y), xytext=(-5, -3), ha="right",
-                                textcoords="offset points", fontsize=7, color="0.35")
+                    ax.annotate(
+                        "no CI",
+                        (r[point], y),
+                        xytext=(-5, -3),
+                        ha="right",
+                        textcoords="offset points",
+                        fontsize=7,
+                        color="0.35",
+                    )
             ax.set_yticks(range(len(rows)))
-            ax.set_yticklabels([f"{s} (n={n})" for s, n in zip(rows["series"][::-1],
-                                                                rows["n"][::-1])]
-                               if col == 0 else [])
+            ax.set_yticklabels(
+                [f"{s} (n={n})" for s, n in zip(rows["series"][::-1], rows["n"][::-1])]
+                if col == 0
+                else []
+            )
             ax.set_ylim(-0.6, len(rows) - 0.4)
             values = [*rows[point], *rows[f"{key}_ci_low"], *rows[f"{key}_ci_high"]]
             log = _log_if_spread(ax, values)
@@ -268,8 +330,9 @@ def figure_intervals(data: Dataset, summary: pd.DataFrame):
                 ax.axvline(t, color="0.3", linestyle=(0, (4, 3)), linewidth=0.9, zorder=0)
             _decorate(ax)
             ax.set_title(name if len(tasks) == 1 else f"{task}: {name}", fontsize=10)
-            ax.set_xlabel(_with_unit("final distance", unit) + (", log scale" if log else ""),
-                          fontsize=9)
+            ax.set_xlabel(
+                _with_unit("final distance", unit) + (", log scale" if log else ""), fontsize=9
+            )
     return figure
 
 
@@ -281,9 +344,12 @@ def figure_improvement(data: Dataset, comparisons: pd.DataFrame):
 
     styles = series_styles(data)
     tasks = [t for t in data.tasks if (comparisons["task"] == t).any()]
-    pairs = {t: comparisons[(comparisons["task"] == t)
-                            & (comparisons["metric"] == "final_distance")].reset_index(drop=True)
-             for t in tasks}
+    pairs = {
+        t: comparisons[
+            (comparisons["task"] == t) & (comparisons["metric"] == "final_distance")
+        ].reset_index(drop=True)
+        for t in tasks
+    }
     heights = [0.42 * len(pairs[t]) + 1.1 for t in tasks]
     figure = Figure(figsize=(6.4, sum(heights)), layout="constrained")
     figure.get_layout_engine().set(wspace=0.1)  # the panels' 1 and 0 ticks apart
@@ -292,29 +358,41 @@ def figure_improvement(data: Dataset, comparisons: pd.DataFrame):
         rows = pairs[task]
         for col, metric in enumerate(("final_distance", "auc")):
             ax = axes[row, col]
-            in_metric = comparisons[(comparisons["task"] == task)
-                                    & (comparisons["metric"] == metric)]
+            in_metric = comparisons[
+                (comparisons["task"] == task) & (comparisons["metric"] == metric)
+            ]
             for i, r in rows.iterrows():
                 match = in_metric[(in_metric["a"] == r["a"]) & (in_metric["b"] == r["b"])]
                 if not len(match):
                     continue
                 m = match.iloc[0]
-                _interval(ax, len(rows) - 1 - i, m["p_a_better_ci_low"], m["p_a_better_ci_high"],
-                          m["p_a_better"], styles[r["a"]][0], few=min(m["n_a"], m["n_b"]) < 3)
+                _interval(
+                    ax,
+                    len(rows) - 1 - i,
+                    m["p_a_better_ci_low"],
+                    m["p_a_better_ci_high"],
+                    m["p_a_better"],
+                    styles[r["a"]][0],
+                    few=min(m["n_a"], m["n_b"]) < 3,
+                )
             ax.axvline(0.5, color="k", linestyle="--", linewidth=0.9, alpha=0.4, zorder=0)
             ax.set_xlim(0, 1)
             ax.set_xticks([0, 0.25, 0.5, 0.75, 1])
             ax.set_xticklabels(["0", "", "0.5", "", "1"])
             ax.set_ylim(-0.6, len(rows) - 0.4)
             ax.set_yticks(range(len(rows)))
-            ax.set_yticklabels([f"{a} (n={n})" for a, n in zip(rows["a"][::-1], rows["n_a"][::-1])]
-                               if col == 0 else [])
+            ax.set_yticklabels(
+                [f"{a} (n={n})" for a, n in zip(rows["a"][::-1], rows["n_a"][::-1])]
+                if col == 0
+                else []
+            )
             if col == 1:  # Y on the right, as rliable labels a pair
                 right = ax.twinx()
                 right.set_ylim(ax.get_ylim())
                 right.set_yticks(range(len(rows)))
-                right.set_yticklabels([f"{b} (n={n})" for b, n in zip(rows["b"][::-1],
-                                                                     rows["n_b"][::-1])])
+                right.set_yticklabels(
+                    [f"{b} (n={n})" for b, n in zip(rows["b"][::-1], rows["n_b"][::-1])]
+                )
                 right.tick_params(axis="y", length=0)
                 for side in ("top", "right", "left", "bottom"):
                     right.spines[side].set_visible(False)
@@ -342,12 +420,25 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
             g = in_task[in_task["series"] == s]
             # per source: per-cycle and per-epoch points of one series are separate curves
             for i, (_, part) in enumerate(g.groupby("source", sort=False)):
-                _curve(left, part["env_steps"], part["pursued_goal_distance_mean"],
-                       part["pursued_goal_distance_std"], part["n"], *styles[s],
-                       _n_label(s, g["n"]) if i == 0 else "_nolegend_")
+                _curve(
+                    left,
+                    part["env_steps"],
+                    part["pursued_goal_distance_mean"],
+                    part["pursued_goal_distance_std"],
+                    part["n"],
+                    *styles[s],
+                    _n_label(s, g["n"]) if i == 0 else "_nolegend_",
+                )
             c = curves[(curves["task"] == task) & (curves["series"] == s)]
-            _curve(right, c["env_steps"], c["final_distance_mean"], c["final_distance_std"],
-                   c["n"], *styles[s], _n_label(s, c["n"]))
+            _curve(
+                right,
+                c["env_steps"],
+                c["final_distance_mean"],
+                c["final_distance_std"],
+                c["n"],
+                *styles[s],
+                _n_label(s, c["n"]),
+            )
         left.set_title(f"{task}: the goal pursued", fontsize=10)
         right.set_title(f"{task}: evaluation (original target)", fontsize=10)
         left.set_ylabel(_with_unit("pursued goal's distance to target", unit))
@@ -365,16 +456,21 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
 
 # -- bytes ----------------------------------------------------------------------------------------
 
+
 def figure_bytes(figure) -> dict[str, bytes]:
     """The PNG, SVG and PDF bytes of figure (no dates inside: the same runs give the same
     bytes; PDF fonts embedded as TrueType, so LaTeX and text selection read them)."""
     import matplotlib
 
-    metadata = {"png": {"Software": None}, "svg": {"Date": None},
-                "pdf": {"CreationDate": None, "ModDate": None}}
+    metadata = {
+        "png": {"Software": None},
+        "svg": {"Date": None},
+        "pdf": {"CreationDate": None, "ModDate": None},
+    }
     out = {}
-    with matplotlib.rc_context({"svg.hashsalt": "pggbench", "svg.fonttype": "path",
-                                "pdf.fonttype": 42}):
+    with matplotlib.rc_context(
+        {"svg.hashsalt": "pggbench", "svg.fonttype": "path", "pdf.fonttype": 42}
+    ):
         for kind in FORMATS:
             buffer = io.BytesIO()
             figure.savefig(buffer, format=kind, dpi=130, metadata=metadata[kind])
@@ -384,20 +480,30 @@ def figure_bytes(figure) -> dict[str, bytes]:
     return out
 
 
-def report_figures(data: Dataset, curves: pd.DataFrame, goals: pd.DataFrame,
-                   summary: pd.DataFrame, comparisons: pd.DataFrame
-                   ) -> dict[str, dict[str, bytes]]:
+def report_figures(
+    data: Dataset,
+    curves: pd.DataFrame,
+    goals: pd.DataFrame,
+    summary: pd.DataFrame,
+    comparisons: pd.DataFrame,
+) -> dict[str, dict[str, bytes]]:
     """The bytes of each figure of FIGURES that has something to show, in that order: success
     where some evaluation episode succeeded, intervals where a series has a finished epoch,
     improvement where a task has two series to compare, pursued_goals where a series recorded
     goals of its own choice. Each figure is drawn and turned into bytes before the next."""
     succeeded = success_is_informative(curves)
-    makers = {"distance_steps": lambda: figure_distance(data, curves, alone=not succeeded),
-              "success": lambda: figure_success(data, curves),
-              "intervals": lambda: figure_intervals(data, summary),
-              "improvement": lambda: figure_improvement(data, comparisons),
-              "pursued_goals": lambda: figure_pursued(data, goals, curves)}
-    shown = {"distance_steps": True, "success": succeeded,
-             "intervals": bool((summary["n"] > 0).any()) if len(summary) else False,
-             "improvement": bool(len(comparisons)), "pursued_goals": bool(len(goals))}
+    makers = {
+        "distance_steps": lambda: figure_distance(data, curves, alone=not succeeded),
+        "success": lambda: figure_success(data, curves),
+        "intervals": lambda: figure_intervals(data, summary),
+        "improvement": lambda: figure_improvement(data, comparisons),
+        "pursued_goals": lambda: figure_pursued(data, goals, curves),
+    }
+    shown = {
+        "distance_steps": True,
+        "success": succeeded,
+        "intervals": bool((summary["n"] > 0).any()) if len(summary) else False,
+        "improvement": bool(len(comparisons)),
+        "pursued_goals": bool(len(goals)),
+    }
     return {name: figure_bytes(makers[name]()) for name in FIGURES if shown[name]}

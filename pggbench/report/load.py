@@ -47,9 +47,9 @@ class Run:
     id: str
     path: Path
     record: dict
-    cells: pd.DataFrame    # one row per cell of run.json
+    cells: pd.DataFrame  # one row per cell of run.json
     metrics: pd.DataFrame  # one row per (cell, epoch)
-    cycles: pd.DataFrame   # one row per (cell, cycle); empty where cycles.csv is missing
+    cycles: pd.DataFrame  # one row per (cell, cycle); empty where cycles.csv is missing
     notes: list[str] = field(default_factory=list)
 
 
@@ -62,7 +62,7 @@ class Dataset:
     metrics: pd.DataFrame
     cycles: pd.DataFrame
     tasks: list[str]
-    series: list[str]             # display names, in order: runs as given, methods as run
+    series: list[str]  # display names, in order: runs as given, methods as run
     series_method: dict[str, str]
     series_run: dict[str, str]
     notes: list[str]
@@ -100,16 +100,19 @@ class Dataset:
 
 # -- one cell's files -----------------------------------------------------------------------------
 
+
 def _read_metrics(path: Path) -> pd.DataFrame | None:
     """metrics.csv as numbers, or None when it does not exist (a cell that has not started)."""
     frame = read_csv_strict(path)
     if frame is None:
         return None
-    frame = frame.rename(columns={old: new for old, new in FORMAT_1_NAMES.items()
-                                  if new not in frame.columns})
+    frame = frame.rename(
+        columns={old: new for old, new in FORMAT_1_NAMES.items() if new not in frame.columns}
+    )
     if not len(frame.columns):  # a cell before its first epoch
-        return pd.DataFrame({c: pd.Series(dtype=float)
-                             for c in REQUIRED_METRICS + OPTIONAL_METRICS})
+        return pd.DataFrame(
+            {c: pd.Series(dtype=float) for c in REQUIRED_METRICS + OPTIONAL_METRICS}
+        )
     missing = [c for c in REQUIRED_METRICS if c not in frame.columns]
     if missing:
         raise CorruptFile(path, f"no column '{missing[0]}'")
@@ -126,19 +129,23 @@ def _read_metrics(path: Path) -> pd.DataFrame | None:
         outside = np.flatnonzero((values < low) | (values > high))  # NaN (absent) is neither
         if len(outside):
             row = int(outside[0])
-            raise CorruptFile(path, f"line {row + 2}: {column} {values[row]:g} is out of range "
-                              f"({valid})")
+            raise CorruptFile(
+                path, f"line {row + 2}: {column} {values[row]:g} is out of range ({valid})"
+            )
     return frame
 
 
 # the contract's ranges of metrics.csv's values: (column, lowest, highest, as a message says it)
-RANGES = (("final_distance", 0.0, np.inf, "a distance is at least 0"),
-          ("pursued_goal_distance", 0.0, np.inf, "a distance is at least 0"),
-          ("success_rate", 0.0, 1.0, "a rate is in [0, 1]"))
+RANGES = (
+    ("final_distance", 0.0, np.inf, "a distance is at least 0"),
+    ("pursued_goal_distance", 0.0, np.inf, "a distance is at least 0"),
+    ("success_rate", 0.0, 1.0, "a rate is in [0, 1]"),
+)
 
 
-def _read_cycles(path: Path, last_epoch: float, target: list | None = None
-                 ) -> tuple[pd.DataFrame | None, str | None, float | None]:
+def _read_cycles(
+    path: Path, last_epoch: float, target: list | None = None
+) -> tuple[pd.DataFrame | None, str | None, float | None]:
     """cycles.csv (optional) up to last_epoch, or None and why it was left out: a damaged file
     is left out with a note (the report falls back to metrics.csv), never read in part. With
     an orientation target: the share of cycles whose pursued goal is on the other side of it
@@ -149,8 +156,9 @@ def _read_cycles(path: Path, last_epoch: float, target: list | None = None
             return None, None, None
         if any(c not in raw.columns for c in CYCLE_COLUMNS):
             return None, None, None  # an older layout without the pursued goal: nothing to plot
-        frame = pd.DataFrame({c: numeric_column(raw, c, path, c != "pursued_goal_distance")
-                              for c in CYCLE_COLUMNS})
+        frame = pd.DataFrame(
+            {c: numeric_column(raw, c, path, c != "pursued_goal_distance") for c in CYCLE_COLUMNS}
+        )
     except CorruptFile as err:
         return None, f"{path} left out: {err.problem}", None
     # the cell rewrites cycles.csv before metrics.csv, so a live cell's cycles can be an epoch ahead
@@ -262,30 +270,36 @@ def _machine_notes(run_id: str, by_cell: dict[str, list[tuple[int, str]]]) -> li
             kinds[label] = kinds.get(label, 0) + 1
     recorded = [k for k in kinds if k != "not recorded"]
     if len(recorded) > 1:
-        notes.append(f"run {run_id}: its cells were computed on {len(recorded)} kinds of "
-                     "machine (" + "; ".join(f"{k}: {n} cell{'s' if n > 1 else ''}"
-                                             for k, n in kinds.items())
-                     + "); the same code and seed give other floating-point numbers on "
-                     "another CPU, so seeds from different machines are more seeds of one "
-                     "experiment, not repeats digit for digit")
+        notes.append(
+            f"run {run_id}: its cells were computed on {len(recorded)} kinds of "
+            "machine ("
+            + "; ".join(f"{k}: {n} cell{'s' if n > 1 else ''}" for k, n in kinds.items())
+            + "); the same code and seed give other floating-point numbers on "
+            "another CPU, so seeds from different machines are more seeds of one "
+            "experiment, not repeats digit for digit"
+        )
     for folder, stretches in by_cell.items():
         known = [(first, label) for first, label in stretches if label != "not recorded"]
         for (_, before), (first, after) in zip(known, known[1:]):
             if before != after:
-                notes.append(f"run {run_id}, {folder}: epochs from {first} on were computed on "
-                             f"{after}, the ones before on {before}")
+                notes.append(
+                    f"run {run_id}, {folder}: epochs from {first} on were computed on "
+                    f"{after}, the ones before on {before}"
+                )
     return notes
 
 
 def status_counts(statuses: pd.Series) -> str:
     """'2 done, 1 failed': how many cells have each status, in STATUS_ORDER, others after."""
     counts = statuses.value_counts()
-    names = [s for s in STATUS_ORDER if s in counts] + \
-        sorted(s for s in counts.index if s not in STATUS_ORDER)
+    names = [s for s in STATUS_ORDER if s in counts] + sorted(
+        s for s in counts.index if s not in STATUS_ORDER
+    )
     return ", ".join(f"{counts[s]} {s}" for s in names)
 
 
 # -- runs -----------------------------------------------------------------------------------------
+
 
 def load_run(run_dir: Path) -> Run:
     """Read one run directory; ReportError (one line) when it is missing, empty or corrupt."""
@@ -301,17 +315,24 @@ def load_run(run_dir: Path) -> Run:
     trained_on: dict[str, list[tuple[int, str]]] = {}
     for cell in record["cells"]:
         folder = run_dir / str(cell["folder"])
-        task, method, seed, status = str(cell["task"]), str(cell["method"]), cell["seed"], \
-            str(cell["status"])
+        task, method, seed, status = (
+            str(cell["task"]),
+            str(cell["method"]),
+            cell["seed"],
+            str(cell["status"]),
+        )
         cell_config = read_json(folder / "config.json")
         metrics = _read_metrics(folder / "metrics.csv")
         if metrics is None and status == "done":
-            raise ReportError(f"{folder / 'metrics.csv'} is missing, but run.json says the cell "
-                              "is done")
+            raise ReportError(
+                f"{folder / 'metrics.csv'} is missing, but run.json says the cell is done"
+            )
         threshold = _threshold(cell_config, specs.get(task))
         if metrics is not None and len(metrics) and threshold is None:
-            raise ReportError(f"{folder / 'config.json'} is missing or has no "
-                              "task_spec.goal.threshold, so 'learned' cannot be judged")
+            raise ReportError(
+                f"{folder / 'config.json'} is missing or has no "
+                "task_spec.goal.threshold, so 'learned' cannot be judged"
+            )
         label = str(labels.get(method) or (cell_config or {}).get("method_label") or method)
         keys = {"run": run_id, "task": task, "method": method, "label": label, "seed": seed}
         # the last epoch, not the row count: eval_before_training adds an epoch 0
@@ -321,17 +342,25 @@ def load_run(run_dir: Path) -> Run:
         stretches = [s for s in machines(cell_config) if s[0] <= epochs]
         if epochs:
             trained_on[str(cell["folder"])] = stretches or [(1, "not recorded")]
-        cells.append({**keys, "status": status, "epochs": epochs, "threshold": threshold,
-                      "distance": _distance_name(cell_config, specs.get(task)),
-                      "unit": _unit(cell_config, specs.get(task)),
-                      "episodes_axis": _episodes_axis(cell_config),
-                      "folder": str(cell["folder"]), "error": str(cell.get("error") or ""),
-                      "trained_on": "; ".join(label for _, label in stretches)})
+        cells.append(
+            {
+                **keys,
+                "status": status,
+                "epochs": epochs,
+                "threshold": threshold,
+                "distance": _distance_name(cell_config, specs.get(task)),
+                "unit": _unit(cell_config, specs.get(task)),
+                "episodes_axis": _episodes_axis(cell_config),
+                "folder": str(cell["folder"]),
+                "error": str(cell.get("error") or ""),
+                "trained_on": "; ".join(label for _, label in stretches),
+            }
+        )
         if epochs:
             metric_frames.append(metrics.assign(**keys, threshold=threshold))
-            cycles, note, share = _read_cycles(folder / "cycles.csv",
-                                               float(metrics["epoch"].max()),
-                                               _unsigned_target(cell_config))
+            cycles, note, share = _read_cycles(
+                folder / "cycles.csv", float(metrics["epoch"].max()), _unsigned_target(cell_config)
+            )
             if note:
                 notes.append(note)
             if share is not None and share > 0.5:
@@ -339,24 +368,31 @@ def load_run(run_dir: Path) -> Run:
             if cycles is not None and len(cycles):
                 cycle_frames.append(cycles.assign(**keys))
     for (task, label), seeds in other_sides.items():
-        notes.append(f"{task}, {label}: seed{'s' if len(seeds) > 1 else ''} "
-                     f"{', '.join(str(s) for s, _ in seeds)} pursued goals on the other side of "
-                     f"the target (q against -q: one orientation, two inputs to the networks) in "
-                     f"{', '.join(f'{share:.0%}' for _, share in seeds)} of their cycles, and "
-                     "the evaluation tells the target with its own sign, a goal they did not "
-                     "train for; see goal_sign in pggbench's docs/tasks.md")
+        notes.append(
+            f"{task}, {label}: seed{'s' if len(seeds) > 1 else ''} "
+            f"{', '.join(str(s) for s, _ in seeds)} pursued goals on the other side of "
+            f"the target (q against -q: one orientation, two inputs to the networks) in "
+            f"{', '.join(f'{share:.0%}' for _, share in seeds)} of their cycles, and "
+            "the evaluation tells the target with its own sign, a goal they did not "
+            "train for; see goal_sign in pggbench's docs/tasks.md"
+        )
     notes.extend(_machine_notes(run_id, trained_on))
     if not metric_frames:
         counts = status_counts(pd.Series([c["status"] for c in cells], dtype=object))
-        raise ReportError(f"run {run_id} ({run_dir}) has no finished epoch yet"
-                          + (f" (cells: {counts})" if counts else " (no cells)"))
+        raise ReportError(
+            f"run {run_id} ({run_dir}) has no finished epoch yet"
+            + (f" (cells: {counts})" if counts else " (no cells)")
+        )
     key_columns = ["run", "task", "method", "label", "seed"]
     metrics = pd.concat(metric_frames, ignore_index=True)
     metrics = metrics[key_columns + list(REQUIRED_METRICS + OPTIONAL_METRICS) + ["threshold"]]
     for column in ("epoch", "env_steps"):
         metrics[column] = metrics[column].astype(int)
-    cycles = (pd.concat(cycle_frames, ignore_index=True)[key_columns + list(CYCLE_COLUMNS)]
-              if cycle_frames else pd.DataFrame(columns=key_columns + list(CYCLE_COLUMNS)))
+    cycles = (
+        pd.concat(cycle_frames, ignore_index=True)[key_columns + list(CYCLE_COLUMNS)]
+        if cycle_frames
+        else pd.DataFrame(columns=key_columns + list(CYCLE_COLUMNS))
+    )
     cells = pd.DataFrame(cells)
     cells["threshold"] = cells["threshold"].astype(float)  # None (no config.json yet) -> NaN
     return Run(run_id, run_dir, record, cells, metrics, cycles, notes)
@@ -369,7 +405,7 @@ def _series_names(runs: list[Run]) -> tuple[list[str], dict, dict, dict[tuple[st
     Runs of different tasks (Figure 3's Easy and Hard runs) are one experiment: a method keeps
     its plain label. Runs sharing a task are put side by side, each method named with its run."""
     task_sets = [set(r.cells["task"]) for r in runs]
-    several = any(a & b for i, a in enumerate(task_sets) for b in task_sets[i + 1:])
+    several = any(a & b for i, a in enumerate(task_sets) for b in task_sets[i + 1 :])
     series: list[str] = []
     series_method: dict[str, str] = {}
     series_run: dict[str, str] = {}
@@ -399,8 +435,15 @@ def as_of_epoch(run: Run, epochs: int) -> Run:
     reached = cells["epochs"] >= epochs
     cells.loc[reached, "status"] = "done"
     cells["epochs"] = cells["epochs"].clip(upper=epochs)
-    return Run(run.id, run.path, run.record, cells, metrics.reset_index(drop=True),
-               cycles.reset_index(drop=True), run.notes)
+    return Run(
+        run.id,
+        run.path,
+        run.record,
+        cells,
+        metrics.reset_index(drop=True),
+        cycles.reset_index(drop=True),
+        run.notes,
+    )
 
 
 def load_runs(paths: Sequence[Path], epochs: int | None = None) -> Dataset:
@@ -416,8 +459,10 @@ def load_runs(paths: Sequence[Path], epochs: int | None = None) -> Dataset:
     ids = [r.id for r in runs]
     for i, run_id in enumerate(ids):
         if run_id in ids[:i]:
-            raise ReportError(f"two runs are both called '{run_id}' ({runs[ids.index(run_id)].path}"
-                              f" and {runs[i].path}); report them one at a time")
+            raise ReportError(
+                f"two runs are both called '{run_id}' ({runs[ids.index(run_id)].path}"
+                f" and {runs[i].path}); report them one at a time"
+            )
     series, series_method, series_run, lookup = _series_names(runs)
 
     def with_series(frame: pd.DataFrame) -> pd.DataFrame:
@@ -427,22 +472,28 @@ def load_runs(paths: Sequence[Path], epochs: int | None = None) -> Dataset:
 
     cells = with_series(pd.concat([r.cells for r in runs], ignore_index=True))
     metrics = with_series(pd.concat([r.metrics for r in runs], ignore_index=True))
-    cycles = pd.concat([r.cycles for r in runs if len(r.cycles)], ignore_index=True) \
-        if any(len(r.cycles) for r in runs) else runs[0].cycles.iloc[0:0]
+    cycles = (
+        pd.concat([r.cycles for r in runs if len(r.cycles)], ignore_index=True)
+        if any(len(r.cycles) for r in runs)
+        else runs[0].cycles.iloc[0:0]
+    )
     cycles = with_series(cycles)
     tasks = list(dict.fromkeys(cells["task"]))
     notes = [n for r in runs for n in r.notes]
     for task in tasks:
         known = cells.loc[(cells["task"] == task) & cells["threshold"].notna(), "threshold"]
         if known.nunique() > 1:
-            notes.append(f"task {task} has different thresholds across cells "
-                         f"({', '.join(f'{t:g}' for t in sorted(known.unique()))}); each cell "
-                         "is judged by its own")
+            notes.append(
+                f"task {task} has different thresholds across cells "
+                f"({', '.join(f'{t:g}' for t in sorted(known.unique()))}); each cell "
+                "is judged by its own"
+            )
         if len(known):  # cells that never started have no config.json: the task's threshold
             missing = (cells["task"] == task) & cells["threshold"].isna()
             cells.loc[missing, "threshold"] = known.iloc[0]
-    return Dataset(runs, cells, metrics, cycles, tasks, series, series_method, series_run, notes,
-                   epochs)
+    return Dataset(
+        runs, cells, metrics, cycles, tasks, series, series_method, series_run, notes, epochs
+    )
 
 
 def report_name(data: Dataset) -> str:

@@ -20,25 +20,28 @@ import pandas as pd
 class Block:
     """One piece of the report, rendered to Markdown and to HTML alike."""
 
-    kind: str                      # h1, h2, h3, p, note, list, table, code, figure, group, grid
-    text: str = ""                 # a heading's, paragraph's or note's text; a figure's caption
+    kind: str  # h1, h2, h3, p, note, list, table, code, figure, group, grid
+    text: str = ""  # a heading's, paragraph's or note's text; a figure's caption
     items: list[str] = field(default_factory=list)
     table: pd.DataFrame | None = None
-    figure: str = ""               # figures/<figure>.png|svg|pdf
+    figure: str = ""  # figures/<figure>.png|svg|pdf
     # a group's blocks (one under the other), a grid's (side by side, as the width allows)
     children: list[Block] = field(default_factory=list)
-    wide: bool = False             # in a grid: spans the whole row (a figure of several panels)
-    wrap: tuple[str, ...] = ()     # a table's columns of prose, which may wrap (numbers never do)
+    wide: bool = False  # in a grid: spans the whole row (a figure of several panels)
+    wrap: tuple[str, ...] = ()  # a table's columns of prose, which may wrap (numbers never do)
 
 
 def _md_table(frame: pd.DataFrame) -> str:
     def cell(v: object) -> str:
         return str(v).replace("|", "\\|").replace("\n", " ")
 
-    lines = ["| " + " | ".join(cell(c) for c in frame.columns) + " |",
-             "| " + " | ".join("---" for _ in frame.columns) + " |"]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |"
-              for row in frame.itertuples(index=False)]
+    lines = [
+        "| " + " | ".join(cell(c) for c in frame.columns) + " |",
+        "| " + " | ".join("---" for _ in frame.columns) + " |",
+    ]
+    lines += [
+        "| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)
+    ]
     return "\n".join(lines)
 
 
@@ -56,8 +59,10 @@ def _md_block(b: Block) -> str:
     if b.kind == "code":
         return (f"{b.items[0]}\n\n" if len(b.items) > 1 else "") + f"```\n{b.text}\n```"
     if b.kind == "figure":
-        return (f"![{b.text}](figures/{b.figure}.png)\n\n*{b.text}* "
-                f"([SVG](figures/{b.figure}.svg), [PDF](figures/{b.figure}.pdf))")
+        return (
+            f"![{b.text}](figures/{b.figure}.png)\n\n*{b.text}* "
+            f"([SVG](figures/{b.figure}.svg), [PDF](figures/{b.figure}.pdf))"
+        )
     if b.kind in ("grid", "group"):
         return "\n\n".join(_md_block(c) for c in b.children)
     raise ValueError(f"unknown block kind {b.kind!r}")
@@ -112,11 +117,18 @@ def _html_table(b: Block) -> str:
     wrap = [str(c) in b.wrap for c in b.table.columns]
     head = "".join(f"<th>{esc(str(c))}</th>" for c in b.table.columns)
     body = "".join(
-        "<tr>" + "".join(f"<td class=\"text\">{esc(str(v))}</td>" if w
-                         else f"<td>{esc(str(v))}</td>" for v, w in zip(row, wrap)) + "</tr>"
-        for row in b.table.itertuples(index=False))
-    return (f"<div class=\"scroll\"><table><thead><tr>{head}</tr></thead>"
-            f"<tbody>{body}</tbody></table></div>")
+        "<tr>"
+        + "".join(
+            f'<td class="text">{esc(str(v))}</td>' if w else f"<td>{esc(str(v))}</td>"
+            for v, w in zip(row, wrap)
+        )
+        + "</tr>"
+        for row in b.table.itertuples(index=False)
+    )
+    return (
+        f'<div class="scroll"><table><thead><tr>{head}</tr></thead>'
+        f"<tbody>{body}</tbody></table></div>"
+    )
 
 
 def _html_block(b: Block, figures: dict[str, dict[str, bytes]]) -> str:
@@ -126,38 +138,51 @@ def _html_block(b: Block, figures: dict[str, dict[str, bytes]]) -> str:
     if b.kind == "p":
         return f"<p>{_inline(b.text)}</p>"
     if b.kind == "note":
-        return f"<p class=\"note\">{_inline(b.text)}</p>"
+        return f'<p class="note">{_inline(b.text)}</p>'
     if b.kind == "list":
         return "<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in b.items) + "</ul>"
     if b.kind == "table":
         return _html_table(b)
     if b.kind == "code":
-        caption = f"<p class=\"caption\">{_inline(b.items[0])}</p>" if len(b.items) > 1 else ""
+        caption = f'<p class="caption">{_inline(b.items[0])}</p>' if len(b.items) > 1 else ""
         return f"{caption}<pre><code>{esc(b.text)}</code></pre>"
     if b.kind == "figure":
         # a data URI keeps each SVG's internal ids apart, which inline <svg> would not
         data = base64.b64encode(figures[b.figure]["svg"]).decode("ascii")
-        cls = " class=\"wide\"" if b.wide else ""
-        return (f"<figure{cls}><img alt=\"{esc(b.text)}\" "
-                f"src=\"data:image/svg+xml;base64,{data}\">"
-                f"<figcaption>{_inline(b.text)}</figcaption></figure>")
+        cls = ' class="wide"' if b.wide else ""
+        return (
+            f'<figure{cls}><img alt="{esc(b.text)}" '
+            f'src="data:image/svg+xml;base64,{data}">'
+            f"<figcaption>{_inline(b.text)}</figcaption></figure>"
+        )
     if b.kind == "group":
-        wide = " class=\"wide\"" if b.wide else ""
+        wide = ' class="wide"' if b.wide else ""
         return f"<div{wide}>" + "".join(_html_block(c, figures) for c in b.children) + "</div>"
     if b.kind == "grid":
-        return ("<div class=\"grid\">"
-                + "".join(_html_block(c if c.kind in ("figure", "group")
-                                      else Block("group", children=[c], wide=c.wide), figures)
-                          for c in b.children) + "</div>")
+        return (
+            '<div class="grid">'
+            + "".join(
+                _html_block(
+                    c
+                    if c.kind in ("figure", "group")
+                    else Block("group", children=[c], wide=c.wide),
+                    figures,
+                )
+                for c in b.children
+            )
+            + "</div>"
+        )
     raise ValueError(f"unknown block kind {b.kind!r}")
 
 
 def render_html(blocks: list[Block], figures: dict[str, dict[str, bytes]], title: str) -> str:
     """The blocks as one self-contained HTML file: figures inline as base64 SVG, no links out."""
-    out = ["<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-           "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
-           f"<title>{html.escape(title)}</title>\n<style>{HTML_STYLE}</style>\n</head>\n"
-           "<body>\n<main>"]
+    out = [
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+        f"<title>{html.escape(title)}</title>\n<style>{HTML_STYLE}</style>\n</head>\n"
+        "<body>\n<main>"
+    ]
     out += [_html_block(b, figures) for b in blocks]
     out.append("</main>\n</body>\n</html>\n")
     return "\n".join(out)

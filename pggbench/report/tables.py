@@ -45,6 +45,7 @@ from pggbench.stats import (
 
 # -- aggregation over seeds (the statistics themselves: pggbench/stats.py) ------------------------
 
+
 def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
     """Per (task, series, epoch): env steps, the number of seeds n, and the mean and standard
     deviation (ddof=1, the sample std; NaN for one seed) of final_distance and success_rate.
@@ -53,7 +54,8 @@ def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
     keys = [k for k in ("task", "series", "run", "method") if k in metrics.columns] + ["epoch"]
     grouped = metrics.groupby(keys, sort=False)
     curves = grouped.agg(
-        env_steps=("env_steps", "mean"), n=("seed", "nunique"),
+        env_steps=("env_steps", "mean"),
+        n=("seed", "nunique"),
         final_distance_mean=("final_distance", "mean"),
         final_distance_std=("final_distance", lambda x: x.std(ddof=1)),
         success_rate_mean=("success_rate", "mean"),
@@ -61,21 +63,26 @@ def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
     ).reset_index()
     curves["n_series"] = curves.groupby(keys[:-1], sort=False)["n"].transform("max")
     return curves.sort_values(keys, kind="stable", key=_order_key(metrics, keys)).reset_index(
-        drop=True)
+        drop=True
+    )
 
 
 def _order_key(reference: pd.DataFrame, keys: list[str]) -> Callable[[pd.Series], pd.Series]:
     """Sort task and series in their order of first appearance, numbers by value."""
-    orders = {k: {v: i for i, v in enumerate(dict.fromkeys(reference[k]))}
-              for k in keys if k in ("task", "series", "run", "method")}
+    orders = {
+        k: {v: i for i, v in enumerate(dict.fromkeys(reference[k]))}
+        for k in keys
+        if k in ("task", "series", "run", "method")
+    }
     return lambda col: col.map(orders[col.name]) if col.name in orders else col
 
 
 def seed_table(metrics: pd.DataFrame, cells: pd.DataFrame) -> pd.DataFrame:
     """seed_results per cell, sorted by task and series as they first appear, then by seed."""
     seeds = seed_results(metrics, cells)
-    return seeds.sort_values(["task", "series", "seed"], kind="stable",
-                             key=_order_key(cells, ["task", "series"])).reset_index(drop=True)
+    return seeds.sort_values(
+        ["task", "series", "seed"], kind="stable", key=_order_key(cells, ["task", "series"])
+    ).reset_index(drop=True)
 
 
 def _final_set(group: pd.DataFrame) -> pd.DataFrame:
@@ -101,34 +108,44 @@ def summarise(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
         final = _final_set(group).sort_values("seed")
         d = final["final_distance"].to_numpy(float)
         n = d.size
-        threshold = float(group["threshold"].dropna().iloc[0]) if group["threshold"].notna().any() \
+        threshold = (
+            float(group["threshold"].dropna().iloc[0])
+            if group["threshold"].notna().any()
             else math.nan
+        )
         mean = float(d.mean()) if n else math.nan
         ci = stratified_bootstrap_ci([d], lambda x: x.mean(axis=1), reps)
         iqm_ci = stratified_bootstrap_ci([d], iqm, reps)
         learned_epochs = final["epochs_to_learned"]
-        rows.append({
-            **dict(zip(keys, values)),
-            "status": status_counts(group["status"]) if "status" in group else "",
-            "seeds": len(group), "final_epoch": int(final["epochs"].max()) if n else 0,
-            "n": n, "final_env_steps": int(final["env_steps"].max()) if n else None,
-            "final_distance_mean": mean,
-            "final_distance_std": float(np.std(d, ddof=1)) if n > 1 else math.nan,
-            "final_distance_ci_low": ci[0], "final_distance_ci_high": ci[1],
-            "final_distance_iqm": float(iqm(d)) if n else math.nan,
-            "final_distance_iqm_ci_low": iqm_ci[0], "final_distance_iqm_ci_high": iqm_ci[1],
-            "success_rate_mean": float(final["success_rate"].mean()) if n else math.nan,
-            "threshold": threshold,
-            "learned": bool(mean < threshold) if n else False,
-            "n_learned": int(learned_epochs.notna().sum()),
-            "n_below_final": int(final["learned"].astype(bool).sum()),
-            "epochs_to_learned": ", ".join(_never(v) for v in learned_epochs),
-            "epochs_to_learned_median": _median_with_never(learned_epochs) if n else math.nan,
-            "env_steps_to_learned_median":
-                _median_with_never(final["env_steps_to_learned"]) if n else math.nan,
-            "auc_mean": float(final["auc"].mean()) if n else math.nan,
-            "auc_std": float(np.std(final["auc"], ddof=1)) if n > 1 else math.nan,
-        })
+        rows.append(
+            {
+                **dict(zip(keys, values)),
+                "status": status_counts(group["status"]) if "status" in group else "",
+                "seeds": len(group),
+                "final_epoch": int(final["epochs"].max()) if n else 0,
+                "n": n,
+                "final_env_steps": int(final["env_steps"].max()) if n else None,
+                "final_distance_mean": mean,
+                "final_distance_std": float(np.std(d, ddof=1)) if n > 1 else math.nan,
+                "final_distance_ci_low": ci[0],
+                "final_distance_ci_high": ci[1],
+                "final_distance_iqm": float(iqm(d)) if n else math.nan,
+                "final_distance_iqm_ci_low": iqm_ci[0],
+                "final_distance_iqm_ci_high": iqm_ci[1],
+                "success_rate_mean": float(final["success_rate"].mean()) if n else math.nan,
+                "threshold": threshold,
+                "learned": bool(mean < threshold) if n else False,
+                "n_learned": int(learned_epochs.notna().sum()),
+                "n_below_final": int(final["learned"].astype(bool).sum()),
+                "epochs_to_learned": ", ".join(_never(v) for v in learned_epochs),
+                "epochs_to_learned_median": _median_with_never(learned_epochs) if n else math.nan,
+                "env_steps_to_learned_median": _median_with_never(final["env_steps_to_learned"])
+                if n
+                else math.nan,
+                "auc_mean": float(final["auc"].mean()) if n else math.nan,
+                "auc_std": float(np.std(final["auc"], ddof=1)) if n > 1 else math.nan,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -142,26 +159,52 @@ def compare_series(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFram
         # A is the later series (the newer method, or the run after a change), B the earlier,
         # so P(A better) reads as "does the change help"
         for i, b in enumerate(names):
-            for a in names[i + 1:]:
+            for a in names[i + 1 :]:
                 for metric in ("final_distance", "auc"):
                     x, y = finals[a][metric].to_numpy(float), finals[b][metric].to_numpy(float)
                     u, p = mann_whitney(x, y)
                     low, high = probability_of_improvement_ci(x, y, reps)
-                    rows.append({
-                        "task": task, "a": a, "b": b, "metric": metric,
-                        "epoch_a": int(finals[a]["epochs"].max()),
-                        "epoch_b": int(finals[b]["epochs"].max()),
-                        "n_a": x.size, "n_b": y.size, "median_a": float(np.median(x)),
-                        "median_b": float(np.median(y)),
-                        "p_a_better": probability_of_improvement(x, y),
-                        "p_a_better_ci_low": low, "p_a_better_ci_high": high,
-                        "mann_whitney_u_a": u, "p_value": p,
-                        "smallest_possible_p": smallest_p(x.size, y.size),
-                    })
-    return pd.DataFrame(rows, columns=[
-        "task", "a", "b", "metric", "epoch_a", "epoch_b", "n_a", "n_b", "median_a", "median_b",
-        "p_a_better", "p_a_better_ci_low", "p_a_better_ci_high", "mann_whitney_u_a", "p_value",
-        "smallest_possible_p"])
+                    rows.append(
+                        {
+                            "task": task,
+                            "a": a,
+                            "b": b,
+                            "metric": metric,
+                            "epoch_a": int(finals[a]["epochs"].max()),
+                            "epoch_b": int(finals[b]["epochs"].max()),
+                            "n_a": x.size,
+                            "n_b": y.size,
+                            "median_a": float(np.median(x)),
+                            "median_b": float(np.median(y)),
+                            "p_a_better": probability_of_improvement(x, y),
+                            "p_a_better_ci_low": low,
+                            "p_a_better_ci_high": high,
+                            "mann_whitney_u_a": u,
+                            "p_value": p,
+                            "smallest_possible_p": smallest_p(x.size, y.size),
+                        }
+                    )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "task",
+            "a",
+            "b",
+            "metric",
+            "epoch_a",
+            "epoch_b",
+            "n_a",
+            "n_b",
+            "median_a",
+            "median_b",
+            "p_a_better",
+            "p_a_better_ci_low",
+            "p_a_better_ci_high",
+            "mann_whitney_u_a",
+            "p_value",
+            "smallest_possible_p",
+        ],
+    )
 
 
 def aggregate_across_tasks(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.DataFrame:
@@ -180,14 +223,19 @@ def aggregate_across_tasks(seeds: pd.DataFrame, reps: int = DEFAULT_REPS) -> pd.
         pooled = np.concatenate(strata)
         mean_ci = stratified_bootstrap_ci(strata, lambda x: x.mean(axis=1), reps)
         iqm_ci = stratified_bootstrap_ci(strata, iqm, reps)
-        rows.append({"series": series, "tasks": len(strata),
-                     "n": "+".join(str(len(s)) for s in strata),
-                     "normalised_distance_mean": float(pooled.mean()),
-                     "normalised_distance_ci_low": mean_ci[0],
-                     "normalised_distance_ci_high": mean_ci[1],
-                     "normalised_distance_iqm": float(iqm(pooled)),
-                     "normalised_distance_iqm_ci_low": iqm_ci[0],
-                     "normalised_distance_iqm_ci_high": iqm_ci[1]})
+        rows.append(
+            {
+                "series": series,
+                "tasks": len(strata),
+                "n": "+".join(str(len(s)) for s in strata),
+                "normalised_distance_mean": float(pooled.mean()),
+                "normalised_distance_ci_low": mean_ci[0],
+                "normalised_distance_ci_high": mean_ci[1],
+                "normalised_distance_iqm": float(iqm(pooled)),
+                "normalised_distance_iqm_ci_low": iqm_ci[0],
+                "normalised_distance_iqm_ci_high": iqm_ci[1],
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -200,40 +248,66 @@ def pursued_goal_curves(metrics: pd.DataFrame, cycles: pd.DataFrame) -> pd.DataF
     has no cycles.csv. Columns: task, series, run, method, source, epoch, cycle, env_steps, n,
     pursued_goal_distance_mean, pursued_goal_distance_std (ddof=1)."""
     chose = metrics.groupby("series", sort=False)["pursued_goal_distance"].apply(
-        lambda x: x.notna().any())
+        lambda x: x.notna().any()
+    )
     choosing = [s for s, has in chose.items() if has]
     keys = ["task", "series", "run", "method"]
     parts = []
     with_cycles = cycles[cycles["series"].isin(choosing)].dropna(subset=["pursued_goal_distance"])
     # a cell's first cycle has no achieved goals to choose from, so it pursues the target
     # itself (distance 0): that is no point of the walk from the start to the target
-    first = (with_cycles["epoch"] == 1) & (with_cycles["cycle"] == 0) & \
-        (with_cycles["pursued_goal_distance"] == 0)
+    first = (
+        (with_cycles["epoch"] == 1)
+        & (with_cycles["cycle"] == 0)
+        & (with_cycles["pursued_goal_distance"] == 0)
+    )
     with_cycles = with_cycles[~first]
     covered = set(zip(with_cycles["series"], with_cycles["task"], with_cycles["seed"]))
     if len(with_cycles):
-        parts.append(with_cycles.assign(source="cycles.csv")
-                     .rename(columns={"pursued_goal_distance": "goal"}))
-    per_epoch = metrics[metrics["series"].isin(choosing)
-                        & metrics["pursued_goal_distance"].notna()]
-    per_epoch = per_epoch[[k not in covered for k in
-                           zip(per_epoch["series"], per_epoch["task"], per_epoch["seed"])]]
+        parts.append(
+            with_cycles.assign(source="cycles.csv").rename(
+                columns={"pursued_goal_distance": "goal"}
+            )
+        )
+    per_epoch = metrics[metrics["series"].isin(choosing) & metrics["pursued_goal_distance"].notna()]
+    per_epoch = per_epoch[
+        [k not in covered for k in zip(per_epoch["series"], per_epoch["task"], per_epoch["seed"])]
+    ]
     if len(per_epoch):
-        parts.append(per_epoch.assign(source="metrics.csv", cycle=-1)
-                     .rename(columns={"pursued_goal_distance": "goal"}))
-    columns = keys + ["source", "epoch", "cycle", "env_steps", "n", "pursued_goal_distance_mean",
-                      "pursued_goal_distance_std"]
+        parts.append(
+            per_epoch.assign(source="metrics.csv", cycle=-1).rename(
+                columns={"pursued_goal_distance": "goal"}
+            )
+        )
+    columns = keys + [
+        "source",
+        "epoch",
+        "cycle",
+        "env_steps",
+        "n",
+        "pursued_goal_distance_mean",
+        "pursued_goal_distance_std",
+    ]
     if not parts:
         return pd.DataFrame(columns=columns)
-    joined = pd.concat([p[keys + ["source", "seed", "epoch", "cycle", "env_steps", "goal"]]
-                        for p in parts], ignore_index=True)
-    grouped = joined.groupby(keys + ["source", "epoch", "cycle"], sort=False).agg(
-        env_steps=("env_steps", "mean"), n=("seed", "nunique"),
-        pursued_goal_distance_mean=("goal", "mean"),
-        pursued_goal_distance_std=("goal", lambda x: x.std(ddof=1))).reset_index()
+    joined = pd.concat(
+        [p[keys + ["source", "seed", "epoch", "cycle", "env_steps", "goal"]] for p in parts],
+        ignore_index=True,
+    )
+    grouped = (
+        joined.groupby(keys + ["source", "epoch", "cycle"], sort=False)
+        .agg(
+            env_steps=("env_steps", "mean"),
+            n=("seed", "nunique"),
+            pursued_goal_distance_mean=("goal", "mean"),
+            pursued_goal_distance_std=("goal", lambda x: x.std(ddof=1)),
+        )
+        .reset_index()
+    )
     order = keys + ["source", "epoch", "cycle"]
     return grouped.sort_values(order, kind="stable", key=_order_key(metrics, order))[
-        columns].reset_index(drop=True)
+        columns
+    ].reset_index(drop=True)
 
 
 def coverage_notes(curves: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
@@ -243,14 +317,18 @@ def coverage_notes(curves: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
     for (task, series), c in curves.groupby(["task", "series"], sort=False):
         fewer = c[c["n"] < c["n_series"]]
         if len(fewer):
-            notes.append(f"{task}, {series}: n varies along the curve ({int(c['n'].min())} to "
-                         f"{int(c['n'].max())} seeds); epochs {_ranges(fewer['epoch'])} average "
-                         "fewer seeds (hollow markers in the figures)")
+            notes.append(
+                f"{task}, {series}: n varies along the curve ({int(c['n'].min())} to "
+                f"{int(c['n'].max())} seeds); epochs {_ranges(fewer['epoch'])} average "
+                "fewer seeds (hollow markers in the figures)"
+            )
     for task, s in summary.groupby("task", sort=False):
         if s.loc[s["n"] > 0, "final_epoch"].nunique() > 1:
             ends = ", ".join(f"{a}: {b}" for a, b in zip(s["series"], s["final_epoch"]))
-            notes.append(f"{task}: the series end at different epochs ({ends}); their final "
-                         "distances and AUCs are not over the same training")
+            notes.append(
+                f"{task}: the series end at different epochs ({ends}); their final "
+                "distances and AUCs are not over the same training"
+            )
     return notes
 
 
@@ -266,6 +344,7 @@ def _ranges(values: pd.Series) -> str:
 
 
 # -- the tables as text ---------------------------------------------------------------------------
+
 
 def _fmt(value: object, digits: int = 3) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)) or value is pd.NA:
@@ -315,10 +394,16 @@ def _per_seed(row) -> str:
 def unfinished_display(seeds: pd.DataFrame) -> pd.DataFrame:
     """The cells that are not done: task, method, seed, status, epochs so far, error."""
     unfinished = seeds[seeds["status"] != "done"]
-    return pd.DataFrame({
-        "task": unfinished["task"], "method": unfinished["series"],
-        "seed": unfinished["seed"], "status": unfinished["status"],
-        "epochs": unfinished["epochs"], "error": unfinished["error"].fillna("")})
+    return pd.DataFrame(
+        {
+            "task": unfinished["task"],
+            "method": unfinished["series"],
+            "seed": unfinished["seed"],
+            "status": unfinished["status"],
+            "epochs": unfinished["epochs"],
+            "error": unfinished["error"].fillna(""),
+        }
+    )
 
 
 def summary_display(summary: pd.DataFrame) -> pd.DataFrame:
@@ -326,29 +411,40 @@ def summary_display(summary: pd.DataFrame) -> pd.DataFrame:
     terminal's summary_table)."""
     rows = []
     for r in summary.itertuples(index=False):
-        rows.append({
-            "task": r.task, "method": r.series, "cells": r.status,
-            "final epoch (n)": f"{r.final_epoch} ({r.n})",
-            "final distance": _pm(r.final_distance_mean, r.final_distance_std),
-            "95% CI": _ci(r.final_distance_ci_low, r.final_distance_ci_high),
-            "IQM [95% CI]": _with_ci(r.final_distance_iqm, r.final_distance_iqm_ci_low,
-                                     r.final_distance_iqm_ci_high),
-            "success": _fmt(r.success_rate_mean, 2),
-            "learned": ("yes" if r.learned else "no") + f" (< {r.threshold:g})",
-            "epochs to learned (median)":
-                f"{_per_seed(r)} ({_count(r.epochs_to_learned_median)})",
-            "env steps to learned (median)": _count(r.env_steps_to_learned_median),
-            "seeds ever below threshold": f"{r.n_learned}/{r.n}",
-            "AUC": _pm(r.auc_mean, r.auc_std),
-        })
+        rows.append(
+            {
+                "task": r.task,
+                "method": r.series,
+                "cells": r.status,
+                "final epoch (n)": f"{r.final_epoch} ({r.n})",
+                "final distance": _pm(r.final_distance_mean, r.final_distance_std),
+                "95% CI": _ci(r.final_distance_ci_low, r.final_distance_ci_high),
+                "IQM [95% CI]": _with_ci(
+                    r.final_distance_iqm, r.final_distance_iqm_ci_low, r.final_distance_iqm_ci_high
+                ),
+                "success": _fmt(r.success_rate_mean, 2),
+                "learned": ("yes" if r.learned else "no") + f" (< {r.threshold:g})",
+                "epochs to learned (median)": f"{_per_seed(r)} ({_count(r.epochs_to_learned_median)})",
+                "env steps to learned (median)": _count(r.env_steps_to_learned_median),
+                "seeds ever below threshold": f"{r.n_learned}/{r.n}",
+                "AUC": _pm(r.auc_mean, r.auc_std),
+            }
+        )
     return pd.DataFrame(rows)
 
 
 # the terminal's columns, from summary_display's: (its name, the terminal's)
-TERMINAL_COLUMNS = (("method", "method"), ("cells", "cells"), ("final epoch (n)", "epoch (n)"),
-                    ("final distance", "final distance"), ("IQM [95% CI]", "IQM [95% CI]"),
-                    ("success", "success"), ("learned", "learned (seeds ever below)"),
-                    ("epochs to learned (median)", "epochs to learned (median)"), ("AUC", "AUC"))
+TERMINAL_COLUMNS = (
+    ("method", "method"),
+    ("cells", "cells"),
+    ("final epoch (n)", "epoch (n)"),
+    ("final distance", "final distance"),
+    ("IQM [95% CI]", "IQM [95% CI]"),
+    ("success", "success"),
+    ("learned", "learned (seeds ever below)"),
+    ("epochs to learned (median)", "epochs to learned (median)"),
+    ("AUC", "AUC"),
+)
 
 
 def summary_table(summary: pd.DataFrame):
@@ -361,18 +457,24 @@ def summary_table(summary: pd.DataFrame):
     if not len(summary):
         return Group()
     display = summary_display(summary).set_axis(summary.index)
-    display["learned"] = [f"{'yes' if learned else 'no'} ({below})" for learned, below in
-                          zip(summary["learned"], display["seeds ever below threshold"])]
+    display["learned"] = [
+        f"{'yes' if learned else 'no'} ({below})"
+        for learned, below in zip(summary["learned"], display["seeds ever below threshold"])
+    ]
     tables = []
     for task, rows in summary.groupby("task", sort=False):
         thresholds = ", ".join(f"{t:g}" for t in rows["threshold"].dropna().unique())
-        table = Table(title=f"{shown(task)} (threshold {thresholds}): final epoch, mean ± std "
-                      "(ddof=1) over n seeds", title_justify="left")
+        table = Table(
+            title=f"{shown(task)} (threshold {thresholds}): final epoch, mean ± std "
+            "(ddof=1) over n seeds",
+            title_justify="left",
+        )
         for _, column in TERMINAL_COLUMNS:
             # Text, not str: '[0.01, 0.04]' and the like must never be read as rich markup
             table.add_column(Text(column), no_wrap=column in ("method", "cells", "final distance"))
         for values in display.loc[rows.index, [c for c, _ in TERMINAL_COLUMNS]].itertuples(
-                index=False):
+            index=False
+        ):
             table.add_row(*(Text(printable(v)) for v in values))
         tables.append(table)
     return Group(*tables)
@@ -380,17 +482,33 @@ def summary_table(summary: pd.DataFrame):
 
 def across_tasks_display(across: pd.DataFrame) -> pd.DataFrame:
     """One row per series: tasks, seeds per task, the normalised distance's mean and IQM."""
-    return pd.DataFrame({
-        "method": across["series"], "tasks": across["tasks"], "n": across["n"],
-        "mean [95% CI]": [f"{_fmt(m)} {_ci(lo, hi)}" for m, lo, hi in zip(
-            across["normalised_distance_mean"], across["normalised_distance_ci_low"],
-            across["normalised_distance_ci_high"])],
-        "IQM [95% CI]": [f"{_fmt(m)} {_ci(lo, hi)}" for m, lo, hi in zip(
-            across["normalised_distance_iqm"], across["normalised_distance_iqm_ci_low"],
-            across["normalised_distance_iqm_ci_high"])]})
+    return pd.DataFrame(
+        {
+            "method": across["series"],
+            "tasks": across["tasks"],
+            "n": across["n"],
+            "mean [95% CI]": [
+                f"{_fmt(m)} {_ci(lo, hi)}"
+                for m, lo, hi in zip(
+                    across["normalised_distance_mean"],
+                    across["normalised_distance_ci_low"],
+                    across["normalised_distance_ci_high"],
+                )
+            ],
+            "IQM [95% CI]": [
+                f"{_fmt(m)} {_ci(lo, hi)}"
+                for m, lo, hi in zip(
+                    across["normalised_distance_iqm"],
+                    across["normalised_distance_iqm_ci_low"],
+                    across["normalised_distance_iqm_ci_high"],
+                )
+            ],
+        }
+    )
 
 
 # -- the paper report's tables (report.md, report.html) -------------------------------------------
+
 
 def _u(text: str, unit: str) -> str:
     """text with the unit after it, where the task has one."""
@@ -432,45 +550,70 @@ def results_display(summary: pd.DataFrame, unit: str) -> pd.DataFrame:
     below it, and the AUC."""
     rows = []
     for r in summary.itertuples(index=False):
-        below = "n/a" if not r.n else \
-            f"{r.n_below_final} of {r.n} below {_u(f'{r.threshold:g}', unit)}"
-        first = "n/a" if not r.n else (
-            "never" if not r.n_learned else
-            f"{_count(r.epochs_to_learned_median)} ({r.epochs_to_learned})")
-        rows.append({
-            "method": r.series,
-            "epoch": str(r.final_epoch) if r.n else "n/a",
-            "seeds": f"{r.n}" if r.n == r.seeds else f"{r.n} of {r.seeds}",
-            "final distance, mean ± std": _pm_unit(r.final_distance_mean,
-                                                   r.final_distance_std, unit),
-            "seeds at final epoch": below,
-            "first epoch below: median (per seed)": first,
-            "AUC, mean ± std": _pm_unit(r.auc_mean, r.auc_std, unit),
-        })
+        below = (
+            "n/a" if not r.n else f"{r.n_below_final} of {r.n} below {_u(f'{r.threshold:g}', unit)}"
+        )
+        first = (
+            "n/a"
+            if not r.n
+            else (
+                "never"
+                if not r.n_learned
+                else f"{_count(r.epochs_to_learned_median)} ({r.epochs_to_learned})"
+            )
+        )
+        rows.append(
+            {
+                "method": r.series,
+                "epoch": str(r.final_epoch) if r.n else "n/a",
+                "seeds": f"{r.n}" if r.n == r.seeds else f"{r.n} of {r.seeds}",
+                "final distance, mean ± std": _pm_unit(
+                    r.final_distance_mean, r.final_distance_std, unit
+                ),
+                "seeds at final epoch": below,
+                "first epoch below: median (per seed)": first,
+                "AUC, mean ± std": _pm_unit(r.auc_mean, r.auc_std, unit),
+            }
+        )
     return pd.DataFrame(rows)
 
 
 def intervals_display(summary: pd.DataFrame, unit: str) -> pd.DataFrame:
     """The numbers of the interval figure for one task: n, mean and IQM with their 95% CIs, and
     what the seed count allows them to say."""
-    return pd.DataFrame({
-        "method": summary["series"], "n": summary["n"],
-        "mean [95% CI]": [_estimate(m, lo, hi, unit) for m, lo, hi in zip(
-            summary["final_distance_mean"], summary["final_distance_ci_low"],
-            summary["final_distance_ci_high"])],
-        "IQM [95% CI]": [_estimate(m, lo, hi, unit) for m, lo, hi in zip(
-            summary["final_distance_iqm"], summary["final_distance_iqm_ci_low"],
-            summary["final_distance_iqm_ci_high"])],
-        "note": [seed_count_note(int(n)) for n in summary["n"]],
-    })
+    return pd.DataFrame(
+        {
+            "method": summary["series"],
+            "n": summary["n"],
+            "mean [95% CI]": [
+                _estimate(m, lo, hi, unit)
+                for m, lo, hi in zip(
+                    summary["final_distance_mean"],
+                    summary["final_distance_ci_low"],
+                    summary["final_distance_ci_high"],
+                )
+            ],
+            "IQM [95% CI]": [
+                _estimate(m, lo, hi, unit)
+                for m, lo, hi in zip(
+                    summary["final_distance_iqm"],
+                    summary["final_distance_iqm_ci_low"],
+                    summary["final_distance_iqm_ci_high"],
+                )
+            ],
+            "note": [seed_count_note(int(n)) for n in summary["n"]],
+        }
+    )
 
 
 def comparison_note(row) -> str:
     """What a P(X better than Y) can say, where little: too few seeds, no spread, other epochs."""
     notes = []
     if min(row.n_a, row.n_b) < 3:
-        notes.append("fewer than 3 seeds on a side: P can take only a few values and its "
-                     "interval says little")
+        notes.append(
+            "fewer than 3 seeds on a side: P can take only a few values and its "
+            "interval says little"
+        )
     elif row.p_a_better_ci_low == row.p_a_better_ci_high:
         notes.append("zero-width interval: no resample mixed the seeds, which is not certainty")
     if row.epoch_a != row.epoch_b:
@@ -481,18 +624,25 @@ def comparison_note(row) -> str:
 def pairs_display(comparisons: pd.DataFrame) -> pd.DataFrame:
     """The numbers of the probability-of-improvement figure for one task: per pair and metric,
     P(X better than Y) with its CI, the Mann-Whitney test's p and the least p it can give."""
-    return pd.DataFrame({
-        "X": comparisons["a"], "Y": comparisons["b"],
-        "metric": comparisons["metric"].map({"final_distance": "final distance",
-                                             "auc": "AUC"}),
-        "n X / Y": [f"{a} / {b}" for a, b in zip(comparisons["n_a"], comparisons["n_b"])],
-        "P(X better than Y) [95% CI]": [f"{_fmt(p, 2)} {_ci(lo, hi, 2)}" for p, lo, hi in zip(
-            comparisons["p_a_better"], comparisons["p_a_better_ci_low"],
-            comparisons["p_a_better_ci_high"])],
-        "Mann-Whitney p": comparisons["p_value"].map(_fmt),
-        "smallest possible p": comparisons["smallest_possible_p"].map(_fmt),
-        "note": [comparison_note(r) for r in comparisons.itertuples(index=False)],
-    })
+    return pd.DataFrame(
+        {
+            "X": comparisons["a"],
+            "Y": comparisons["b"],
+            "metric": comparisons["metric"].map({"final_distance": "final distance", "auc": "AUC"}),
+            "n X / Y": [f"{a} / {b}" for a, b in zip(comparisons["n_a"], comparisons["n_b"])],
+            "P(X better than Y) [95% CI]": [
+                f"{_fmt(p, 2)} {_ci(lo, hi, 2)}"
+                for p, lo, hi in zip(
+                    comparisons["p_a_better"],
+                    comparisons["p_a_better_ci_low"],
+                    comparisons["p_a_better_ci_high"],
+                )
+            ],
+            "Mann-Whitney p": comparisons["p_value"].map(_fmt),
+            "smallest possible p": comparisons["smallest_possible_p"].map(_fmt),
+            "note": [comparison_note(r) for r in comparisons.itertuples(index=False)],
+        }
+    )
 
 
 def duration(seconds: float) -> str:
@@ -516,27 +666,36 @@ def cell_wall_times(metrics: pd.DataFrame) -> pd.DataFrame:
     return last[keys + ["wall_time_s"]].reset_index(drop=True)
 
 
-def seeds_display(seeds: pd.DataFrame, unit: str = "", wall: pd.DataFrame | None = None
-                  ) -> pd.DataFrame:
+def seeds_display(
+    seeds: pd.DataFrame, unit: str = "", wall: pd.DataFrame | None = None
+) -> pd.DataFrame:
     """One row per seed: status, epochs, final distance, success, when it first got below the
     threshold, AUC, and the cell's wall time."""
     if wall is not None and len(wall):
         times = dict(zip(zip(wall["task"], wall["series"], wall["seed"]), wall["wall_time_s"]))
-        walls = [duration(times.get(k, math.nan))
-                 for k in zip(seeds["task"], seeds["series"], seeds["seed"])]
+        walls = [
+            duration(times.get(k, math.nan))
+            for k in zip(seeds["task"], seeds["series"], seeds["seed"])
+        ]
     else:
         walls = ["n/a"] * len(seeds)
-    return pd.DataFrame({
-        "method": seeds["series"], "seed": seeds["seed"], "status": seeds["status"],
-        "epochs": seeds["epochs"], "env steps": seeds["env_steps"].map(_thousands),
-        _u_header("final distance", unit): seeds["final_distance"].map(_fmt),
-        "success": seeds["success_rate"].map(lambda v: _fmt(v, 2)),
-        "first epoch below": seeds["epochs_to_learned"].map(_never),
-        "env steps to below": seeds["env_steps_to_learned"].map(
-            lambda v: "never" if pd.isna(v) else _thousands(v)),
-        _u_header("AUC", unit): seeds["auc"].map(_fmt),
-        "wall time": walls,
-    })
+    return pd.DataFrame(
+        {
+            "method": seeds["series"],
+            "seed": seeds["seed"],
+            "status": seeds["status"],
+            "epochs": seeds["epochs"],
+            "env steps": seeds["env_steps"].map(_thousands),
+            _u_header("final distance", unit): seeds["final_distance"].map(_fmt),
+            "success": seeds["success_rate"].map(lambda v: _fmt(v, 2)),
+            "first epoch below": seeds["epochs_to_learned"].map(_never),
+            "env steps to below": seeds["env_steps_to_learned"].map(
+                lambda v: "never" if pd.isna(v) else _thousands(v)
+            ),
+            _u_header("AUC", unit): seeds["auc"].map(_fmt),
+            "wall time": walls,
+        }
+    )
 
 
 def _thousands(value: object) -> str:
@@ -555,14 +714,19 @@ def wall_time_display(seeds: pd.DataFrame, wall: pd.DataFrame) -> pd.DataFrame:
     for (task, series), group in times.groupby(["task", "series"], sort=False):
         t = group["wall_time_s"].dropna().to_numpy(float)
         open_cells = int((group["status"] != "done").sum())
-        rows.append({
-            "task": task, "method": series, "cells": len(group),
-            "per cell: median (range)": "n/a" if not t.size else
-            f"{duration(float(np.median(t)))} ({duration(float(t.min()))} to "
-            f"{duration(float(t.max()))})",
-            "total": duration(float(t.sum())) if t.size else "n/a",
-            "note": f"{open_cells} not done: their time so far" if open_cells else "",
-        })
+        rows.append(
+            {
+                "task": task,
+                "method": series,
+                "cells": len(group),
+                "per cell: median (range)": "n/a"
+                if not t.size
+                else f"{duration(float(np.median(t)))} ({duration(float(t.min()))} to "
+                f"{duration(float(t.max()))})",
+                "total": duration(float(t.sum())) if t.size else "n/a",
+                "note": f"{open_cells} not done: their time so far" if open_cells else "",
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -590,8 +754,8 @@ def budget_display(data: Dataset) -> pd.DataFrame:
             c = got if isinstance(got := tasks.get(task), dict) else {}
             try:
                 epochs, cycles, rollouts, batches, tests = (
-                    int(c[k]) for k in ("epochs", "cycles", "rollouts", "batches",
-                                        "test_rollouts"))
+                    int(c[k]) for k in ("epochs", "cycles", "rollouts", "batches", "test_rollouts")
+                )
             except (KeyError, TypeError, ValueError):
                 continue  # a run.json without the resolved config: nothing to show
             try:
@@ -600,17 +764,20 @@ def budget_display(data: Dataset) -> pd.DataFrame:
                 length = None
             per_epoch = cycles * rollouts * length if length else None
             row = {"run": run.id} if len(data.runs) > 1 else {}
-            row.update({
-                "task": task, "epochs": epochs,
-                "an epoch": f"{cycles} cycles × {rollouts} episodes"
-                            + (f" × {length} steps" if length else "")
-                            + f", {batches} updates a cycle",
-                "env steps per epoch": f"{per_epoch:,}" if per_epoch else "n/a",
-                "env steps per cell": f"{per_epoch * epochs:,}" if per_epoch else "n/a",
-                "updates per cell": f"{cycles * batches * epochs:,}",
-                "evaluation": f"{tests} episodes an epoch",
-                "cells": status_counts(run.cells.loc[run.cells["task"] == task, "status"]),
-            })
+            row.update(
+                {
+                    "task": task,
+                    "epochs": epochs,
+                    "an epoch": f"{cycles} cycles × {rollouts} episodes"
+                    + (f" × {length} steps" if length else "")
+                    + f", {batches} updates a cycle",
+                    "env steps per epoch": f"{per_epoch:,}" if per_epoch else "n/a",
+                    "env steps per cell": f"{per_epoch * epochs:,}" if per_epoch else "n/a",
+                    "updates per cell": f"{cycles * batches * epochs:,}",
+                    "evaluation": f"{tests} episodes an epoch",
+                    "cells": status_counts(run.cells.loc[run.cells["task"] == task, "status"]),
+                }
+            )
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -629,13 +796,27 @@ def config_display(data: Dataset) -> pd.DataFrame:
     if not columns:
         return pd.DataFrame()
     settings = list(dict.fromkeys(k for c in columns.values() for k in c))
-    return pd.DataFrame({"setting": settings, **{
-        name: [_config_value(c[k]) if k in c else "" for k in settings]
-        for name, c in columns.items()}})
+    return pd.DataFrame(
+        {
+            "setting": settings,
+            **{
+                name: [_config_value(c[k]) if k in c else "" for k in settings]
+                for name, c in columns.items()
+            },
+        }
+    )
 
 
-VERSION_ORDER = ("python", "torch", "mujoco", "gymnasium", "gymnasium-robotics", "numpy",
-                 "pggbench", "rerun-sdk")
+VERSION_ORDER = (
+    "python",
+    "torch",
+    "mujoco",
+    "gymnasium",
+    "gymnasium-robotics",
+    "numpy",
+    "pggbench",
+    "rerun-sdk",
+)
 
 
 def versions_display(data: Dataset) -> pd.DataFrame:
@@ -649,20 +830,30 @@ def versions_display(data: Dataset) -> pd.DataFrame:
         r = run.record
         git = got if isinstance(got := r.get("git"), dict) else {}
         put("created", run.id, str(r.get("created", "")))
-        put("git commit", run.id, str(git.get("commit") or "not recorded")
-            + (" (dirty: uncommitted changes)" if git.get("dirty") else ""))
+        put(
+            "git commit",
+            run.id,
+            str(git.get("commit") or "not recorded")
+            + (" (dirty: uncommitted changes)" if git.get("dirty") else ""),
+        )
         versions = got if isinstance(got := r.get("versions"), dict) else {}
-        for name in [v for v in VERSION_ORDER if v in versions] + \
-                [v for v in versions if v not in VERSION_ORDER]:
+        for name in [v for v in VERSION_ORDER if v in versions] + [
+            v for v in versions if v not in VERSION_ORDER
+        ]:
             put(name, run.id, str(versions[name]))
         host = got if isinstance(got := r.get("host"), dict) else {}
         if host:
             put("host", run.id, ", ".join(f"{k} {v}" for k, v in host.items()))
         trained = run.cells.loc[run.cells["epochs"] > 0, "trained_on"].replace("", "not recorded")
         if len(trained):
-            put("cells trained on", run.id, "; ".join(
-                f"{machine}: {n} cell{'s' if n > 1 else ''}"
-                for machine, n in trained.value_counts(sort=False).items()))
+            put(
+                "cells trained on",
+                run.id,
+                "; ".join(
+                    f"{machine}: {n} cell{'s' if n > 1 else ''}"
+                    for machine, n in trained.value_counts(sort=False).items()
+                ),
+            )
         put("methods", run.id, ", ".join(dict.fromkeys(run.cells["label"])))
         put("seeds", run.id, ", ".join(str(s) for s in sorted(set(run.cells["seed"]))))
         put("cells", run.id, status_counts(run.cells["status"]))
@@ -671,8 +862,12 @@ def versions_display(data: Dataset) -> pd.DataFrame:
         if name not in fields:
             fields[name] = {}
     ids = [r.id for r in data.runs]
-    return pd.DataFrame({"recorded": list(fields), **{
-        run_id: [fields[f].get(run_id, "not recorded") for f in fields] for run_id in ids}})
+    return pd.DataFrame(
+        {
+            "recorded": list(fields),
+            **{run_id: [fields[f].get(run_id, "not recorded") for f in fields] for run_id in ids},
+        }
+    )
 
 
 def run_commands(data: Dataset) -> list[tuple[str, str]]:
@@ -688,21 +883,32 @@ def run_commands(data: Dataset) -> list[tuple[str, str]]:
     out = []
     for run in data.runs:
         segments = run.record.get("segments")
-        segments = [s for s in segments if isinstance(s, dict)] if isinstance(segments, list) \
-            else []
+        segments = (
+            [s for s in segments if isinstance(s, dict)] if isinstance(segments, list) else []
+        )
         if segments:
             for i, s in enumerate(segments):
                 git = got if isinstance(got := s.get("git"), dict) else {}
-                commit = str(git.get("commit") or "unknown")[:10] + \
-                    (" (dirty)" if git.get("dirty") else "")
+                commit = str(git.get("commit") or "unknown")[:10] + (
+                    " (dirty)" if git.get("dirty") else ""
+                )
                 what = "trained" if i == 0 else "resumed"
                 cells = s.get("cells") if isinstance(s.get("cells"), list) else []
-                out.append((f"Run {run.id}, {what} {s.get('started', '')} on commit {commit}"
-                            + (f" ({len(cells)} cells)" if cells else "") + ":",
-                            text(s.get("command"))))
+                out.append(
+                    (
+                        f"Run {run.id}, {what} {s.get('started', '')} on commit {commit}"
+                        + (f" ({len(cells)} cells)" if cells else "")
+                        + ":",
+                        text(s.get("command")),
+                    )
+                )
         elif run.record.get("command"):
             git = got if isinstance(got := run.record.get("git"), dict) else {}
             commit = str(git.get("commit") or "unknown")[:10]
-            out.append((f"Run {run.id}, created {run.record.get('created', '')} on commit "
-                        f"{commit}:", text(run.record.get("command"))))
+            out.append(
+                (
+                    f"Run {run.id}, created {run.record.get('created', '')} on commit {commit}:",
+                    text(run.record.get("command")),
+                )
+            )
     return out

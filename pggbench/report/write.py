@@ -34,11 +34,21 @@ MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench r
 # what a report folder without its manifest (from before the manifest, or that lost it) may hold:
 # such a folder is known by its report.md title; distance_epochs, the curves against epochs,
 # is a figure of earlier reports
-LEGACY_FIGURES = tuple(dict.fromkeys(("distance_steps", "distance_epochs", "success",
-                                      "pursued_goals", *FIGURES)))
-LEGACY_FILES = ("report.md", "report.html", "summary.csv", "seeds.csv", "comparisons.csv",
-                "curves.csv", "pursued_goals.csv", "pgg_goals.csv", "across_tasks.csv",
-                *(f"figures/{name}.{kind}" for name in LEGACY_FIGURES for kind in FORMATS))
+LEGACY_FIGURES = tuple(
+    dict.fromkeys(("distance_steps", "distance_epochs", "success", "pursued_goals", *FIGURES))
+)
+LEGACY_FILES = (
+    "report.md",
+    "report.html",
+    "summary.csv",
+    "seeds.csv",
+    "comparisons.csv",
+    "curves.csv",
+    "pursued_goals.csv",
+    "pgg_goals.csv",
+    "across_tasks.csv",
+    *(f"figures/{name}.{kind}" for name in LEGACY_FIGURES for kind in FORMATS),
+)
 # pggbench view's default output (reports/<run-id>/view.rrd) may share the folder
 OTHER_PGGBENCH_FILES = ("view.rrd",)
 
@@ -53,6 +63,7 @@ class Written:
 
 
 # -- which files are the report's -----------------------------------------------------------------
+
 
 def _manifest_files(path: Path) -> set[str]:
     try:
@@ -90,20 +101,24 @@ def earlier_report_files(out: Path) -> set[str]:
         files = _manifest_files(out / MANIFEST)
         for name in sorted(files):  # a report never makes a link: one on the way was planted
             if (link := link_on_the_way(out, out / name)) is not None:
-                raise ReportError(f"{out / MANIFEST} lists {name}, reached through a link: "
-                                  f"{LinkRefused(link)}")
+                raise ReportError(
+                    f"{out / MANIFEST} lists {name}, reached through a link: {LinkRefused(link)}"
+                )
         return files
     if _is_legacy_report(out):
         return {name for name in LEGACY_FILES if (out / name).is_file()}
     others = sorted(p.name for p in out.iterdir() if p.name not in OTHER_PGGBENCH_FILES)
     if others:
         shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
-        raise ReportError(f"{out} holds files that pggbench report did not write ({shown}) and "
-                          "is not a pggbench report; choose another --out")
+        raise ReportError(
+            f"{out} holds files that pggbench report did not write ({shown}) and "
+            "is not a pggbench report; choose another --out"
+        )
     return set()
 
 
 # -- writing --------------------------------------------------------------------------------------
+
 
 @contextmanager
 def _locked(folder: Path) -> Iterator[None]:
@@ -129,8 +144,9 @@ def _real(out: Path, name: str, kind: str) -> bool:
     """out/name is a plain file (kind 'file') or folder ('dir') inside out: neither it nor a
     folder on the way to it is a link (a manifest's sub/x, with sub a link, is outside)."""
     path = out / name
-    return link_on_the_way(out, path) is None and (path.is_file() if kind == "file"
-                                                   else path.is_dir())
+    return link_on_the_way(out, path) is None and (
+        path.is_file() if kind == "file" else path.is_dir()
+    )
 
 
 def _write_file(path: Path, content: str | bytes) -> None:
@@ -144,8 +160,10 @@ def _write_file(path: Path, content: str | bytes) -> None:
 
 
 def _write_manifest(out: Path, files: set[str]) -> None:
-    write_atomic(out / MANIFEST, json.dumps({"written_by": "pggbench report",
-                                             "files": sorted(files)}, indent=2) + "\n")
+    write_atomic(
+        out / MANIFEST,
+        json.dumps({"written_by": "pggbench report", "files": sorted(files)}, indent=2) + "\n",
+    )
 
 
 def _check_writable(out: Path, names: list[str], earlier: set[str]) -> None:
@@ -154,11 +172,15 @@ def _check_writable(out: Path, names: list[str], earlier: set[str]) -> None:
     for name in names:
         for folder in reversed(Path(name).parents[:-1]):  # figures/ of figures/x.png
             if _is_there(out / folder) and not _real(out, str(folder), "dir"):
-                raise ReportError(f"{out / folder} is not a folder pggbench report made; "
-                                  "move it away or choose another --out")
+                raise ReportError(
+                    f"{out / folder} is not a folder pggbench report made; "
+                    "move it away or choose another --out"
+                )
         if _is_there(out / name) and not (name in earlier and _real(out, name, "file")):
-            raise ReportError(f"{out / name} was not written by pggbench report; move "
-                              "it away or choose another --out")
+            raise ReportError(
+                f"{out / name} was not written by pggbench report; move "
+                "it away or choose another --out"
+            )
 
 
 def _replace_files(out: Path, contents: dict[str, str | bytes]) -> None:
@@ -200,7 +222,8 @@ def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
     try:
         _replace_files(out, contents)
     except OSError as err:
-        raise ReportError(f"could not write the report to {out}: "
-                          f"{err.strerror or one_line(err)}"
-                          + (f" ({err.filename})" if err.filename else "")) from None
+        raise ReportError(
+            f"could not write the report to {out}: "
+            f"{err.strerror or one_line(err)}" + (f" ({err.filename})" if err.filename else "")
+        ) from None
     return Written(out, report.summary, sorted(contents))

@@ -18,8 +18,10 @@ class RandomGoal(Stateless):
         # the cell's generator: checkpointed with the cell, so a resumed cell draws the same
         flat = context.rng.integers(0, buffer.n_episodes * steps, context.episodes)
         episode, step = flat // steps, flat % steps
-        return Pursued(buffer.achieved_goals[episode, step].copy(),
-                       buffer.target_distances[episode, step].copy())
+        return Pursued(
+            buffer.achieved_goals[episode, step].copy(),
+            buffer.target_distances[episode, step].copy(),
+        )
 
 
 METHOD = Method(
