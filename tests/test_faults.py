@@ -409,9 +409,11 @@ def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
         cancel([future])
 
 
-def _in_a_terminal(args: list[str], answer: bytes, columns: int = 80) -> tuple[int, str]:
+def _in_a_terminal(
+    args: list[str], answer: bytes, columns: int = 80, stop_when=None
+) -> tuple[int, str]:
     """Run pggbench on a pseudo-terminal of `columns` columns, answer its question, return the
-    exit code and everything it printed."""
+    exit code and everything it printed. stop_when(): when it holds, the run is sent Ctrl-C."""
     pid, fd = pty.fork()
     if pid == 0:  # the child: a terminal session of its own
         os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *args])
@@ -431,6 +433,9 @@ def _in_a_terminal(args: list[str], answer: bytes, columns: int = 80) -> tuple[i
             if not answered and b"Start it?" in output:
                 os.write(fd, answer)
                 answered = True
+        if stop_when is not None and stop_when():
+            os.kill(pid, signal.SIGINT)
+            stop_when = None
     _, status = os.waitpid(pid, 0)
     return os.waitstatus_to_exitcode(status), output.decode(errors="replace").replace("\r", "")
 
@@ -445,12 +450,24 @@ def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
     # the plan is wrapped at word boundaries: every word of it is whole on one line
     lines = [re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", line).strip() for line in output.splitlines()]
     plan = " ".join(line for line in lines if line)
-    for word in ("hand-egg-spin-z-easy:", "calibration", "distance", "episodes"):
+    for word in ("hand-egg-rotate-fixed-easy:", "calibration", "distance", "episodes"):
         assert word in plan.split(), plan
     assert max(len(line) for line in lines) <= 80
 
 
-def test_yes_skips_the_question_and_scripts_are_never_asked(tmp_path, tiny_task):
+def test_yes_skips_the_question_on_a_terminal(tmp_path):
+    """The plan that asks above (over an hour, on a terminal) with --yes: no question, the run
+    folder is written and training starts (then a Ctrl-C stops it)."""
+    code, output = _in_a_terminal(
+        ["run", "--methods", "ddpg", "--seeds", "1", "--runs-dir", str(tmp_path), "--yes"],
+        b"n\n",
+        stop_when=lambda: bool(list(tmp_path.glob("*/run.json"))),
+    )
+    assert "This plan takes about" not in output and "Start it?" not in output, output
+    assert code == 130 and list(tmp_path.glob("*/run.json")), output
+
+
+def test_scripts_are_never_asked(tmp_path, tiny_task):
     result = invoke(
         "run",
         "--task",

@@ -9,7 +9,7 @@ import pytest
 
 from pggbench import hgg, mega
 from pggbench.env import TaskEnv, original_target
-from pggbench.methods import GoalContext, resolve
+from pggbench.methods import GoalContext
 from pggbench.replay import Episode, ReplayBuffer
 from pggbench.task import load_task
 from pggbench.train import make_agent, resolve_config
@@ -130,11 +130,31 @@ def test_mega_cutoff_follows_the_success_rate(world):
     assert restored.state_dict() == strategy.state_dict()
 
 
-def test_every_builtin_method_resolves():
-    for name, label in (
-        ("hgg", "DDPG+HER+HGG"),
-        ("mega", "DDPG+HER+MEGA"),
-        ("pgg", "DDPG+HER+PGG"),
-    ):
-        method = resolve(name)
-        assert method.label == label and method.her and method.strategy is not None
+def test_each_builtin_method_wires_its_relabelling_and_goal_strategy_into_a_cell():
+    """What a method name does to a cell: HER relabels at the config's future_p (0 without),
+    and a goal strategy chooses the goals of every cycle after the first (none: the target)."""
+    import dataclasses
+
+    from pggbench.config import resolve_config
+    from pggbench.task import load_task
+    from pggbench.train import Cell
+
+    task = load_task("fetch-reach-far")
+    config = dataclasses.replace(resolve_config(task, "quick"), cycles=2, batches=1)
+    expected = {
+        "ddpg": (0.0, False),
+        "her": (0.8, False),
+        "pgg": (0.8, True),
+        "pgg-noher": (0.0, True),
+        "hgg": (0.8, True),
+        "mega": (0.8, True),
+    }
+    for name, (future_p, chooses) in expected.items():
+        cell = Cell(task, name, 0, config)
+        try:
+            assert cell.future_p == pytest.approx(future_p), name
+            assert cell.choose_goals() is None  # nothing stored yet: the target
+            cell.run_cycle(0)
+            assert (cell.choose_goals() is not None) == chooses, name
+        finally:
+            cell.close()

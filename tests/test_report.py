@@ -257,9 +257,10 @@ def test_summary_table_by_hand(full):
     assert her["n_learned"] == 3
     assert her["n_below_final"] == 3 and ddpg["n_below_final"] == 0  # 0.05, 0.09, 0.07 < 0.1
     assert her["unit"] == "m"
-    aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
-    assert her["auc_mean"] == pytest.approx(np.mean(aucs))
-    assert her["auc_std"] == pytest.approx(np.std(aucs, ddof=1))
+    # by hand: the seeds' AUCs (mean final distance over epochs 1-4) are 0.2325, 0.3225 and
+    # 0.17; their mean 0.725 / 3, their sample std sqrt(0.011754 / 2)
+    assert her["auc_mean"] == pytest.approx(0.241667, abs=1e-6)
+    assert her["auc_std"] == pytest.approx(0.076662, abs=1e-6)
     assert ddpg["final_distance_mean"] == pytest.approx(0.6)
     assert ddpg["final_distance_std"] == pytest.approx(0.1)
     assert ddpg["n_learned"] == 0 and math.isinf(ddpg["epochs_to_learned_median"])
@@ -803,10 +804,9 @@ def test_the_results_table_has_units_and_the_numbers_by_hand(full):
     md = (out / "report.md").read_text()
     results = _section(md, "Results")
     assert "### reach: threshold 0.1 m" in results  # the task is the heading, not a column
-    aucs = [np.mean(HER[s]) for s in HER]  # 0.2325, 0.3225, 0.17
-    auc = f"{np.mean(aucs):.3f} ± {np.std(aucs, ddof=1):.3f} m"
+    # the AUC by hand: seeds 0.2325, 0.3225, 0.17; mean 0.242, sample std 0.077
     assert (
-        f"| DDPG+HER | 4 | 3 | 0.070 ± 0.020 m | 3 of 3 below 0.1 m | 3 (3, 4, 2) | {auc} |"
+        "| DDPG+HER | 4 | 3 | 0.070 ± 0.020 m | 3 of 3 below 0.1 m | 3 (3, 4, 2) | 0.242 ± 0.077 m |"
         in results
     )
     # ddpg: 0.5, 0.6, 0.7 at every epoch: mean 0.6, sample std 0.1, the AUC the same
@@ -944,7 +944,8 @@ def test_epochs_reports_every_cell_as_of_that_epoch(tmp_path):
     her = summary.loc["her"]
     assert her["final_epoch"] == 2 and her["n"] == 3 and her["status"] == "3 done"
     assert her["final_distance_mean"] == pytest.approx(np.mean([d[1] for d in HER.values()]))
-    assert her["auc_mean"] == pytest.approx(np.mean([np.mean(d[:2]) for d in HER.values()]))
+    # epochs 1-2 by hand: (0.5 + 0.3) / 2, (0.6 + 0.4) / 2, (0.4 + 0.09) / 2 -> 1.145 / 3
+    assert her["auc_mean"] == pytest.approx(0.381667, abs=1e-6)
     assert her["epochs_to_learned"] == "never, never, 2"  # only seed 2 was below 0.1 by epoch 2
     curves = pd.read_csv(tmp_path / "at2" / "curves.csv")
     assert curves["epoch"].max() == 2

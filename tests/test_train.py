@@ -84,12 +84,26 @@ def test_env_threads_do_not_change_results(tmp_path):
     pd.testing.assert_frame_equal(one.drop(columns=CLOCK_COLUMNS), two.drop(columns=CLOCK_COLUMNS))
 
 
-def test_bf16_learner_trains_and_stays_finite(tmp_path):
+def test_bf16_learner_trains_with_its_own_arithmetic(tmp_path):
+    """The same cell in bf16 and fp32: other losses (bf16 really computes in bf16), and its
+    critic learns the sparse task's negative returns as fp32's does (a non-finite loss would
+    already have stopped the cell: record_update raises on one)."""
     task = load_task("fetch-reach-far")
-    metrics = train_cell(
-        task, "her", seed=0, config=tiny(task, precision="bf16"), cell_dir=tmp_path
-    )
-    assert all(np.isfinite(row["critic_loss"]) for row in metrics)
+    rows = {
+        precision: train_cell(
+            task,
+            "her",
+            seed=0,
+            config=tiny(task, precision=precision),
+            cell_dir=tmp_path / precision,
+        )
+        for precision in ("fp32", "bf16")
+    }
+    fp32, bf16 = rows["fp32"], rows["bf16"]
+    assert [r["critic_loss"] for r in bf16] != [r["critic_loss"] for r in fp32]
+    assert bf16[-1]["mean_q"] < 0 and fp32[-1]["mean_q"] < 0
+    # measured (2026-12-21, Zen 3): -0.5169 against -0.5171 after 20 updates
+    assert bf16[-1]["mean_q"] == pytest.approx(fp32[-1]["mean_q"], rel=0.05)
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
