@@ -124,3 +124,105 @@ def test_every_reader_answers_or_refuses_in_one_line(pristine, name, how, where,
                 lines = [line for line in result.stderr.splitlines() if line.strip()]
                 assert len(lines) == 1, (command[0], how, name, result.stderr)
         assert _snapshot(runs / "r") == before, "a reader wrote inside the run"
+
+
+HOSTILE = ["[/]", "[bold red]x[/bold red]", "\x1b[2J", "\x07bell", "[link=file:///etc]x[/link]"]
+
+
+def _decoy(folder: Path) -> Path:
+    """A tree of someone's files beside the run, which no attack may change."""
+    (folder / "thesis").mkdir(parents=True)
+    (folder / "thesis" / "thesis.tex").write_text("\\section{mine}\n")
+    (folder / "thesis" / "data.npz").write_bytes(b"not ours")
+    return folder / "thesis"
+
+
+def _plant(run: Path, decoy: Path, attack: str, target: str, text: str) -> None:
+    import json
+
+    if attack == "link":  # a contract file, or a cell's folder, replaced by a link out
+        path = run / target
+        if path.is_dir():
+            shutil.rmtree(path)
+            path.symlink_to(decoy, target_is_directory=True)
+        else:
+            path.unlink(missing_ok=True)
+            path.symlink_to(decoy / "thesis.tex")
+    elif attack == "text":  # hostile text in every text field a reader prints
+        record = json.loads((run / "run.json").read_text())
+        record["command"] = [text, "run"]
+        for cell in record["cells"]:
+            cell["error"] = text
+        record["config"]["method_labels"] = {m: text for m in record["config"]["methods"]}
+        (run / "run.json").write_text(json.dumps(record))
+        config = run / "tiny/her/seed_0/config.json"
+        data = json.loads(config.read_text())
+        config.write_text(json.dumps({**data, "method_label": text}))
+    else:  # out-of-range numbers in the contract
+        metrics = run / "tiny/her/seed_0/metrics.csv"
+        lines = metrics.read_text().splitlines()
+        header = lines[0].split(",")
+        row = lines[-1].split(",")
+        column, value = target.split("=")
+        row[header.index(column)] = value
+        metrics.write_text("\n".join([*lines[:-1], ",".join(row)]) + "\n")
+
+
+def _checksums(folder: Path) -> dict:
+    import hashlib
+
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and not p.is_symlink()
+    }
+
+
+@settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    attack=st.sampled_from(["link", "text", "number"]),
+    link_target=st.sampled_from(
+        ["tiny/her/seed_0/metrics.csv", "tiny/her/seed_0/config.json", "tiny/her", "run.json"]
+    ),
+    number=st.sampled_from(
+        ["final_distance=-5", "success_rate=7", "final_distance=-0.1", "success_rate=-0.5"]
+    ),
+    text=st.sampled_from(HOSTILE),
+)
+def test_links_markup_and_out_of_range_numbers_change_nothing_outside_the_run(
+    pristine, attack, link_target, number, text
+):
+    with tempfile.TemporaryDirectory() as scratch:
+        scratch = Path(scratch)
+        runs = scratch / "runs"
+        shutil.copytree(pristine / "runs", runs)
+        decoy = _decoy(scratch / "home")
+        outside = _checksums(scratch / "home")
+        _plant(runs / "r", decoy, attack, link_target if attack == "link" else number, text)
+        commands = [
+            ["ls", "--runs-dir", runs],
+            ["show", "r", "--runs-dir", runs],
+            ["report", "r", "--runs-dir", runs, "--out", scratch / "report", "--reps", 100],
+            ["check", "r", "--runs-dir", runs, "--rules", pristine / "rules.toml", "--reps", 100],
+            ["view", "r", "--runs-dir", runs, "--save", scratch / "view.rrd"],
+            ["export", "r", "--runs-dir", runs, "--to", "tensorboard", scratch / "tb"],
+        ]
+        for command in commands:
+            result = invoke(*command)
+            said = f"{command[0]} after {attack}: {result.exception!r}\n{result.output}"
+            assert result.exception is None or isinstance(result.exception, SystemExit), said
+            assert result.exit_code in (0, 1, 2), said
+            if result.exit_code == 2:
+                lines = [line for line in result.stderr.splitlines() if line.strip()]
+                assert len(lines) == 1, said
+            # a file's escape sequence is shown as text, never sent to the terminal
+            assert "\x1b[2J" not in result.output and "\x07" not in result.output, said
+        assert _checksums(scratch / "home") == outside, "an attack changed a file outside the run"
+        if attack == "number":  # out-of-range contract values: report and check refuse them
+            for command in commands[2:4]:
+                result = invoke(*command)
+                assert result.exit_code == 2 and "out of range" in result.stderr, result.output
