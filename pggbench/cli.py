@@ -65,6 +65,12 @@ def _split(text: str) -> list[str]:
     return [part.strip() for part in text.split(",") if part.strip()]
 
 
+# the folder of run directories, one option for every command that reads or writes runs
+RunsDir = Annotated[
+    Path, typer.Option(help="The folder of run directories (each run is a folder in it).")
+]
+
+
 @app.command()
 def run(
     task: Annotated[
@@ -201,7 +207,7 @@ def run(
             show_default="the node's Ray temp dir",
         ),
     ] = None,
-    runs_dir: Annotated[Path, typer.Option(help="Where run directories go.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
     run_id: Annotated[
         str | None,
         typer.Option(
@@ -955,7 +961,7 @@ class _Reporter:
 
 @app.command(name="ls")
 def list_runs(
-    runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
 ) -> None:
     """List the runs: id, created, tasks, methods, seeds, cell status counts, git commit."""
     from collections import Counter
@@ -1015,7 +1021,7 @@ def show(
     run_name: Annotated[
         str, typer.Argument(metavar="RUN", help="Run id in --runs-dir, or a path.")
     ],
-    runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
 ) -> None:
     """Show one run's cells: status, epochs done, latest final distance and success rate."""
     from pggbench.grid import latest_metrics
@@ -1268,7 +1274,7 @@ def view(
             "is only read)."
         ),
     ] = None,
-    runs_dir: Annotated[Path, typer.Option(help="Where run directories are.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
 ) -> None:
     """Open the cells' goal recordings (goals.rrd) in the Rerun viewer, or write one .rrd."""
     from pggbench import view as viewing
@@ -1313,7 +1319,7 @@ def report(
             show_default=False,
         ),
     ] = None,
-    runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
     out: Annotated[
         Path | None,
         typer.Option(
@@ -1390,7 +1396,7 @@ def check(
             show_default=False,
         ),
     ] = None,
-    runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
     junit: Annotated[
         Path | None,
         typer.Option(
@@ -1469,7 +1475,7 @@ def suite(
             help="A suite: a rules file with [[runs]] tables (benchmarks/paper-fig3.toml).",
         ),
     ],
-    runs_dir: Annotated[Path, typer.Option(help="Where the suite's runs are.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
     workers: Annotated[
         int | None,
         typer.Option(help="Cells at once, as for run.", show_default="the number of cores"),
@@ -1680,7 +1686,7 @@ def export(
     experiment: Annotated[
         str, typer.Option(help="--to mlflow: the MLflow experiment.")
     ] = "pggbench",
-    runs_dir: Annotated[Path, typer.Option(help="Where run ids are looked up.")] = Path("runs"),
+    runs_dir: RunsDir = Path("runs"),
 ) -> None:
     """Export a run's metrics, config and recordings to MLflow or TensorBoard (docs/trackers.md);
     exporting again adds only what is new, so a run in training can be exported as it goes."""
