@@ -604,10 +604,10 @@ def test_help_shows_every_default_and_flags_take_no_value():
     result = invoke("run", "--help")
     text = " ".join(result.output.split())
     for shown in (
-        "[default: (hand-egg-spin-z-easy)]",
+        "[default: (hand-egg-rotate-fixed-easy, the paper's Easy)]",
         "[default: (ddpg,her,pgg)]",
         "[default: (5)]",
-        "[default: (paper)]",
+        "[default: (authors where every task has it, else paper)]",
         "[default: (fp32)]",
         "[default: (0.98)]",
         "[default: (the number of cores)]",
