@@ -1,8 +1,14 @@
 """Small helpers the CLI tests share (tests/ is on sys.path under pytest's default import mode)."""
 
+import fcntl
+import os
+import pty
+import select
 import signal
+import struct
 import subprocess
 import sys
+import termios
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -144,3 +150,49 @@ def rows_alike(policy):
         return acting
 
     return with_goals
+
+
+CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
+
+
+def in_a_terminal(
+    args: list,
+    answer: bytes,
+    question: bytes = b"Start it?",
+    cwd: Path | None = None,
+    columns: int = 80,
+    timeout: float = 240,
+    stop_when=None,
+) -> tuple[int, str]:
+    """pggbench on a pseudo-terminal of `columns` columns, in a terminal session of its own:
+    answer each of its questions, return the exit code and everything it printed. stop_when():
+    when it holds, the run is sent Ctrl-C. Killed (and the test failed) past the timeout."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child
+        if cwd is not None:
+            os.chdir(cwd)
+        os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *map(str, args)])
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, columns, 0, 0))
+    output, asked, deadline = b"", 0, time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 1.0)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            output += chunk
+            if output.count(question) > asked:
+                asked += 1
+                os.write(fd, answer)
+        if stop_when is not None and stop_when():
+            os.kill(pid, signal.SIGINT)
+            stop_when = None
+    else:
+        os.killpg(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    text = output.decode(errors="replace").replace("\r", "")
+    assert time.monotonic() < deadline, f"still running after {timeout} s:\n{text}"
+    return os.waitstatus_to_exitcode(status), text

@@ -2,18 +2,13 @@
 stderr naming the problem and what is valid, exit 2, and no run folder."""
 
 import json
-import os
-import pty
 import re
-import select
-import signal
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import error_line, invoke
+from helpers import error_line, in_a_terminal, invoke
 
 from pggbench import methods as registry
 
@@ -347,39 +342,6 @@ def test_a_buffer_larger_than_the_available_memory_is_one_line_before_anything(t
 
 
 # -- a long suite asks once on a terminal -------------------------------------------------------
-
-CONSOLE_SCRIPT = Path(sys.executable).with_name("pggbench")
-
-
-def in_a_terminal(
-    args: list[str], answer: bytes, question: bytes, cwd: Path, timeout: float = 240
-) -> tuple[int, str]:
-    """pggbench on a pseudo-terminal: answer its question, return the exit code and what it
-    printed; killed (and the test failed) if it runs past the timeout."""
-    pid, fd = pty.fork()
-    if pid == 0:  # the child: a terminal session of its own
-        os.chdir(cwd)
-        os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *map(str, args)])
-    output, asked, deadline = b"", 0, time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([fd], [], [], 1.0)
-        if ready:
-            try:
-                chunk = os.read(fd, 4096)
-            except OSError:
-                break
-            if not chunk:
-                break
-            output += chunk
-            if output.count(question) > asked:
-                asked += 1
-                os.write(fd, answer)
-    else:
-        os.killpg(pid, signal.SIGKILL)
-    _, status = os.waitpid(pid, 0)
-    text = output.decode(errors="replace").replace("\r", "")
-    assert time.monotonic() < deadline, f"still running after {timeout} s:\n{text}"
-    return os.waitstatus_to_exitcode(status), text
 
 
 def test_a_long_suite_asks_once_on_a_terminal_and_no_writes_nothing(tmp_path, tiny_task):

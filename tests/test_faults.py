@@ -1,18 +1,13 @@
 """Faults and bad input, tried as a user would (docs/faults.md lists them): each ends with one
 line, a non-zero exit code and nothing lost or half-written."""
 
-import fcntl
 import json
 import os
-import pty
 import re
-import select
 import shutil
 import signal
-import struct
 import subprocess
 import sys
-import termios
 import time
 from pathlib import Path
 
@@ -20,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import error_line, invoke, session_members, start, wait_for_rows
+from helpers import error_line, in_a_terminal, invoke, session_members, start, wait_for_rows
 
 pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
 
@@ -409,39 +404,8 @@ def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
         cancel([future])
 
 
-def _in_a_terminal(
-    args: list[str], answer: bytes, columns: int = 80, stop_when=None
-) -> tuple[int, str]:
-    """Run pggbench on a pseudo-terminal of `columns` columns, answer its question, return the
-    exit code and everything it printed. stop_when(): when it holds, the run is sent Ctrl-C."""
-    pid, fd = pty.fork()
-    if pid == 0:  # the child: a terminal session of its own
-        os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *args])
-    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, columns, 0, 0))
-    output, answered = b"", False
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([fd], [], [], 1.0)
-        if ready:
-            try:
-                chunk = os.read(fd, 4096)
-            except OSError:
-                break
-            if not chunk:
-                break
-            output += chunk
-            if not answered and b"Start it?" in output:
-                os.write(fd, answer)
-                answered = True
-        if stop_when is not None and stop_when():
-            os.kill(pid, signal.SIGINT)
-            stop_when = None
-    _, status = os.waitpid(pid, 0)
-    return os.waitstatus_to_exitcode(status), output.decode(errors="replace").replace("\r", "")
-
-
 def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
-    code, output = _in_a_terminal(
+    code, output = in_a_terminal(
         ["run", "--methods", "ddpg,her,pgg", "--seeds", "5", "--runs-dir", str(tmp_path)], b"n\n"
     )
     assert "This plan takes about" in output and "Start it? [y/N]" in output, output
@@ -458,7 +422,7 @@ def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
 def test_yes_skips_the_question_on_a_terminal(tmp_path):
     """The plan that asks above (over an hour, on a terminal) with --yes: no question, the run
     folder is written and training starts (then a Ctrl-C stops it)."""
-    code, output = _in_a_terminal(
+    code, output = in_a_terminal(
         ["run", "--methods", "ddpg", "--seeds", "1", "--runs-dir", str(tmp_path), "--yes"],
         b"n\n",
         stop_when=lambda: bool(list(tmp_path.glob("*/run.json"))),
