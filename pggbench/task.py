@@ -14,7 +14,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pggbench.quaternion import env_rotation_distance, rotation_distance
+from pggbench.quaternion import about_axis, env_rotation_distance, from_euler, rotation_distance
 
 # The task files: inside the package after a wheel or sdist install (pyproject maps tasks/ to
 # pggbench/tasks), at the repository's top in a checkout (an editable install).
@@ -178,8 +178,6 @@ class Orientation(_Strict):
         return self
 
     def quaternion(self) -> np.ndarray:
-        from pggbench.quaternion import about_axis, from_euler
-
         if self.euler is not None:
             return from_euler(self.euler)
         x, y, z, angle = self.axisangle
