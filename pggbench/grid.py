@@ -493,7 +493,21 @@ def estimate_cell_seconds(task: Task, config: Config) -> float:
     batch of `rollouts` observations, and learner updates on a batch of made-up transitions.
     An epoch is cycles x (rollouts x T env steps + T actor calls + batches updates), then the
     evaluation: one episode where every test episode is the same (TaskEnv.fixed_start and one
-    target), else test_rollouts of them. Replay sampling and checkpoints are not counted."""
+    target), else test_rollouts of them. Replay sampling and checkpoints are not counted.
+    The parts run on the cell's torch threads (config.torch_threads), as a cell does: torch's
+    default, a thread a core, made an update on a busy 2-core machine 100x slower than a
+    cell's, and the plan's estimate with it."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.torch_threads)
+    try:
+        return _estimate_cell_seconds(task, config)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _estimate_cell_seconds(task: Task, config: Config) -> float:
     from pggbench.env import TaskEnv, original_target
     from pggbench.replay import Batch
     from pggbench.train import make_agent

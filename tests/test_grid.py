@@ -1,5 +1,6 @@
 """Runs at scale: workers, resume after SIGKILL, Ctrl-C, failing cells, concurrent runs."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -285,6 +286,39 @@ def test_makespan_of_cells_on_workers():
     assert makespan([5.0, 5.0, 5.0], 2) == 10.0  # two rounds, not 7.5
     assert makespan([8.0, 3.0, 3.0, 2.0], 2) == 8.0
     assert makespan([1.0, 2.0], 8) == 2.0
+
+
+def test_the_plan_calibrates_on_the_cells_torch_threads(monkeypatch, tiny_task):
+    """The estimate times the learner as a cell runs it, on config.torch_threads, and gives
+    the caller its own thread count back. (Timed on torch's default of a thread a core, an
+    update on a busy 2-core machine took 0.40 s against a cell's 0.003 s, and the plan said
+    40 min for a 100 s cell.)"""
+    import torch
+
+    import pggbench.train
+    from pggbench.grid import estimate_cell_seconds
+
+    seen: list[int] = []
+    make_agent = pggbench.train.make_agent
+
+    def recording_make_agent(*args, **kwargs):
+        agent = make_agent(*args, **kwargs)
+        update = agent.update
+
+        def recorded_update(batch):
+            seen.append(torch.get_num_threads())
+            return update(batch)
+
+        agent.update = recorded_update
+        return agent
+
+    monkeypatch.setattr(pggbench.train, "make_agent", recording_make_agent)
+    task = load_task(tiny_task())
+    before = torch.get_num_threads()
+    config = dataclasses.replace(resolve_config(task, "quick"), torch_threads=before + 1)
+    assert estimate_cell_seconds(task, config) > 0
+    assert seen and set(seen) == {before + 1}
+    assert torch.get_num_threads() == before
 
 
 def test_grow_gives_single_pairs_more_seeds_and_seeds_fills_the_rest(tmp_path, tiny_task):
