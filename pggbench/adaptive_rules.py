@@ -4,6 +4,9 @@
   judge_rules   a run and its rules -> one RuleVerdict per rule (decided or not, at which stage,
                 with how many seeds, the error guarantee in words) and the seeds each
                 (task, method) needs for the next stage
+  verdicts_frame, verdicts_line, verdicts_json, verdicts_junit, verdicts_exit
+                the verdicts as the report's table, a summary line, JSON, JUnit XML and an
+                exit code, for `check --adaptive` and `suite --adaptive`
 
 Every relative rule of the file is one comparison of one family, whose family-wise error
 AdaStop keeps at the design's alpha; each absolute rule has its own repeated interval at alpha.
@@ -14,9 +17,12 @@ epochs_to_learned; it counts as the epochs run plus one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import xml.etree.ElementTree as ET
+from dataclasses import asdict, dataclass
 
 import numpy as np
+import pandas as pd
 
 from pggbench import report
 from pggbench.adaptive import (
@@ -136,3 +142,92 @@ def judge_rules(
         cell = owner[key]
         per_cell[cell] = max(per_cell.get(cell, 0), seeds)
     return [verdicts[rule_id] for rule_id, _ in rules.rules()], per_cell
+
+
+# -- the verdicts as the report, check and CI read them ------------------------------------------
+
+CONTINUE_EXIT = 3  # check's PENDING: seeds are missing for a stage the design still has
+
+
+def _mark(v: RuleVerdict) -> str:
+    return {True: "holds", False: "fails", None: "undecided"}[v.holds]
+
+
+def verdicts_frame(verdicts: list[RuleVerdict], design: Design) -> pd.DataFrame:
+    """One row a rule: its verdict, the stage it was decided at (of K), the seeds a method it
+    read, the verdict in words and its error guarantee."""
+    return pd.DataFrame(
+        {
+            "rule": [v.name for v in verdicts],
+            "verdict": [_mark(v) for v in verdicts],
+            "stage": [
+                f"{v.stage} of {design.stages}" if v.stage is not None else "-" for v in verdicts
+            ],
+            "seeds a method": [v.seeds for v in verdicts],
+            "decision": [v.verdict for v in verdicts],
+            "guarantee": [v.guarantee for v in verdicts],
+        }
+    )
+
+
+def verdicts_line(verdicts: list[RuleVerdict]) -> str:
+    """'5 of 6 rules decided (0 fails), 1 undecided'."""
+    open_ = sum(v.holds is None for v in verdicts)
+    failed = sum(v.holds is False for v in verdicts)
+    return (
+        f"{len(verdicts) - open_} of {len(verdicts)} rules decided ({failed} "
+        f"fail{'s' if failed == 1 else ''}), {open_} undecided"
+    )
+
+
+def verdicts_exit(verdicts: list[RuleVerdict]) -> int:
+    """0 when every rule is decided and holds; 1 when one fails or is undecided after the last
+    stage; else 3 (CONTINUE_EXIT) when one waits for the seeds of a stage still to come."""
+    if any(v.holds is False or v.status == "undecided" for v in verdicts):
+        return 1
+    return CONTINUE_EXIT if any(v.holds is None for v in verdicts) else 0
+
+
+def verdicts_json(verdicts: list[RuleVerdict], design: Design, run: str, rules: str) -> str:
+    """The verdicts as one JSON object, with the design they were judged under."""
+    return json.dumps(
+        {
+            "run": run,
+            "rules_file": rules,
+            "design": asdict(design),
+            "passed": verdicts_exit(verdicts) == 0,
+            "summary": verdicts_line(verdicts),
+            "verdicts": [{**asdict(v), "verdict_word": _mark(v)} for v in verdicts],
+        },
+        indent=2,
+    )
+
+
+def verdicts_junit(verdicts: list[RuleVerdict], design: Design, run: str, rules: str) -> str:
+    """JUnit XML as `check --junit` writes it: a testcase a rule, a failure where it fails or
+    is undecided after the last stage, skipped where it waits for more seeds."""
+    failures = sum(v.holds is False or v.status == "undecided" for v in verdicts)
+    skipped = sum(v.status == "continue" for v in verdicts)
+    totals = {"tests": str(len(verdicts)), "failures": str(failures), "errors": "0"}
+    suites = ET.Element("testsuites", {"name": "pggbench check --adaptive", **totals})
+    suite = ET.SubElement(
+        suites,
+        "testsuite",
+        {"name": f"pggbench check --adaptive {run}", **totals, "skipped": str(skipped)},
+    )
+    properties = ET.SubElement(suite, "properties")
+    for name, value in (("run", run), ("rules", rules), ("design", str(asdict(design)))):
+        ET.SubElement(properties, "property", name=name, value=value)
+    for v in verdicts:
+        case = ET.SubElement(
+            suite, "testcase", classname="pggbench.check.adaptive", name=f"{v.rule_id}: {v.name}"
+        )
+        text = f"{v.verdict}; {v.guarantee}"
+        if v.holds is False or v.status == "undecided":
+            ET.SubElement(case, "failure", type="adaptive", message=v.verdict).text = text
+        elif v.status == "continue":
+            ET.SubElement(case, "skipped", message=v.verdict)
+        else:
+            ET.SubElement(case, "system-out").text = text
+    ET.indent(suites)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(suites, "unicode") + "\n"

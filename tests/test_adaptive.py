@@ -278,3 +278,52 @@ def test_check_rules_judged_stage_by_stage_on_a_run(tmp_path):
     )
     why = unjudgeable(load_rules(tmp_path / "median.toml"))
     assert why is not None and "PGG beats HER" in why and "reads the mean" in why
+
+
+def final_distances(method: str) -> np.ndarray:
+    """A method's final distance at its last epoch per seed, read straight from metrics.csv."""
+    cells = sorted((FARTHER / "fetch-reach-farther" / method).glob("seed_*/metrics.csv"))
+    return np.array([pd.read_csv(c)["final_distance"].iloc[-1] for c in cells])
+
+
+def test_check_adaptive_prints_writes_and_exits_with_the_verdicts(tmp_path):
+    import json
+    import xml.etree.ElementTree as ET
+
+    from helpers import error_line, invoke
+
+    (tmp_path / "rules.toml").write_text(RULES + "[adaptive]\nstage_size = 5\nstages = 1\n")
+    pgg, her = final_distances("pgg"), final_distances("her")
+    # every PGG seed ends below every HER seed: of the 252 ways to split the 10 values in two
+    # halves, only the observed one and its mirror are as far apart (p = 2/252 < 0.05)
+    assert len(pgg) == len(her) == 5 and pgg.max() < her.min()
+    base = ["check", FARTHER, "--rules", tmp_path / "rules.toml", "--adaptive"]
+    junit = tmp_path / "check.xml"
+    result = invoke(*base, "--json", "--junit", junit)
+    # HGG against MEGA stays undecided after the one stage: exit 1, as a failing rule
+    assert result.exit_code == 1, result.output
+    got = json.loads(result.stdout)
+    assert got["design"]["stages"] == 1 and got["passed"] is False
+    assert [(v["name"], v["verdict_word"], v["stage"], v["seeds"]) for v in got["verdicts"]] == [
+        ("DDPG does not learn", "holds", 1, 5),
+        ("PGG beats HER", "holds", 1, 5),
+        ("HGG beats MEGA", "undecided", 1, 5),
+    ]
+    assert got["summary"] == "2 of 3 rules decided (0 fail), 1 undecided"
+    suite = ET.parse(junit).getroot().find("testsuite")
+    assert suite is not None and suite.get("tests") == "3" and suite.get("failures") == "1"
+    # the table: each rule's stage, seeds and guarantee in words; a second stage to come is 3
+    table = invoke(*base, "--stages", "2")
+    out = " ".join(table.output.split())
+    assert table.exit_code == 3, table.output
+    assert "PGG beats HER" in out and "decided at stage 1 of 2 (5 seeds a method)" in out
+    assert "undecided so far (5 seeds a method)" in out and "at most 0.05" in out
+    refused = invoke(*base, "--partial")
+    assert refused.exit_code == 2
+    assert error_line(refused).endswith(
+        "--partial: not with --adaptive (it judges the seeds the run has)"
+    )
+    bad = invoke(*base, "--alpha", "0")
+    assert bad.exit_code == 2 and "alpha must be a number strictly between 0 and 1" in error_line(
+        bad
+    )

@@ -247,6 +247,12 @@ def test_an_adaptive_suite_gives_seeds_only_to_the_pairs_an_undecided_rule_reads
     out = " ".join(result.output.split())
     assert "1 of 2 rules decided (0 fail), 1 undecided" in out
     assert "decided at stage 1 of 2" in out and "undecided at stage 2 of 2" in out
+    # the report shows the same verdicts, a row a rule, with the seeds each rule read
+    page = (tmp_path / "reports" / "suite" / "report.md").read_text()
+    assert "## Adaptive seeding" in page and "| DDPG never succeeds | holds | 1 of 2 | 2 |" in page
+    table = pd.read_csv(tmp_path / "reports" / "suite" / "adaptive.csv")
+    assert table["verdict"].tolist() == ["holds", "undecided"]
+    assert table["seeds a method"].tolist() == [2, 4]
     # run again: the verdicts are a function of the seeds on disk, nothing more is trained
     again = invoke(*args)
     assert again.exit_code == 1 and "nothing to resume" in again.output

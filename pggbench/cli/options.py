@@ -42,6 +42,21 @@ Yes = Annotated[
 ]
 # report's, check's and suite's
 Reps = Annotated[int, typer.Option(help="Bootstrap resamples for the 95% confidence intervals.")]
+# check's and suite's: the adaptive design (docs/adaptive.md), over the file's [adaptive] table
+Alpha = Annotated[
+    float | None,
+    typer.Option(help="--adaptive: the error allowed.", show_default="[adaptive]'s, else 0.05"),
+]
+StageSize = Annotated[
+    int | None,
+    typer.Option(
+        help="--adaptive: seeds a method gets each stage.", show_default="[adaptive]'s, else 5"
+    ),
+]
+Stages = Annotated[
+    int | None,
+    typer.Option(help="--adaptive: stages at most.", show_default="[adaptive]'s, else 3"),
+]
 
 
 # -- run's setting flags, one option for each of config.py's FLAGS -----------------------------

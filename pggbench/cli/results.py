@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from pggbench.cli.common import PENDING_EXIT, check_reps, console, fail
-from pggbench.cli.options import Reps, RunsDir
+from pggbench.cli.options import Alpha, Reps, RunsDir, Stages, StageSize
 
 
 def view(
@@ -172,6 +172,19 @@ def check(
             "that will not be resumed.",
         ),
     ] = False,
+    adaptive: Annotated[
+        bool,
+        typer.Option(
+            "--adaptive",
+            help="Judge the rules as `suite --adaptive` does (docs/adaptive.md): AdaStop's "
+            "sequential test on the run's seeds in stages of the rules file's [adaptive] "
+            "table; exit 1 where a rule fails or is undecided after the last stage, 3 where "
+            "it waits for a stage's seeds.",
+        ),
+    ] = False,
+    alpha: Alpha = None,
+    stage_size: StageSize = None,
+    stages: Stages = None,
 ) -> None:
     """Check a run against regression thresholds: exit 0 when every rule passes, 1 when one
     fails, 2 on bad input (rules file, run, a rule the run cannot answer), 3 when none fails
@@ -184,6 +197,15 @@ def check(
     check_reps(reps)
     if junit is not None and junit.is_dir():
         fail(f"--junit {junit} is a directory; give a file name")
+    try:
+        loaded = checking.load_rules(rules)
+    except checking.CheckError as err:
+        fail(str(err))
+    design = adaptive_design(loaded, adaptive, alpha, stage_size, stages)
+    if design is not None:
+        if named := [f for f, v in (("--baseline", baseline), ("--partial", partial)) if v]:
+            fail(f"{', '.join(named)}: not with --adaptive (it judges the seeds the run has)")
+        _check_adaptive(loaded, run_name, runs_dir, design, junit, json_output)
     try:
         checked = checking.run_check(rules, run_name, runs_dir, baseline, reps, partial)
     except (checking.CheckError, ReportError) as err:
@@ -200,6 +222,87 @@ def check(
     else:
         print_check(checked)
     exit_of(checked)
+
+
+def _check_adaptive(rules, run_name, runs_dir: Path, design, junit, json_output) -> None:
+    """check --adaptive: the verdicts on the seeds the runs have, printed (or as JSON), in
+    JUnit XML with --junit; exits with adaptive_rules.verdicts_exit."""
+    from pggbench import adaptive_rules
+    from pggbench import check as checking
+    from pggbench import report as reporting
+    from pggbench.rundir import latest_run, resolve_run, write_atomic
+
+    names = [run_name] if isinstance(run_name, str) else list(run_name or [])
+    try:
+        paths = [resolve_run(name, runs_dir) for name in names] or [latest_run(runs_dir)]
+        run = checking.merge_runs([checking.as_seen(reporting.load_run(p)) for p in paths])
+    except (checking.CheckError, reporting.ReportError) as err:
+        fail(str(err))
+    verdicts, _ = adaptive_rules.judge_rules(run, rules, design)
+    if junit is not None:
+        try:
+            write_atomic(
+                junit, adaptive_rules.verdicts_junit(verdicts, design, run.id, rules.source)
+            )
+        except OSError as err:
+            fail(f"cannot write --junit {junit}: {err}")
+    if json_output:
+        typer.echo(adaptive_rules.verdicts_json(verdicts, design, run.id, rules.source))
+    else:
+        print_verdicts(verdicts, design)
+    raise typer.Exit(adaptive_rules.verdicts_exit(verdicts))
+
+
+def adaptive_design(rules, adaptive: bool, alpha, stage_size, stages):
+    """The adaptive design (None without --adaptive): the flags over the rules file's
+    [adaptive] table over the defaults; one line (exit 2) for a bad value or a rule the test
+    cannot judge."""
+    from pggbench.adaptive import Design
+    from pggbench.adaptive_rules import unjudgeable
+
+    flags = {"--alpha": alpha, "--stage-size": stage_size, "--stages": stages}
+    if not adaptive:
+        if named := [name for name, value in flags.items() if value is not None]:
+            fail(f"{', '.join(named)}: for --adaptive only")
+        return None
+    table = rules.model.adaptive
+    base: dict = table.model_dump() if table is not None else {"stages": 3}
+    given = {
+        k: v for k, v in zip(("alpha", "stage_size", "stages"), flags.values()) if v is not None
+    }
+    try:
+        design = Design(**{**base, **given})
+    except ValueError as err:
+        fail(f"{rules.source}: {err}")
+    if why := unjudgeable(rules):
+        fail(f"{why}; --adaptive judges relative and absolute rules on the mean only")
+    return design
+
+
+def print_verdicts(verdicts, design) -> None:
+    """The adaptive verdicts: a row a rule (verdict, stage, seeds, guarantee), then a line."""
+    from rich.table import Table
+
+    from pggbench.adaptive_rules import verdicts_frame, verdicts_line
+
+    table = Table(
+        "rule",
+        "verdict",
+        "seeds a method",
+        "guarantee",
+        title=f"adaptive: {design.stages} stages of {design.stage_size} seeds, "
+        f"alpha {design.alpha:g}",
+    )
+    colour = {"holds": "green", "fails": "red", "undecided": "yellow"}
+    for row in verdicts_frame(verdicts, design).itertuples(index=False):
+        table.add_row(
+            row.rule,
+            f"[{colour[row.verdict]}]{row.verdict}[/]: {row.decision}",
+            str(row[3]),
+            row.guarantee,
+        )
+    console.print(table)
+    console.print(verdicts_line(verdicts), highlight=False)
 
 
 def exit_of(checked) -> None:

@@ -24,9 +24,9 @@ from pggbench.cli.common import (
     invoked_as,
     split,
 )
-from pggbench.cli.options import Quiet, Reps, RunsDir, Workers, Yes
+from pggbench.cli.options import Alpha, Quiet, Reps, RunsDir, Stages, StageSize, Workers, Yes
 from pggbench.cli.plan import print_plan
-from pggbench.cli.results import exit_of, print_check
+from pggbench.cli.results import adaptive_design, exit_of, print_check, print_verdicts
 from pggbench.cli.run import RunOptions, run_with
 
 
@@ -65,20 +65,9 @@ def suite(
             "reads it is undecided.",
         ),
     ] = False,
-    alpha: Annotated[
-        float | None,
-        typer.Option(help="--adaptive: the error allowed.", show_default="[adaptive]'s, else 0.05"),
-    ] = None,
-    stage_size: Annotated[
-        int | None,
-        typer.Option(
-            help="--adaptive: seeds a method gets each stage.", show_default="[adaptive]'s, else 5"
-        ),
-    ] = None,
-    stages: Annotated[
-        int | None,
-        typer.Option(help="--adaptive: stages at most.", show_default="[adaptive]'s, else 3"),
-    ] = None,
+    alpha: Alpha = None,
+    stage_size: StageSize = None,
+    stages: Stages = None,
 ) -> None:
     """Reproduce a benchmark with one command: run every run the suite names (or resume it, or
     extend it to the suite's epochs and seeds), then check the suite's rules and write its
@@ -98,7 +87,7 @@ def suite(
             f"suite {file} names no runs: add [[runs]] tables (id, task, methods, seeds, "
             "preset, epochs), or use `pggbench check` for a plain rules file"
         )
-    design = _design(rules, adaptive, alpha, stage_size, stages)
+    design = adaptive_design(rules, adaptive, alpha, stage_size, stages)
     paths = [runs_dir / entry.id for entry in rules.model.runs]
     for entry, run_dir in zip(rules.model.runs, paths):  # all checked before any is trained
         if not check_only and (run_dir / "run.json").is_file():
@@ -107,9 +96,10 @@ def suite(
         _confirm_suite(file, rules.model.runs, paths, workers, seed_batch)
     if design is not None:
         how = (workers, seed_batch, quiet)
-        settled = _adaptive_suite(file, rules, paths, runs_dir, design, check_only, how)
-        _write_report(file, paths, out, reps)
-        if not settled:
+        verdicts = _adaptive_suite(file, rules, paths, runs_dir, design, check_only, how)
+        print_verdicts(verdicts, design)
+        _write_report(file, paths, out, reps, (verdicts, design))
+        if any(v.holds is not True for v in verdicts):
             raise typer.Exit(1)
         return
     for entry, run_dir in zip(rules.model.runs, paths):
@@ -142,37 +132,12 @@ def suite(
     exit_of(checked)
 
 
-def _design(rules, adaptive: bool, alpha, stage_size, stages):
-    """The adaptive design (None without --adaptive): the flags over the [adaptive] table over
-    the defaults; one line (exit 2) for a bad value or a rule the test cannot judge."""
-    from pggbench.adaptive import Design
-    from pggbench.adaptive_rules import unjudgeable
-
-    flags = {"--alpha": alpha, "--stage-size": stage_size, "--stages": stages}
-    if not adaptive:
-        if named := [name for name, value in flags.items() if value is not None]:
-            fail(f"{', '.join(named)}: for --adaptive only")
-        return None
-    table = rules.model.adaptive
-    base: dict = table.model_dump() if table is not None else {"stages": 3}
-    given = {
-        k: v for k, v in zip(("alpha", "stage_size", "stages"), flags.values()) if v is not None
-    }
-    try:
-        design = Design(**{**base, **given})
-    except ValueError as err:
-        fail(f"suite {rules.source}: {err}")
-    if why := unjudgeable(rules):
-        fail(f"{why}; --adaptive judges relative and absolute rules on the mean only")
-    return design
-
-
 def _adaptive_suite(file: Path, rules, paths: list[Path], runs_dir: Path, design, check_only, how):
     """Stage after stage: make the runs with one stage of seeds (or finish them), judge every
     rule on the seeds so far (pggbench/adaptive_rules.py), grow only the (task, method) pairs an
     undecided rule reads, until every rule is decided or the last stage is judged. A suite
     interrupted goes on at the stage its seeds on disk are at: the judgement is a function of
-    them. True when every rule is decided and holds."""
+    them. The rules' verdicts (adaptive_rules.RuleVerdict), in the file's order."""
     from pggbench.adaptive_rules import judge_rules
     from pggbench.task import TaskError, load_task
 
@@ -210,15 +175,7 @@ def _adaptive_suite(file: Path, rules, paths: list[Path], runs_dir: Path, design
         if needed == grow:  # the seeds asked for last time did not come (a failed cell)
             fail(f"suite {file}: the seeds of the last stage are missing; see `pggbench show`")
         grow = needed
-    console.print(_verdict_table(verdicts, design))
-    open_ = [v for v in verdicts if v.holds is None]
-    failed = [v for v in verdicts if v.holds is False]
-    console.print(
-        f"{len(verdicts) - len(open_)} of {len(verdicts)} rules decided ({len(failed)} "
-        f"fail{'s' if len(failed) == 1 else ''}), {len(open_)} undecided",
-        highlight=False,
-    )
-    return not (failed or open_)
+    return verdicts
 
 
 def _judged_run(paths: list[Path]):
@@ -232,23 +189,6 @@ def _judged_run(paths: list[Path]):
         )
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))
-
-
-def _verdict_table(verdicts, design):
-    from rich.table import Table
-
-    table = Table(
-        "rule",
-        "verdict",
-        "seeds a method",
-        "guarantee",
-        title=f"adaptive: {design.stages} "
-        f"stages of {design.stage_size} seeds, alpha {design.alpha:g}",
-    )
-    for v in verdicts:
-        mark = {True: "[green]holds[/]", False: "[red]fails[/]", None: "[yellow]undecided[/]"}
-        table.add_row(f"{v.name}", f"{mark[v.holds]}: {v.verdict}", str(v.seeds), v.guarantee)
-    return table
 
 
 def _stage_run(entry, run_dir: Path, runs_dir: Path, first: int, wanted: dict, how):
@@ -268,14 +208,18 @@ def _stage_run(entry, run_dir: Path, runs_dir: Path, first: int, wanted: dict, h
     return options, args
 
 
-def _write_report(file: Path, paths: list[Path], out: Path | None, reps: int) -> None:
+def _write_report(file: Path, paths: list[Path], out: Path | None, reps: int, adaptive) -> None:
+    """The suite's report; `adaptive`: the rules' verdicts and the design, for its section."""
     from pggbench import report as reporting
+    from pggbench.adaptive_rules import verdicts_frame
 
+    verdicts, design = adaptive
     try:
         written = reporting.write_report(
             reporting.load_runs([p for p in paths if (p / "run.json").is_file()]),
             out or Path("reports") / file.stem,
             reps,
+            adaptive=verdicts_frame(verdicts, design),
         )
     except reporting.ReportError as err:
         fail(str(err))

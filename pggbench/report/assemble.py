@@ -6,6 +6,7 @@ The reader-facing prose between the tables lives in prose.md beside this file (s
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import shlex
 from dataclasses import dataclass
@@ -86,10 +87,15 @@ class Report:
     across_tasks: pd.DataFrame
     goals: pd.DataFrame
     notes: list[str]
+    # a suite's rules as `suite --adaptive` judged them (adaptive_rules.verdicts_frame), or empty
+    adaptive: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
 
 
-def build_report(data: Dataset, reps: int = DEFAULT_REPS) -> Report:
-    """Compute the report's tables from a Dataset (no files written)."""
+def build_report(
+    data: Dataset, reps: int = DEFAULT_REPS, adaptive: pd.DataFrame | None = None
+) -> Report:
+    """Compute the report's tables from a Dataset (no files written); `adaptive`: a suite's
+    adaptive verdicts, shown as they are."""
     curves = aggregate_curves(data.metrics)
     seeds = seed_table(data.metrics, data.cells)
     summary = summarise(seeds, reps)
@@ -100,7 +106,17 @@ def build_report(data: Dataset, reps: int = DEFAULT_REPS) -> Report:
     )
     goals = pursued_goal_curves(data.metrics, data.cycles)
     notes = list(data.notes) + coverage_notes(curves, summary)
-    return Report(data, curves, seeds, summary, comparisons, across, goals, notes)
+    return Report(
+        data,
+        curves,
+        seeds,
+        summary,
+        comparisons,
+        across,
+        goals,
+        notes,
+        adaptive if adaptive is not None else pd.DataFrame(),
+    )
 
 
 # -- the words that depend on this report's numbers ----------------------------------------------
@@ -318,11 +334,24 @@ def report_blocks(report: Report, reps: int, figure_names: list[str]) -> list[Bl
     return (
         blocks
         + _results_blocks(report, reps, figure_names)
+        + _adaptive_blocks(report)
         + _statistics_blocks(report, reps, figure_names)
         + _progression_blocks(figure_names)
         + _seeds_blocks(report, wall)
         + _reproduce_blocks(report, reps, wall)
     )
+
+
+def _adaptive_blocks(report: Report) -> list[Block]:
+    """A suite's rules as `suite --adaptive` judged them: a row a rule, with its stage, its
+    seeds and its error guarantee."""
+    if not len(report.adaptive):
+        return []
+    return [
+        Block("h2", "Adaptive seeding"),
+        Block("p", prose("adaptive")),
+        Block("table", table=report.adaptive, wrap=("rule", "decision", "guarantee")),
+    ]
 
 
 def _one_task(report: Report, frame: pd.DataFrame) -> pd.DataFrame:
@@ -527,6 +556,8 @@ def report_files(report: Report, reps: int) -> dict[str, str | bytes]:
     }
     if len(report.across_tasks):
         tables["across_tasks.csv"] = report.across_tasks
+    if len(report.adaptive):
+        tables["adaptive.csv"] = report.adaptive
     for name, frame in tables.items():
         contents[name] = frame.to_csv(index=False)
     blocks = report_blocks(report, reps, list(figures))

@@ -205,7 +205,9 @@ def _replace_files(out: Path, contents: dict[str, str | bytes]) -> None:
         _write_manifest(out, set(contents))
 
 
-def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
+def write_report(
+    data: Dataset, out: Path, reps: int = DEFAULT_REPS, adaptive: pd.DataFrame | None = None
+) -> Written:
     """Compute the report and write it to out, file by file.
 
     The whole report is computed and rendered before anything is written, so a failure leaves
@@ -214,10 +216,11 @@ def write_report(data: Dataset, out: Path, reps: int = DEFAULT_REPS) -> Written:
     lists the files written. Only files an earlier report wrote (earlier_report_files) are ever
     replaced or removed: a stale one (an earlier report had it, this one has not) is removed,
     anything else in out is left alone, and a file this report would write that no report
-    wrote stops it (ReportError) before it writes anything.
+    wrote stops it (ReportError) before it writes anything. `adaptive`: a suite's adaptive
+    verdicts (adaptive_rules.verdicts_frame), a section and adaptive.csv of their own.
     """
     earlier_report_files(out)  # refuse a folder that is not a report before the work
-    report = build_report(data, reps)
+    report = build_report(data, reps, adaptive)
     contents = report_files(report, reps)
     try:
         _replace_files(out, contents)
