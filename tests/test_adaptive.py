@@ -327,3 +327,23 @@ def test_check_adaptive_prints_writes_and_exits_with_the_verdicts(tmp_path):
     assert bad.exit_code == 2 and "alpha must be a number strictly between 0 and 1" in error_line(
         bad
     )
+
+
+def test_the_strategies_suite_checked_on_its_first_stage_waits_for_the_second(tmp_path):
+    """benchmarks/strategies-adaptive.toml's run starts as the committed methods-farther run:
+    on its 5 seeds no pair is decided (HGG 0.027, MEGA 0.033, PGG 0.034 m), so --check-only
+    exits 3, and the report says so, a row a rule."""
+    import shutil
+
+    from helpers import invoke
+
+    shutil.copytree(FARTHER, tmp_path / "runs" / "methods-farther")
+    suite = Path(__file__).parent.parent / "benchmarks" / "strategies-adaptive.toml"
+    out = tmp_path / "report"
+    args = ["suite", suite, "--adaptive", "--check-only", "--runs-dir", tmp_path / "runs"]
+    result = invoke(*args, "--out", out, "--reps", 100)
+    assert result.exit_code == 3, result.output
+    table = pd.read_csv(out / "adaptive.csv")
+    assert table["verdict"].tolist() == ["undecided"] * 3
+    assert table["seeds a method"].tolist() == [5, 5, 5]
+    assert table["decision"].str.startswith("undecided so far (5 seeds a method)").all()

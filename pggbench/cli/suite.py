@@ -96,12 +96,12 @@ def suite(
         _confirm_suite(file, rules.model.runs, paths, workers, seed_batch)
     if design is not None:
         how = (workers, seed_batch, quiet)
+        from pggbench.adaptive_rules import verdicts_exit
+
         verdicts = _adaptive_suite(file, rules, paths, runs_dir, design, check_only, how)
         print_verdicts(verdicts, design)
         _write_report(file, paths, out, reps, (verdicts, design))
-        if any(v.holds is not True for v in verdicts):
-            raise typer.Exit(1)
-        return
+        raise typer.Exit(verdicts_exit(verdicts))
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
