@@ -379,6 +379,46 @@ max = 10.0
     assert not runs.exists() and not (tmp_path / "reports").exists()
 
 
+@pytest.mark.slow
+def test_an_adaptive_suite_plans_its_first_stage_on_a_terminal(tmp_path, tiny_task):
+    """suite --adaptive asks about its first stage (stage_size seeds a method, not the table's
+    seeds), and says what later stages may add."""
+    suite = tmp_path / "long.toml"
+    suite.write_text(f"""
+[adaptive]
+stage_size = 2
+stages = 3
+
+[[runs]]
+id = "a"
+task = "{tiny_task()}"
+methods = "her,pgg"
+seeds = 7
+preset = "quick"
+epochs = 200000
+
+[[relative]]
+task = "tiny"
+method = "pgg"
+beats = "her"
+""")
+    runs = tmp_path / "runs"
+    code, output = in_a_terminal(
+        ["suite", suite, "--adaptive", "--runs-dir", runs, "--quiet"],
+        b"n\n",
+        b"Start it?",
+        tmp_path,
+    )
+    text = " ".join(output.split())
+    assert "4 cells (her, pgg x seeds 0,1)" in text, output
+    assert re.search(
+        r"suite long: 1 run, this stage about [\d.]+ h; each later stage \(up to 3 in all, 2 more seeds a method each\)",
+        text,
+    ), output
+    assert code == 1 and "nothing was started" in output
+    assert not runs.exists()
+
+
 # -- bf16 on a CPU without bf16 instructions ----------------------------------------------------
 
 

@@ -93,7 +93,7 @@ def suite(
         if not check_only and (run_dir / "run.json").is_file():
             _check_suite_run(entry, run_dir)
     if not check_only and not yes and sys.stdin.isatty() and sys.stdout.isatty():
-        _confirm_suite(file, rules.model.runs, paths, workers, seed_batch)
+        _confirm_suite(file, rules.model.runs, paths, workers, seed_batch, design)
     if design is not None:
         how = (workers, seed_batch, quiet)
         from pggbench.adaptive_rules import verdicts_exit
@@ -293,9 +293,13 @@ def _run_here(options: RunOptions, args: list[str]) -> int:
     return 0
 
 
-def _confirm_suite(file: Path, entries, paths: list[Path], workers, seed_batch: int) -> None:
+def _confirm_suite(
+    file: Path, entries, paths: list[Path], workers, seed_batch: int, design=None
+) -> None:
     """On a terminal, the suite's plan (each run's, as `run` prints it) and its total estimate,
-    and one question when it is over an hour, as `run` asks; nothing is written before."""
+    and one question when it is over an hour, as `run` asks; nothing is written before. An
+    adaptive suite's plan is its first stage (stage_size seeds a method, or the cells a run
+    has still to finish), with the most its stages can cost beside it."""
     from pggbench import grid
     from pggbench.methods import MethodError
     from pggbench.task import TaskError
@@ -305,14 +309,15 @@ def _confirm_suite(file: Path, entries, paths: list[Path], workers, seed_batch: 
     for entry, run_dir in zip(entries, paths):
         try:
             if (run_dir / "run.json").is_file():
-                record = grid.load_for_resume(run_dir, entry.seeds, entry.epochs)
+                grow = entry.seeds if design is None else None  # adaptive: the stage it is in
+                record = grid.load_for_resume(run_dir, grow, entry.epochs)
                 config, initial = record["config"], {}
                 todo = [c for c in record["cells"] if c["status"] != grid.FINISHED]
             else:
                 plan, initial = grid.plan_run(
                     split(entry.task),
                     split(entry.methods),
-                    entry.seeds,
+                    entry.seeds if design is None else design.stage_size,
                     entry.preset,
                     {"epochs": entry.epochs},
                 )
@@ -324,11 +329,19 @@ def _confirm_suite(file: Path, entries, paths: list[Path], workers, seed_batch: 
             total += print_plan(config, todo, backend, initial)
         else:
             console.print("every cell is done", highlight=False)
-    console.print(
-        f"suite {file.stem}: {len(entries)} run{'s' if len(entries) != 1 else ''}, one "
-        f"after another: about {duration(total)} in all",
-        highlight=False,
-    )
+    runs = f"{len(entries)} run{'s' if len(entries) != 1 else ''}"
+    if design is None:
+        console.print(
+            f"suite {file.stem}: {runs}, one after another: about {duration(total)} in all",
+            highlight=False,
+        )
+    else:
+        console.print(
+            f"suite {file.stem}: {runs}, this stage about {duration(total)}; each later stage "
+            f"(up to {design.stages} in all, {design.stage_size} more seeds a method each) only "
+            "for the methods an undecided rule reads",
+            highlight=False,
+        )
     if total > 3600 and not typer.confirm(
         f"This suite takes about {duration(total)}. Start it?", default=False
     ):
