@@ -66,6 +66,34 @@ def unjudgeable(rules: RulesFile) -> str | None:
     return None
 
 
+def _where(rule: Relative | Absolute) -> str:
+    return f"epoch {rule.where}" if isinstance(rule.where, int) else f"the {rule.where} epoch"
+
+
+def _relative_text(rule: Relative, holds: bool | None, text: str) -> str:
+    """A decided relative rule's verdict in the rule's words ('her beats ddpg by more than
+    0.15 (mean final_distance at epoch 20)'), not the test's (a difference of two keys)."""
+    if holds is None:
+        return text
+    by = f" by more than {rule.margin:g}" if rule.margin else ""
+    claim = f"{rule.method} {'beats' if holds else 'does not beat'} {rule.beats}{by}"
+    return f"{text.split(':')[0]}: {claim} (mean {rule.metric} at {_where(rule)})"
+
+
+def _absolute_text(rule: Absolute, holds: bool | None, text: str) -> str:
+    """A decided absolute rule's verdict in the rule's words ('the mean final_distance of ddpg
+    at epoch 20 is at least 0.15')."""
+    if holds is None:
+        return text
+    bounds = [f"at least {rule.min:g}" if rule.min is not None else ""]
+    bounds += [f"at most {rule.max:g}" if rule.max is not None else ""]
+    bound = " and ".join(b for b in bounds if b)
+    return (
+        f"{text.split(':')[0]}: the mean {rule.metric} of {rule.method} at {_where(rule)} is "
+        f"{'' if holds else 'not '}{bound}"
+    )
+
+
 def _key(task: str, method: str, metric: str, where: str | int) -> str:
     return f"{task}/{method}/{metric}@{where}"
 
@@ -120,7 +148,7 @@ def judge_rules(
                 holds,
                 c.stage,
                 c.seeds,
-                verdict_text(c, design),
+                _relative_text(relative, holds, verdict_text(c, design)),
                 guarantee_text(design, "comparison"),
             )
     for rule_id, absolute, key in bounds:
@@ -134,7 +162,7 @@ def judge_rules(
             b.holds,
             b.stage,
             b.seeds,
-            verdict_text(b, design),
+            _absolute_text(absolute, b.holds, verdict_text(b, design)),
             guarantee_text(design, "bound"),
         )
     per_cell: dict[tuple[str, str], int] = {}
