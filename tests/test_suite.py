@@ -245,6 +245,7 @@ def test_an_adaptive_suite_gives_seeds_only_to_the_pairs_an_undecided_rule_reads
     stage_2 = ["--resume", str(runs / "a"), *grown, "--yes", "--quiet"]
     assert record["segments"][-1]["command"] == RUN_COMMAND + stage_2  # pggbench run can redo it
     out = " ".join(result.output.split())
+    assert "tiny: 4 cells (her, pgg x seeds 2,3)" in out  # the plan names the grown ones only
     assert "1 of 2 rules decided (0 fail), 1 undecided" in out
     assert "decided at stage 1 of 2" in out and "undecided at stage 2 of 2" in out
     # the report shows the same verdicts, a row a rule, with the seeds each rule read

@@ -87,8 +87,13 @@ def print_plan(config: dict, todo: list[dict], backend, initial: dict) -> float:
         except Exception as err:  # noqa: BLE001 - the cells will meet it again and report it
             seconds, cost = 0.0, f"no estimate (the calibration failed: {type(err).__name__})"
         task_seconds[name] = seconds
+        methods = [
+            m
+            for m in config["methods"]
+            if any(c["task"] == name and c["method"] == m for c in todo)
+        ]
         console.print(
-            f"[bold]{name}[/]: {n} cells ({', '.join(config['methods'])} x seeds "
+            f"[bold]{name}[/]: {n} cells ({', '.join(methods)} x seeds "
             f"{_seed_text(sorted({cell['seed'] for cell in todo if cell['task'] == name}))}), "
             f"preset {config['preset']}: {c.epochs} epochs x {c.cycles} cycles x {c.rollouts} "
             f"episodes of {task.env.episode_length} steps, {c.batches} updates a cycle"
