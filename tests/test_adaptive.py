@@ -347,3 +347,40 @@ def test_the_strategies_suite_checked_on_its_first_stage_waits_for_the_second(tm
     assert table["verdict"].tolist() == ["undecided"] * 3
     assert table["seeds a method"].tolist() == [5, 5, 5]
     assert table["decision"].str.startswith("undecided so far (5 seeds a method)").all()
+
+
+GATE = Path(__file__).parent.parent / "benchmarks" / "results" / "adaptive" / "adaptive-gate"
+
+
+def test_the_committed_adaptive_gate_judged_from_its_files():
+    """benchmarks/adaptive-gate.toml on its committed run: DDPG got one stage of seeds, HER and
+    PGG three; DDPG's bound is decided at stage 1 (its 5 seeds' 98.3% t interval, computed
+    here with scipy, lies above 0.15 m), and the area rule stays undecided at 15 seeds."""
+    import json
+
+    from helpers import invoke
+
+    seeds = {
+        m: len(list((GATE / "fetch-reach-far" / m).glob("seed_*"))) for m in ("ddpg", "her", "pgg")
+    }
+    assert seeds == {"ddpg": 5, "her": 15, "pgg": 15}
+    ddpg = [
+        pd.read_csv(GATE / "fetch-reach-far" / "ddpg" / f"seed_{s}" / "metrics.csv")
+        .set_index("epoch")
+        .loc[20, "final_distance"]
+        for s in range(5)
+    ]
+    half = scipy_stats.t.ppf(1 - 0.05 / 3 / 2, 4) * np.std(ddpg, ddof=1) / math.sqrt(5)
+    assert np.mean(ddpg) - half > 0.15
+    suite = Path(__file__).parent.parent / "benchmarks" / "adaptive-gate.toml"
+    result = invoke("check", GATE, "--rules", suite, "--adaptive", "--json")
+    assert result.exit_code == 1, result.output
+    verdicts = json.loads(result.stdout)["verdicts"]
+    assert [(v["verdict_word"], v["stage"], v["seeds"]) for v in verdicts] == [
+        ("holds", 1, 5),
+        ("holds", 1, 5),
+        ("holds", 1, 5),
+        ("holds", 1, 5),
+        ("holds", 1, 5),
+        ("undecided", 3, 15),
+    ]
