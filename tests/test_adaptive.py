@@ -384,3 +384,26 @@ def test_the_committed_adaptive_gate_judged_from_its_files():
         ("holds", 1, 5),
         ("undecided", 3, 15),
     ]
+
+
+def test_the_committed_strategies_question_stops_undecided_at_stage_3():
+    """benchmarks/strategies-adaptive.toml on its committed 15-seed run: no pair decided. Read
+    from the files: one seed each of HGG and MEGA never reached the point (over 0.5 m) while
+    every PGG seed ended within the 0.05 m threshold."""
+    import json
+
+    from helpers import invoke
+
+    run = Path(__file__).parent.parent / "benchmarks" / "results" / "adaptive" / "methods-farther"
+
+    def last(method: str, seed: int) -> float:
+        cell = run / "fetch-reach-farther" / method / f"seed_{seed}" / "metrics.csv"
+        return float(pd.read_csv(cell).set_index("epoch").loc[20, "final_distance"])
+
+    assert last("hgg", 7) > 0.5 and last("mega", 10) > 0.5
+    assert max(last("pgg", s) for s in range(15)) < 0.05
+    suite = Path(__file__).parent.parent / "benchmarks" / "strategies-adaptive.toml"
+    result = invoke("check", run, "--rules", suite, "--adaptive", "--json")
+    assert result.exit_code == 1, result.output
+    verdicts = json.loads(result.stdout)["verdicts"]
+    assert [(v["status"], v["stage"], v["seeds"]) for v in verdicts] == [("undecided", 3, 15)] * 3
