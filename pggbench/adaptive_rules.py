@@ -36,7 +36,15 @@ from pggbench.adaptive import (
     sequential_interval,
     verdict_text,
 )
-from pggbench.check import HIGHER_IS_BETTER, Absolute, Relative, RulesFile, seed_values
+from pggbench.check import (
+    HIGHER_IS_BETTER,
+    Absolute,
+    CheckError,
+    Relative,
+    RulesFile,
+    run_lacks,
+    seed_values,
+)
 
 
 @dataclass(frozen=True)
@@ -45,7 +53,7 @@ class RuleVerdict:
 
     rule_id: str
     name: str
-    status: str  # decided, undecided (at K) or continue
+    status: str  # decided, undecided (at K), continue, or skipped (optional, the run lacks it)
     holds: bool | None
     stage: int | None
     seeds: int
@@ -111,7 +119,9 @@ def judge_rules(
     run: report.Run, rules: RulesFile, design: Design
 ) -> tuple[list[RuleVerdict], dict[tuple[str, str], int]]:
     """Each rule's verdict on the run's seeds so far, in the file's order, and per (task,
-    method) still read by an open rule the seeds it should have after the next stage."""
+    method) still read by an open rule the seeds it should have after the next stage. A rule
+    whose task or method the run lacks is skipped where it is optional, else CheckError (one
+    line), as `check` does."""
     why = unjudgeable(rules)
     if why is not None:
         raise ValueError(why)
@@ -120,7 +130,18 @@ def judge_rules(
     owner: dict[str, tuple[str, str]] = {}
     comparisons: list[tuple[str, Relative, Comparison]] = []
     bounds: list[tuple[str, Absolute, str]] = []
+    verdicts: dict[str, RuleVerdict] = {}
     for rule_id, rule in rules.rules():
+        lacks = run_lacks(run, rule, rule.methods())
+        if lacks is not None:
+            if not rule.optional:
+                raise CheckError(
+                    f"{rules.where(rule_id)} {lacks}; set optional = true to skip it when absent"
+                )
+            verdicts[rule_id] = RuleVerdict(
+                rule_id, rule.describe(), "skipped", None, None, 0, f"skipped: it {lacks}", ""
+            )
+            continue
         task = str(rule.task or default_task)
         for method in rule.methods():
             key = _key(task, method, rule.metric, rule.where)
@@ -134,7 +155,6 @@ def judge_rules(
             comparisons.append((rule_id, rule, comparison_for(first, second, rule.margin, higher)))
         elif isinstance(rule, Absolute):
             bounds.append((rule_id, rule, _key(task, rule.method, rule.metric, rule.where)))
-    verdicts: dict[str, RuleVerdict] = {}
     needed: dict[str, int] = {}
     if comparisons:
         result = compare_sequential(values, [c for _, _, c in comparisons], design)
@@ -178,7 +198,13 @@ CONTINUE_EXIT = 3  # check's PENDING: seeds are missing for a stage the design s
 
 
 def _mark(v: RuleVerdict) -> str:
+    if v.status == "skipped":
+        return "skipped"
     return {True: "holds", False: "fails", None: "undecided"}[v.holds]
+
+
+def _open(v: RuleVerdict) -> bool:
+    return v.holds is None and v.status != "skipped"
 
 
 def verdicts_frame(verdicts: list[RuleVerdict], design: Design) -> pd.DataFrame:
@@ -199,12 +225,15 @@ def verdicts_frame(verdicts: list[RuleVerdict], design: Design) -> pd.DataFrame:
 
 
 def verdicts_line(verdicts: list[RuleVerdict]) -> str:
-    """'5 of 6 rules decided (0 fails), 1 undecided'."""
-    open_ = sum(v.holds is None for v in verdicts)
+    """'5 of 6 rules decided (0 fail), 1 undecided' (and ', 1 skipped' where one is)."""
+    open_ = sum(_open(v) for v in verdicts)
     failed = sum(v.holds is False for v in verdicts)
+    skipped = sum(v.status == "skipped" for v in verdicts)
+    judged = len(verdicts) - skipped
     return (
-        f"{len(verdicts) - open_} of {len(verdicts)} rules decided ({failed} "
+        f"{judged - open_} of {judged} rules decided ({failed} "
         f"fail{'s' if failed == 1 else ''}), {open_} undecided"
+        + (f", {skipped} skipped (optional, the run lacks them)" if skipped else "")
     )
 
 
@@ -213,7 +242,7 @@ def verdicts_exit(verdicts: list[RuleVerdict]) -> int:
     stage; else 3 (CONTINUE_EXIT) when one waits for the seeds of a stage still to come."""
     if any(v.holds is False or v.status == "undecided" for v in verdicts):
         return 1
-    return CONTINUE_EXIT if any(v.holds is None for v in verdicts) else 0
+    return CONTINUE_EXIT if any(_open(v) for v in verdicts) else 0
 
 
 def verdicts_json(verdicts: list[RuleVerdict], design: Design, run: str, rules: str) -> str:
@@ -235,7 +264,7 @@ def verdicts_junit(verdicts: list[RuleVerdict], design: Design, run: str, rules:
     """JUnit XML as `check --junit` writes it: a testcase a rule, a failure where it fails or
     is undecided after the last stage, skipped where it waits for more seeds."""
     failures = sum(v.holds is False or v.status == "undecided" for v in verdicts)
-    skipped = sum(v.status == "continue" for v in verdicts)
+    skipped = sum(v.status in ("continue", "skipped") for v in verdicts)
     totals = {"tests": str(len(verdicts)), "failures": str(failures), "errors": "0"}
     suites = ET.Element("testsuites", {"name": "pggbench check --adaptive", **totals})
     suite = ET.SubElement(
@@ -253,7 +282,7 @@ def verdicts_junit(verdicts: list[RuleVerdict], design: Design, run: str, rules:
         text = f"{v.verdict}; {v.guarantee}"
         if v.holds is False or v.status == "undecided":
             ET.SubElement(case, "failure", type="adaptive", message=v.verdict).text = text
-        elif v.status == "continue":
+        elif v.status in ("continue", "skipped"):
             ET.SubElement(case, "skipped", message=v.verdict)
         else:
             ET.SubElement(case, "system-out").text = text

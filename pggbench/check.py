@@ -530,7 +530,7 @@ def _seeds_note(values: SeedValues, method: str) -> str:
     return ""
 
 
-def _lacks(run: report.Run, rule: _Rule, methods: list[str], label: str = "run") -> str | None:
+def run_lacks(run: report.Run, rule: _Rule, methods: list[str], label: str = "run") -> str | None:
     """Why run cannot answer rule (its task or a method absent), or None."""
     tasks = list(dict.fromkeys(run.cells["task"]))
     if rule.task not in tasks:
@@ -775,9 +775,9 @@ def evaluate(
                 f"{rules.where(rule_id)} compares with a baseline run; give "
                 "--baseline RUN (or set optional = true to skip it without one)"
             )
-        why = _lacks(run, rule, rule.methods())
+        why = run_lacks(run, rule, rule.methods())
         if why is None and rule.needs_baseline and baseline is not None:  # None: raised above
-            why = _lacks(baseline, rule, rule.methods(), "baseline run")
+            why = run_lacks(baseline, rule, rule.methods(), "baseline run")
         if why is not None:
             if rule.optional:
                 results.append(_skipped(rule_id, kind, rule, why))

@@ -407,3 +407,25 @@ def test_the_committed_strategies_question_stops_undecided_at_stage_3():
     assert result.exit_code == 1, result.output
     verdicts = json.loads(result.stdout)["verdicts"]
     assert [(v["status"], v["stage"], v["seeds"]) for v in verdicts] == [("undecided", 3, 15)] * 3
+
+
+def test_check_adaptive_refuses_a_rule_the_run_cannot_answer_and_skips_an_optional_one(tmp_path):
+    import json
+
+    from helpers import error_line, invoke
+
+    rules = tmp_path / "rules.toml"
+    rule = '[[relative]]\nname = "HGG beats PGG"\nmethod = "hgg"\nbeats = "pgg"\n'
+    absolute = '[[absolute]]\nname = "DDPG does not learn"\nmethod = "ddpg"\nmin = 0.15\n'
+    rules.write_text(f'task = "fetch-reach-far"\n{absolute}{rule}')
+    refused = invoke("check", GATE, "--rules", rules, "--adaptive")
+    assert refused.exit_code == 2
+    assert "names method 'hgg', which run adaptive-gate lacks in task fetch-reach-far" in (
+        error_line(refused)
+    )
+    rules.write_text(f'task = "fetch-reach-far"\n{absolute}{rule}optional = true\n')
+    result = invoke("check", GATE, "--rules", rules, "--adaptive", "--json")
+    assert result.exit_code == 0, result.output
+    got = json.loads(result.stdout)
+    assert [v["verdict_word"] for v in got["verdicts"]] == ["holds", "skipped"]
+    assert got["summary"].endswith("1 skipped (optional, the run lacks them)")

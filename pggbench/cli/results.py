@@ -238,7 +238,10 @@ def _check_adaptive(rules, run_name, runs_dir: Path, design, junit, json_output)
         run = checking.merge_runs([checking.as_seen(reporting.load_run(p)) for p in paths])
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))
-    verdicts, _ = adaptive_rules.judge_rules(run, rules, design)
+    try:
+        verdicts, _ = adaptive_rules.judge_rules(run, rules, design)
+    except checking.CheckError as err:
+        fail(str(err))
     if junit is not None:
         try:
             write_atomic(
@@ -293,7 +296,7 @@ def print_verdicts(verdicts, design) -> None:
         title=f"adaptive: {design.stages} stages of {design.stage_size} seeds, "
         f"alpha {design.alpha:g}",
     )
-    colour = {"holds": "green", "fails": "red", "undecided": "yellow"}
+    colour = {"holds": "green", "fails": "red", "undecided": "yellow", "skipped": "dim"}
     for row in verdicts_frame(verdicts, design).itertuples(index=False):
         table.add_row(
             row.rule,

@@ -139,6 +139,7 @@ def _adaptive_suite(file: Path, rules, paths: list[Path], runs_dir: Path, design
     interrupted goes on at the stage its seeds on disk are at: the judgement is a function of
     them. The rules' verdicts (adaptive_rules.RuleVerdict), in the file's order."""
     from pggbench.adaptive_rules import judge_rules
+    from pggbench.check import CheckError
     from pggbench.task import TaskError, load_task
 
     entries = rules.model.runs
@@ -169,7 +170,10 @@ def _adaptive_suite(file: Path, rules, paths: list[Path], runs_dir: Path, design
                     f"{file} --adaptive --runs-dir {runs_dir}` again to go on",
                     code,
                 )
-        verdicts, needed = judge_rules(_judged_run(paths), rules, design)
+        try:
+            verdicts, needed = judge_rules(_judged_run(paths), rules, design)
+        except CheckError as err:
+            fail(str(err))
         if check_only or not needed:
             break
         if needed == grow:  # the seeds asked for last time did not come (a failed cell)
