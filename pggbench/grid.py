@@ -387,8 +387,11 @@ def _start_backend(backend: Backend):
         # Workers never see SIGINT: Ctrl-C reaches the driver, which stops them, and no worker
         # prints a KeyboardInterrupt trace. The pool starts its processes in submit, so SIGINT
         # is blocked there (a blocked signal stays blocked across the exec that spawns a
-        # worker, and the driver gets a Ctrl-C of that moment once it unblocks), and each
-        # worker ignores it once it runs Python (the initializer).
+        # worker), and each worker ignores it once it runs Python (the initializer). The mask
+        # is the calling thread's alone: a Ctrl-C of that moment goes to another thread of the
+        # driver (rich's refresh thread), so the driver's handler must not be SIG_IGN then,
+        # which would drop it. It is one that notes it, and the Ctrl-C is raised again once
+        # submit is done.
         pool = ProcessPoolExecutor(
             backend.workers,
             mp_context=get_context("spawn"),
@@ -403,16 +406,17 @@ def _start_backend(backend: Backend):
             # (again, if it died) before the block, not inside it
             resource_tracker.ensure_running()
             before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            # and ignored: an ignored SIGINT stays ignored across the exec, and Python leaves
-            # it so, so a worker is safe before it runs its initializer too
             main = threading.current_thread() is threading.main_thread()
-            handler = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+            caught: list[int] = []
+            handler = signal.signal(signal.SIGINT, lambda n, _: caught.append(n)) if main else None
             try:
                 return pool.submit(run_job, jobs)
             finally:
                 if main:
                     signal.signal(signal.SIGINT, handler)
                 signal.pthread_sigmask(signal.SIG_SETMASK, before)
+                if caught:  # the Ctrl-C of that moment, to the handler the driver has
+                    signal.raise_signal(signal.SIGINT)
 
         def cancel(futures: list[Future]) -> None:
             for f in futures:

@@ -404,6 +404,47 @@ def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
         cancel([future])
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+CTRL_C_IN_SUBMIT = """
+import os, signal, threading, time
+from concurrent.futures import ProcessPoolExecutor
+from pggbench import grid
+
+# a thread that does not block SIGINT, as rich's refresh thread of a run's progress bars
+threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+spawn = ProcessPoolExecutor.submit
+def submit_with_a_ctrl_c(self, fn, *args):
+    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C while the pool spawns its worker
+    return spawn(self, fn, *args)
+ProcessPoolExecutor.submit = submit_with_a_ctrl_c
+submit, cancel = grid._start_backend(grid.Backend(workers=1))
+try:
+    future = submit([{}])
+    time.sleep(2)
+    print("lost")
+except KeyboardInterrupt:
+    print("interrupted")
+cancel([future] if "future" in dir() else [])
+"""
+
+
+def test_a_ctrl_c_while_the_pool_spawns_a_worker_reaches_the_driver():
+    """Blocking SIGINT while the pool spawns a worker blocks it in that thread only: the
+    kernel hands a Ctrl-C of that moment to another thread of the driver. It used to meet
+    SIG_IGN there and vanish (a run went on training after its Ctrl-C, under load); now it
+    is raised in the driver once submit is done."""
+    got = subprocess.run(
+        [sys.executable, "-c", CTRL_C_IN_SUBMIT], capture_output=True, text=True, timeout=120
+    )
+    assert got.stdout.strip() == "interrupted", got.stdout + got.stderr
+
+
 def test_a_plan_over_an_hour_asks_on_a_terminal_and_no_writes_nothing(tmp_path):
     code, output = in_a_terminal(
         ["run", "--methods", "ddpg,her,pgg", "--seeds", "5", "--runs-dir", str(tmp_path)], b"n\n"
@@ -802,12 +843,19 @@ def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
         wait_for_rows(cell / "metrics.csv", 1, process)
         os.kill(process.pid, signal.SIGTERM)
         output, _ = process.communicate(timeout=120)
-        left = session_members(process.pid)  # the driver has exited: its worker must be gone
+        # the driver has exited: its worker must be gone. multiprocessing's resource tracker
+        # exits when it reads the end of the driver's pipe, a moment later on a busy machine
+        left = {pid: _cmdline(pid) for pid in session_members(process.pid)}
+        deadline = time.monotonic() + 10
+        while session_members(process.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        lingering = session_members(process.pid)
     finally:
         for pid in session_members(process.pid):
             os.kill(pid, signal.SIGKILL)
     assert process.returncode == 143, output
-    assert left == []
+    assert [c for c in left.values() if "resource_tracker" not in c] == [], left
+    assert lingering == [], left
     assert "Traceback" not in output
     assert (
         f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"
