@@ -34,7 +34,7 @@ def error_line(result) -> str:
 PGGBENCH = [sys.executable, "-m", "pggbench.cli"]
 
 
-def _as_in_a_terminal() -> None:
+def as_in_a_terminal() -> None:
     # a job started in the background by a shell (nohup ... &) inherits SIGINT ignored, and
     # Python then never raises KeyboardInterrupt: give the run the default, as a terminal does
     signal.signal(signal.SIGINT, signal.SIG_DFL)
@@ -49,7 +49,7 @@ def start(*args, command=PGGBENCH, **kwargs) -> subprocess.Popen:
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
-        preexec_fn=_as_in_a_terminal,
+        preexec_fn=as_in_a_terminal,
         **kwargs,
     )
 
@@ -169,6 +169,7 @@ def in_a_terminal(
     when it holds, the run is sent Ctrl-C. Killed (and the test failed) past the timeout."""
     pid, fd = pty.fork()
     if pid == 0:  # the child
+        as_in_a_terminal()
         if cwd is not None:
             os.chdir(cwd)
         os.execv(str(CONSOLE_SCRIPT), [str(CONSOLE_SCRIPT), *map(str, args)])

@@ -15,7 +15,15 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from helpers import error_line, in_a_terminal, invoke, session_members, start, wait_for_rows
+from helpers import (
+    as_in_a_terminal,
+    error_line,
+    in_a_terminal,
+    invoke,
+    session_members,
+    start,
+    wait_for_rows,
+)
 
 pytestmark = pytest.mark.slow  # trains, starts processes or clusters: minutes
 
@@ -440,7 +448,11 @@ def test_a_ctrl_c_while_the_pool_spawns_a_worker_reaches_the_driver():
     SIG_IGN there and vanish (a run went on training after its Ctrl-C, under load); now it
     is raised in the driver once submit is done."""
     got = subprocess.run(
-        [sys.executable, "-c", CTRL_C_IN_SUBMIT], capture_output=True, text=True, timeout=120
+        [sys.executable, "-c", CTRL_C_IN_SUBMIT],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=as_in_a_terminal,  # SIGINT as a terminal leaves it, however pytest was started
     )
     assert got.stdout.strip() == "interrupted", got.stdout + got.stderr
 
