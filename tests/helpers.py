@@ -69,6 +69,26 @@ def session_members(sid: int) -> list[int]:
     return pids
 
 
+def leftovers(sid: int, grace: float = 10.0) -> dict[int, str]:
+    """After the leader of session `sid` exited: its processes still alive, by command line.
+    multiprocessing's resource tracker is let off for `grace` seconds (it exits when it reads
+    the end of the leader's pipe, a moment later on a busy machine); any other is counted at
+    once."""
+
+    def cmdline(pid: int) -> str:
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            return ""
+
+    left = {pid: cmdline(pid) for pid in session_members(sid)}
+    found = {pid: c for pid, c in left.items() if "resource_tracker" not in c}
+    deadline = time.monotonic() + grace
+    while session_members(sid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return {**found, **{pid: cmdline(pid) for pid in session_members(sid)}}
+
+
 def wait_for_rows(path: Path, rows: int, process: subprocess.Popen, timeout: float = 120) -> None:
     """Wait until the CSV at path has more than `rows` lines (header included)."""
     deadline = time.monotonic() + timeout

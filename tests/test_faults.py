@@ -20,6 +20,7 @@ from helpers import (
     error_line,
     in_a_terminal,
     invoke,
+    leftovers,
     session_members,
     start,
     wait_for_rows,
@@ -410,13 +411,6 @@ def test_a_local_worker_has_sigint_blocked_from_its_first_instruction():
         assert not blocked("self")
     finally:
         cancel([future])
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
 
 
 CTRL_C_IN_SUBMIT = """
@@ -855,19 +849,12 @@ def test_sigterm_to_the_driver_ends_like_ctrl_c(tmp_path, tiny_task):
         wait_for_rows(cell / "metrics.csv", 1, process)
         os.kill(process.pid, signal.SIGTERM)
         output, _ = process.communicate(timeout=120)
-        # the driver has exited: its worker must be gone. multiprocessing's resource tracker
-        # exits when it reads the end of the driver's pipe, a moment later on a busy machine
-        left = {pid: _cmdline(pid) for pid in session_members(process.pid)}
-        deadline = time.monotonic() + 10
-        while session_members(process.pid) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        lingering = session_members(process.pid)
+        left = leftovers(process.pid)  # the driver has exited: its worker must be gone
     finally:
         for pid in session_members(process.pid):
             os.kill(pid, signal.SIGKILL)
     assert process.returncode == 143, output
-    assert [c for c in left.values() if "resource_tracker" not in c] == [], left
-    assert lingering == [], left
+    assert left == {}
     assert "Traceback" not in output
     assert (
         f"terminated (SIGTERM): finished cells and checkpoints are kept; resume with\n"

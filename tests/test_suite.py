@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import error_line, invoke, session_members, start, wait_for_rows
+from helpers import error_line, invoke, leftovers, session_members, start, wait_for_rows
 
 import pggbench
 
@@ -144,12 +144,12 @@ def test_sigterm_to_a_suite_ends_its_run_as_run_does_and_the_suite_with_143(tmp_
         wait_for_rows(cell / "metrics.csv", 1, process)
         os.kill(process.pid, signal.SIGTERM)
         output, _ = process.communicate(timeout=120)
-        left = session_members(process.pid)  # the suite has exited: its worker must be gone
+        left = leftovers(process.pid)  # the suite has exited: its worker must be gone
     finally:
         for pid in session_members(process.pid):
             os.kill(pid, signal.SIGKILL)
     assert process.returncode == 143, output
-    assert left == [] and "Traceback" not in output
+    assert left == {} and "Traceback" not in output
     assert "terminated (SIGTERM): finished cells and checkpoints are kept; resume with" in output
     assert "run a ended with exit code 143; run" in output, output
     [row] = json.loads((runs / "a" / "run.json").read_text())["cells"]
