@@ -71,9 +71,9 @@ def session_members(sid: int) -> list[int]:
 
 def leftovers(sid: int, grace: float = 10.0) -> dict[int, str]:
     """After the leader of session `sid` exited: its processes still alive, by command line.
-    multiprocessing's resource tracker is let off for `grace` seconds (it exits when it reads
-    the end of the leader's pipe, a moment later on a busy machine); any other is counted at
-    once."""
+    multiprocessing's resource tracker, and a process already exiting (its command line gone),
+    are let off for `grace` seconds (the tracker exits when it reads the end of the leader's
+    pipe, a moment later on a busy machine); any other is counted at once."""
 
     def cmdline(pid: int) -> str:
         try:
@@ -82,7 +82,7 @@ def leftovers(sid: int, grace: float = 10.0) -> dict[int, str]:
             return ""
 
     left = {pid: cmdline(pid) for pid in session_members(sid)}
-    found = {pid: c for pid, c in left.items() if "resource_tracker" not in c}
+    found = {pid: c for pid, c in left.items() if c and "resource_tracker" not in c}
     deadline = time.monotonic() + grace
     while session_members(sid) and time.monotonic() < deadline:
         time.sleep(0.1)
