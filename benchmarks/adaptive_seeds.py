@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/adaptive_seeds.py RUN [RUN ...] [--task T] [--methods a,b,c] \
         [--metric final_distance] [--where last] [--alpha 0.05] [--stage-size 5] [--stages 3] \
-        [--resamples 2000] [--permutations 2000] [--out benchmarks/measurements/X.json]
+        [--resamples 2000] [--permutations 2000] [--with-replacement] \
+        [--out benchmarks/measurements/X.json]
 
 RUN is a run directory whose cells trained many seeds of each method (the pool: e.g.
 `pggbench run --task fetch-reach-far --methods ddpg,her,pgg --seeds 30 --preset quick`); each
@@ -24,6 +25,11 @@ they arrived in stages, without replacement and in random order, and runs the ad
 Prints one table and writes the numbers as JSON. The pool's seeds are finite: with 30 seeds a
 method, K n is at most 15 for the null family; resamples of a small pool repeat seeds across
 resamples (not within one), so the rates describe this pool, not the method's distribution.
+
+--with-replacement draws every resample's seeds with replacement (a bootstrap of the pool), so
+K n may exceed the pool: the planning use, a pilot pool's power at a K it cannot cover without
+replacement, to fix K before the seeds that are judged are trained. The power it gives is the
+pilot's (its differences taken as the truth), not a guarantee.
 """
 
 from __future__ import annotations
@@ -94,18 +100,27 @@ def seeds_used(result, design: Design) -> dict[str, int]:
     return used
 
 
-def measure(pool, metric: str, design: Design, resamples: int, seed: int) -> dict:
+def measure(
+    pool, metric: str, design: Design, resamples: int, seed: int, replace: bool = False
+) -> dict:
     rng = np.random.default_rng(seed)
     n, stages = design.stage_size, design.stages
     per_method = n * stages
     methods = list(pool)
     smallest = min(len(v) for v in pool.values())
-    if per_method > smallest:
+    if per_method > smallest and not replace:
         sys.exit(
             f"{stages} stages x {n} = {per_method} seeds a method; the pool has {smallest}: "
-            "lower --stages or --stage-size"
+            "lower --stages or --stage-size, or draw --with-replacement"
         )
-    null_fits = 2 * per_method <= smallest  # else the null family is left out, and said so
+
+    def draw(values: np.ndarray, count: int) -> np.ndarray:
+        if replace:
+            return rng.choice(values, size=count, replace=True)
+        return rng.permutation(values)[:count]
+
+    # else the null family is left out, and said so
+    null_fits = replace or 2 * per_method <= smallest
     # the null family: each method against a copy of itself
     null_comparisons = [Comparison(f"{m}/1", f"{m}/2") for m in methods]
     null_errors = 0
@@ -113,7 +128,7 @@ def measure(pool, metric: str, design: Design, resamples: int, seed: int) -> dic
     for r in range(resamples if null_fits else 0):
         values = {}
         for m in methods:
-            drawn = rng.permutation(pool[m])[: 2 * per_method]
+            drawn = draw(pool[m], 2 * per_method)
             values[f"{m}/1"], values[f"{m}/2"] = drawn[0::2], drawn[1::2]
         design_r = Design(design.alpha, n, stages, design.permutations, seed + r)
         result = compare_sequential(values, null_comparisons, design_r)
@@ -131,7 +146,7 @@ def measure(pool, metric: str, design: Design, resamples: int, seed: int) -> dic
     stages_at = {c: [] for c in pairs}
     used_total = []
     for r in range(resamples if pairs else 0):
-        values = {m: rng.permutation(pool[m])[:per_method] for m in methods}
+        values = {m: draw(pool[m], per_method) for m in methods}
         design_r = Design(design.alpha, n, stages, design.permutations, seed + resamples + r)
         result = compare_sequential(values, pairs, design_r)
         for x in result.comparisons:
@@ -149,7 +164,7 @@ def measure(pool, metric: str, design: Design, resamples: int, seed: int) -> dic
         got = dict.fromkeys(pairs, 0)
         one = Design(design.alpha, size, 1, design.permutations, seed)
         for r in range(resamples):
-            values = {m: rng.permutation(pool[m])[:size] for m in methods}
+            values = {m: draw(pool[m], size) for m in methods}
             result = compare_sequential(
                 values, pairs, Design(one.alpha, size, 1, one.permutations, seed + 7 * r)
             )
@@ -231,6 +246,11 @@ def main() -> None:
     parser.add_argument("--resamples", type=int, default=2000)
     parser.add_argument("--permutations", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--with-replacement",
+        action="store_true",
+        help="draw seeds with replacement (a bootstrap), so K n may exceed the pool: to plan K",
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     try:
@@ -241,7 +261,7 @@ def main() -> None:
     where = "last" if args.where == "last" else int(args.where)
     task, pool, epochs = pool_values(args.runs, args.task, methods, args.metric, where)
     started = time.monotonic()
-    got = measure(pool, args.metric, design, args.resamples, args.seed)
+    got = measure(pool, args.metric, design, args.resamples, args.seed, args.with_replacement)
     print(table(task, args.metric, pool, design, args.resamples, got))
     record = {
         "runs": [
@@ -259,6 +279,7 @@ def main() -> None:
         "resamples": args.resamples,
         "permutations": design.permutations,
         "seed": args.seed,
+        "with_replacement": args.with_replacement,
         "seconds": round(time.monotonic() - started, 1),
         **got,
     }

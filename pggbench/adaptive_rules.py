@@ -10,8 +10,9 @@
 
 Every relative rule of the file is one comparison of one family, whose family-wise error
 AdaStop keeps at the design's alpha; each absolute rule has its own repeated interval at alpha.
-A rule's per-seed values are `check`'s own (check.seed_values), in seed order: seeds 0..n-1
-are stage 1, n..2n-1 stage 2, and so on. A seed that never learned has no finite
+A rule's per-seed values are `check`'s own (check.seed_values), in seed order: the run's
+first n seeds (0..n-1, or S..S+n-1 for a run made with --first-seed S) are stage 1, the next n
+stage 2, and so on. A seed that never learned has no finite
 epochs_to_learned; it counts as the epochs run plus one.
 """
 

@@ -282,6 +282,7 @@ class SuiteRun(BaseModel):
     task: str = Field(description="task name(s), comma-separated, as --task")
     methods: str = Field(description="as --methods")
     seeds: int = Field(ge=1, description="as --seeds")
+    first_seed: int = Field(0, ge=0, le=2**32 - 1 - 10_000, description="as --first-seed")
     preset: str = Field("paper", description="as --preset")
     epochs: int | None = Field(
         None, ge=1, description="as --epochs; raising it later extends the run from its checkpoints"
@@ -913,7 +914,7 @@ def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
                     "epochs": 0,
                 }
                 for method in _names(entry.methods)
-                for seed in range(entry.seeds)
+                for seed in range(entry.first_seed, entry.first_seed + entry.seeds)
                 if (method, seed) not in have
             ]
     if planned:

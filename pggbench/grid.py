@@ -158,11 +158,12 @@ def load_for_resume(
     record["format"] = RUN_FORMAT  # the cells rewrite their files in this format when resumed
     record["config"] = config = upgraded_config(config)  # PGG's settings of an older run
     if seeds is not None:
-        have = max(config["seeds"]) + 1
+        first = min(config["seeds"])
+        have = max(config["seeds"]) + 1 - first
         if seeds < have:
             raise RunError(
-                f"run {run_dir.name} has {have} seeds; --seeds can add seeds "
-                f"(give more than {have - 1}), not remove them"
+                f"run {run_dir.name} has {have} seeds ({first}..{first + have - 1}); --seeds "
+                f"can add seeds (give more than {have - 1}), not remove them"
             )
         grow = {
             (t.name, m): max(seeds, grow.get((t.name, m), 0) if grow else 0)
@@ -192,9 +193,11 @@ def load_for_resume(
 def _grow_pairs(
     run_dir: Path, record: dict, tasks: list[Task], grow: Mapping[tuple[str, str], int]
 ) -> None:
-    """Add cells so that each (task, method) of `grow` has seeds 0..N-1; the run's seed list
-    becomes the union of its cells' seeds (a pair may then have fewer seeds than another)."""
+    """Add cells so that each (task, method) of `grow` has N seeds from the run's first (seeds
+    S..S+N-1, S its least seed: 0 unless made with --first-seed); the run's seed list becomes
+    the union of its cells' seeds (a pair may then have fewer seeds than another)."""
     config = record["config"]
+    first = min(config["seeds"])
     by_name = {task.name: task for task in tasks}
     for (task, method), count in grow.items():
         if task not in by_name or method not in config["methods"]:
@@ -203,7 +206,7 @@ def _grow_pairs(
                 f"tasks {', '.join(by_name)} and methods {', '.join(config['methods'])}"
             )
         have = {c["seed"] for c in record["cells"] if (c["task"], c["method"]) == (task, method)}
-        new_seeds = [s for s in range(count) if s not in have]
+        new_seeds = [s for s in range(first, first + count) if s not in have]
         plan = GridPlan([by_name[task]], [method], new_seeds, {}, config["preset"])
         record["cells"] += plan.cells()
     config["seeds"] = sorted({c["seed"] for c in record["cells"]})
@@ -594,6 +597,7 @@ def plan_run(
     preset: str | None,
     overrides: dict,
     options: Iterable[MethodOption] = (),
+    first_seed: int = 0,
 ) -> tuple[GridPlan, dict[str, float | None]]:
     """Validate everything a new run needs before anything is written: the methods, the task
     files, every cell's config (config.Config's ranges), the methods' own settings (the task
@@ -614,6 +618,8 @@ def plan_run(
         raise PlanError(f"--methods lists a method twice: {','.join(methods)}")
     if seeds < 1:
         raise PlanError(f"--seeds must be at least 1 (got {seeds})")
+    if first_seed < 0:
+        raise PlanError(f"--first-seed must be at least 0 (got {first_seed})")
     if not task_names:
         raise PlanError("--task is empty")
     tasks = [load_task(name) for name in task_names]
@@ -634,5 +640,6 @@ def plan_run(
                 "(which need one fixed target) do not apply; use --methods ddpg,her"
             )
     initial = {t.name: probe(t) for t in tasks}
-    plan = GridPlan(tasks, methods, list(range(seeds)), configs, preset, own_settings)
+    seed_list = list(range(first_seed, first_seed + seeds))
+    plan = GridPlan(tasks, methods, seed_list, configs, preset, own_settings)
     return plan, initial

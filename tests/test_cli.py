@@ -64,6 +64,8 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
         ),
         (["--device", "tpu"], "unknown device 'tpu'"),
         (["--seed-batch", "0"], "--seed-batch must be at least 1 (got 0)"),
+        (["--first-seed", "-1"], "--first-seed must be at least 0 (got -1)"),
+        (["--first-seed", "4294967295"], "--first-seed must be at most 4,294,957,295"),
         (
             ["--task", "benchmarks/fetch-reach.toml"],
             "so pgg (which need one fixed target) do not apply",

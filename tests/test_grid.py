@@ -148,6 +148,15 @@ def test_resume_with_more_seeds_runs_only_the_new_ones(tmp_path, tiny_task):
     bad = invoke("run", "--resume", "r", "--method-seeds", "ddpg", "--runs-dir", tmp_path)
     assert bad.exit_code == 2 and "--method-seeds ddpg: not [TASK/]METHOD=N" in error_line(bad)
     assert json.loads((tmp_path / "r" / "run.json").read_text())["cells"] == record["cells"]
+    moved = invoke("run", "--resume", "r", "--first-seed", 5, "--runs-dir", tmp_path)
+    assert moved.exit_code == 2 and "--first-seed cannot change it" in error_line(moved)
+    # a seed is a seed: seed 2 of a run made from --first-seed 2 is seed 2 of run r
+    fresh = ["--methods", "ddpg", "--preset", "quick", "--runs-dir", tmp_path, "--quiet"]
+    made = invoke("run", "--task", task, *fresh, "--run-id", "s", "--seeds", 1, "--first-seed", 2)
+    assert made.exit_code == 0, made.output
+    assert json.loads((tmp_path / "s" / "run.json").read_text())["config"]["seeds"] == [2]
+    cell = "tiny/ddpg/seed_2"
+    assert metrics(tmp_path / "s" / cell).equals(metrics(tmp_path / "r" / cell))
 
 
 @pytest.mark.slow
@@ -339,3 +348,25 @@ def test_grow_gives_single_pairs_more_seeds_and_seeds_fills_the_rest(tmp_path, t
     assert pairs(record) == [(m, s) for m in ("her", "pgg") for s in range(4)]
     with pytest.raises(grid.RunError, match="no cells of task tiny and method ddpg; it has tasks"):
         grid.load_for_resume(run_dir, grow={("tiny", "ddpg"): 3})
+
+
+def test_a_run_from_a_first_seed_grows_from_that_seed(tmp_path, tiny_task):
+    """--first-seed 30 makes seeds 30..; growing it (--seeds, --method-seeds) counts from 30."""
+    from pggbench import grid
+
+    plan, _ = grid.plan_run([str(tiny_task())], ["her", "pgg"], 2, "quick", {}, first_seed=30)
+    assert plan.seeds == [30, 31]
+    run_dir = grid.new_run(plan, tmp_path, "r")
+    record = grid.load_for_resume(run_dir, grow={("tiny", "her"): 3})
+    assert sorted((c["method"], c["seed"]) for c in record["cells"]) == [
+        ("her", 30),
+        ("her", 31),
+        ("her", 32),
+        ("pgg", 30),
+        ("pgg", 31),
+    ]
+    assert record["config"]["seeds"] == [30, 31, 32]
+    grid.write_json(run_dir / "run.json", record)
+    assert grid.load_for_resume(run_dir, seeds=4)["config"]["seeds"] == [30, 31, 32, 33]
+    with pytest.raises(grid.RunError, match=r"has 3 seeds \(30\.\.32\); --seeds can add"):
+        grid.load_for_resume(run_dir, seeds=2)

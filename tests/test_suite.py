@@ -70,6 +70,28 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
     assert record["segments"][1]["command"] == RUN_COMMAND + resumed + ["--seed-batch", "2"]
 
 
+@pytest.mark.slow
+def test_a_suite_run_from_a_first_seed_and_a_run_from_another_refused(
+    tmp_path, tiny_task, monkeypatch
+):
+    """[[runs]] first_seed = 3: the run's seeds are 3..; a suite asking the same run id from
+    another first seed is refused (growing it would add seeds the suite does not name)."""
+    monkeypatch.chdir(tmp_path)
+    suite, runs = tmp_path / "suite.toml", tmp_path / "runs"
+    write_suite(suite, tiny_task(), 2)
+    suite.write_text(suite.read_text().replace("seeds = 1\n", "seeds = 1\nfirst_seed = 3\n"))
+    made = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    assert made.exit_code == 0, made.output
+    record = json.loads((runs / "a" / "run.json").read_text())
+    command = record["command"]
+    assert record["config"]["seeds"] == [3] and command[command.index("--first-seed") + 1] == "3"
+    assert (runs / "a" / "tiny" / "her" / "seed_3" / "metrics.csv").is_file()
+    suite.write_text(suite.read_text().replace("first_seed = 3", "first_seed = 0"))
+    refused = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100)
+    assert refused.exit_code == 2, refused.output
+    assert "it has first seed 3, the suite's [[runs]] table asks for 0" in error_line(refused)
+
+
 def test_a_rules_file_without_runs_is_not_a_suite(tmp_path):
     rules = tmp_path / "rules.toml"
     rules.write_text('[[absolute]]\ntask = "t"\nmethod = "her"\nmax = 1\n')

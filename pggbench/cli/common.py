@@ -31,6 +31,7 @@ def fail(message: str, code: int = 2) -> NoReturn:
 # typed as 1000000000000) is one line, not a MemoryError or a plan that never ends.
 MAX_REPS = 1_000_000  # bootstrap resamples: a 95% interval needs about 10,000
 MAX_SEEDS = 10_000  # seeds of a run, and of a seed batch
+MAX_FIRST_SEED = 2**32 - 1 - MAX_SEEDS  # a run's seeds stay numpy's 32-bit seeds
 MAX_WORKERS = 1_024  # worker processes on this machine
 MAX_REPEATS = 1_000  # bench's timed runs per figure
 

@@ -17,6 +17,7 @@ from rich.console import Console
 from pggbench import config as settings  # pydantic only: keeps --help fast
 from pggbench import is_ctrl_c
 from pggbench.cli.common import (
+    MAX_FIRST_SEED,
     MAX_SEEDS,
     MAX_WORKERS,
     check_count,
@@ -63,8 +64,20 @@ def run(
     seeds: Annotated[
         int | None,
         typer.Option(
-            help="Number of seeds per method: seeds 0..N-1. With --resume: grow the run to N seeds.",
+            help="Number of seeds per method: seeds S..S+N-1 (S: --first-seed). With --resume: "
+            "grow the run to N seeds.",
             show_default="5",
+        ),
+    ] = None,
+    first_seed: Annotated[
+        int | None,
+        typer.Option(
+            "--first-seed",
+            metavar="S",
+            help="A new run's first seed: its seeds are S..S+N-1, e.g. fresh seeds for a "
+            "confirmation of what seeds 0..N-1 suggested, or one share of a grid split across "
+            "machines. A resumed run keeps its own.",
+            show_default="0",
         ),
     ] = None,
     method_seeds: Annotated[
@@ -72,7 +85,8 @@ def run(
         typer.Option(
             "--method-seeds",
             metavar="[TASK/]METHOD=N",
-            help="With --resume: grow one method's cells to seeds 0..N-1, of every task of the "
+            help="With --resume: grow one method's cells to N seeds from the run's first, of "
+            "every task of the "
             "run or of TASK (repeatable; what an adaptive suite's next stage asks for).",
             show_default=False,
         ),
@@ -230,6 +244,7 @@ def run(
             task=task,
             methods=methods,
             seeds=seeds,
+            first_seed=first_seed,
             method_seeds=tuple(method_seeds or ()),
             preset=preset,
             epochs=epochs,
@@ -269,6 +284,7 @@ class RunOptions:
     task: str | None = None
     methods: str | None = None
     seeds: int | None = None
+    first_seed: int | None = None  # a new run's seeds start here (None: 0)
     method_seeds: tuple[str, ...] = ()  # [TASK/]METHOD=N each, with resume
     preset: str | None = None
     epochs: int | None = None
@@ -423,6 +439,7 @@ def _resume_refusals(o: RunOptions) -> list[str]:
             ("--methods", o.methods),
             ("--preset", o.preset),
             ("--run-id", o.run_id),
+            ("--first-seed", o.first_seed),
             *((flag.name, o.settings.get(flag.setting)) for flag in settings.FLAGS),
             ("--pgg-distance", o.pgg_distance),
             ("--pgg-allow-drops", o.pgg_allow_drops or None),
@@ -492,6 +509,7 @@ def _check_run_flags(o: RunOptions) -> None:
         fail(f"unknown backend '{o.backend}'; valid backends: local, ray")
     check_device(o.device)
     check_count("--seeds", o.seeds, 1, MAX_SEEDS)
+    check_count("--first-seed", o.first_seed, 0, MAX_FIRST_SEED, "a seed is a 32-bit number")
     if o.method_seeds and o.resume is None:
         fail("--method-seeds grows a run's cells: it goes with --resume RUN")
     if o.epochs is not None and o.epochs < 1:
@@ -609,6 +627,7 @@ def _plan_new(o: RunOptions):
             o.preset,
             _overrides(o),
             method_options(o.method_option, o.pgg_distance, o.pgg_allow_drops),
+            first_seed=o.first_seed or 0,
         )
     except (grid.PlanError, TaskError, MethodError) as err:
         fail(str(err))

@@ -249,6 +249,7 @@ def _suite_run(
             preset=entry.preset,
             runs_dir=runs_dir,
             run_id=entry.id,
+            first_seed=entry.first_seed or None,
             yes=True,
         )
         args = [
@@ -265,7 +266,7 @@ def _suite_run(
             entry.id,
             "--yes",
             *budget,
-        ]
+        ] + (["--first-seed", str(entry.first_seed)] if entry.first_seed else [])
     options = dataclasses.replace(
         options,
         seeds=entry.seeds,
@@ -324,6 +325,7 @@ def _confirm_suite(
                     entry.seeds if design is None else design.stage_size,
                     entry.preset,
                     {"epochs": entry.epochs},
+                    first_seed=entry.first_seed,
                 )
                 config, todo = plan.record_config(), plan.cells()
         except (grid.PlanError, grid.RunError, TaskError, MethodError) as err:
@@ -368,6 +370,7 @@ def _check_suite_run(entry, run_dir: Path) -> None:
         ("tasks", sorted(config["tasks"]), sorted(tasks)),
         ("methods", sorted(config["methods"]), sorted(split(entry.methods))),
         ("preset", [config.get("preset")], [entry.preset]),
+        ("first seed", [str(min(config["seeds"]))], [str(entry.first_seed)]),
     ):
         if theirs != ours:
             fail(
