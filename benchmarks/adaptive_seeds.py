@@ -130,7 +130,7 @@ def measure(
         for m in methods:
             drawn = draw(pool[m], 2 * per_method)
             values[f"{m}/1"], values[f"{m}/2"] = drawn[0::2], drawn[1::2]
-        design_r = Design(design.alpha, n, stages, design.permutations, seed + r)
+        design_r = Design(design.alpha, n, stages, design.permutations, seed + r, design.procedure)
         result = compare_sequential(values, null_comparisons, design_r)
         null_errors += any(x.status == "decided" for x in result.comparisons)
         null_seeds.append(sum(seeds_used(result, design).values()))
@@ -147,7 +147,9 @@ def measure(
     used_total = []
     for r in range(resamples if pairs else 0):
         values = {m: draw(pool[m], per_method) for m in methods}
-        design_r = Design(design.alpha, n, stages, design.permutations, seed + resamples + r)
+        design_r = Design(
+            design.alpha, n, stages, design.permutations, seed + resamples + r, design.procedure
+        )
         result = compare_sequential(values, pairs, design_r)
         for x in result.comparisons:
             if x.status == "decided":
@@ -162,11 +164,13 @@ def measure(
     fixed_power: dict[int, dict[Comparison, float]] = {}
     for size in range(2, per_method + 1) if pairs else []:
         got = dict.fromkeys(pairs, 0)
-        one = Design(design.alpha, size, 1, design.permutations, seed)
+        one = Design(design.alpha, size, 1, design.permutations, seed, design.procedure)
         for r in range(resamples):
             values = {m: draw(pool[m], size) for m in methods}
             result = compare_sequential(
-                values, pairs, Design(one.alpha, size, 1, one.permutations, seed + 7 * r)
+                values,
+                pairs,
+                Design(one.alpha, size, 1, one.permutations, seed + 7 * r, one.procedure),
             )
             for x in result.comparisons:
                 got[x.comparison] += x.direction == want[x.comparison]
@@ -246,6 +250,7 @@ def main() -> None:
     parser.add_argument("--resamples", type=int, default=2000)
     parser.add_argument("--permutations", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--procedure", choices=["holm", "adastop"], default="holm")
     parser.add_argument(
         "--with-replacement",
         action="store_true",
@@ -254,7 +259,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     try:
-        design = Design(args.alpha, args.stage_size, args.stages, args.permutations, args.seed)
+        design = Design(
+            args.alpha, args.stage_size, args.stages, args.permutations, args.seed, args.procedure
+        )
     except ValueError as error:
         sys.exit(str(error))
     methods = args.methods.split(",") if args.methods else None
@@ -278,6 +285,7 @@ def main() -> None:
         "stages": design.stages,
         "resamples": args.resamples,
         "permutations": design.permutations,
+        "procedure": design.procedure,
         "seed": args.seed,
         "with_replacement": args.with_replacement,
         "seconds": round(time.monotonic() - started, 1),

@@ -76,7 +76,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -85,12 +85,20 @@ from scipy import stats as scipy_stats
 DEFAULT_PERMUTATIONS = 10_000
 Direction = Literal["larger", "smaller", "equal"]
 Status = Literal["decided", "undecided", "continue"]
+Procedure = Literal["holm", "adastop"]
+PROCEDURES: tuple[Procedure, ...] = ("holm", "adastop")
 
 
-def validate_design(alpha: float, stage_size: int, stages: int, permutations: int) -> None:
+def validate_design(
+    alpha: float, stage_size: int, stages: int, permutations: int, procedure: str = "holm"
+) -> None:
     """ValueError, one line naming the valid choices, for a design AdaStop cannot run."""
     if isinstance(alpha, bool) or not isinstance(alpha, int | float) or not 0 < alpha < 1:
         raise ValueError(f"alpha must be a number strictly between 0 and 1 (got {alpha!r})")
+    if procedure not in PROCEDURES:
+        raise ValueError(
+            f"unknown procedure {procedure!r}; valid procedures: {', '.join(PROCEDURES)}"
+        )
     for name, value, least in (
         ("stage size", stage_size, 2),
         ("number of stages", stages, 1),
@@ -103,16 +111,19 @@ def validate_design(alpha: float, stage_size: int, stages: int, permutations: in
 @dataclass(frozen=True)
 class Design:
     """The adaptive design: FWER alpha, n seeds a stage (stage_size), at most K stages (stages),
-    B permutation paths and the seed of their random generator."""
+    B permutation paths, the seed of their random generator, and how the comparisons share
+    alpha (procedure): 'holm', each comparison's own group-sequential test under Holm's
+    step-down (exact), or 'adastop', the paper's joint maximum (asymptotic)."""
 
     alpha: float = 0.05
     stage_size: int = 5
     stages: int = 4
     permutations: int = DEFAULT_PERMUTATIONS
     seed: int = 0
+    procedure: Procedure = "holm"
 
     def __post_init__(self) -> None:
-        validate_design(self.alpha, self.stage_size, self.stages, self.permutations)
+        validate_design(self.alpha, self.stage_size, self.stages, self.permutations, self.procedure)
 
     @property
     def max_seeds(self) -> int:
@@ -163,14 +174,12 @@ class ComparisonResult:
 
 @dataclass(frozen=True)
 class SequentialResult:
-    """compare_sequential's answer: one ComparisonResult per comparison, in their order, the
-    stages judged, and per judged stage the boundary (in the units of T) and the level spent."""
+    """compare_sequential's answer: one ComparisonResult per comparison, in their order, and
+    the stages judged."""
 
     design: Design
     comparisons: list[ComparisonResult]
     stages_done: int
-    boundaries: list[float] = field(default_factory=list)
-    level_spent: list[float] = field(default_factory=list)
 
     @property
     def finished(self) -> bool:
@@ -267,19 +276,20 @@ def compare_sequential(
                 raise ValueError(f"no values for method '{method}' (have: {', '.join(values)})")
             if method not in arrays:
                 arrays[method] = _finite_values(method, values[method])
-    n, paths, stages = design.stage_size, design.permutations, design.stages
+    n, stages = design.stage_size, design.stages
     count = len(comparisons)
-    sums = np.zeros((paths, count))  # T_c before the absolute value, per path
-    alive = np.ones(paths, dtype=bool)
-    spent = 0.0
-    open_ids = list(range(count))
-    outcome: dict[int, tuple[Status, Direction | None, int | None, int]] = {}
-    boundaries: list[float] = []
-    spent_by_stage: list[float] = []
-    last_bound = {i: math.inf for i in range(count)}
+    # per comparison, per stage judged: the B paths' |T_c| (row 0 the observed); a stage is
+    # judged while every comparison still open has its values on both sides
+    paths_by_stage: list[list[np.ndarray]] = [[] for _ in comparisons]
+    sums = np.zeros((design.permutations, count))
+    outcome: dict[int, tuple[int, float]] = {}  # decided: (stage, signed T at that stage)
+    last_bound = dict.fromkeys(range(count), math.inf)
+    judge = _judge_holm if design.procedure == "holm" else _judge_adastop
+    state: dict = {}
     stage = 0
-    while stage < stages and open_ids:
+    while stage < stages and len(outcome) < count:
         needed = (stage + 1) * n
+        open_ids = [i for i in range(count) if i not in outcome]
         if any(
             len(arrays[comparisons[i].first]) < needed
             or len(arrays[comparisons[i].second]) < needed
@@ -293,34 +303,19 @@ def compare_sequential(
                 arrays[c.second][stage * n : needed],
             ]
             sums[:, i] += _stage_splits(design, stage, i) @ block
-        level = design.alpha * (stage + 1) / stages
-        remaining = list(open_ids)
-        while True:
-            maxima = np.max(np.abs(sums[:, remaining]), axis=1)
-            bound = _boundary(maxima, alive, level - spent, paths)
-            for i in remaining:
-                last_bound[i] = bound / (stage + 1)
-            observed = np.abs(sums[0, remaining])
-            top = int(np.argmax(observed))
-            if observed[top] <= bound:
-                break
-            i = remaining.pop(top)
-            direction: Direction = "larger" if sums[0, i] > 0 else "smaller"
-            outcome[i] = ("decided", direction, stage + 1, needed)
-            if not remaining:
-                break
-        if remaining:
-            past = alive & (maxima > bound)
-            spent += float(past.sum()) / paths
-            alive &= ~past
-        boundaries.append(bound)
-        spent_by_stage.append(spent)
-        open_ids = remaining
+            paths_by_stage[i].append(np.abs(sums[:, i]))
+        for i, (at, bound) in judge(design, stage, open_ids, paths_by_stage, state).items():
+            if at is not None:
+                outcome[i] = (at, float(np.sign(sums[0, i])))
+            last_bound[i] = bound / (stage + 1)
         stage += 1
     results = []
     for i, c in enumerate(comparisons):
         if i in outcome:
-            status, direction_or_none, at, seeds = outcome[i]
+            decided_at, sign = outcome[i]
+            status: Status = "decided"
+            direction_or_none: Direction | None = "larger" if sign > 0 else "smaller"
+            at, seeds = decided_at + 1, (decided_at + 1) * n
         elif stage == stages:
             status, direction_or_none, at, seeds = "undecided", "equal", stages, stages * n
         else:
@@ -333,7 +328,85 @@ def compare_sequential(
         results.append(
             ComparisonResult(c, status, direction_or_none, at, seeds, difference, last_bound[i])
         )
-    return SequentialResult(design, results, stage, boundaries, spent_by_stage)
+    return SequentialResult(design, results, stage)
+
+
+def _crossing(
+    paths_by_stage: Sequence[np.ndarray], level: float, stages: int
+) -> tuple[int | None, float]:
+    """One comparison's group-sequential permutation test at `level`, spent linearly over
+    `stages`, on the stages so far (|T| per path, row 0 observed): the first stage (0-based)
+    at which the observed |T| is past the boundary, or None, and the boundary of the last
+    stage looked at."""
+    paths = len(paths_by_stage[0])
+    alive = np.ones(paths, dtype=bool)
+    spent = 0.0
+    bound = math.inf
+    for k, t in enumerate(paths_by_stage):
+        bound = _boundary(t, alive, level * (k + 1) / stages - spent, paths)
+        if t[0] > bound:
+            return k, bound
+        past = alive & (t > bound)
+        spent += float(past.sum()) / paths
+        alive &= ~past
+    return None, bound
+
+
+def _judge_holm(
+    design: Design, stage: int, open_ids: list[int], paths_by_stage, state: dict
+) -> dict[int, tuple[int | None, float]]:
+    """Holm's step-down over each comparison's own test: with r comparisons not yet decided,
+    each is tested at alpha / r on all its stages so far; those past their boundary are
+    decided, the rest tested again at alpha / (r - decided), until none is. The closed test
+    of Bonferroni group-sequential tests (Maurer and Bretz 2013): the family-wise error is at
+    most alpha for any dependence between the comparisons, each test being exact."""
+    verdicts: dict[int, tuple[int | None, float]] = {}
+    remaining = list(open_ids)
+    while remaining:
+        level = design.alpha / len(remaining)
+        crossed = []
+        for i in remaining:
+            at, bound = _crossing(paths_by_stage[i], level, design.stages)
+            verdicts[i] = (stage if at is not None else None, bound)
+            if at is not None:
+                crossed.append(i)
+        if not crossed:
+            break
+        remaining = [i for i in remaining if i not in crossed]
+    return verdicts
+
+
+def _judge_adastop(
+    design: Design, stage: int, open_ids: list[int], paths_by_stage, state: dict
+) -> dict[int, tuple[int | None, float]]:
+    """AdaStop's joint step: the boundary of M = max over the open comparisons of |T_c| over
+    the alive paths; the comparison with the largest observed |T| past it is decided and the
+    boundary computed again over the rest, until none is past; then the alive paths past the
+    last boundary die. `state` carries the alive paths and the level spent between stages."""
+    paths = design.permutations
+    alive = state.setdefault("alive", np.ones(paths, dtype=bool))
+    spent = state.get("spent", 0.0)
+    level = design.alpha * (stage + 1) / design.stages
+    current = {i: paths_by_stage[i][-1] for i in open_ids}
+    verdicts: dict[int, tuple[int | None, float]] = {}
+    remaining = list(open_ids)
+    while True:
+        maxima = np.max(np.stack([current[i] for i in remaining], axis=1), axis=1)
+        bound = _boundary(maxima, alive, level - spent, paths)
+        for i in remaining:
+            verdicts[i] = (None, bound)
+        top = max(remaining, key=lambda i: current[i][0])
+        if current[top][0] <= bound:
+            break
+        verdicts[top] = (stage, bound)
+        remaining.remove(top)
+        if not remaining:
+            break
+    if remaining:
+        past = alive & (maxima > bound)
+        state["spent"] = spent + float(past.sum()) / paths
+        alive &= ~past
+    return verdicts
 
 
 @dataclass(frozen=True)
@@ -426,10 +499,16 @@ def guarantee_text(design: Design, kind: Literal["comparison", "bound"]) -> str:
     """The error guarantee behind a verdict, in words, for the report and `check`."""
     alpha = f"{design.alpha:g}"
     plan = f"{design.stages} stages of {design.stage_size} seeds"
+    if kind == "comparison" and design.procedure == "adastop":
+        return (
+            f"AdaStop's joint test ({plan}): the chance that any comparison of the suite is "
+            f"decided while its two methods perform the same is at most {alpha} asymptotically "
+            "(measured up to 0.059 at 0.05 with 5 seeds a stage: docs/adaptive.md)"
+        )
     if kind == "comparison":
         return (
-            f"AdaStop ({plan}): the chance that any comparison of the suite is decided while its "
-            f"two methods perform the same is at most {alpha}"
+            f"permutation tests under Holm's step-down ({plan}): the chance that any comparison "
+            f"of the suite is decided while its two methods perform the same is at most {alpha}"
         )
     return (
         f"repeated {1 - design.alpha / design.stages:.4g} t intervals ({plan}): the chance that "

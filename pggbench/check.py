@@ -304,6 +304,11 @@ class AdaptiveTable(BaseModel):
         10_000, ge=100, le=1_000_000, description="permutation paths of the test"
     )
     seed: int = Field(0, ge=0, description="the seed of the permutations' random generator")
+    procedure: Literal["holm", "adastop"] = Field(
+        "holm",
+        description="how the relative rules share alpha: 'holm' (each comparison's own "
+        "permutation test, Holm's step-down: exact) or 'adastop' (the paper's joint maximum)",
+    )
 
 
 class Rules(BaseModel):

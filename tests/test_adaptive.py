@@ -41,7 +41,9 @@ def test_the_adastop_tutorial_at_its_effective_level():
     # about twice alpha (benchmarks/LOG.md measures 0.100 and 0.110 for alpha 0.05). At alpha
     # 0.10 this test gives every published decision, with the published seed counts.
     result = compare_sequential(
-        walker_values(), all_pairs(AGENTS), Design(alpha=0.10, stage_size=5, stages=5)
+        walker_values(),
+        all_pairs(AGENTS),
+        Design(alpha=0.10, stage_size=5, stages=5, procedure="adastop"),
     )
     published = {
         ("PPO", "DDPG"): "larger",
@@ -62,13 +64,25 @@ def test_the_adastop_tutorial_at_its_effective_level():
     last = result.comparisons[4]
     assert (last.stage, last.difference) == (5, pytest.approx(-331.297, abs=1e-3))
     assert result.finished
+    # Holm's exact procedure, at the same level, decides the same six the same way, two of
+    # them a stage later: DDPG - SAC and SAC - TRPO at stage 2. With 5 seeds against 5 no
+    # permutation test goes below 2 / C(10, 5) = 0.0079, and Holm's first look at a
+    # comparison has alpha / (6 comparisons x 5 stages) = 0.0033
+    holm = compare_sequential(
+        walker_values(), all_pairs(AGENTS), Design(alpha=0.10, stage_size=5, stages=5)
+    )
+    assert [r.direction for r in holm.comparisons] == [r.direction for r in result.comparisons]
+    assert [r.stage for r in holm.comparisons] == [2, 2, 2, 2, 5, 2]
+    assert [r.stage for r in result.comparisons] == [2, 2, 2, 1, 5, 1]
 
 
 def test_the_adastop_tutorial_at_alpha_005():
     # At a true level of 0.05 the five clear comparisons are decided as published, at the same
     # stages; DDPG - TRPO (-331 on scores of spread about 530) is not decided in 25 seeds.
     result = compare_sequential(
-        walker_values(), all_pairs(AGENTS), Design(alpha=0.05, stage_size=5, stages=5)
+        walker_values(),
+        all_pairs(AGENTS),
+        Design(alpha=0.05, stage_size=5, stages=5, procedure="adastop"),
     )
     by_pair = {(r.comparison.first, r.comparison.second): r for r in result.comparisons}
     assert [by_pair[p].stage for p in [("PPO", "DDPG"), ("PPO", "SAC"), ("PPO", "TRPO")]] == [2] * 3
@@ -117,6 +131,50 @@ def test_the_family_wise_error_rate_of_a_null_simulation_is_at_most_alpha():
     assert errors > 0  # the test does spend its level: not vacuous
 
 
+def test_holm_keeps_the_error_at_alpha_where_comparisons_share_a_method():
+    # Three copies of one skewed distribution, all three pairs (each copy in two of them),
+    # K = 2 stages of 5. Holm's procedure is exact: each comparison's permutation test is, and
+    # the union bound holds whatever their dependence. 3 binomial s.e. of margin.
+    alpha, reps = 0.10, 1500
+    rng = np.random.default_rng(7)
+    comparisons = all_pairs(["a", "b", "c"])
+    errors = 0
+    for rep in range(reps):
+        values = {m: rng.lognormal(0.0, 1.0, size=10) for m in "abc"}
+        design = Design(alpha=alpha, stage_size=5, stages=2, permutations=200, seed=rep)
+        result = compare_sequential(values, comparisons, design)
+        errors += any(r.status == "decided" for r in result.comparisons)
+    margin = 3 * math.sqrt(alpha * (1 - alpha) / reps)
+    assert errors / reps <= alpha + margin, f"FWER {errors / reps:.3f} > {alpha} + {margin:.3f}"
+    assert errors > 0
+
+
+def test_holm_steps_down_a_decided_comparisons_level_to_the_rest():
+    # 'near' against 'b' beside a comparison that is decided (far against a) or one that is
+    # not (a against a null copy), on the same permutation paths (a comparison's paths follow
+    # its place in the list). Beside the decided one Holm tests 'near' at the whole alpha,
+    # beside the other at alpha / 2: the first decides it whenever the second does, and on
+    # some paths where the second does not. Without the step-down the two would always agree.
+    rng = np.random.default_rng(11)
+    a, b = rng.normal(0, 1, 10), rng.normal(0, 1, 10)
+    values = {"a": a, "b": b, "null": a + 1e-9, "far": a + 100.0, "near": b + 0.8}
+    stepped = only_half = 0
+    for seed in range(40):
+        design = Design(alpha=0.05, stage_size=5, stages=2, permutations=400, seed=seed)
+        beside_decided = compare_sequential(
+            values, [Comparison("far", "a"), Comparison("near", "b")], design
+        ).comparisons
+        beside_null = compare_sequential(
+            values, [Comparison("a", "null"), Comparison("near", "b")], design
+        ).comparisons
+        assert beside_decided[0].status == "decided" and beside_null[0].status != "decided"
+        full, half = beside_decided[1].status == "decided", beside_null[1].status == "decided"
+        assert full or not half
+        stepped += full and not half
+        only_half += half
+    assert stepped > 0, "the step-down never raised 'near' to the whole alpha"
+
+
 def test_power_as_in_the_packages_own_test():
     # adastop's tests/test_compare_agents.py::test_type2: two agents N(0, 1) and N(2, 1), K = 3
     # stages of 5, alpha 0.05: it asks for a rejection rate above 0.3 over 10 runs.
@@ -139,9 +197,10 @@ def test_a_replay_on_fewer_stages_gives_the_same_early_decisions():
     two = {m: v[:10] for m, v in values.items()}
     partial = compare_sequential(two, all_pairs(AGENTS), design)
     assert partial.stages_done == 2 and not partial.finished
-    assert partial.boundaries == full.boundaries[:2]
     for p, f in zip(partial.comparisons, full.comparisons):
         assert p.direction == f.direction or (p.status, f.status) == ("continue", "undecided")
+        if p.status == "decided":  # decided within the two stages: the same verdict, in full
+            assert p == f
     assert seeds_needed(design, partial) == {"DDPG": 15, "TRPO": 15}
     assert seeds_needed(design, full) == {}
 
@@ -187,6 +246,7 @@ def test_a_bound_is_decided_when_the_interval_clears_it():
         ({"stages": 0}, "number of stages must be a whole number, 1 or more (got 0)"),
         ({"stages": 2.5}, "number of stages must be a whole number, 1 or more (got 2.5)"),
         ({"permutations": 10}, "number of permutations must be a whole number, 100 or more"),
+        ({"procedure": "bonf"}, "unknown procedure 'bonf'; valid procedures: holm, adastop"),
     ],
 )
 def test_bad_designs_are_refused_in_one_line(kwargs, message):
