@@ -3,9 +3,10 @@
 Seeds arrive in stages of n per method, up to K stages. After each stage:
 
   compare_sequential    every comparison between two methods (a relative rule: 'A better than B',
-                        'A faster than B', with a margin) is judged by AdaStop's group-sequential
-                        permutation test, which controls the family-wise error rate (FWER) over
-                        all the comparisons and all the stages at alpha
+                        'A faster than B', with a margin) is judged by a group-sequential
+                        permutation test, AdaStop's, and the family-wise error rate (FWER) over
+                        all the comparisons and all the stages is kept at alpha: exactly by
+                        Holm's step-down (the default), asymptotically by AdaStop's joint test
   sequential_interval   a rule on one method's own mean (an absolute rule: 'the mean is at most
                         x', 'does not learn') gets a repeated confidence interval of its own
   seeds_needed          how many seeds each method needs for the next stage: none once every
@@ -23,41 +24,58 @@ copied); the `adastop` package (0.1.3) is not used (benchmarks/LOG.md says why: 
 test rejects a true null about twice as often as alpha, and its loops are too slow to resample
 thousands of times).
 
-The comparison test, for comparisons C (pairs of methods a, b, with a margin m) at stage k
-(1-based) with n seeds a stage:
+One comparison's test, for a pair of methods a, b with a margin m, at stage k (1-based) with n
+seeds a stage, at a level l:
 
-  statistic     T_c(k) = | sum over stages s <= k of (mean(a_s - m) - mean(b_s)) |, a_s and b_s
+  statistic     T(k) = | sum over stages s <= k of (mean(a_s - m) - mean(b_s)) |, a_s and b_s
                 the n values of stage s; equal to k times the difference of the means so far
-  permutations  B paths per comparison, each one random split per stage: within stage s the
-                2n values of (a_s - m, b_s) are split into two halves of n at random (the paper's
-                sigma in S_2n^k); path 0 is the identity, so the observed statistic is one of
-                the B. Each comparison draws its own paths, as the package does once the
-                permutations are too many to list, and path j of every comparison together
-                make the joint path j whose maximum M is read below
-  spending      alpha is spent linearly: at most alpha * k / K by the end of stage k
+  permutations  B paths, each one random split per stage: within stage s the 2n values of
+                (a_s - m, b_s) are split into two halves of n at random (the paper's sigma in
+                S_2n^k); path 0 is the identity, so the observed statistic is one of the B.
+                Each comparison draws its own paths, as the package does once the permutations
+                are too many to list
+  spending      l is spent linearly: at most l * k / K by the end of stage k
   boundary      over the paths still alive (not past a boundary at an earlier stage), the least
-                value b_k of M = max over the undecided comparisons of |T_c| such that
-                spent + #(alive paths with M > b_k) / B <= alpha * k / K
-  step-down     if the largest observed |T_c| exceeds b_k, that comparison is decided (larger or
-                smaller, by the sign of the difference) and b_k is computed again over the rest;
-                repeated until none exceeds. Then the level of the alive paths past b_k is added
-                to spent and those paths die (the group-sequential part)
-  at stage K    comparisons still undecided stay undecided: no difference was found with K * n
-                seeds (AdaStop's word for it is "equal"; no power is promised, so pggbench does
-                not call it equal)
+                value b_k such that spent + #(alive paths with |T| > b_k) / B <= l * k / K; the
+                comparison is decided at the first stage its observed |T| exceeds b_k (larger or
+                smaller, by the sign of the difference); else the alive paths past b_k die and
+                their level is spent
+  at stage K    a comparison still undecided stays undecided: no difference was found with
+                K * n seeds (AdaStop's word for it is "equal"; no power is promised, so pggbench
+                does not call it equal)
 
-Under the hypothesis that the two methods of each comparison the test decides have the same
-distribution of values (shifted by the margin), the probability that it decides any of them is
-at most alpha, however many comparisons and stages there are (the paper's Theorem 1, with the
-step-down's strong control). For one comparison the permutation test is exact (Monte Carlo
-with the identity path among the B). For several, drawing each comparison's paths on its own
-treats the comparisons as independent, while those that share a method are correlated (the
-observed statistics obey T_ac = T_ab + T_bc): the boundary is then that of the Sidak product,
-which the Gaussian correlation inequality makes conservative for the symmetric regions the test
-keeps to, whatever the correlation (in the limit where stage means are near normal). One split
-shared by all the comparisons, as the paper writes it, has no such argument for comparisons that
-share a method; benchmarks/LOG.md has the null simulations of both. The test reads the values'
-means: it judges rules on the mean of a metric, with finite values.
+Exact: under the hypothesis that a and b have the same distribution of values (shifted by the
+margin), the B paths are exchangeable with the observed one and at most l * B of them ever
+cross a boundary, so the chance that the observed one does is at most l, for any distribution,
+any n and any B.
+
+The family, two procedures (Design.procedure):
+
+  'holm'        (the default) Holm's step-down over the comparisons' own tests: with r
+                comparisons undecided, each is tested at l = alpha / r on all its stages so far;
+                those decided free their level to the rest, which are tested again at
+                alpha / (r - decided), until none is decided. This is the closed test of
+                Bonferroni group-sequential tests (W. Maurer and F. Bretz, "Multiple testing in
+                group sequential trials using graphical approaches", Statistics in
+                Biopharmaceutical Research 5, 2013): the FWER is at most alpha for any
+                dependence between the comparisons, so also where comparisons share a method.
+                The price of exactness with few seeds: 5 seeds against 5 have C(10, 5) = 252
+                splits, so no test of one stage goes below p = 2/252 = 0.0079, and with 3
+                comparisons and 3 stages the first look has alpha / 9 = 0.0056 at alpha 0.05:
+                nothing is decided at stage 1. Six seeds a stage (924 splits) can be.
+  'adastop'     the paper's joint test: path j of every comparison together make the joint
+                path j; the boundary is that of M = max over the undecided comparisons of |T_c|
+                over the alive joint paths at level alpha * k / K, the comparison with the
+                largest observed |T| past it is decided and the boundary computed again over the
+                rest (step-down), then the alive paths past the last boundary die. Exact for
+                comparisons on disjoint pairs of methods (the joint paths then act on the data
+                as one permutation group); where comparisons share a method the argument is the
+                Gaussian correlation inequality's, asymptotic, and with 5 seeds a stage it
+                measured an FWER of 0.0586 (s.e. 0.0015) at alpha 0.05 on three copies of one
+                method's seeds (benchmarks/LOG.md). It decides sooner: the joint maximum spends
+                the family's level where the largest differences are.
+
+The test reads the values' means: it judges rules on the mean of a metric, with finite values.
 
 The interval for a bound on one method's mean is the repeated confidence interval of the
 group-sequential literature with Bonferroni spending (Jennison and Turnbull, "Group Sequential
