@@ -16,6 +16,8 @@ they arrived in stages, without replacement and in random order, and runs the ad
                 all such pairs in one family. The copies are exchangeable by construction, so any
                 decision is an error: the family-wise error rate (FWER) is the share of
                 resamples with one or more
+  shared null   per method, three copies of it (3 K n seeds) and all three pairs: a family whose
+                comparisons share a method, as a suite's do; its FWER per method
   real family   every pair of distinct methods, K n seeds each at most: the power of a pair is
                 the share of resamples that decide it in the direction of the pool's means;
                 seeds used are what the test drew before it stopped, per method
@@ -134,6 +136,26 @@ def measure(
         result = compare_sequential(values, null_comparisons, design_r)
         null_errors += any(x.status == "decided" for x in result.comparisons)
         null_seeds.append(sum(seeds_used(result, design).values()))
+    # the shared null family, per method: three copies of it, all three pairs, each copy in two
+    # of them, as the real family's methods are (where the disjoint family is exact for both
+    # procedures, this one is where AdaStop's joint maximum is only asymptotic)
+    shared_fits = replace or 3 * per_method <= smallest
+    copies = [Comparison(f"/{i}", f"/{j}") for i, j in itertools.combinations(range(3), 2)]
+    shared_errors = dict.fromkeys(methods, 0)
+    for m in methods if shared_fits else []:
+        for r in range(resamples):
+            drawn = draw(pool[m], 3 * per_method)
+            values = {f"/{i}": drawn[i::3] for i in range(3)}
+            design_r = Design(
+                design.alpha,
+                n,
+                stages,
+                design.permutations,
+                seed + 2 * resamples + r,
+                design.procedure,
+            )
+            result = compare_sequential(values, copies, design_r)
+            shared_errors[m] += any(x.status == "decided" for x in result.comparisons)
     # the real family: every pair of methods, oriented so that 'larger' is 'better'
     name = {}
     for a, b in itertools.combinations(methods, 2):
@@ -184,6 +206,9 @@ def measure(
         "null_fwer": null_errors / resamples if null_fits else None,
         "null_fwer_se": math.sqrt(design.alpha * (1 - design.alpha) / resamples),
         "null_mean_seeds": float(np.mean(null_seeds)) if null_fits else None,
+        "null_shared_fwer": (
+            {m: shared_errors[m] / resamples for m in methods} if shared_fits else None
+        ),
         "pairs": {
             name[c]: {
                 "pool_difference": truth[c],
@@ -226,6 +251,11 @@ def table(task: str, metric: str, pool, design: Design, resamples: int, got: dic
         f"(alpha {design.alpha:g}, binomial s.e. {got['null_fwer_se']:.4f})"
         if got["null_fwer"] is not None
         else f"null family left out: it needs {2 * got['max_seeds_per_method']} seeds a method",
+        "shared null families (three copies of a method, all three pairs): FWER "
+        + ", ".join(f"{m} {v:.4f}" for m, v in got["null_shared_fwer"].items())
+        if got["null_shared_fwer"] is not None
+        else f"shared null families left out: they need {3 * got['max_seeds_per_method']} seeds "
+        "a method",
         f"real family: adaptive {got['adaptive_mean_seeds_per_method']:.2f} seeds a method on "
         f"average (at most {got['max_seeds_per_method']}); fixed design with the same power: "
         + (
