@@ -103,7 +103,13 @@ def seeds_used(result, design: Design) -> dict[str, int]:
 
 
 def measure(
-    pool, metric: str, design: Design, resamples: int, seed: int, replace: bool = False
+    pool,
+    metric: str,
+    design: Design,
+    resamples: int,
+    seed: int,
+    replace: bool = False,
+    null_only: bool = False,
 ) -> dict:
     rng = np.random.default_rng(seed)
     n, stages = design.stage_size, design.stages
@@ -158,7 +164,7 @@ def measure(
             shared_errors[m] += any(x.status == "decided" for x in result.comparisons)
     # the real family: every pair of methods, oriented so that 'larger' is 'better'
     name = {}
-    for a, b in itertools.combinations(methods, 2):
+    for a, b in [] if null_only else itertools.combinations(methods, 2):
         name[oriented(a, b, metric)] = f"{a} better than {b}"
     pairs = list(name)
     truth = {c: float(np.mean(pool[c.first]) - np.mean(pool[c.second])) for c in pairs}
@@ -256,7 +262,9 @@ def table(task: str, metric: str, pool, design: Design, resamples: int, got: dic
         if got["null_shared_fwer"] is not None
         else f"shared null families left out: they need {3 * got['max_seeds_per_method']} seeds "
         "a method",
-        f"real family: adaptive {got['adaptive_mean_seeds_per_method']:.2f} seeds a method on "
+        "real family left out (--null-only)"
+        if not got["pairs"]
+        else f"real family: adaptive {got['adaptive_mean_seeds_per_method']:.2f} seeds a method on "
         f"average (at most {got['max_seeds_per_method']}); fixed design with the same power: "
         + (
             f"{fixed_n} seeds a method"
@@ -282,6 +290,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--procedure", choices=["holm", "adastop"], default="holm")
     parser.add_argument(
+        "--null-only",
+        action="store_true",
+        help="only the null families: their error rates to more resamples, without the power",
+    )
+    parser.add_argument(
         "--with-replacement",
         action="store_true",
         help="draw seeds with replacement (a bootstrap), so K n may exceed the pool: to plan K",
@@ -298,7 +311,15 @@ def main() -> None:
     where = "last" if args.where == "last" else int(args.where)
     task, pool, epochs = pool_values(args.runs, args.task, methods, args.metric, where)
     started = time.monotonic()
-    got = measure(pool, args.metric, design, args.resamples, args.seed, args.with_replacement)
+    got = measure(
+        pool,
+        args.metric,
+        design,
+        args.resamples,
+        args.seed,
+        args.with_replacement,
+        args.null_only,
+    )
     print(table(task, args.metric, pool, design, args.resamples, got))
     record = {
         "runs": [

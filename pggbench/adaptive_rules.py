@@ -8,8 +8,9 @@
                 the verdicts as the report's table, a summary line, JSON, JUnit XML and an
                 exit code, for `check --adaptive` and `suite --adaptive`
 
-Every relative rule of the file is one comparison of one family, whose family-wise error
-AdaStop keeps at the design's alpha; each absolute rule has its own repeated interval at alpha.
+Every relative rule of the file is one comparison of one family, whose family-wise error the
+design's procedure keeps at its alpha (Holm's step-down over AdaStop's permutation tests, or
+AdaStop's joint test); each absolute rule has its own repeated interval at alpha.
 A rule's per-seed values are `check`'s own (check.seed_values), in seed order: the run's
 first n seeds (0..n-1, or S..S+n-1 for a run made with --first-seed S) are stage 1, the next n
 stage 2, and so on. A seed that never learned has no finite
