@@ -278,8 +278,9 @@ def compare_sequential(
     comparisons: Sequence[Comparison],
     design: Design,
 ) -> SequentialResult:
-    """AdaStop's test on the values seen so far (per method, in the order the seeds came: the
-    first n are stage 1, the next n stage 2, ...). Stages are judged in order while every
+    """The comparisons judged by the design's procedure (Holm's step-down over AdaStop's tests,
+    or AdaStop's joint test) on the values seen so far (per method, in the order the seeds came:
+    the first n are stage 1, the next n stage 2, ...). Stages are judged in order while every
     comparison still undecided has the stage's values on both sides; values beyond what a stage
     needs are not read. The answer is a function of the values and the design only, so calling
     it again after each stage (or after an interruption) replays the same decisions."""

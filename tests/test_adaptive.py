@@ -446,6 +446,57 @@ def test_the_committed_adaptive_gate_judged_from_its_files():
     ]
 
 
+CONFIRM = Path(__file__).parent.parent / "benchmarks" / "results" / "adaptive" / "adaptive-confirm"
+
+
+def test_the_committed_confirmation_decides_every_rule_on_fresh_seeds():
+    """benchmarks/adaptive-confirm.toml (Holm, 5 stages of 6, seeds from 30) on its committed
+    run: every rule decided, DDPG at 6 seeds, HER and PGG at 18, none of them a seed of the pool
+    that fixed the design. Checked beside it with scipy: DDPG's bound from its own t interval,
+    and a plain permutation test of HER against PGG on the 18 seeds' areas finds what the
+    sequential test found, below the level Holm's procedure had by stage 3 (0.05 x 3 / 5)."""
+    import json
+
+    from helpers import invoke
+
+    seeds = {
+        m: sorted(int(p.name.split("_")[1]) for p in (CONFIRM / "fetch-reach-far" / m).iterdir())
+        for m in ("ddpg", "her", "pgg")
+    }
+    assert seeds == {
+        "ddpg": list(range(30, 36)),
+        "her": list(range(30, 48)),
+        "pgg": list(range(30, 48)),
+    }
+
+    def at_20(method: str, seed: int, column: str) -> float:
+        cell = CONFIRM / "fetch-reach-far" / method / f"seed_{seed}" / "metrics.csv"
+        return float(pd.read_csv(cell).set_index("epoch").loc[20, column])
+
+    ddpg = [at_20("ddpg", s, "final_distance") for s in seeds["ddpg"]]
+    half = scipy_stats.t.ppf(1 - 0.05 / 5 / 2, 5) * np.std(ddpg, ddof=1) / math.sqrt(6)
+    assert np.mean(ddpg) - half > 0.15
+
+    def area(method: str, seed: int) -> float:  # the mean final distance over epochs 1-20
+        cell = CONFIRM / "fetch-reach-far" / method / f"seed_{seed}" / "metrics.csv"
+        frame = pd.read_csv(cell).set_index("epoch")
+        return float(frame.loc[1:20, "final_distance"].mean())
+
+    her = [area("her", s) for s in seeds["her"]]
+    pgg = [area("pgg", s) for s in seeds["pgg"]]
+    plain = scipy_stats.permutation_test(
+        (her, pgg), lambda x, y: np.mean(x) - np.mean(y), n_resamples=20_000, random_state=0
+    )
+    assert plain.statistic > 0 and plain.pvalue < 0.05 * 3 / 5
+    suite = Path(__file__).parent.parent / "benchmarks" / "adaptive-confirm.toml"
+    result = invoke("check", CONFIRM, "--rules", suite, "--adaptive", "--json")
+    assert result.exit_code == 0, result.output
+    verdicts = json.loads(result.stdout)["verdicts"]
+    assert [(v["verdict_word"], v["stage"], v["seeds"]) for v in verdicts] == [
+        ("holds", 1, 6)
+    ] * 5 + [("holds", 3, 18)]
+
+
 def test_the_committed_strategies_question_stops_undecided_at_stage_3():
     """benchmarks/strategies-adaptive.toml on its committed 15-seed run: no pair decided. Read
     from the files: one seed each of HGG and MEGA never reached the point (over 0.5 m) while
