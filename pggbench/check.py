@@ -41,7 +41,7 @@ from pydantic import (
 )
 
 from pggbench import report
-from pggbench.rundir import IN_PROGRESS, latest_run, read_json, resolve_run
+from pggbench.rundir import IN_PROGRESS, MAX_FIRST_SEED, latest_run, read_json, resolve_run
 from pggbench.stats import (
     DEFAULT_REPS,
     STATISTICS,
@@ -282,7 +282,7 @@ class SuiteRun(BaseModel):
     task: str = Field(description="task name(s), comma-separated, as --task")
     methods: str = Field(description="as --methods")
     seeds: int = Field(ge=1, description="as --seeds")
-    first_seed: int = Field(0, ge=0, le=2**32 - 1 - 10_000, description="as --first-seed")
+    first_seed: int = Field(0, ge=0, le=MAX_FIRST_SEED, description="as --first-seed")
     preset: str = Field("paper", description="as --preset")
     epochs: int | None = Field(
         None, ge=1, description="as --epochs; raising it later extends the run from its checkpoints"

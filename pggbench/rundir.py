@@ -36,6 +36,8 @@ if TYPE_CHECKING:
 
 # 2: metrics.csv's pgg_goal_distance is pursued_goal_distance, for every goal strategy
 RUN_FORMAT = 2
+MAX_SEEDS = 10_000  # the seeds of a run at most (and of a seed batch)
+MAX_FIRST_SEED = 2**32 - 1 - MAX_SEEDS  # a run's seeds (S..S+N-1) stay numpy's 32-bit seeds
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -12,6 +12,7 @@ from typing import NoReturn
 import typer
 from rich.console import Console
 
+from pggbench import rundir
 from pggbench.rundir import shown
 
 # wide enough for a table when the output is a file or a pipe
@@ -30,8 +31,8 @@ def fail(message: str, code: int = 2) -> NoReturn:
 # The count flags' upper bounds: far above any real use, low enough that a typo (--reps 1e12
 # typed as 1000000000000) is one line, not a MemoryError or a plan that never ends.
 MAX_REPS = 1_000_000  # bootstrap resamples: a 95% interval needs about 10,000
-MAX_SEEDS = 10_000  # seeds of a run, and of a seed batch
-MAX_FIRST_SEED = 2**32 - 1 - MAX_SEEDS  # a run's seeds stay numpy's 32-bit seeds
+MAX_SEEDS = rundir.MAX_SEEDS  # seeds of a run, and of a seed batch
+MAX_FIRST_SEED = rundir.MAX_FIRST_SEED
 MAX_WORKERS = 1_024  # worker processes on this machine
 MAX_REPEATS = 1_000  # bench's timed runs per figure
 
