@@ -706,7 +706,8 @@ def _pins(rules: RulesFile) -> tuple[list[tuple[str, str | None, str, Any]], str
 def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
     """The first cell of run trained with a setting other than the rules file pins (one line),
     or None. A cell whose config.json predates a setting had its default; a method's own
-    setting is pinned for that method's cells."""
+    setting is pinned for that method's cells. An unfinished cell without a config.json trained
+    nothing yet (or was committed without its files) and has nothing to pin."""
     from pggbench import config as settings
     from pggbench.methods import methods, settings_dict
     from pggbench.rundir import cell_settings
@@ -719,8 +720,10 @@ def pin_problem(rules: RulesFile, run: report.Run) -> str | None:
     for cell in run.cells.itertuples():
         # merged runs (a suite's) are siblings in one runs folder
         base = run.path if cell.run == run.id else run.path.parent / str(cell.run)
-        recorded = read_json(base / str(cell.folder) / "config.json") or {}
-        trained, own = cell_settings(recorded)
+        recorded = read_json(base / str(cell.folder) / "config.json")
+        if recorded is None and cell.status != "done":
+            continue  # not started, or its files not kept (a partial run committed): no settings
+        trained, own = cell_settings(recorded or {})
         for name, method, key, wanted in pins:
             if method is None:
                 value = trained.get(key, settings.default(key))

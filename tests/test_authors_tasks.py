@@ -2,7 +2,10 @@
 start and target quaternions recomputed with MuJoCo's own functions from the numbers in their
 XML and manipulate.py, their distance, and the egg on the palm after the settle."""
 
+import csv
+import json
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -262,3 +265,47 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(
     finally:
         for e in (env, stock, authors):
             e.close()
+
+
+AUTHORS_RESULTS = Path(__file__).parent.parent / "benchmarks" / "results" / "authors-fig3"
+
+
+def _finished_cells():
+    cells = []
+    for run_json in sorted(AUTHORS_RESULTS.glob("*/run.json")):
+        record = json.loads(run_json.read_text())
+        cells += [run_json.parent / c["folder"] for c in record["cells"] if c["status"] == "done"]
+    return cells
+
+
+def test_the_committed_authors_cells_recount_by_their_distance():
+    """Each finished cell of Figure 3 on the authors' tasks (benchmarks/results/authors-fig3)
+    recounted from its evaluation rollouts' final achieved goals: the authors' goal_distance,
+    2*arccos(clip(w)) of q_a*conj(q_b) with no abs(), written here with MuJoCo's quaternion
+    product, against config.json's target; the epoch's final distance is the mean over its 100
+    rollouts, success is that distance under 0.1 at the last step; 15 evaluations (before
+    training, then after each of 14 epochs of 2,000 episodes)."""
+    cells = _finished_cells()
+    assert cells, f"no finished cell under {AUTHORS_RESULTS}"
+    for folder in cells:
+        config = json.loads((folder / "config.json").read_text())
+        target = np.asarray(config["target"], dtype=np.float64)
+        conj = target * np.array([1.0, -1.0, -1.0, -1.0])
+        with (folder / "eval_episodes.csv").open() as f:
+            episodes = list(csv.DictReader(f))
+        with (folder / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert [int(r["epoch"]) for r in rows] == list(range(15)), folder
+        assert [int(r["env_steps"]) for r in rows] == [k * 2000 * 100 for k in range(15)], folder
+        for row in rows:
+            mine = [e for e in episodes if e["epoch"] == row["epoch"]]
+            assert len(mine) == 100, (folder, row["epoch"])
+            distances = []
+            for e in mine:
+                achieved = np.array([float(e[f"final_goal_{i}"]) for i in range(4)])
+                w = _mul(achieved, conj)[0]
+                distances.append(2 * math.acos(min(1.0, max(-1.0, w))))
+                assert float(e["final_distance"]) == pytest.approx(distances[-1], abs=1e-9)
+                assert int(e["success"]) == (distances[-1] < 0.1)
+            assert float(row["final_distance"]) == pytest.approx(np.mean(distances), abs=1e-9)
+            assert float(row["success_rate"]) == pytest.approx(np.mean(np.array(distances) < 0.1))

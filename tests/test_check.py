@@ -8,6 +8,7 @@ import contextlib
 import fcntl
 import json
 import math
+import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -621,6 +622,16 @@ def test_a_pinned_method_setting_refuses_that_methods_cells_trained_with_another
         "reach pgg seed 1 was trained with method.pgg.distance = 'task', but rules file "
         f"{pinned} pins method.pgg.distance = 'normalized'" in error_line(result)
     )
+    # a cell that has not started (or a partial run committed without its unfinished cells'
+    # files) has no config.json and trained nothing: nothing to pin, its rules wait for it
+    train_with(odd, {"distance": "normalized"})
+    record = json.loads((run_dir / "run.json").read_text())
+    for cell in record["cells"]:
+        if (cell["method"], cell["seed"]) == ("pgg", 2):
+            cell["status"] = "running"
+            shutil.rmtree(run_dir / cell["folder"])
+    (run_dir / "run.json").write_text(json.dumps(record))
+    assert invoke(run_dir, "--rules", pinned).exit_code == 3
     typo = rules_file(tmp_path / "t.toml", pinned.read_text().replace("distance =", "dist ="))
     assert (
         "pin.method.pgg.dist: unknown setting of pgg; valid: distance, exclude_drops"
