@@ -898,15 +898,29 @@ def _tasks_of(run: report.Run, run_id: str) -> list[str]:
     return list(dict.fromkeys(run.cells.loc[run.cells["run"] == run_id, "task"]))
 
 
+def _planned_tasks(entry: SuiteRun) -> list[str]:
+    """The task names a suite's run not made yet will have (its --task, each read)."""
+    from pggbench.task import TaskError, load_task
+
+    names = []
+    for given in (part.strip() for part in entry.task.split(",") if part.strip()):
+        try:
+            names.append(load_task(given).name)
+        except TaskError as err:
+            raise CheckError(f"suite run {entry.id}: task {given!r}: {err}") from None
+    return names
+
+
 def with_plan(run: report.Run, plan: list[SuiteRun]) -> report.Run:
     """The run's cells held to a suite's budgets: a done cell short of its entry's epochs, and
     a (method, seed) its entry names that the run lacks, count as pending: running the suite
     extends or starts them. So a suite whose epochs or seeds were raised is not judged on the
-    old budget."""
+    old budget. A run the suite names that is not made yet has every cell pending."""
     cells = run.cells.copy()
     planned = []
     for entry in plan:
-        for task in _tasks_of(run, entry.id):
+        made = bool((cells["run"] == entry.id).any())
+        for task in _tasks_of(run, entry.id) if made else _planned_tasks(entry):
             mine = (cells["run"] == entry.id) & (cells["task"] == task)
             if entry.epochs is not None:
                 short = mine & (cells["status"] == "done") & (cells["epochs"] < entry.epochs)

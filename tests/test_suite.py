@@ -280,3 +280,35 @@ def test_an_adaptive_suite_gives_seeds_only_to_the_pairs_an_undecided_rule_reads
     again = invoke(*args)
     assert again.exit_code == 1 and "nothing to resume" in again.output
     assert json.loads((runs / "a" / "run.json").read_text())["cells"] == record["cells"]
+
+
+def test_a_suite_checked_before_all_its_runs_are_made_leaves_their_rules_pending(tmp_path):
+    """Figure 3 on the authors' tasks over several sessions: `--check-only` with the Easy run
+    made (its committed cells) and the Hard run not yet judges what it can; every rule on the
+    Hard task waits for its 5 seeds of each method (a run not made has all its cells pending).
+    With no run of the suite made, the first missing one is named."""
+    import shutil
+
+    from pggbench import check
+
+    repo = Path(__file__).resolve().parent.parent
+    suite = repo / "benchmarks" / "authors-fig3.toml"
+    runs = tmp_path / "runs"
+    missing = invoke("suite", suite, "--runs-dir", runs, "--check-only", "--reps", 100)
+    assert missing.exit_code == 2
+    assert f"no run '{runs / 'authors-easy'}'" in error_line(missing)
+    shutil.copytree(
+        repo / "benchmarks" / "results" / "authors-fig3" / "authors-easy", runs / "authors-easy"
+    )
+    rules = check.load_rules(suite)
+    checked = check.run_check(
+        suite, [str(runs / "authors-easy")], runs, reps=100, plan=rules.model.runs
+    )
+    hard = [r for r in checked.results if r.task == "hand-egg-rotate-fixed-hard"]
+    assert len(hard) == 5 and {r.status for r in hard} == {"PENDING"}
+    for r in hard:
+        assert r.detail.startswith("run authors-hard is not finished: waits for 5 "), r.detail
+    out = tmp_path / "report"
+    result = invoke("suite", suite, "--runs-dir", runs, "--check-only", "--reps", 100, "--out", out)
+    assert result.exit_code in (1, 3), result.output  # pending rules; a failed claim is 1
+    assert (out / "report.md").is_file()

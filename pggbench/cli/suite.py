@@ -118,11 +118,15 @@ def suite(
                 f"--runs-dir {runs_dir}` again to go on",
                 code,
             )
+    # --check-only during a suite's campaign: a run not made yet has its rules pending
+    # (with_plan); with none made, run_check names the first missing
+    made = [p for p in paths if (p / "run.json").is_file()] if check_only else paths
+    made = made or paths
     try:
         checked = checking.run_check(
-            file, [str(p) for p in paths], runs_dir, None, reps, plan=rules.model.runs
+            file, [str(p) for p in made], runs_dir, None, reps, plan=rules.model.runs
         )
-        data = reporting.load_runs(paths)
+        data = reporting.load_runs(made)
         written = reporting.write_report(data, out or Path("reports") / file.stem, reps)
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))
