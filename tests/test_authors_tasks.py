@@ -309,3 +309,14 @@ def test_the_committed_authors_cells_recount_by_their_distance():
                 assert int(e["success"]) == (distances[-1] < 0.1)
             assert float(row["final_distance"]) == pytest.approx(np.mean(distances), abs=1e-9)
             assert float(row["success_rate"]) == pytest.approx(np.mean(np.array(distances) < 0.1))
+
+
+def test_the_committed_authors_run_is_drawn_against_episodes_while_cells_are_pending():
+    """The authors' plots count episodes (100 steps each on the egg, their T); so do the
+    report's figures for a task trained in their loop, also while some of its cells have not
+    started and have no files yet (they take the run's config for their task)."""
+    from pggbench import report
+
+    run = AUTHORS_RESULTS / "authors-easy"
+    data = report.load_runs([run])
+    assert data.episode_length("hand-egg-rotate-fixed-easy") == 100.0

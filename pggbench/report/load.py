@@ -310,6 +310,7 @@ def load_run(run_dir: Path) -> Run:
     config = got if isinstance(got := record.get("config"), dict) else {}
     labels = got if isinstance(got := config.get("method_labels"), dict) else {}
     specs = got if isinstance(got := config.get("task_specs"), dict) else {}
+    task_configs = got if isinstance(got := config.get("tasks"), dict) else {}
     cells, metric_frames, cycle_frames, notes = [], [], [], []
     other_sides: dict[tuple[str, str], list[tuple]] = {}
     trained_on: dict[str, list[tuple[int, str]]] = {}
@@ -350,7 +351,10 @@ def load_run(run_dir: Path) -> Run:
                 "threshold": threshold,
                 "distance": _distance_name(cell_config, specs.get(task)),
                 "unit": _unit(cell_config, specs.get(task)),
-                "episodes_axis": _episodes_axis(cell_config),
+                # a cell not started yet has no config.json: the run's config for its task
+                "episodes_axis": _episodes_axis(
+                    cell_config or {"config": task_configs.get(task), "task_spec": specs.get(task)}
+                ),
                 "folder": str(cell["folder"]),
                 "error": str(cell.get("error") or ""),
                 "trained_on": "; ".join(label for _, label in stretches),
