@@ -21,6 +21,13 @@ import numpy as np
 with contextlib.redirect_stderr(io.StringIO()):
     import gymnasium_robotics
 
+    # The env modules keep the ImportError of mujoco_py (MUJOCO_PY_IMPORT_ERROR), whose
+    # traceback holds every frame of the stack that imported them: imported first by an env
+    # made inside a training cell, they would keep that cell (its 2 GB replay buffer at the
+    # authors' budget) alive for the rest of its worker process. Imported here, the frames they
+    # keep are this import's.
+    import gymnasium_robotics.envs.robot_env  # noqa: F401
+
 from pggbench.quaternion import about_axis, multiply
 from pggbench.task import Task, TaskError
 

@@ -360,3 +360,34 @@ def test_the_evaluation_before_training_is_epoch_zero(tmp_path):
     pd.testing.assert_frame_equal(
         a.iloc[1:].drop(columns=CLOCK_COLUMNS).reset_index(drop=True), b.drop(columns=CLOCK_COLUMNS)
     )
+
+
+FRESH_PROCESS_CELL = """
+import gc, sys
+from pathlib import Path
+from pggbench.task import load_task
+from pggbench.train import Cell, resolve_config, train_cell
+task = load_task("fetch-reach-far")
+config = resolve_config(task, "quick", {"epochs": 1, "cycles": 1})
+train_cell(task, "pgg", 0, config, Path(sys.argv[1]), keep_checkpoint=False)
+gc.collect()
+print(sum(isinstance(o, Cell) for o in gc.get_objects()))
+"""
+
+
+@pytest.mark.slow
+def test_a_finished_cell_is_freed_in_the_process_that_trained_it(tmp_path):
+    """A worker process trains cell after cell: once one has finished, nothing may keep it (and
+    its replay buffer, about 2 GB at the authors' budget) alive. The first cell of a process is
+    the one that imports the env modules, whose stored ImportError of mujoco_py holds the
+    frames of that import; so the check runs in a fresh process."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", FRESH_PROCESS_CELL, str(tmp_path / "cell")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.split()[-1] == "0", out.stdout + out.stderr
