@@ -283,7 +283,7 @@ def test_an_adaptive_suite_gives_seeds_only_to_the_pairs_an_undecided_rule_reads
 
 
 def test_a_suite_checked_before_all_its_runs_are_made_leaves_their_rules_pending(tmp_path):
-    """Figure 3 on the authors' tasks over several sessions: `--check-only` with the Easy run
+    """Figure 3 on the authors' tasks trained in parts: `--check-only` with the Easy run
     made (its committed cells) and the Hard run not yet judges what it can; every rule on the
     Hard task waits for its 5 seeds of each method (a run not made has all its cells pending).
     With no run of the suite made, the first missing one is named."""
