@@ -840,7 +840,7 @@ def run_check(
     rules = load_rules(rules_path)
     names = [run_name] if isinstance(run_name, str) else list(run_name or [])
     paths = [resolve_run(name, runs_dir) for name in names] or [latest_run(runs_dir)]
-    loaded = [as_seen(report.load_run(p)) for p in paths]
+    loaded = [report.load_run(p) for p in paths]
     budgets = {
         task: spec["epochs"]
         for r in loaded
@@ -866,18 +866,6 @@ def run_check(
             raise CheckError(f"--baseline {baseline_name} is the run being checked")
         baseline = report.load_run(base_path)
     return Checked(rules, run, baseline, evaluate(rules, run, baseline, reps, budgets, partial))
-
-
-def as_seen(run: report.Run) -> report.Run:
-    """A run no live process trains (killed, the machine rebooted) has its running and pending
-    cells interrupted, as `pggbench show` reads them: they wait for a resume."""
-    from pggbench.rundir import run_is_active
-
-    if run_is_active(run.path):
-        return run
-    cells = run.cells.copy()
-    cells.loc[cells["status"].isin(["running", "pending"]), "status"] = "interrupted"
-    return replace(run, cells=cells)
 
 
 def _task_configs(record: dict) -> dict[str, dict]:

@@ -267,6 +267,9 @@ def test_a_second_resume_of_a_run_in_training_is_refused(tmp_path, tiny_task):
         assert (tmp_path / "r" / "run.json").read_bytes() == before
         shown = invoke("show", tmp_path / "r")
         assert "being trained now" in shown.output and "running" in shown.output
+        live = invoke("report", tmp_path / "r", "--out", tmp_path / "live", "--reps", 100)
+        assert live.exit_code == 0, live.output
+        assert "1 running" in (tmp_path / "live" / "report.md").read_text()
     finally:
         os.killpg(process.pid, signal.SIGKILL)
         process.communicate(timeout=60)
@@ -277,6 +280,11 @@ def test_a_second_resume_of_a_run_in_training_is_refused(tmp_path, tiny_task):
     assert f"resume with\n  pggbench run --resume {tmp_path / 'r'}" in shown.output
     listed = invoke("ls", "--runs-dir", tmp_path)
     assert "1 interrupted" in listed.output
+    # and `report` reads it as show does (it printed 'running' for a dead run's cells)
+    dead = invoke("report", tmp_path / "r", "--out", tmp_path / "dead", "--reps", 100)
+    assert dead.exit_code == 0, dead.output
+    text = (tmp_path / "dead" / "report.md").read_text()
+    assert "1 interrupted" in text and "running" not in text
     assert invoke("run", "--resume", tmp_path / "r", "--quiet").exit_code == 0
 
 

@@ -539,7 +539,8 @@ _BROKEN_METRICS = {  # the last row short, a row long, cut mid-line, ...
         (
             "pending",
             ["waiting"],
-            "run waiting ({runs}/waiting) has no finished epoch yet (cells: 2 pending)",
+            # no process holds its lock: its pending cells wait for a resume, as `show` says
+            "run waiting ({runs}/waiting) has no finished epoch yet (cells: 2 interrupted)",
         ),
         (
             "done-no-metrics",

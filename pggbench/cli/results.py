@@ -235,7 +235,7 @@ def _check_adaptive(rules, run_name, runs_dir: Path, design, junit, json_output)
     names = [run_name] if isinstance(run_name, str) else list(run_name or [])
     try:
         paths = [resolve_run(name, runs_dir) for name in names] or [latest_run(runs_dir)]
-        run = checking.merge_runs([checking.as_seen(reporting.load_run(p)) for p in paths])
+        run = checking.merge_runs([reporting.load_run(p) for p in paths])
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))
     try:

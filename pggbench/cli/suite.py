@@ -193,7 +193,7 @@ def _judged_run(paths: list[Path]):
 
     try:
         return checking.merge_runs(
-            [checking.as_seen(reporting.load_run(p)) for p in paths if (p / "run.json").is_file()]
+            [reporting.load_run(p) for p in paths if (p / "run.json").is_file()]
         )
     except (checking.CheckError, reporting.ReportError) as err:
         fail(str(err))

@@ -26,6 +26,7 @@ from pggbench.rundir import (
     read_csv_strict,
     read_json,
     read_run,
+    run_is_active,
 )
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
@@ -311,6 +312,11 @@ def load_run(run_dir: Path) -> Run:
     labels = got if isinstance(got := config.get("method_labels"), dict) else {}
     specs = got if isinstance(got := config.get("task_specs"), dict) else {}
     task_configs = got if isinstance(got := config.get("tasks"), dict) else {}
+    # a cell left running or pending by a process that is gone (killed, a reboot) waits for a
+    # resume: it reads 'interrupted', as `pggbench show` and `ls` say
+    unowned = any(c.get("status") in ("running", "pending") for c in record["cells"]) and (
+        not run_is_active(run_dir)
+    )
     cells, metric_frames, cycle_frames, notes = [], [], [], []
     other_sides: dict[tuple[str, str], list[tuple]] = {}
     trained_on: dict[str, list[tuple[int, str]]] = {}
@@ -322,6 +328,8 @@ def load_run(run_dir: Path) -> Run:
             cell["seed"],
             str(cell["status"]),
         )
+        if unowned and status in ("running", "pending"):
+            status = "interrupted"
         cell_config = read_json(folder / "config.json")
         metrics = _read_metrics(folder / "metrics.csv")
         if metrics is None and status == "done":
