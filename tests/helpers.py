@@ -1,5 +1,6 @@
 """Small helpers the CLI tests share (tests/ is on sys.path under pytest's default import mode)."""
 
+import contextlib
 import fcntl
 import os
 import pty
@@ -217,3 +218,11 @@ def in_a_terminal(
     text = output.decode(errors="replace").replace("\r", "")
     assert time.monotonic() < deadline, f"still running after {timeout} s:\n{text}"
     return os.waitstatus_to_exitcode(status), text
+
+
+@contextlib.contextmanager
+def trained(run_dir: Path):
+    """Hold the run's lock as a live `pggbench run` does (an flock on RUN/.lock)."""
+    with open(run_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield

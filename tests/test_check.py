@@ -4,8 +4,6 @@ Every expected value is computed in this file from the numbers it writes (plain 
 numpy, see per_seed and statistic below), never by pggbench's own functions.
 """
 
-import contextlib
-import fcntl
 import json
 import math
 import shutil
@@ -14,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import error_line
+from helpers import error_line, trained
 from typer.testing import CliRunner
 
 from pggbench import check, stats
@@ -286,14 +284,6 @@ def test_epoch_n_uses_the_seeds_that_reached_it_and_says_so(tmp_path):
     assert "only 2 of 3 her cells reached epoch 3" in last["detail"]
     assert (second["epoch"], second["n"]) == (2, 3)
     assert second["observed"] == pytest.approx(np.mean([0.05, 0.07, 0.09]))
-
-
-@contextlib.contextmanager
-def trained(run_dir: Path):
-    """Hold the run's lock as a live `pggbench run` does (an flock on RUN/.lock)."""
-    with open(run_dir / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
 
 
 def test_a_run_still_training_judges_what_it_can_and_leaves_the_rest_pending(tmp_path):

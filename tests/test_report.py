@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import error_line
+from helpers import error_line, trained
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -336,7 +336,8 @@ def test_partial_run_shows_status_and_n(tmp_path):
     )
     cells.append({"method": "her", "seed": 3, "status": "pending"})  # no folder yet
     run_dir = write_run(tmp_path / "runs", "partial", cells)
-    result = invoke(run_dir, "--out", tmp_path / "out")
+    with trained(run_dir):  # a live `pggbench run` holds the lock: seed 3 is pending
+        result = invoke(run_dir, "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
     out = tmp_path / "out"
     curves = pd.read_csv(out / "curves.csv").set_index("epoch")
@@ -354,6 +355,12 @@ def test_partial_run_shows_status_and_n(tmp_path):
     assert "## Cells not done" in md and "FloatingPointError: critic loss is nan" in md
     assert "n varies along the curve (2 to 3 seeds); epochs 3-4 average fewer seeds" in md
     assert "2 done, 1 pending, 1 failed" in result.stdout
+    # no process trains it (killed, a reboot): seed 3 waits for a resume, as `show` says
+    dead = invoke(run_dir, "--out", tmp_path / "dead")
+    assert dead.exit_code == 0, dead.output
+    assert pd.read_csv(tmp_path / "dead" / "summary.csv").iloc[0]["status"] == (
+        "2 done, 1 interrupted, 1 failed"
+    )
 
 
 @pytest.mark.slow
