@@ -57,6 +57,13 @@ class Config:
     action_l2: float = Field(1.0, ge=0, description="weight of the actor's action penalty")
     clip_obs: float = Field(200.0, gt=0, description="observations are clipped to +- this")
     norm_eps: float = Field(0.01, gt=0, description="smallest std of the normalisers")
+    goal_normalizer: Literal["training", "desired"] = Field(
+        "training",
+        description="the goals the goal normaliser learns its mean and std from: training "
+        "(the goals training sees, relabelled ones included, as baselines), or desired (the "
+        "episodes' pursued goals only, as the authors' _update_normalizer: on a fixed target "
+        "without PGG its std stays at norm_eps)",
+    )
     norm_clip: float = Field(5.0, gt=0, description="normalised inputs are clipped to +- this")
     random_eps: float = Field(0.3, ge=0, le=1, description="probability of a random action")
     noise_eps: float = Field(0.2, ge=0, description="std of the Gaussian action noise")

@@ -40,6 +40,7 @@ SINCE_DEFAULTS = {
     "goal_sign": "achieved",
     "buffer_replacement": "oldest",
     "eval_before_training": False,
+    "goal_normalizer": "training",
 }
 
 
@@ -218,14 +219,19 @@ class Cell:
 
     def store(self, episodes: list[Episode]) -> None:
         """Into the replay buffer; the normalisers see the new episodes' observations and the
-        goals training will see for them (relabelled ones included), as baselines does."""
+        goals training will see for them (relabelled ones included), as baselines does, or
+        with goal_normalizer "desired" the goals the episodes pursued, T times each (the
+        authors' _update_normalizer samples its transitions without relabelling)."""
         slots = np.array([self.buffer.add(episode, self.rng) for episode in episodes])
         self.env_steps += self.T * len(episodes)
         clip = self.config.clip_obs
         observations = np.concatenate([e.observations for e in episodes])
         self.agent.obs_normalizer.update(np.clip(observations, -clip, clip))
-        sample = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots)
-        self.agent.goal_normalizer.update(self.agent.goal_view(sample.goals))
+        if self.config.goal_normalizer == "desired":
+            goals = np.repeat(np.stack([e.desired_goal for e in episodes]), self.T, axis=0)
+        else:
+            goals = self.buffer.sample(len(episodes) * self.T, self.rng, self.future_p, slots).goals
+        self.agent.goal_normalizer.update(self.agent.goal_view(goals))
 
     def learn(self, cycle: int) -> None:
         """The cycle's updates, then the target networks'."""

@@ -391,3 +391,38 @@ def test_a_finished_cell_is_freed_in_the_process_that_trained_it(tmp_path):
         check=True,
     )
     assert out.stdout.split()[-1] == "0", out.stdout + out.stderr
+
+
+def test_goal_normalizer_desired_learns_from_the_pursued_goals_only(tmp_path):
+    """goal_normalizer "desired" (the authors' _update_normalizer): without PGG every episode of
+    the fixed-target task pursues the target, so the normaliser's mean is the target and its
+    std the floor norm_eps; with PGG its mean and std are those of the goals cycles.csv says
+    the cycles pursued, each cycle weighing rollouts x T. The default learns from the goals
+    training sees, relabelled achieved goals included, which spread past the floor."""
+    task = load_task("fetch-reach-far")
+    config = tiny(task, epochs=1, cycles=3, goal_normalizer="desired")
+    for method in ("her", "pgg"):
+        cell = Cell(task, method, 2, config)
+        try:
+            cell.run_epoch()
+            cell.write_files(tmp_path / method)
+            normalizer = cell.agent.goal_normalizer
+            cycles = pd.read_csv(tmp_path / method / "cycles.csv")
+            pursued = cycles[[f"pursued_goal_{i}" for i in range(3)]].to_numpy()
+            T = task.env.episode_length
+            assert normalizer.count == len(cycles) * config.rollouts * T
+            if method == "her":
+                np.testing.assert_allclose(pursued, np.tile(cell.target, (len(cycles), 1)))
+            else:
+                assert np.ptp(pursued, axis=0).max() > 0  # PGG moved the goal
+            std = np.sqrt(np.maximum(config.norm_eps**2, pursued.var(axis=0)))
+            np.testing.assert_allclose(normalizer.mean, pursued.mean(axis=0), rtol=0, atol=1e-6)
+            np.testing.assert_allclose(normalizer.std, std, rtol=1e-5, atol=1e-7)
+        finally:
+            cell.close()
+    default = Cell(task, "her", 2, tiny(task, epochs=1, cycles=3))
+    try:
+        default.run_epoch()
+        assert default.agent.goal_normalizer.std.min() > 2 * config.norm_eps
+    finally:
+        default.close()
