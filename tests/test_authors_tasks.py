@@ -320,3 +320,48 @@ def test_the_committed_authors_run_is_drawn_against_episodes_while_cells_are_pen
     run = AUTHORS_RESULTS / "authors-easy"
     data = report.load_runs([run])
     assert data.episode_length("hand-egg-rotate-fixed-easy") == 100.0
+
+
+def test_the_desired_normalizer_task_is_the_authors_easy_but_for_the_goal_normaliser():
+    """hand-egg-rotate-fixed-easy-desired-normalizer trains as the authors' Easy at every preset,
+    except that its goal normaliser learns from the pursued goals only, as their
+    ddpg_agent._update_normalizer (sample_normal_transitions)."""
+    from pggbench.config import as_dict, resolve_config
+
+    easy, theirs = (
+        load_task("hand-egg-rotate-fixed-easy"),
+        load_task("hand-egg-rotate-fixed-easy-desired-normalizer"),
+    )
+    assert theirs.presets.keys() == easy.presets.keys()
+    for preset in easy.presets:
+        a, b = as_dict(resolve_config(easy, preset)), as_dict(resolve_config(theirs, preset))
+        assert {k: (a[k], b[k]) for k in a if a[k] != b[k]} == {
+            "goal_normalizer": ("training", "desired")
+        }, preset
+    assert (theirs.goal, theirs.target, theirs.start, theirs.method) == (
+        easy.goal,
+        easy.target,
+        easy.start,
+        easy.method,
+    )
+
+
+@pytest.mark.parametrize(
+    "suite, refused",
+    [
+        ("authors-fig3.toml", None),
+        ("authors-fig3-twins.toml", None),
+        ("authors-normalizer.toml", "goal_normalizer = 'training'"),
+    ],
+)
+def test_the_authors_suites_judge_the_committed_easy_only_with_its_normaliser(suite, refused):
+    """The committed authors-easy cells trained with pggbench's goal normaliser: the Figure 3
+    suites judge them; the normaliser suite, which pins the authors' normaliser, refuses them."""
+    from pggbench import check, report
+
+    rules = check.load_rules(Path(__file__).parent.parent / "benchmarks" / suite)
+    problem = check.pin_problem(rules, report.load_run(AUTHORS_RESULTS / "authors-easy"))
+    if refused is None:
+        assert problem is None
+    else:
+        assert problem is not None and refused in problem and "not judged" in problem
