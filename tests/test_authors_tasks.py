@@ -365,3 +365,23 @@ def test_the_authors_suites_judge_the_committed_easy_only_with_its_normaliser(su
         assert problem is None
     else:
         assert problem is not None and refused in problem and "not judged" in problem
+
+
+@pytest.mark.parametrize("suite", ["authors-fig3.toml", "authors-fig3-twins.toml"])
+def test_the_figure_3_suites_refuse_a_cell_trained_with_the_authors_normaliser(suite, tmp_path):
+    """A copy of the committed Easy run with one cell's config.json saying it trained with
+    goal_normalizer = "desired" is not judged by the Figure 3 suites, which pin pggbench's."""
+    import shutil
+
+    from pggbench import check, report
+
+    run = tmp_path / "authors-easy"
+    shutil.copytree(AUTHORS_RESULTS / "authors-easy", run)
+    cell = run / "hand-egg-rotate-fixed-easy" / "her" / "seed_3" / "config.json"
+    config = json.loads(cell.read_text())
+    config["config"]["goal_normalizer"] = "desired"
+    cell.write_text(json.dumps(config))
+    rules = check.load_rules(Path(__file__).parent.parent / "benchmarks" / suite)
+    problem = check.pin_problem(rules, report.load_run(run))
+    assert problem is not None
+    assert "her seed 3" in problem and "goal_normalizer = 'desired'" in problem
