@@ -71,6 +71,26 @@ def test_a_suite_runs_then_extends_and_checks(tmp_path, tiny_task, monkeypatch):
 
 
 @pytest.mark.slow
+def test_a_suite_with_drop_replay_leaves_its_done_cells_their_contract_files_only(
+    tmp_path, tiny_task, monkeypatch
+):
+    """--drop-replay is passed on to every run the suite makes: a done cell keeps its contract
+    files, no checkpoint and no replay, and the same numbers as a suite that keeps them."""
+    monkeypatch.chdir(tmp_path)
+    suite = tmp_path / "suite.toml"
+    write_suite(suite, tiny_task(), 2)
+    for runs, flags in (("kept", []), ("dropped", ["--drop-replay"])):
+        made = invoke("suite", suite, "--runs-dir", runs, "--quiet", "--reps", 100, *flags)
+        assert made.exit_code == 0, made.output
+    kept, dropped = (tmp_path / r / "a" / "tiny" / "her" / "seed_0" for r in ("kept", "dropped"))
+    assert (kept / "checkpoint.pt").is_file() and list((kept / "replay").glob("*.npz"))
+    assert not (dropped / "checkpoint.pt").exists() and not (dropped / "replay").exists()
+    assert "--drop-replay" in json.loads((dropped.parents[2] / "run.json").read_text())["command"]
+    for name in ("eval_episodes.csv", "cycles.csv"):
+        assert (kept / name).read_bytes() == (dropped / name).read_bytes()
+
+
+@pytest.mark.slow
 def test_a_suite_run_from_a_first_seed_and_a_run_from_another_refused(
     tmp_path, tiny_task, monkeypatch
 ):

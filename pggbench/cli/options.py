@@ -40,6 +40,15 @@ Yes = Annotated[
         "once for a whole suite; a script or CI never does).",
     ),
 ]
+DropReplay = Annotated[
+    bool,
+    typer.Option(
+        "--drop-replay",
+        help="Remove a cell's checkpoint and replay chunks once it is done, "
+        "keeping its contract files only (a hand cell at the authors' budget holds about 1 GB "
+        "of replay); --epochs then retrains a done cell from the start.",
+    ),
+]
 # report's, check's and suite's
 Reps = Annotated[int, typer.Option(help="Bootstrap resamples for the 95% confidence intervals.")]
 # check's and suite's: the adaptive design (docs/adaptive.md), over the file's [adaptive] table

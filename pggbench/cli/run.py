@@ -32,6 +32,7 @@ from pggbench.cli.common import (
 )
 from pggbench.cli.options import (
     Device,
+    DropReplay,
     Quiet,
     RunsDir,
     Workers,
@@ -144,15 +145,7 @@ def run(
             "--precision bf16 (benchmarks/LOG.md). With --backend ray: one Ray task a batch."
         ),
     ] = 1,
-    drop_replay: Annotated[
-        bool,
-        typer.Option(
-            "--drop-replay",
-            help="Remove a cell's checkpoint and replay chunks once it is done, "
-            "keeping its contract files only (a hand cell at the authors' budget holds about 1 GB "
-            "of replay); --epochs then retrains a done cell from the start.",
-        ),
-    ] = False,
+    drop_replay: DropReplay = False,
     backend: Annotated[
         str,
         typer.Option(

@@ -24,7 +24,17 @@ from pggbench.cli.common import (
     invoked_as,
     split,
 )
-from pggbench.cli.options import Alpha, Quiet, Reps, RunsDir, Stages, StageSize, Workers, Yes
+from pggbench.cli.options import (
+    Alpha,
+    DropReplay,
+    Quiet,
+    Reps,
+    RunsDir,
+    Stages,
+    StageSize,
+    Workers,
+    Yes,
+)
 from pggbench.cli.plan import print_plan
 from pggbench.cli.results import adaptive_design, exit_of, print_check, print_verdicts
 from pggbench.cli.run import RunOptions, run_with
@@ -44,6 +54,7 @@ def suite(
         int,
         typer.Option(help="Seeds of a (task, method) in one process, updates batched, as for run."),
     ] = 1,
+    drop_replay: DropReplay = False,
     check_only: Annotated[
         bool,
         typer.Option("--check-only", help="Train nothing: check and report the runs as they are."),
@@ -94,8 +105,8 @@ def suite(
             _check_suite_run(entry, run_dir)
     if not check_only and not yes and sys.stdin.isatty() and sys.stdout.isatty():
         _confirm_suite(file, rules.model.runs, paths, workers, seed_batch, design)
+    how = (workers, seed_batch, quiet, drop_replay)
     if design is not None:
-        how = (workers, seed_batch, quiet)
         from pggbench.adaptive_rules import verdicts_exit
 
         verdicts = _adaptive_suite(file, rules, paths, runs_dir, design, check_only, how)
@@ -105,7 +116,7 @@ def suite(
     for entry, run_dir in zip(rules.model.runs, paths):
         if check_only:
             continue
-        options, args = _suite_run(entry, run_dir, runs_dir, workers, seed_batch, quiet)
+        options, args = _suite_run(entry, run_dir, runs_dir, how)
         console.print(
             f"suite {file.stem}, run {entry.id}: {invoked_as()} {shlex.join(args)}",
             highlight=False,
@@ -202,9 +213,8 @@ def _judged_run(paths: list[Path]):
 def _stage_run(entry, run_dir: Path, runs_dir: Path, first: int, wanted: dict, how):
     """A stage's run: made with the first stage's seeds, or resumed (finishing its cells) and
     grown with --method-seeds to the seeds an undecided rule wants of each pair."""
-    workers, seed_batch, quiet = how
     grown = [f"{task}/{method}={n}" for (task, method), n in sorted(wanted.items())]
-    options, args = _suite_run(entry, run_dir, runs_dir, workers, seed_batch, quiet)
+    options, args = _suite_run(entry, run_dir, runs_dir, how)
     if (run_dir / "run.json").is_file():
         options = dataclasses.replace(options, seeds=None, method_seeds=tuple(grown))
         at = args.index("--seeds")
@@ -234,12 +244,12 @@ def _write_report(file: Path, paths: list[Path], out: Path | None, reps: int, ad
     console.print(f"report: {written.out / 'report.md'}", highlight=False)
 
 
-def _suite_run(
-    entry, run_dir: Path, runs_dir: Path, workers: int | None, seed_batch: int, quiet: bool
-) -> tuple[RunOptions, list[str]]:
+def _suite_run(entry, run_dir: Path, runs_dir: Path, how) -> tuple[RunOptions, list[str]]:
     """One run of the suite: resumed (and grown to the suite's seeds and epochs) where it exists,
-    else made; as RunOptions, and as the `pggbench run` arguments that ask for the same. Asked
-    once for the whole suite (or --yes, or no terminal), it never asks again (--yes)."""
+    else made; as RunOptions, and as the `pggbench run` arguments that ask for the same. `how`:
+    the suite's (workers, seed_batch, quiet, drop_replay), passed on to every run. Asked once
+    for the whole suite (or --yes, or no terminal), it never asks again (--yes)."""
+    workers, seed_batch, quiet, drop_replay = how
     budget = ["--seeds", str(entry.seeds)] + (
         ["--epochs", str(entry.epochs)] if entry.epochs is not None else []
     )
@@ -278,9 +288,11 @@ def _suite_run(
         workers=workers,
         quiet=quiet,
         seed_batch=seed_batch,
+        drop_replay=drop_replay,
     )
     args += (["--workers", str(workers)] if workers else []) + (["--quiet"] if quiet else [])
     args += ["--seed-batch", str(seed_batch)] if seed_batch != 1 else []
+    args += ["--drop-replay"] if drop_replay else []
     return options, args
 
 
