@@ -284,11 +284,14 @@ def test_the_committed_authors_cells_recount_by_their_distance():
     2*arccos(clip(w)) of q_a*conj(q_b) with no abs(), written here with MuJoCo's quaternion
     product, against config.json's target; the epoch's final distance is the mean over its 100
     rollouts, success is that distance under 0.1 at the last step; 15 evaluations (before
-    training, then after each of 14 epochs of 2,000 episodes)."""
+    training, then after each of 14 epochs of 2,000 episodes). A cell of a -true-angle twin
+    (its task's distance "rotation") is recounted by the true angle, 2*arccos(|w|)."""
     cells = _finished_cells()
     assert cells, f"no finished cell under {AUTHORS_RESULTS}"
     for folder in cells:
         config = json.loads((folder / "config.json").read_text())
+        distance = config["task_spec"]["goal"]["distance"]
+        assert distance in ("env_rotation", "rotation"), (folder, distance)
         target = np.asarray(config["target"], dtype=np.float64)
         conj = target * np.array([1.0, -1.0, -1.0, -1.0])
         with (folder / "eval_episodes.csv").open() as f:
@@ -304,6 +307,7 @@ def test_the_committed_authors_cells_recount_by_their_distance():
             for e in mine:
                 achieved = np.array([float(e[f"final_goal_{i}"]) for i in range(4)])
                 w = _mul(achieved, conj)[0]
+                w = abs(w) if distance == "rotation" else w  # q and -q one orientation
                 distances.append(2 * math.acos(min(1.0, max(-1.0, w))))
                 assert float(e["final_distance"]) == pytest.approx(distances[-1], abs=1e-9)
                 assert int(e["success"]) == (distances[-1] < 0.1)
