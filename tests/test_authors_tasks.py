@@ -315,6 +315,38 @@ def test_the_committed_authors_cells_recount_by_their_distance():
             assert float(row["success_rate"]) == pytest.approx(np.mean(np.array(distances) < 0.1))
 
 
+# README's Hard cells (trained by the authors' distance) read by the true angle at epoch 14:
+# per method the mean and std (ddof 1) over 5 seeds of each seed's mean over 100 rollouts
+HARD_BY_TRUE_ANGLE = {"pgg": (2.125, 0.878), "her": (2.675, 0.085), "ddpg": (2.702, 0.006)}
+
+
+def test_the_committed_authors_hard_cells_read_by_the_true_angle_as_the_readme_says():
+    """The same final achieved goals, against the same target, by 2*arccos(|w|): the numbers
+    README gives beside the authors' (their w is cos(d/2), so an orientation past pi reads
+    2*pi - d there); and before training every cell's egg already sits 2.67-2.71 rad away by
+    the true angle, nearer than the task's start (2*pi - 3.487 = 2.796)."""
+    run = AUTHORS_RESULTS / "authors-hard"
+    record = json.loads((run / "run.json").read_text())
+    finals: dict[str, list[float]] = {}
+    for cell in record["cells"]:
+        folder = run / cell["folder"]
+        config = json.loads((folder / "config.json").read_text())
+        conj = np.asarray(config["target"], dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
+        with (folder / "eval_episodes.csv").open() as f:
+            episodes = list(csv.DictReader(f))
+        by_epoch: dict[int, list[float]] = {}
+        for e in episodes:
+            achieved = np.array([float(e[f"final_goal_{i}"]) for i in range(4)])
+            w = abs(_mul(achieved, conj)[0])
+            by_epoch.setdefault(int(e["epoch"]), []).append(2 * math.acos(min(1.0, w)))
+        assert 2.67 < np.mean(by_epoch[0]) < 2.71, folder
+        finals.setdefault(cell["method"], []).append(float(np.mean(by_epoch[14])))
+    assert {m: len(v) for m, v in finals.items()} == {"pgg": 5, "her": 5, "ddpg": 5}
+    for method, (mean, std) in HARD_BY_TRUE_ANGLE.items():
+        assert np.mean(finals[method]) == pytest.approx(mean, abs=5e-4), method
+        assert np.std(finals[method], ddof=1) == pytest.approx(std, abs=5e-4), method
+
+
 def test_the_committed_authors_run_is_drawn_against_episodes_while_cells_are_pending():
     """The authors' plots count episodes (100 steps each on the egg, their T); so do the
     report's figures for a task trained in their loop, also while some of its cells have not
