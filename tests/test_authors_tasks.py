@@ -312,6 +312,8 @@ def test_the_committed_authors_cells_recount_by_their_distance():
                 assert float(e["final_distance"]) == pytest.approx(distances[-1], abs=1e-9)
                 assert int(e["success"]) == (distances[-1] < 0.1)
             assert float(row["final_distance"]) == pytest.approx(np.mean(distances), abs=1e-9)
+            # one fixed start, a noiseless actor, deterministic physics: one rollout 100 times
+            assert max(distances) - min(distances) < 1e-12, (folder, row["epoch"])
             assert float(row["success_rate"]) == pytest.approx(np.mean(np.array(distances) < 0.1))
 
 
