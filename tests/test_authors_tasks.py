@@ -270,6 +270,16 @@ def test_the_authors_fetch_tasks_start_and_aim_as_their_fix_task(
 AUTHORS_RESULTS = Path(__file__).parent.parent / "benchmarks" / "results" / "authors-fig3"
 
 
+def _final_angle(episode, target, true_angle):
+    """One evaluation rollout's final distance to the target, recomputed from its final achieved
+    goal: 2*arccos(w) of q_a*conj(q_b) (the authors'), or with abs(w) (the true angle)."""
+    achieved = np.array([float(episode[f"final_goal_{i}"]) for i in range(4)])
+    conj = np.asarray(target, dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
+    w = _mul(achieved, conj)[0]
+    w = abs(w) if true_angle else w  # q and -q one orientation
+    return 2 * math.acos(min(1.0, max(-1.0, w)))
+
+
 def _finished_cells():
     cells = []
     for run_json in sorted(AUTHORS_RESULTS.glob("*/run.json")):
@@ -292,8 +302,6 @@ def test_the_committed_authors_cells_recount_by_their_distance():
         config = json.loads((folder / "config.json").read_text())
         distance = config["task_spec"]["goal"]["distance"]
         assert distance in ("env_rotation", "rotation"), (folder, distance)
-        target = np.asarray(config["target"], dtype=np.float64)
-        conj = target * np.array([1.0, -1.0, -1.0, -1.0])
         with (folder / "eval_episodes.csv").open() as f:
             episodes = list(csv.DictReader(f))
         with (folder / "metrics.csv").open() as f:
@@ -305,10 +313,7 @@ def test_the_committed_authors_cells_recount_by_their_distance():
             assert len(mine) == 100, (folder, row["epoch"])
             distances = []
             for e in mine:
-                achieved = np.array([float(e[f"final_goal_{i}"]) for i in range(4)])
-                w = _mul(achieved, conj)[0]
-                w = abs(w) if distance == "rotation" else w  # q and -q one orientation
-                distances.append(2 * math.acos(min(1.0, max(-1.0, w))))
+                distances.append(_final_angle(e, config["target"], distance == "rotation"))
                 assert float(e["final_distance"]) == pytest.approx(distances[-1], abs=1e-9)
                 assert int(e["success"]) == (distances[-1] < 0.1)
             assert float(row["final_distance"]) == pytest.approx(np.mean(distances), abs=1e-9)
@@ -333,14 +338,12 @@ def test_the_committed_authors_hard_cells_read_by_the_true_angle_as_the_readme_s
     for cell in record["cells"]:
         folder = run / cell["folder"]
         config = json.loads((folder / "config.json").read_text())
-        conj = np.asarray(config["target"], dtype=np.float64) * np.array([1.0, -1.0, -1.0, -1.0])
         with (folder / "eval_episodes.csv").open() as f:
             episodes = list(csv.DictReader(f))
         by_epoch: dict[int, list[float]] = {}
         for e in episodes:
-            achieved = np.array([float(e[f"final_goal_{i}"]) for i in range(4)])
-            w = abs(_mul(achieved, conj)[0])
-            by_epoch.setdefault(int(e["epoch"]), []).append(2 * math.acos(min(1.0, w)))
+            angle = _final_angle(e, config["target"], true_angle=True)
+            by_epoch.setdefault(int(e["epoch"]), []).append(angle)
         assert 2.67 < np.mean(by_epoch[0]) < 2.71, folder
         finals.setdefault(cell["method"], []).append(float(np.mean(by_epoch[14])))
     assert {m: len(v) for m, v in finals.items()} == {"pgg": 5, "her": 5, "ddpg": 5}
