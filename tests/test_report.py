@@ -46,9 +46,11 @@ def write_cell(
     config: bool = True,
     unit: str | None = None,
     distance: str = "euclidean",
+    train: list[float] | None = None,
 ) -> None:
     """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG;
-    with unit, its task_spec.goal records one, as task files with a unit do."""
+    with unit, its task_spec.goal records one, as task files with a unit do; with train, the
+    training episodes' final distance an epoch (metrics.csv train_final_distance)."""
     folder = run_dir / task / method / f"seed_{seed}"
     folder.mkdir(parents=True)
     if config:
@@ -72,11 +74,14 @@ def write_cell(
     lines = [
         "epoch,env_steps,updates,wall_time_s,final_distance,final_distance_std,success_rate"
         + (",pgg_goal_distance" if pgg_goals else "")
+        + (",train_final_distance" if train else "")
     ]
     for e, d in enumerate(distances, start=1):
         line = f"{e},{e * STEPS},{e * 10},{e * 1.5},{d},0.0,{float(d < threshold)}"
         if pgg_goals:
             line += f",{pgg_goals[2 * e - 1]}"  # the epoch's last cycle
+        if train:
+            line += f",{train[e - 1]}"
         lines.append(line)
     (folder / "metrics.csv").write_text("\n".join(lines) + "\n")
     if pgg_goals:
@@ -139,6 +144,7 @@ def write_run(
                 c.get("goals"),
                 unit=unit,
                 distance=distance,
+                train=c.get("train"),
             )
     (run_dir / "run.json").write_text(json.dumps(record))
     return run_dir
@@ -791,6 +797,41 @@ def test_a_rewritten_report_keeps_other_files_and_removes_only_its_own_stale_one
     )
     assert manifest["files"] == written
     assert not [p for p in out.rglob(".*.tmp") if p.name != ".success.png.tmp"]
+
+
+# the training episodes' final distance an epoch, for HER's seeds: exploration ahead of the
+# deterministic policy in seed 0, behind it in seed 1 (DDPG's cells leave the column out)
+HER_TRAIN = {0: [0.45, 0.25, 0.05, 0.04], 1: [0.7, 0.5, 0.3, 0.2], 2: [0.5, 0.2, 0.15, 0.1]}
+
+
+@pytest.mark.slow
+def test_the_exploration_figure_draws_the_training_episodes_beside_the_evaluation(tmp_path):
+    cells = [
+        {"method": "ddpg", "seed": s, "status": "done", "distances": d} for s, d in DDPG.items()
+    ]
+    cells += [
+        {"method": "her", "seed": s, "status": "done", "distances": d, "train": HER_TRAIN[s]}
+        for s, d in HER.items()
+    ]
+    out = tmp_path / "out"
+    result = invoke(write_run(tmp_path / "runs", "explore", cells), "--out", out)
+    assert result.exit_code == 0, result.output
+    curves = pd.read_csv(out / "curves.csv")
+    her = curves[curves["method"] == "her"].set_index("epoch")
+    for epoch in range(1, 5):
+        values = np.array([HER_TRAIN[s][epoch - 1] for s in HER_TRAIN])
+        assert her.loc[epoch, "train_final_distance_mean"] == pytest.approx(values.mean())
+        assert her.loc[epoch, "train_final_distance_std"] == pytest.approx(values.std(ddof=1))
+    assert curves.loc[curves["method"] == "ddpg", "train_final_distance_mean"].isna().all()
+    for kind in ("png", "svg", "pdf"):
+        assert (out / "figures" / f"exploration.{kind}").is_file()
+    md = (out / "report.md").read_text()
+    assert "(figures/exploration.png)" in md and "training episodes" in md
+    # a run that recorded no training distance: no figure, and this one's is removed
+    result = invoke(full_run(tmp_path / "runs"), "--out", out)
+    assert result.exit_code == 0, result.output
+    assert not list((out / "figures").glob("exploration.*"))
+    assert "(figures/exploration.png)" not in (out / "report.md").read_text()
 
 
 @pytest.mark.slow

@@ -459,18 +459,17 @@ def _statistics_blocks(report: Report, reps: int, figure_names: list[str]) -> li
 
 
 def _progression_blocks(figure_names: list[str]) -> list[Block]:
-    """What the goal strategies pursued."""
+    """What the goal strategies pursued, and where exploration took the object against where
+    the deterministic policy takes it."""
+    blocks = [Block("h2", "Goal progression")]
     if "pursued_goals" not in figure_names:
-        return [Block("h2", "Goal progression"), Block("p", prose("no pursued figure"))]
-    return [
-        Block("h2", "Goal progression"),
-        Block(
-            "grid",
-            children=[
-                Block("figure", prose("figure pursued_goals"), figure="pursued_goals", wide=True)
-            ],
-        ),
+        blocks.append(Block("p", prose("no pursued figure")))
+    figures = [
+        Block("figure", prose(f"figure {name}"), figure=name, wide=True)
+        for name in ("pursued_goals", "exploration")
+        if name in figure_names
     ]
+    return blocks + ([Block("grid", children=figures)] if figures else [])
 
 
 def _seeds_blocks(report: Report, wall: pd.DataFrame) -> list[Block]:

@@ -33,7 +33,7 @@ METHOD_COLOURS = {
 SPARE_COLOURS = ("#E69F00", "#56B4E9", "#000000", "#F0E442")
 RUN_LINESTYLES = ("-", "--", ":", "-.")  # the runs of a side-by-side report
 # figures/<name>.png|svg|pdf, in the order the report shows them
-FIGURES = ("distance_steps", "success", "intervals", "improvement", "pursued_goals")
+FIGURES = ("distance_steps", "success", "intervals", "improvement", "pursued_goals", "exploration")
 FORMATS = ("png", "svg", "pdf")
 
 
@@ -463,6 +463,47 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     return figure
 
 
+def explored(curves: pd.DataFrame) -> bool:
+    """Whether some series recorded its training episodes' final distance (train_final_distance:
+    every run since the metrics.csv column was added; not files written by hand without it)."""
+    return bool(curves["train_final_distance_mean"].notna().any())
+
+
+def figure_exploration(data: Dataset, curves: pd.DataFrame):
+    """Per task: left, where exploration took the object (the final distance of each epoch's
+    training episodes, exploring and pursuing the goal the method chose, to the original target);
+    right, where the deterministic policy takes it (the evaluation final distance). One y scale
+    for both, so the gap between them reads as a height."""
+    from matplotlib.ticker import FuncFormatter
+
+    tasks = [
+        t
+        for t in data.tasks
+        if curves.loc[curves["task"] == t, "train_final_distance_mean"].notna().any()
+    ]
+    styles = series_styles(data)
+    figure, axes = _panels(2 * len(tasks), cols=2)
+    for row, task in enumerate(tasks):
+        left, right = axes[row]
+        unit = data.unit(task)
+        in_task, x, x_label = _x_axis(data, task, curves[curves["task"] == task])
+        trained = in_task.dropna(subset=["train_final_distance_mean"])  # epoch 0 has none
+        _series_curves(left, data, task, trained, styles, x, "train_final_distance")
+        _series_curves(right, data, task, in_task, styles, x, "final_distance")
+        left.set_title(f"{task}: training episodes (exploring)", fontsize=10)
+        right.set_title(f"{task}: evaluation (deterministic)", fontsize=10)
+        left.set_ylabel(_with_unit("final distance to target", unit) + ", mean ± std")
+        right.sharey(left)
+        for ax in (left, right):
+            _threshold_lines(ax, data.thresholds(task), unit)
+            ax.set_ylim(bottom=0)
+            ax.set_xlabel(x_label)
+            ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8, loc="best")
+    return figure
+
+
 # -- bytes ----------------------------------------------------------------------------------------
 
 
@@ -499,7 +540,8 @@ def report_figures(
     """The bytes of each figure of FIGURES that has something to show, in that order: success
     where some evaluation episode succeeded, intervals where a series has a finished epoch,
     improvement where a task has two series to compare, pursued_goals where a series recorded
-    goals of its own choice. Each figure is drawn and turned into bytes before the next."""
+    goals of its own choice, exploration where a series recorded its training episodes' final
+    distance. Each figure is drawn and turned into bytes before the next."""
     succeeded = success_is_informative(curves)
     makers = {
         "distance_steps": lambda: figure_distance(data, curves, alone=not succeeded),
@@ -507,6 +549,7 @@ def report_figures(
         "intervals": lambda: figure_intervals(data, summary),
         "improvement": lambda: figure_improvement(data, comparisons),
         "pursued_goals": lambda: figure_pursued(data, goals, curves),
+        "exploration": lambda: figure_exploration(data, curves),
     }
     shown = {
         "distance_steps": True,
@@ -514,5 +557,6 @@ def report_figures(
         "intervals": bool((summary["n"] > 0).any()) if len(summary) else False,
         "improvement": bool(len(comparisons)),
         "pursued_goals": bool(len(goals)),
+        "exploration": explored(curves),
     }
     return {name: figure_bytes(makers[name]()) for name in FIGURES if shown[name]}

@@ -31,8 +31,9 @@ from pggbench.rundir import (
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
 # may be absent: pursued_goal_distance in cells of methods without a goal strategy in runs of
-# format 1; wall_time_s (the report's wall time per cell) in files written by hand
-OPTIONAL_METRICS = ("pursued_goal_distance", "wall_time_s")
+# format 1; wall_time_s (the report's wall time per cell) and train_final_distance (the
+# exploration figure's) in files written by hand
+OPTIONAL_METRICS = ("pursued_goal_distance", "wall_time_s", "train_final_distance")
 CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
 
 
@@ -140,6 +141,7 @@ def _read_metrics(path: Path) -> pd.DataFrame | None:
 RANGES = (
     ("final_distance", 0.0, np.inf, "a distance is at least 0"),
     ("pursued_goal_distance", 0.0, np.inf, "a distance is at least 0"),
+    ("train_final_distance", 0.0, np.inf, "a distance is at least 0"),
     ("success_rate", 0.0, 1.0, "a rate is in [0, 1]"),
 )
 

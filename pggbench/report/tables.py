@@ -49,7 +49,8 @@ from pggbench.stats import (
 
 def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
     """Per (task, series, epoch): env steps, the number of seeds n, and the mean and standard
-    deviation (ddof=1, the sample std; NaN for one seed) of final_distance and success_rate.
+    deviation (ddof=1, the sample std; NaN for one seed) of final_distance, success_rate and
+    train_final_distance (the training episodes', NaN where no seed recorded it).
     n_series is the most seeds any epoch of that series has: n < n_series marks an epoch that
     fewer seeds reached (a partial run)."""
     keys = [k for k in ("task", "series", "run", "method") if k in metrics.columns] + ["epoch"]
@@ -61,6 +62,8 @@ def aggregate_curves(metrics: pd.DataFrame) -> pd.DataFrame:
         final_distance_std=("final_distance", lambda x: x.std(ddof=1)),
         success_rate_mean=("success_rate", "mean"),
         success_rate_std=("success_rate", lambda x: x.std(ddof=1)),
+        train_final_distance_mean=("train_final_distance", "mean"),
+        train_final_distance_std=("train_final_distance", lambda x: x.std(ddof=1)),
     ).reset_index()
     curves["n_series"] = curves.groupby(keys[:-1], sort=False)["n"].transform("max")
     return curves.sort_values(keys, kind="stable", key=_order_key(metrics, keys)).reset_index(

@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from pggbench.report.assemble import TITLE, build_report, report_files
-from pggbench.report.figures import FIGURES, FORMATS
+from pggbench.report.figures import FORMATS
 from pggbench.report.load import Dataset, ReportError
 from pggbench.rundir import (
     CorruptFile,
@@ -33,9 +33,14 @@ from pggbench.stats import DEFAULT_REPS
 MANIFEST = ".pggbench-report.json"  # in the report folder: the files pggbench report wrote
 # what a report folder without its manifest (from before the manifest, or that lost it) may hold:
 # such a folder is known by its report.md title; distance_epochs, the curves against epochs,
-# is a figure of earlier reports
-LEGACY_FIGURES = tuple(
-    dict.fromkeys(("distance_steps", "distance_epochs", "success", "pursued_goals", *FIGURES))
+# is a figure of earlier reports (exploration came with the manifest: never in such a folder)
+LEGACY_FIGURES = (
+    "distance_steps",
+    "distance_epochs",
+    "success",
+    "intervals",
+    "improvement",
+    "pursued_goals",
 )
 LEGACY_FILES = (
     "report.md",
