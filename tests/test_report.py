@@ -47,10 +47,12 @@ def write_cell(
     unit: str | None = None,
     distance: str = "euclidean",
     train: list[float] | None = None,
+    spread: float = 0.0,
 ) -> None:
     """A cell as the oldest layout has it: config.json and metrics.csv, cycles.csv for PGG;
     with unit, its task_spec.goal records one, as task files with a unit do; with train, the
-    training episodes' final distance an epoch (metrics.csv train_final_distance)."""
+    training episodes' final distance an epoch (metrics.csv train_final_distance); spread: each
+    evaluation's std over its episodes (final_distance_std)."""
     folder = run_dir / task / method / f"seed_{seed}"
     folder.mkdir(parents=True)
     if config:
@@ -77,7 +79,7 @@ def write_cell(
         + (",train_final_distance" if train else "")
     ]
     for e, d in enumerate(distances, start=1):
-        line = f"{e},{e * STEPS},{e * 10},{e * 1.5},{d},0.0,{float(d < threshold)}"
+        line = f"{e},{e * STEPS},{e * 10},{e * 1.5},{d},{spread},{float(d < threshold)}"
         if pgg_goals:
             line += f",{pgg_goals[2 * e - 1]}"  # the epoch's last cycle
         if train:
@@ -145,6 +147,7 @@ def write_run(
                 unit=unit,
                 distance=distance,
                 train=c.get("train"),
+                spread=c.get("spread", 0.0),
             )
     (run_dir / "run.json").write_text(json.dumps(record))
     return run_dir
@@ -832,6 +835,23 @@ def test_the_exploration_figure_draws_the_training_episodes_beside_the_evaluatio
     assert result.exit_code == 0, result.output
     assert not list((out / "figures").glob("exploration.*"))
     assert "(figures/exploration.png)" not in (out / "report.md").read_text()
+
+
+def test_an_evaluation_that_repeats_one_trajectory_is_named(tmp_path):
+    one_trajectory = "each evaluation's 10 episodes end at one distance"
+    runs = tmp_path / "runs"
+    # every evaluation of every cell: 10 episodes (RECORD's test_rollouts), std 0
+    loaded = report.load_runs([full_run(runs, "same", record=RECORD)])
+    (note,) = [n for n in report.build_report(loaded, reps=50).notes if one_trajectory in n]
+    assert note.startswith("reach: ") and "success rate is 0 or 1" in note
+    # one seed's evaluations spread: the episodes differ, no note
+    cells = [{"method": "her", "seed": s, "status": "done", "distances": d} for s, d in HER.items()]
+    cells[1]["spread"] = 0.02
+    spread = report.load_runs([write_run(runs, "spread", cells, record=RECORD)])
+    assert not [n for n in report.build_report(spread, reps=50).notes if one_trajectory[:20] in n]
+    # the number of episodes unknown (no test_rollouts in run.json): no note either
+    unknown = report.load_runs([full_run(runs, "unknown")])
+    assert not [n for n in report.build_report(unknown, reps=50).notes if "one distance" in n]
 
 
 @pytest.mark.slow

@@ -30,6 +30,7 @@ from pggbench.report.tables import (
     intervals_display,
     pairs_display,
     pursued_goal_curves,
+    repeated_evaluation_notes,
     results_display,
     run_commands,
     seed_table,
@@ -105,7 +106,12 @@ def build_report(
         summary.columns.get_loc("threshold") + 1, "unit", [data.unit(t) for t in summary["task"]]
     )
     goals = pursued_goal_curves(data.metrics, data.cycles)
-    notes = list(data.notes) + coverage_notes(curves, summary)
+    rollouts = {t: _task_config(data, t, "test_rollouts") for t in data.tasks}
+    notes = (
+        list(data.notes)
+        + coverage_notes(curves, summary)
+        + repeated_evaluation_notes(data.metrics, rollouts)
+    )
     return Report(
         data,
         curves,

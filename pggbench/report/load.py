@@ -31,9 +31,15 @@ from pggbench.rundir import (
 
 REQUIRED_METRICS = ("epoch", "env_steps", "final_distance", "success_rate")
 # may be absent: pursued_goal_distance in cells of methods without a goal strategy in runs of
-# format 1; wall_time_s (the report's wall time per cell) and train_final_distance (the
-# exploration figure's) in files written by hand
-OPTIONAL_METRICS = ("pursued_goal_distance", "wall_time_s", "train_final_distance")
+# format 1; wall_time_s (the report's wall time per cell), train_final_distance (the
+# exploration figure's) and final_distance_std (the spread of an evaluation's episodes) in files
+# written by hand
+OPTIONAL_METRICS = (
+    "pursued_goal_distance",
+    "wall_time_s",
+    "train_final_distance",
+    "final_distance_std",
+)
 CYCLE_COLUMNS = ("epoch", "cycle", "env_steps", "pursued_goal_distance")
 
 

@@ -347,6 +347,28 @@ def coverage_notes(curves: pd.DataFrame, summary: pd.DataFrame) -> list[str]:
     return notes
 
 
+def repeated_evaluation_notes(metrics: pd.DataFrame, rollouts: dict[str, object]) -> list[str]:
+    """A note per task whose evaluations each run several episodes (rollouts: the task's
+    test_rollouts) that all end at one distance: final_distance_std, their spread, under 1e-9 at
+    every epoch of every cell. The start and the policy are then deterministic, so an evaluation
+    is one trajectory repeated (and a seed's success rate 0 or 1, said where the data agree)."""
+    notes = []
+    for task, m in metrics.groupby("task", sort=False):
+        n = rollouts.get(str(task))
+        spread = m["final_distance_std"]
+        if not isinstance(n, int) or n < 2 or not len(m) or spread.isna().any():
+            continue
+        if (spread <= 1e-9).all():
+            binary = m["success_rate"].isin((0.0, 1.0)).all()
+            notes.append(
+                f"{task}: each evaluation's {n} episodes end at one distance (their std under "
+                "1e-9 at every epoch of every seed): with a deterministic start and policy an "
+                "evaluation is one trajectory repeated, so a seed's distance carries no "
+                "evaluation noise" + (" and its success rate is 0 or 1" if binary else "")
+            )
+    return notes
+
+
 def _ranges(values: pd.Series) -> str:
     """'3-5, 8' for epochs 3, 4, 5, 8."""
     numbers = sorted({int(v) for v in values})
