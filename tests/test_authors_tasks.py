@@ -363,6 +363,26 @@ def test_the_committed_authors_run_is_drawn_against_episodes_while_cells_are_pen
     assert data.episode_length("hand-egg-rotate-fixed-easy") == 100.0
 
 
+def test_every_figure_of_a_committed_authors_run_counts_episodes():
+    """The distance, pursued-goal and exploration figures of the twins' Hard run all draw
+    against episodes, ending at 14 epochs x 2,000 episodes (the authors' budget)."""
+    from pggbench import report
+
+    data = report.load_runs([AUTHORS_RESULTS / "authors-hard-true-angle"])
+    built = report.build_report(data, reps=50)
+    for figure in (
+        report.figure_distance(data, built.curves),
+        report.figure_pursued(data, built.goals, built.curves),
+        report.figure_exploration(data, built.curves),
+    ):
+        axes = [ax for ax in figure.axes if ax.get_visible() and ax.lines]
+        assert axes
+        for ax in axes:
+            assert ax.get_xlabel() == "episodes"
+            ends = [line.get_xdata()[-1] for line in ax.lines if len(line.get_xdata()) > 2]
+            assert max(ends) == pytest.approx(14 * 2000)
+
+
 def test_the_desired_normalizer_task_is_the_authors_easy_but_for_the_goal_normaliser():
     """hand-egg-rotate-fixed-easy-desired-normalizer trains as the authors' Easy at every preset,
     except that its goal normaliser learns from the pursued goals only, as their

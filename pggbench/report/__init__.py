@@ -20,6 +20,7 @@ side by side (before and after a change) the same method appears once per run.
 from pggbench.report.assemble import Report, build_report, report_blocks, report_files
 from pggbench.report.figures import (
     figure_distance,
+    figure_exploration,
     figure_improvement,
     figure_intervals,
     figure_pursued,
@@ -68,6 +69,7 @@ __all__ = [
     "compare_series",
     "earlier_report_files",
     "figure_distance",
+    "figure_exploration",
     "figure_improvement",
     "figure_intervals",
     "figure_pursued",

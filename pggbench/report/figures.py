@@ -423,7 +423,8 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     for row, task in enumerate(tasks):
         left, right = axes[row]
         unit = data.unit(task)
-        in_task = goals[goals["task"] == task]
+        in_task, x, x_label = _x_axis(data, task, goals[goals["task"] == task])
+        evaluated = _x_axis(data, task, curves[curves["task"] == task])[0]
         series = [s for s in data.series_of(task) if (in_task["series"] == s).any()]
         for s in series:
             g = in_task[in_task["series"] == s]
@@ -431,17 +432,17 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
             for i, (_, part) in enumerate(g.groupby("source", sort=False)):
                 _curve(
                     left,
-                    part["env_steps"],
+                    part[x],
                     part["pursued_goal_distance_mean"],
                     part["pursued_goal_distance_std"],
                     part["n"],
                     *styles[s],
                     _n_label(s, g["n"]) if i == 0 else "_nolegend_",
                 )
-            c = curves[(curves["task"] == task) & (curves["series"] == s)]
+            c = evaluated[evaluated["series"] == s]
             _curve(
                 right,
-                c["env_steps"],
+                c[x],
                 c["final_distance_mean"],
                 c["final_distance_std"],
                 c["n"],
@@ -456,7 +457,7 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
         for ax in (left, right):
             _threshold_lines(ax, data.thresholds(task), unit)
             ax.set_ylim(bottom=0)
-            ax.set_xlabel("env steps")
+            ax.set_xlabel(x_label)
             ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="best")
