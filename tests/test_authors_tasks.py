@@ -352,6 +352,42 @@ def test_the_committed_authors_hard_cells_read_by_the_true_angle_as_the_readme_s
         assert np.std(finals[method], ddof=1) == pytest.approx(std, abs=5e-4), method
 
 
+# README, the twins' Hard: the last epoch's training episodes' final distance (noisy, pursuing
+# the method's goal), per seed, to the target by the true angle
+HARD_TWIN_TRAINING = {
+    "pgg": [1.475, 0.497, 0.933],
+    "her": [2.612, 2.594, 2.646],
+    "ddpg": [2.554, 2.573, 2.543],
+}
+
+
+def test_the_twins_hard_training_episodes_end_where_the_readme_says():
+    """Each cycle of the last epoch (cycles.csv: 50 cycles of 40 episodes) averaged by hand, per
+    seed: PGG's exploration ends far nearer the target (0.97 on average) than its deterministic
+    test rollout (2.49), HER's and DDPG's where theirs do; the report's exploration curve
+    (curves.csv from metrics.csv) is the mean of the same numbers."""
+    from pggbench import report
+
+    run = AUTHORS_RESULTS / "authors-hard-true-angle"
+    for method, expected in HARD_TWIN_TRAINING.items():
+        measured = []
+        for seed in range(3):
+            folder = run / "hand-egg-rotate-fixed-hard-true-angle" / method / f"seed_{seed}"
+            with (folder / "cycles.csv").open() as f:
+                last = [
+                    float(r["train_final_distance"])
+                    for r in csv.DictReader(f)
+                    if r["epoch"] == "14"
+                ]
+            assert len(last) == 50
+            measured.append(sum(last) / len(last))
+        assert measured == pytest.approx(expected, abs=5e-4), method
+    curves = report.build_report(report.load_runs([run]), reps=50).curves
+    pgg = curves[(curves["method"] == "pgg") & (curves["epoch"] == 14)]
+    assert float(pgg["train_final_distance_mean"].iloc[0]) == pytest.approx(0.968, abs=5e-4)
+    assert float(pgg["final_distance_mean"].iloc[0]) == pytest.approx(2.493, abs=5e-4)
+
+
 def test_the_committed_authors_run_is_drawn_against_episodes_while_cells_are_pending():
     """The authors' plots count episodes (100 steps each on the egg, their T); so do the
     report's figures for a task trained in their loop, also while some of its cells have not
