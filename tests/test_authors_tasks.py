@@ -417,6 +417,10 @@ def test_every_figure_of_a_committed_authors_run_counts_episodes():
             assert ax.get_xlabel() == "episodes"
             ends = [line.get_xdata()[-1] for line in ax.lines if len(line.get_xdata()) > 2]
             assert max(ends) == pytest.approx(14 * 2000)
+    blocks = report.report_blocks(built, 50, ["distance_steps"])
+    figures = [c for b in blocks for c in [b, *b.children] if c.kind == "figure"]
+    (caption,) = [f.text for f in figures if f.figure == "distance_steps"]
+    assert caption.startswith("Final distance to the original target against episodes (")
 
 
 def test_the_desired_normalizer_task_is_the_authors_easy_but_for_the_goal_normaliser():

@@ -158,6 +158,17 @@ def _task_config(data: Dataset, task: str, key: str):
     return None
 
 
+def _x_axis_words(data: Dataset) -> str:
+    """What the curves are drawn against: episodes for a task trained in the authors' loop (as
+    their plots count), env steps for the others."""
+    counted = [t for t in data.tasks if data.episode_length(t) is not None]
+    if not counted:
+        return "env steps"
+    if len(counted) == len(data.tasks):
+        return "episodes"
+    return f"env steps (episodes for {_and(counted)}, trained in the authors' loop)"
+
+
 def _steps_per_epoch(data: Dataset, task: str) -> str:
     rows = data.metrics[data.metrics["task"] == task]
     per_epoch = (rows["env_steps"] / rows["epoch"]).unique()
@@ -388,6 +399,7 @@ def _figure(report: Report, name: str, reps: int, figure_names: list[str]) -> Bl
             reps=f"{reps:,}",
             hatched=hatched,
             labels=_and([s.label for s in reported_statistics()]),
+            x_axis=_x_axis_words(report.data),
         ),
         figure=name,
         wide=name in ("distance_steps", "success")
