@@ -412,10 +412,23 @@ def figure_improvement(data: Dataset, comparisons: pd.DataFrame):
     return figure
 
 
+def _finish_pair(left, right, thresholds: list[float], unit: str, x_label: str) -> None:
+    """The two panels of a task's row side by side: one y scale from 0, thresholds, the x axis."""
+    from matplotlib.ticker import FuncFormatter
+
+    right.sharey(left)
+    for ax in (left, right):
+        _threshold_lines(ax, thresholds, unit)
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel(x_label)
+        ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+
+
 def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
     """Per task with goal-choosing series: left, the pursued goal's distance to the target (per
     cycle, or per epoch where only metrics.csv has it); right, the evaluation final distance."""
-    from matplotlib.ticker import FuncFormatter
 
     tasks = [t for t in data.tasks if (goals["task"] == t).any()]
     styles = series_styles(data)
@@ -453,14 +466,7 @@ def figure_pursued(data: Dataset, goals: pd.DataFrame, curves: pd.DataFrame):
         right.set_title(f"{task}: evaluation (original target)", fontsize=10)
         left.set_ylabel(_with_unit("pursued goal's distance to target", unit))
         right.set_ylabel(_with_unit("final distance to target", unit))
-        right.sharey(left)
-        for ax in (left, right):
-            _threshold_lines(ax, data.thresholds(task), unit)
-            ax.set_ylim(bottom=0)
-            ax.set_xlabel(x_label)
-            ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8, loc="best")
+        _finish_pair(left, right, data.thresholds(task), unit, x_label)
     return figure
 
 
@@ -475,7 +481,6 @@ def figure_exploration(data: Dataset, curves: pd.DataFrame):
     training episodes, exploring and pursuing the goal the method chose, to the original target);
     right, where the deterministic policy takes it (the evaluation final distance). One y scale
     for both, so the gap between them reads as a height."""
-    from matplotlib.ticker import FuncFormatter
 
     tasks = [
         t
@@ -494,14 +499,7 @@ def figure_exploration(data: Dataset, curves: pd.DataFrame):
         left.set_title(f"{task}: training episodes (exploring)", fontsize=10)
         right.set_title(f"{task}: evaluation (deterministic)", fontsize=10)
         left.set_ylabel(_with_unit("final distance to target", unit) + ", mean ± std")
-        right.sharey(left)
-        for ax in (left, right):
-            _threshold_lines(ax, data.thresholds(task), unit)
-            ax.set_ylim(bottom=0)
-            ax.set_xlabel(x_label)
-            ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8, loc="best")
+        _finish_pair(left, right, data.thresholds(task), unit, x_label)
     return figure
 
 
